@@ -1,0 +1,51 @@
+"""The ``cosim`` command line: one verb per module, imported only when used.
+
+Each verb's module exposes ``add_arguments(parser)`` and ``main(args) -> int``; argument
+parsing lives only here and in those two functions.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from cosim.errors import CosimError
+
+#: verb -> (module, one-line help)
+VERBS: dict[str, tuple[str, str]] = {
+    "run": ("cosim.run", "run a scenario: plant, controller and recorder as zenoh processes"),
+    "plant": ("cosim.nodes.plant", "run the plant node alone"),
+    "controller": ("cosim.nodes.controller", "run the controller node alone"),
+    "record": ("cosim.nodes.recorder", "run the recorder node alone"),
+    "replay": ("cosim.replay", "open MCAP logs in the Rerun viewer (or save .rrd / PNG)"),
+    "plot": ("cosim.plot", "write the paper's figures as PNG from MCAP logs"),
+    "inspect": ("cosim.inspect", "print what an MCAP log holds"),
+    "recover": ("cosim.recover", "salvage an MCAP log whose writer was killed"),
+    "check": ("cosim.check", "check a scenario and its derived co-state against finite differences"),
+    "bench": ("cosim.bench", "run the benchmarks (solver, table3, ...)"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``cosim`` console script; returns the exit status."""
+    argv = sys.argv[1:] if argv is None else argv
+    parser = argparse.ArgumentParser(prog="cosim", description="co-simulation for PMP-based NMPC")
+    verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
+    chosen = argv[0] if argv else None
+    for verb, (module, help_) in VERBS.items():
+        sub = verbs.add_parser(verb, help=help_, description=help_)
+        if verb == chosen:
+            importlib.import_module(module).add_arguments(sub)
+    args = parser.parse_args(argv)
+    try:
+        return int(importlib.import_module(VERBS[args.verb][0]).main(args) or 0)
+    except CosimError as exc:
+        print(f"cosim {args.verb}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"cosim {args.verb}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
