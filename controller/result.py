@@ -1,0 +1,81 @@
+"""What a controller returns each sample: a frozen result with a status and counters."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+#: Solver status names and what they mean (the ``status`` field of every result).
+STATUSES: dict[str, str] = {
+    "converged": "the TPBVP residual met the tolerance",
+    "max_iterations": "the iteration budget ran out before the tolerance was met; best iterate used",
+    "time_budget": "the wall-clock budget ran out; best iterate used",
+    "fallback": "no acceptable solution this sample; the shifted previous solution is applied",
+    "non_finite": "the iterate became NaN/Inf; the shifted previous solution is applied",
+    "failed": "the solver reported failure; the shifted previous solution is applied",
+}
+
+
+@dataclass(frozen=True, eq=False)
+class ControlResult:
+    """The control for one sample and the horizon solution behind it.
+
+    Attributes
+    ----------
+    u : ndarray, shape (nu,)
+        Input to hold over ``[t, t + Ts)`` (ZOH, eq. 21). Always finite.
+    status : str
+        A key of :data:`STATUSES`.
+    message : str
+        Why, in words (which candidate won, what failed).
+    iterations : int
+        Newton (or optimiser) iterations spent this sample.
+    residual : float
+        Max-norm of the TPBVP residual (boundary and defects) of the returned solution.
+    solve_time_ns : int
+        Wall time of the solve [ns].
+    fallback : bool
+        True if ``u`` comes from the shifted previous solution.
+    cost : float
+        Augmented cost J~ (eq. 19) of the predicted solution.
+    candidate : str
+        Which start produced the returned root ("warm", "cold", "homotopy", ...).
+    t : ndarray, shape (N+1,)
+        Horizon grid [s], ``t[0]`` is the sample time.
+    x : ndarray, shape (N+1, nx)
+        Predicted state.
+    lam : ndarray, shape (N+1, nx)
+        Co-state (empty columns for direct methods: shape (N+1, 0)).
+    u_hat : ndarray, shape (N+1, nu)
+        Predicted input at the grid points.
+    """
+
+    u: np.ndarray
+    status: str
+    message: str
+    iterations: int
+    residual: float
+    solve_time_ns: int
+    fallback: bool
+    cost: float
+    candidate: str
+    t: np.ndarray
+    x: np.ndarray
+    lam: np.ndarray
+    u_hat: np.ndarray
+
+    @property
+    def success(self) -> bool:
+        """True if the solve converged (no fallback, tolerance met)."""
+        return self.status == "converged"
+
+
+class Controller(Protocol):
+    """Anything that maps a measured sample to a control (PMP or a direct baseline)."""
+
+    def step(self, t: float, x: np.ndarray) -> ControlResult:
+        """Control for ``[t, t + Ts)`` from the state ``x`` (nx,) measured at ``t`` [s]."""
+
+    def reset(self) -> None:
+        """Forget the warm start (a new run)."""
