@@ -49,6 +49,10 @@ class ControlResult:
         Co-state (empty columns for direct methods: shape (N+1, 0)).
     u_hat : ndarray, shape (N+1, nu)
         Predicted input at the grid points.
+    x_ref : ndarray, shape (nx,)
+        The state reference at the sample time, for the log.
+    constraint : ndarray, shape (nc,)
+        ``C_i(x)`` of the measured state; ``<= 0`` is admissible.
     """
 
     u: np.ndarray
@@ -64,6 +68,8 @@ class ControlResult:
     x: np.ndarray
     lam: np.ndarray
     u_hat: np.ndarray
+    x_ref: np.ndarray
+    constraint: np.ndarray
 
     @property
     def success(self) -> bool:
