@@ -22,7 +22,8 @@ class SolverOptions:
     substeps : int
         RK4 steps per sampling interval on the solver grid.
     max_iterations : int
-        Newton iterations per sample, all candidates together (the iteration budget).
+        Work budget per sample, all candidates together, in Newton iterations; each
+        backtracking halving counts as one (it costs as much). Caps the worst case.
     max_halvings : int
         Backtracking halvings per Newton iteration.
     tolerance : float
@@ -33,8 +34,11 @@ class SolverOptions:
         ``"fast"``: keep the warm-started root. ``"feasible"``: among candidate roots
         (warm, cold, homotopy from the monotone penalty), pick the cheapest whose finely
         evaluated predicted path keeps every constraint; the status says which won.
+    candidate_margin : float
+        "feasible" mode generates further candidates only when the warm root's predicted path
+        comes within this margin [C-units] of a constraint (elsewhere the roots coincide).
     eval_substeps : int
-        RK4 steps per sampling interval when candidates are evaluated ("feasible" mode).
+        RK4 steps per sampling interval when competing candidates are evaluated.
     homotopy_steps : int
         Continuation steps from the monotone to the Gaussian penalty ("feasible" mode).
     monotone_weight : float
@@ -54,7 +58,8 @@ class SolverOptions:
     tolerance: float = 1e-9
     time_budget: float = 0.0
     mode: str = "fast"
-    eval_substeps: int = 16
+    candidate_margin: float = 10.0
+    eval_substeps: int = 8
     homotopy_steps: int = 4
     monotone_weight: float = 1e5
     monotone_margin: float = 0.5
@@ -76,7 +81,7 @@ class SolverOptions:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0):
                 raise ConfigError(f"solver option {name} must be a positive number, got {value!r}")
-        for name in ("time_budget", "monotone_margin"):
+        for name in ("time_budget", "monotone_margin", "candidate_margin"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value >= 0):
                 raise ConfigError(f"solver option {name} must be a number >= 0, got {value!r}")

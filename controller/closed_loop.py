@@ -1,0 +1,158 @@
+"""The in-process closed loop (Algorithm 1 with ZOH) and its metrics.
+
+This is the reference result: a lockstep co-simulation over zenoh must reproduce it
+bit for bit, so the order of calls here is the protocol's order.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from controller.result import ControlResult, Controller
+
+
+class SteppablePlant(Protocol):
+    """What the loop needs of a plant (see ``plants.base.Plant``)."""
+
+    def reset(self, x0: np.ndarray, t0: float = 0.0) -> np.ndarray: ...
+
+    def step(self, u: np.ndarray, dt: float) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class SolveTimeStats:
+    """Solve-time statistics [s] over a run."""
+
+    mean: float
+    median: float
+    p99: float
+    max: float
+    sd: float
+
+    @classmethod
+    def of(cls, seconds: np.ndarray) -> "SolveTimeStats":
+        """Statistics of the solve times ``seconds`` (K,)."""
+        s = np.asarray(seconds, dtype=float)
+        if s.size == 0:
+            return cls(*(np.nan,) * 5)
+        return cls(float(s.mean()), float(np.median(s)), float(np.percentile(s, 99)), float(s.max()), float(s.std()))
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoopResult:
+    """A closed-loop run, time-major.
+
+    Attributes
+    ----------
+    t : ndarray, shape (K+1,)
+        Sample times ``t0 + k Ts`` [s].
+    x : ndarray, shape (K+1, nx)
+        Plant state at the samples.
+    u : ndarray, shape (K, nu)
+        Input held over ``[t_k, t_k + Ts)``.
+    x_ref : ndarray, shape (K, nx)
+        Reference at the samples.
+    constraint : ndarray, shape (K, nc)
+        ``C_i(x_k)``.
+    solve_time : ndarray, shape (K,)
+        Solver wall time per sample [s].
+    iterations : ndarray, shape (K,)
+    status : ndarray of str, shape (K,)
+    fallback : ndarray of bool, shape (K,)
+    candidate : ndarray of str, shape (K,)
+    results : list of ControlResult
+        The full per-sample results (horizon solutions included).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    x_ref: np.ndarray
+    constraint: np.ndarray
+    solve_time: np.ndarray
+    iterations: np.ndarray
+    status: np.ndarray
+    fallback: np.ndarray
+    candidate: np.ndarray
+    results: list[ControlResult]
+
+    @property
+    def tracking_error(self) -> float:
+        """Mean Euclidean distance ``||x_k - x_ref(t_k)||`` over the samples (Table 3)."""
+        return float(np.mean(np.linalg.norm(self.x[:-1] - self.x_ref, axis=1)))
+
+    @property
+    def constraint_margin(self) -> float:
+        """``min_k -max_i C_i(x_k)``; negative means the state entered a forbidden region."""
+        if self.constraint.shape[1] == 0:
+            return float("inf")
+        return float(np.min(-self.constraint.max(axis=1)))
+
+    @property
+    def time_violating(self) -> float:
+        """Time spent with some ``C_i(x_k) > 0`` [s] (sample count times Ts)."""
+        if self.constraint.shape[1] == 0 or len(self.t) < 2:
+            return 0.0
+        return float(np.count_nonzero(self.constraint.max(axis=1) > 0) * (self.t[1] - self.t[0]))
+
+    @property
+    def fallbacks(self) -> int:
+        """Samples whose control came from the shifted previous solution."""
+        return int(np.count_nonzero(self.fallback))
+
+    @property
+    def solve_stats(self) -> SolveTimeStats:
+        """Solve-time statistics [s]."""
+        return SolveTimeStats.of(self.solve_time)
+
+
+def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, duration: float,
+             Ts: float, t0: float = 0.0) -> ClosedLoopResult:
+    """Run the receding horizon against ``plant`` for ``duration`` seconds.
+
+    Parameters
+    ----------
+    controller : Controller
+    plant : SteppablePlant
+        Integrates the true dynamics over each ``Ts`` with the held input (ZOH, eq. 21).
+    x0 : array_like, shape (nx,)
+    duration : float
+        [s]; ``K = round(duration / Ts)`` samples.
+    Ts : float
+        Sampling period [s].
+    t0 : float
+        Start time [s].
+
+    Returns
+    -------
+    ClosedLoopResult
+    """
+    samples = int(round(duration / Ts))
+    x = np.empty((samples + 1, len(x0)))
+    x[0] = plant.reset(np.asarray(x0, dtype=float), t0)
+    results: list[ControlResult] = []
+    for k in range(samples):
+        result = controller.step(t0 + k * Ts, x[k])
+        results.append(result)
+        x[k + 1] = plant.step(result.u, Ts)
+    return ClosedLoopResult(
+        t=t0 + Ts * np.arange(samples + 1),
+        x=x,
+        u=_stack([r.u for r in results], samples),
+        x_ref=_stack([r.x_ref for r in results], samples),
+        constraint=_stack([r.constraint for r in results], samples),
+        solve_time=np.array([r.solve_time_ns for r in results], dtype=float) * 1e-9,
+        iterations=np.array([r.iterations for r in results], dtype=int),
+        status=np.array([r.status for r in results], dtype=str),
+        fallback=np.array([r.fallback for r in results], dtype=bool),
+        candidate=np.array([r.candidate for r in results], dtype=str),
+        results=results,
+    )
+
+
+def _stack(rows: list[np.ndarray], samples: int) -> np.ndarray:
+    """Rows of equal length as a (samples, width) array, also when width is 0."""
+    width = len(rows[0]) if rows else 0
+    return np.array(rows, dtype=float).reshape(samples, width)

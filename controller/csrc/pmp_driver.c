@@ -1,0 +1,563 @@
+/*
+ * Model-independent PMP-NMPC driver: multiple-shooting Newton on the TPBVP (20).
+ *
+ * Compiled together with the CasADi-generated model code (functions pmpm_*) and a
+ * generated header pmp_config.h that fixes the sizes (NX, NU, NC, NSTEPS), the CasADi
+ * work sizes and the layout of the one float64 buffer shared with Python. Every input,
+ * output, warm start and scratch array lives in that buffer: one call per sample, no
+ * allocation, reentrant.
+ *
+ * Unknowns: nodes s_i = (x_i, lam_i), i = 0..N, with x_0 = x_k fixed. Interval maps
+ * Phi_i are RK4 with `substeps` steps; their exact derivative is propagated along the
+ * nx + 1 directions [A_i | b_i] of the condensed Newton step:
+ *     ds_i = A_i dlam_0 + b_i,  A_0 = [0; I], b_0 = 0,
+ *     A_{i+1} = G_i A_i,  b_{i+1} = G_i b_i + (Phi_i(s_i) - s_{i+1}),
+ * and the terminal condition r(s_N) = 0 linearised gives an nx-by-nx system for dlam_0.
+ * This is exactly the full multiple-shooting Newton step (no approximation), solved in
+ * O(N nx^3). Backtracking on the squared residual keeps it from diverging.
+ */
+#include <math.h>
+#include <string.h>
+#include <time.h>
+
+#include "pmp_config.h"
+
+typedef long long int casadi_int;
+int pmpm_field(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+int pmpm_field_jv(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+int pmpm_control(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+int pmpm_running(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+int pmpm_terminal(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+int pmpm_reference(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+
+#define NZ (2 * NX)
+#define NDIR (NX + 1)
+#define NODES (NSTEPS + 1)
+#define SLEN (NODES * NZ)
+#define ALEN (NODES * NZ * NDIR)
+
+enum { ST_CONVERGED = 0, ST_MAX_ITER = 1, ST_TIME = 2, ST_FALLBACK = 3, ST_NONFINITE = 4, ST_FAILED = 5 };
+enum { CAND_WARM = 0, CAND_HOMOTOPY = 1, CAND_COLD = 2, CAND_HOLD = 3 };
+
+typedef struct {
+    double* b;                 /* the shared buffer */
+    double t0, ts, tol;
+    int substeps;
+    casadi_int iw[PMP_SZ_IW + 1];
+    double w[PMP_SZ_W + 1];
+    const double* arg[PMP_SZ_ARG + 1];
+    double* res[PMP_SZ_RES + 1];
+    struct timespec start;
+    double budget;             /* s; <= 0: none */
+    int out_of_time;
+    int max_halvings;
+    int budget_left;           /* forward passes left this sample, all candidates together */
+} Ctx;
+
+/* ---------------------------------------------------------------- model calls */
+
+static void field(Ctx* c, double t, const double* z, double theta, double* F) {
+    c->arg[0] = &t; c->arg[1] = z; c->arg[2] = &theta;
+    c->res[0] = F;
+    pmpm_field(c->arg, c->res, c->iw, c->w, 0);
+}
+
+static void field_jv(Ctx* c, double t, const double* z, double theta, const double* V,
+                     double* F, double* JV, double* L, double* C) {
+    c->arg[0] = &t; c->arg[1] = z; c->arg[2] = &theta; c->arg[3] = V;
+    c->res[0] = F; c->res[1] = JV; c->res[2] = L; c->res[3] = C;
+    pmpm_field_jv(c->arg, c->res, c->iw, c->w, 0);
+}
+
+static void control(Ctx* c, double t, const double* z, double* u) {
+    c->arg[0] = &t; c->arg[1] = z;
+    c->res[0] = u;
+    pmpm_control(c->arg, c->res, c->iw, c->w, 0);
+}
+
+static void running(Ctx* c, double t, const double* z, double* L, double* C) {
+    c->arg[0] = &t; c->arg[1] = z;
+    c->res[0] = L; c->res[1] = C;
+    pmpm_running(c->arg, c->res, c->iw, c->w, 0);
+}
+
+static void terminal(Ctx* c, double t, const double* z, double* r, double* E, double* phi) {
+    c->arg[0] = &t; c->arg[1] = z;
+    c->res[0] = r; c->res[1] = E; c->res[2] = phi;
+    pmpm_terminal(c->arg, c->res, c->iw, c->w, 0);
+}
+
+static void reference(Ctx* c, double t, double* x_ref, double* u_ref) {
+    c->arg[0] = &t;
+    c->res[0] = x_ref; c->res[1] = u_ref;
+    pmpm_reference(c->arg, c->res, c->iw, c->w, 0);
+}
+
+/* ---------------------------------------------------------------- helpers */
+
+static double elapsed(const Ctx* c) {
+    struct timespec now;
+    clock_gettime(CLOCK_MONOTONIC, &now);
+    return (double)(now.tv_sec - c->start.tv_sec) + 1e-9 * (double)(now.tv_nsec - c->start.tv_nsec);
+}
+
+static double node_time(const Ctx* c, int i) { return c->t0 + c->ts * (double)i; }
+
+static int all_finite(const double* v, int n) {
+    for (int i = 0; i < n; ++i)
+        if (!isfinite(v[i])) return 0;
+    return 1;
+}
+
+static double max_abs(const double* v, int n) {
+    double m = 0.0;
+    for (int i = 0; i < n; ++i) m = fmax(m, fabs(v[i]));
+    return m;
+}
+
+/* One RK4 interval of the field from z (in place), time t, nsub steps. */
+static void rk4_interval(Ctx* c, double t, double* z, double theta, int nsub) {
+    double k1[NZ], k2[NZ], k3[NZ], k4[NZ], y[NZ];
+    const double h = c->ts / nsub;
+    for (int m = 0; m < nsub; ++m) {
+        const double tm = t + h * m;
+        field(c, tm, z, theta, k1);
+        for (int j = 0; j < NZ; ++j) y[j] = z[j] + 0.5 * h * k1[j];
+        field(c, tm + 0.5 * h, y, theta, k2);
+        for (int j = 0; j < NZ; ++j) y[j] = z[j] + 0.5 * h * k2[j];
+        field(c, tm + 0.5 * h, y, theta, k3);
+        for (int j = 0; j < NZ; ++j) y[j] = z[j] + h * k3[j];
+        field(c, tm + h, y, theta, k4);
+        for (int j = 0; j < NZ; ++j) z[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
+    }
+}
+
+/*
+ * RK4 interval with the exact derivative of the discrete map along V (NZ x NDIR,
+ * col-major); also integrates the running cost into *J and tracks max_i C_i in *worst.
+ */
+static void rk4_interval_jv(Ctx* c, double t, double* z, double* V, double theta, double* J, double* worst) {
+    double k[4][NZ], dk[4][NZ * NDIR], y[NZ], Y[NZ * NDIR], L, C[NC + 1];
+    const int nsub = c->substeps;
+    const double h = c->ts / nsub;
+    static const double stage_c[4] = {0.0, 0.5, 0.5, 1.0};
+    static const double weight[4] = {1.0, 2.0, 2.0, 1.0};
+    for (int m = 0; m < nsub; ++m) {
+        const double tm = t + h * m;
+        for (int s = 0; s < 4; ++s) {
+            const double a = stage_c[s] * h;
+            if (s == 0) {
+                field_jv(c, tm, z, theta, V, k[0], dk[0], &L, C);
+            } else {
+                for (int j = 0; j < NZ; ++j) y[j] = z[j] + a * k[s - 1][j];
+                for (int j = 0; j < NZ * NDIR; ++j) Y[j] = V[j] + a * dk[s - 1][j];
+                field_jv(c, tm + a, y, theta, Y, k[s], dk[s], &L, C);
+            }
+            *J += h / 6.0 * weight[s] * L;
+            for (int j = 0; j < NC; ++j) *worst = fmax(*worst, C[j]);
+        }
+        for (int j = 0; j < NZ; ++j)
+            z[j] += h / 6.0 * (k[0][j] + 2.0 * k[1][j] + 2.0 * k[2][j] + k[3][j]);
+        for (int j = 0; j < NZ * NDIR; ++j) {
+            double acc = 0.0;
+            for (int s = 0; s < 4; ++s) acc += weight[s] * dk[s][j];
+            V[j] += h / 6.0 * acc;
+        }
+    }
+}
+
+/* Solve the n-by-n system M x = r (col-major M, destroyed) by partial pivoting. */
+static int lu_solve(double* M, double* r, int n) {
+    for (int k = 0; k < n; ++k) {
+        int p = k;
+        for (int i = k + 1; i < n; ++i)
+            if (fabs(M[i + k * n]) > fabs(M[p + k * n])) p = i;
+        if (!(fabs(M[p + k * n]) > 0.0)) return 0;
+        if (p != k) {
+            for (int j = 0; j < n; ++j) {
+                double tmp = M[k + j * n]; M[k + j * n] = M[p + j * n]; M[p + j * n] = tmp;
+            }
+            double tmp = r[k]; r[k] = r[p]; r[p] = tmp;
+        }
+        for (int i = k + 1; i < n; ++i) {
+            const double l = M[i + k * n] / M[k + k * n];
+            for (int j = k + 1; j < n; ++j) M[i + j * n] -= l * M[k + j * n];
+            r[i] -= l * r[k];
+        }
+    }
+    for (int k = n - 1; k >= 0; --k) {
+        double acc = r[k];
+        for (int j = k + 1; j < n; ++j) acc -= M[k + j * n] * r[j];
+        r[k] = acc / M[k + k * n];
+    }
+    return all_finite(r, n);
+}
+
+/* ---------------------------------------------------------------- Newton */
+
+typedef struct {
+    double merit;      /* sum of squared defects and terminal residual */
+    double resmax;     /* their max-norm */
+    double cost;       /* cost on the solver grid (true penalty) */
+    double margin;     /* min over the solver grid's stage points of -max_i C_i */
+    double r[NX];      /* terminal residual */
+    double E[NX * NZ]; /* its Jacobian, col-major */
+} Pass;
+
+/* Forward pass: defects and the directions [A_i | b_i] (stored in AB, node-major). */
+static int forward(Ctx* c, const double* S, double theta, double* AB, Pass* out) {
+    double z[NZ], V[NZ * NDIR], phi, L, C[NC + 1];
+    double merit = 0.0, resmax = 0.0, J = 0.0, worst = -INFINITY;
+    memset(AB, 0, sizeof(double) * NZ * NDIR);
+    for (int j = 0; j < NX; ++j) AB[(NX + j) + j * NZ] = 1.0;  /* A_0 = [0; I], b_0 = 0 */
+    for (int i = 0; i < NSTEPS; ++i) {
+        memcpy(z, S + i * NZ, sizeof z);
+        memcpy(V, AB + i * NZ * NDIR, sizeof V);
+        rk4_interval_jv(c, node_time(c, i), z, V, theta, &J, &worst);
+        double* next = AB + (i + 1) * NZ * NDIR;
+        memcpy(next, V, sizeof V);
+        for (int j = 0; j < NZ; ++j) {
+            const double d = z[j] - S[(i + 1) * NZ + j];
+            next[j + NX * NZ] += d;  /* b_{i+1} = G b_i + d_i */
+            merit += d * d;
+            resmax = fmax(resmax, fabs(d));
+        }
+    }
+    terminal(c, node_time(c, NSTEPS), S + NSTEPS * NZ, out->r, out->E, &phi);
+    running(c, node_time(c, NSTEPS), S + NSTEPS * NZ, &L, C);
+    for (int j = 0; j < NC; ++j) worst = fmax(worst, C[j]);
+    out->cost = isfinite(J + phi) ? J + phi : INFINITY;
+    out->margin = NC > 0 ? -worst : INFINITY;
+    for (int j = 0; j < NX; ++j) {
+        merit += out->r[j] * out->r[j];
+        resmax = fmax(resmax, fabs(out->r[j]));
+    }
+    out->merit = merit;
+    out->resmax = resmax;
+    return isfinite(merit) && all_finite(AB + NSTEPS * NZ * NDIR, NZ * NDIR);
+}
+
+static int converged(const Ctx* c, const double* S, const Pass* p) {
+    return p->resmax <= c->tol * (1.0 + max_abs(S, SLEN));
+}
+
+/*
+ * Newton iterations on S (in place) at homotopy level theta. Every forward pass beyond
+ * the first (each iteration's full step and each backtracking halving) spends one unit
+ * of c->budget_left. Returns a status; *iters counts Newton iterations, *final holds the
+ * residual, cost and margin of the returned S.
+ */
+static int newton(Ctx* c, double* S, double theta, int cap, int* iters, Pass* final) {
+    double* AB = c->b + O_AB;
+    double* ABt = c->b + O_ABT;
+    double* St = c->b + O_STRIAL;
+    double* dS = c->b + O_DS;
+    Pass trial;
+    int spent = 0;
+    *iters = 0;
+    if (!forward(c, S, theta, AB, final)) {
+        final->resmax = INFINITY;
+        return ST_NONFINITE;
+    }
+    for (;;) {
+        if (converged(c, S, final)) return ST_CONVERGED;
+        if (spent >= cap || c->budget_left <= 0) return ST_MAX_ITER;
+        if (c->budget > 0.0 && elapsed(c) > c->budget) {
+            c->out_of_time = 1;
+            return ST_TIME;
+        }
+        ++*iters;
+        /* Condensed system (E A_N) dlam0 = -(r + E b_N). */
+        const double* AN = AB + NSTEPS * NZ * NDIR;
+        double M[NX * NX], rhs[NX];
+        for (int i = 0; i < NX; ++i) {
+            double acc = final->r[i];
+            for (int k = 0; k < NZ; ++k) acc += final->E[i + k * NX] * AN[k + NX * NZ];
+            rhs[i] = -acc;
+            for (int j = 0; j < NX; ++j) {
+                double m = 0.0;
+                for (int k = 0; k < NZ; ++k) m += final->E[i + k * NX] * AN[k + j * NZ];
+                M[i + j * NX] = m;
+            }
+        }
+        if (!lu_solve(M, rhs, NX)) return ST_FAILED;
+        for (int i = 0; i < NODES; ++i) {
+            const double* ABi = AB + i * NZ * NDIR;
+            for (int j = 0; j < NZ; ++j) {
+                double acc = ABi[j + NX * NZ];
+                for (int k = 0; k < NX; ++k) acc += ABi[j + k * NZ] * rhs[k];
+                dS[i * NZ + j] = acc;
+            }
+        }
+        for (int j = 0; j < NX; ++j) dS[j] = 0.0;  /* x_0 stays the measurement */
+        double alpha = 1.0;
+        int accepted = 0;
+        for (int h = 0; h <= c->max_halvings && spent < cap && c->budget_left > 0; ++h, alpha *= 0.5) {
+            for (int j = 0; j < SLEN; ++j) St[j] = S[j] + alpha * dS[j];
+            ++spent;
+            --c->budget_left;
+            if (forward(c, St, theta, ABt, &trial) && trial.merit <= (1.0 - 2e-4 * alpha) * final->merit) {
+                accepted = 1;
+                break;
+            }
+        }
+        if (!accepted) return spent >= cap || c->budget_left <= 0 ? ST_MAX_ITER : ST_FAILED;
+        memcpy(S, St, sizeof(double) * SLEN);
+        memcpy(AB, ABt, sizeof(double) * ALEN);
+        *final = trial;
+    }
+}
+
+/* ---------------------------------------------------------------- starts and evaluation */
+
+/* Cold start: lam from the terminal gradient at x_k, nodes integrated forward from (x_k, lam). */
+static void cold_start(Ctx* c, double* S, double theta) {
+    const double* xk = c->b + O_XK;
+    double z[NZ], r[NX], E[NX * NZ], phi;
+    memcpy(z, xk, sizeof(double) * NX);
+    memset(z + NX, 0, sizeof(double) * NX);
+    terminal(c, node_time(c, NSTEPS), z, r, E, &phi);
+    for (int j = 0; j < NX; ++j) z[NX + j] = -r[j];  /* lam = dphi/dx at x_k */
+    memcpy(S, z, sizeof z);
+    for (int i = 0; i < NSTEPS; ++i) {
+        rk4_interval(c, node_time(c, i), z, theta, c->substeps);
+        memcpy(S + (i + 1) * NZ, z, sizeof z);
+    }
+    if (!all_finite(S, SLEN))
+        for (int i = 1; i < NODES; ++i) memcpy(S + i * NZ, S, sizeof z);
+}
+
+/* Shift a previous solution by one interval; the new last node is integrated on. */
+static void shift(Ctx* c, const double* prev, double* S, double theta) {
+    memmove(S, prev + NZ, sizeof(double) * NSTEPS * NZ);
+    double z[NZ];
+    memcpy(z, prev + NSTEPS * NZ, sizeof z);
+    rk4_interval(c, node_time(c, NSTEPS - 1), z, theta, c->substeps);
+    memcpy(S + NSTEPS * NZ, all_finite(z, NZ) ? z : prev + NSTEPS * NZ, sizeof z);
+    memcpy(S, c->b + O_XK, sizeof(double) * NX);
+}
+
+/* Cost (true penalty) and constraint margin of S on a grid of nsub RK4 steps per interval. */
+static void evaluate(Ctx* c, const double* S, double theta, int nsub, double* cost, double* margin) {
+    double z[NZ], y[NZ], k[NZ], acc[NZ], L, C[NC + 1], r[NX], E[NX * NZ], phi;
+    const double h = c->ts / nsub;
+    double J = 0.0, worst = -INFINITY;
+    static const double stage_c[4] = {0.0, 0.5, 0.5, 1.0};
+    static const double weight[4] = {1.0, 2.0, 2.0, 1.0};
+    for (int i = 0; i < NSTEPS; ++i) {
+        memcpy(z, S + i * NZ, sizeof z);
+        for (int m = 0; m < nsub; ++m) {
+            const double tm = node_time(c, i) + h * m;
+            memset(acc, 0, sizeof acc);
+            memcpy(y, z, sizeof z);
+            for (int s = 0; s < 4; ++s) {
+                if (s > 0)
+                    for (int j = 0; j < NZ; ++j) y[j] = z[j] + stage_c[s] * h * k[j];
+                running(c, tm + stage_c[s] * h, y, &L, C);
+                field(c, tm + stage_c[s] * h, y, theta, k);
+                J += h / 6.0 * weight[s] * L;
+                for (int j = 0; j < NC; ++j) worst = fmax(worst, C[j]);
+                for (int j = 0; j < NZ; ++j) acc[j] += weight[s] * k[j];
+            }
+            for (int j = 0; j < NZ; ++j) z[j] += h / 6.0 * acc[j];
+        }
+    }
+    running(c, node_time(c, NSTEPS), S + NSTEPS * NZ, &L, C);
+    for (int j = 0; j < NC; ++j) worst = fmax(worst, C[j]);
+    terminal(c, node_time(c, NSTEPS), S + NSTEPS * NZ, r, E, &phi);
+    *cost = isfinite(J + phi) ? J + phi : INFINITY;
+    *margin = NC > 0 ? (isfinite(worst) ? -worst : -INFINITY) : INFINITY;
+}
+
+/* Acceptable iterate: converged, or out of budget with a small residual. */
+static int usable(const Ctx* c, int status, const double* S, double res) {
+    if (status == ST_CONVERGED) return 1;
+    if (status != ST_MAX_ITER && status != ST_TIME) return 0;
+    return isfinite(res) && res <= sqrt(c->tol) * (1.0 + max_abs(S, SLEN));
+}
+
+typedef struct {
+    int status, iters, ok, tried;
+    double res, cost, margin, theta;
+} Candidate;
+
+static void run_candidate(Ctx* c, Candidate* k, double* S, double theta, int cap) {
+    Pass p;
+    int it = 0;
+    k->tried = 1;
+    k->theta = theta;
+    k->status = newton(c, S, theta, cap, &it, &p);
+    k->iters += it;
+    k->res = p.resmax;
+    k->cost = p.cost;
+    k->margin = p.margin;
+    k->ok = usable(c, k->status, S, p.resmax);
+}
+
+/* Same root: the initial co-states agree to the solver tolerance. */
+static int same_root(const Ctx* c, const double* S1, const double* S2) {
+    double scale = 1.0 + max_abs(S1 + NX, NX);
+    for (int j = NX; j < NZ; ++j)
+        if (fabs(S1[j] - S2[j]) > 1e3 * c->tol * scale) return 0;
+    return 1;
+}
+
+/* ---------------------------------------------------------------- entry point */
+
+/*
+ * Solve one sample. Reads B_T, O_XK and the options from the buffer; writes the status,
+ * counters, control, nodes and predicted inputs; keeps the warm starts in the buffer.
+ */
+void pmp_solve(double* b) {
+    Ctx c;
+    clock_gettime(CLOCK_MONOTONIC, &c.start);
+    memset(c.arg, 0, sizeof c.arg);
+    memset(c.res, 0, sizeof c.res);
+    c.b = b;
+    c.t0 = b[B_T];
+    c.ts = b[B_TS];
+    c.tol = b[B_TOL];
+    c.substeps = (int)b[B_SUBSTEPS];
+    c.budget = b[B_TIME_BUDGET];
+    c.out_of_time = 0;
+    c.max_halvings = (int)b[B_MAX_HALV];
+    c.budget_left = (int)b[B_MAX_ITER];
+    const int budget = c.budget_left;
+    const int feasible_mode = (int)b[B_MODE] == 1;
+    const int hom_steps = (int)b[B_HOM_STEPS];
+    const int eval_sub = (int)b[B_EVAL_SUBSTEPS];
+    const double near = b[B_NEAR];
+    if (b[B_RESET] != 0.0) {
+        b[B_WARM_VALID] = 0.0;
+        b[B_HOM_VALID] = 0.0;
+        b[B_RESET] = 0.0;
+    }
+    double* cand_S[3] = {b + O_SCAND, b + O_SCAND + SLEN, b + O_SCAND + 2 * SLEN};
+    Candidate cand[3];
+    memset(cand, 0, sizeof cand);
+
+    /* Warm start: the previous solution shifted by Ts; it may not take the whole budget. */
+    if (b[B_WARM_VALID] != 0.0) {
+        shift(&c, b + O_SWARM, cand_S[CAND_WARM], 1.0);
+        run_candidate(&c, &cand[CAND_WARM], cand_S[CAND_WARM], 1.0, (2 * budget + 2) / 3);
+    }
+    /* Feasible mode looks for other roots only when the warm path comes near a constraint. */
+    const int compete = feasible_mode && !(cand[CAND_WARM].ok && cand[CAND_WARM].margin > near);
+
+    /* Homotopy: monotone penalty (no "through" root) continued to the Gaussian. */
+    if (compete && !c.out_of_time && c.budget_left > 0) {
+        double* S = cand_S[CAND_HOMOTOPY];
+        double* Sh = b + O_SHOM;
+        Candidate* hc = &cand[CAND_HOMOTOPY];
+        if (b[B_HOM_VALID] != 0.0) shift(&c, Sh, S, 0.0); else cold_start(&c, S, 0.0);
+        run_candidate(&c, hc, S, 0.0, c.budget_left);
+        b[B_HOM_VALID] = hc->ok ? 1.0 : 0.0;
+        if (hc->ok) {
+            memcpy(Sh, S, sizeof(double) * SLEN);
+            double* St = b + O_SHOMTRY;
+            for (int j = 1; j <= hom_steps && !c.out_of_time && c.budget_left > 0; ++j) {
+                Candidate step = *hc;
+                memcpy(St, S, sizeof(double) * SLEN);
+                run_candidate(&c, &step, St, (double)j / hom_steps, c.budget_left);
+                hc->iters = step.iters;
+                if (!step.ok) break;
+                memcpy(S, St, sizeof(double) * SLEN);
+                *hc = step;
+            }
+            /* Only a root continued all the way to theta = 1 solves the problem as posed. */
+            hc->ok = hc->theta == 1.0;
+            if (hc->ok && cand[CAND_WARM].ok && same_root(&c, S, cand_S[CAND_WARM])) hc->ok = 0;
+        }
+    }
+
+    /* Cold start: when the warm start failed, or as a further candidate when competing. */
+    if ((compete || !cand[CAND_WARM].ok) && !c.out_of_time && c.budget_left > 0) {
+        Candidate* k = &cand[CAND_COLD];
+        cold_start(&c, cand_S[CAND_COLD], 1.0);
+        run_candidate(&c, k, cand_S[CAND_COLD], 1.0, c.budget_left);
+        for (int i = 0; i < 2 && k->ok; ++i)
+            if (cand[i].ok && same_root(&c, cand_S[CAND_COLD], cand_S[i])) k->ok = 0;
+    }
+
+    /* Choose: warm, else cold; when competing, the cheapest root whose fine path is feasible. */
+    int chosen = -1, n_ok = 0;
+    for (int i = 0; i < 3; ++i) n_ok += cand[i].ok;
+    for (int i = 0; i < 3; ++i) {
+        if (!cand[i].ok) continue;
+        if (compete && n_ok > 1)
+            evaluate(&c, cand_S[i], cand[i].theta, eval_sub, &cand[i].cost, &cand[i].margin);
+        if (chosen < 0) { chosen = i; continue; }
+        const int f_i = cand[i].margin >= 0.0, f_c = cand[chosen].margin >= 0.0;
+        if ((f_i && !f_c) || (f_i == f_c && (f_i ? cand[i].cost < cand[chosen].cost
+                                                   : cand[i].margin > cand[chosen].margin)))
+            chosen = i;
+    }
+    int total_iters = 0;
+    for (int i = 0; i < 3; ++i) {
+        total_iters += cand[i].iters;
+        b[B_CAND_REPORT + 4 * i + 0] = !cand[i].tried ? -100.0 : cand[i].ok ? (double)cand[i].status : -1.0 - cand[i].status;
+        b[B_CAND_REPORT + 4 * i + 1] = cand[i].cost;
+        b[B_CAND_REPORT + 4 * i + 2] = cand[i].margin;
+        b[B_CAND_REPORT + 4 * i + 3] = (double)cand[i].iters;
+    }
+
+    double* S = b + O_S;
+    double* U = b + O_U;
+    double cost = NAN, margin = NAN;
+    int status;
+    if (chosen >= 0) {
+        memcpy(S, cand_S[chosen], sizeof(double) * SLEN);
+        memcpy(b + O_SWARM, S, sizeof(double) * SLEN);
+        b[B_WARM_VALID] = 1.0;
+        status = cand[chosen].status;
+        b[B_RESIDUAL] = cand[chosen].res;
+        b[B_FALLBACK] = 0.0;
+        cost = cand[chosen].cost;
+        margin = cand[chosen].margin;
+        for (int i = 0; i < NODES; ++i) control(&c, node_time(&c, i), S + i * NZ, U + i * NU);
+    } else {
+        /* Hold: the shifted previous solution (or, at the first sample, the cold guess). */
+        chosen = CAND_HOLD;
+        status = ST_FALLBACK;
+        if ((cand[CAND_WARM].tried && cand[CAND_WARM].status == ST_NONFINITE) ||
+            (cand[CAND_COLD].tried && cand[CAND_COLD].status == ST_NONFINITE)) status = ST_NONFINITE;
+        if (c.out_of_time) status = ST_TIME;
+        b[B_FALLBACK] = 1.0;
+        b[B_RESIDUAL] = NAN;
+        if (b[B_WARM_VALID] != 0.0) {
+            shift(&c, b + O_SWARM, S, 1.0);
+            double* Up = b + O_UPREV;
+            memmove(U, Up + NU, sizeof(double) * NSTEPS * NU);
+            memcpy(U + NSTEPS * NU, Up + NSTEPS * NU, sizeof(double) * NU);
+        } else {
+            cold_start(&c, S, 1.0);
+            for (int i = 0; i < NODES; ++i) control(&c, node_time(&c, i), S + i * NZ, U + i * NU);
+        }
+        if (!all_finite(U, NODES * NU)) {
+            /* Last resort: the input reference, which is finite by construction. */
+            double xr[NX], ur[NU];
+            reference(&c, c.t0, xr, ur);
+            for (int i = 0; i < NODES; ++i) memcpy(U + i * NU, ur, sizeof ur);
+        }
+        memcpy(b + O_SWARM, S, sizeof(double) * SLEN);
+        b[B_WARM_VALID] = all_finite(S, SLEN) ? 1.0 : 0.0;
+    }
+    memcpy(b + O_UPREV, U, sizeof(double) * NODES * NU);
+    memcpy(b + O_U0, U, sizeof(double) * NU);
+    {
+        double ur[NU], L;
+        reference(&c, c.t0, b + O_XREF, ur);
+        double z[NZ];
+        memcpy(z, b + O_XK, sizeof(double) * NX);
+        memset(z + NX, 0, sizeof(double) * NX);
+        double Ck[NC + 1];
+        running(&c, c.t0, z, &L, Ck);
+        memcpy(b + O_CK, Ck, sizeof(double) * NC);
+    }
+    b[B_STATUS] = (double)status;
+    b[B_ITER] = (double)total_iters;
+    b[B_COST] = cost;
+    b[B_MARGIN] = margin;
+    b[B_CANDIDATE] = (double)chosen;
+    b[B_SOLVE_NS] = 1e9 * elapsed(&c);
+}

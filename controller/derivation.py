@@ -1,0 +1,237 @@
+"""Automatic derivation of the PMP equations (paper eqs. 8, 18-20) with CasADi.
+
+From a :class:`~controller.problem.OptimalControlProblem` this module builds, symbolically:
+
+- the augmented integrand ``L = ||x - x_ref||_Q^2 + ||u - u_ref||_R^2 + kappa(x)`` (eqs. 6, 19),
+- the Hamiltonian ``H = L + lam^T (f + g u)`` (eq. 8),
+- the control law ``u* = sat(u_ref - 1/2 R^-1 g^T lam)`` (eqs. 16/18, sign as in NOTES.md),
+- the canonical field ``z' = F(t, z)`` with ``z = (x, lam)``: ``x' = f + g u*``,
+  ``lam' = -dH/dx (u = u*)`` including ``-dkappa/dx`` (eq. 20),
+- the terminal residual ``lam(T) - dphi/dx`` with ``phi = ||x - x_ref||_P^2`` (eq. 15).
+
+Nothing here is specific to a model: the derivatives come from CasADi's algorithmic
+differentiation of the user's ``f`` and ``g``. The homotopy parameter ``theta`` blends
+each Gaussian penalty with a monotone one, ``kappa_theta = theta kappa_gauss +
+(1 - theta) w max(0, C + margin)^2``; ``theta = 1`` is the problem as posed.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from controller.options import SolverOptions
+from controller.problem import GaussianPenalty, OptimalControlProblem, QuadraticPenalty
+from cosim.errors import ModelError
+
+# Model code uses numpy ufuncs (np.exp, np.sin, ...) that dispatch to CasADi on symbols;
+# keep CasADi's established behaviour for that and silence its notice about it.
+if hasattr(ca.GlobalOptions, "setNumpyMode"):
+    ca.GlobalOptions.setNumpyMode(-1)
+
+
+@dataclass(frozen=True)
+class PMPEquations:
+    """The derived PMP system as CasADi functions (all dense, column vectors).
+
+    Attributes
+    ----------
+    nx, nu, nc : int
+        Numbers of states, inputs and soft constraints.
+    field : casadi.Function
+        ``(t, z, theta) -> F`` with ``z = (x, lam)`` (2 nx,).
+    field_jac : casadi.Function
+        ``(t, z, theta) -> dF/dz`` (2 nx, 2 nx).
+    field_jv : casadi.Function
+        ``(t, z, theta, V) -> (F, dF/dz V, L, C)``, ``V`` of shape (2 nx, nx + 1); ``L`` and
+        ``C`` as in ``running``, so one pass gives the residual, the cost and the margin.
+    control : casadi.Function
+        ``(t, z) -> u*`` (nu,).
+    running : casadi.Function
+        ``(t, z) -> (L, C)``: the integrand at ``u*`` with the true penalty, and ``C_i(x)`` (nc,).
+    terminal : casadi.Function
+        ``(t, z) -> (r, dr/dz, phi)``: residual ``lam - dphi/dx`` (nx,), its Jacobian (nx, 2 nx)
+        and the terminal cost.
+    reference : casadi.Function
+        ``t -> (x_ref, u_ref)``.
+    hamiltonian : casadi.Function
+        ``(t, x, u, lam, theta) -> H``.
+    cost_integrand : casadi.Function
+        ``(t, x, u, theta) -> L`` for any ``u``.
+    constraint : casadi.Function
+        ``x -> C`` (nc,).
+    """
+
+    nx: int
+    nu: int
+    nc: int
+    field: ca.Function
+    field_jac: ca.Function
+    field_jv: ca.Function
+    control: ca.Function
+    running: ca.Function
+    terminal: ca.Function
+    reference: ca.Function
+    hamiltonian: ca.Function
+    cost_integrand: ca.Function
+    constraint: ca.Function
+
+    def generated(self) -> list[ca.Function]:
+        """The functions the compiled solver calls, in a fixed order."""
+        return [self.field, self.field_jv, self.control, self.running, self.terminal, self.reference]
+
+
+def _column(values, n: int, what: str) -> ca.SX:
+    """A CasADi column from a model's sequence output, checking its length."""
+    if isinstance(values, (ca.SX, ca.DM)):
+        column = ca.SX(values)
+    else:
+        items = list(np.asarray(values, dtype=object).reshape(-1))
+        column = ca.vertcat(*[ca.SX(v) for v in items]) if items else ca.SX(0, 1)
+    if column.shape != (n, 1):
+        raise ModelError(f"{what} must have {n} entries, got shape {column.shape}")
+    return column
+
+
+def _matrix(rows, n: int, m: int, what: str) -> ca.SX:
+    if isinstance(rows, (ca.SX, ca.DM)):
+        matrix = ca.SX(rows)
+    else:
+        array = np.asarray(rows, dtype=object)
+        if array.shape != (n, m):
+            raise ModelError(f"{what} must have shape ({n}, {m}), got {array.shape}")
+        matrix = ca.vertcat(*[ca.horzcat(*[ca.SX(v) for v in row]) for row in array])
+    if matrix.shape != (n, m):
+        raise ModelError(f"{what} must have shape ({n}, {m}), got {matrix.shape}")
+    return matrix
+
+
+def _reference(problem: OptimalControlProblem, t: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """Symbolic ``x_ref(t)`` and ``u_ref(t)``."""
+    nx, nu = problem.nx, problem.nu
+    x_ref = problem.x_ref(t) if callable(problem.x_ref) else np.asarray(problem.x_ref, dtype=float)
+    x_ref = _column(x_ref, nx, "x_ref(t)")
+    if problem.u_ref is None:
+        u_ref = ca.SX.zeros(nu, 1)
+    elif isinstance(problem.u_ref, str):  # "feedforward" (validated by the problem)
+        f = _column(problem.model.f(ca.vertsplit(x_ref)), nx, "f(x)")
+        g = _matrix(problem.model.g(ca.vertsplit(x_ref)), nx, nu, "g(x)")
+        x_ref_dot = ca.jacobian(x_ref, t)
+        # Least-squares input that best holds the model on the reference (Remark 1).
+        u_ref = ca.solve(g.T @ g, g.T @ (x_ref_dot - f))
+    elif callable(problem.u_ref):
+        u_ref = _column(problem.u_ref(t), nu, "u_ref(t)")
+    else:
+        u_ref = _column(np.asarray(problem.u_ref, dtype=float), nu, "u_ref")
+    return x_ref, u_ref
+
+
+def _penalty(problem: OptimalControlProblem, options: SolverOptions, x: ca.SX, theta: ca.SX):
+    """Penalty at homotopy level ``theta``, the true penalty, and the constraint values."""
+    xs = ca.vertsplit(x)
+    blended, true, values = ca.SX(0), ca.SX(0), []
+    for penalty in problem.penalties:
+        c = ca.SX(penalty.constraint(xs))
+        if c.shape != (1, 1):
+            raise ModelError(f"constraint {penalty.name!r} must return one scalar, got shape {c.shape}")
+        values.append(c)
+        if isinstance(penalty, GaussianPenalty):
+            gauss = penalty.a * ca.exp(-penalty.b * c**2)
+            monotone = options.monotone_weight * ca.fmax(0, c + options.monotone_margin) ** 2
+            blended += theta * gauss + (1 - theta) * monotone
+            true += gauss
+        elif isinstance(penalty, QuadraticPenalty):
+            quad = penalty.weight * ca.fmax(0, c + penalty.margin) ** 2
+            blended += quad
+            true += quad
+        else:  # pragma: no cover - the problem's type excludes it
+            raise ModelError(f"unknown penalty type {type(penalty).__name__}")
+    constraint = ca.vertcat(*values) if values else ca.SX(0, 1)
+    return blended, true, constraint
+
+
+def derive(problem: OptimalControlProblem, options: SolverOptions | None = None) -> PMPEquations:
+    """Derive the PMP two-point boundary value problem (20) of ``problem``.
+
+    Parameters
+    ----------
+    problem : OptimalControlProblem
+    options : SolverOptions, optional
+        Only the monotone-penalty settings of the homotopy are used.
+
+    Returns
+    -------
+    PMPEquations
+
+    Raises
+    ------
+    ModelError
+        If the model's ``f``/``g`` or a constraint cannot be evaluated on symbols or have the
+        wrong shapes.
+    """
+    options = options or SolverOptions()
+    nx, nu = problem.nx, problem.nu
+    t = ca.SX.sym("t")
+    x = ca.SX.sym("x", nx)
+    lam = ca.SX.sym("lam", nx)
+    u = ca.SX.sym("u", nu)
+    theta = ca.SX.sym("theta")
+    z = ca.vertcat(x, lam)
+    try:
+        f = _column(problem.model.f(ca.vertsplit(x)), nx, "f(x)")
+        g = _matrix(problem.model.g(ca.vertsplit(x)), nx, nu, "g(x)")
+        x_ref, u_ref = _reference(problem, t)
+        kappa, kappa_true, constraint = _penalty(problem, options, x, theta)
+    except ModelError:
+        raise
+    except Exception as exc:  # the user's code failed on symbols
+        raise ModelError(
+            f"the model or a constraint cannot be evaluated on symbols ({type(exc).__name__}: {exc}); "
+            "use arithmetic and numpy ufuncs only"
+        ) from exc
+
+    Q, R, P = (ca.DM(m) for m in (problem.Q, problem.R, problem.P))
+    ex, eu = x - x_ref, u - u_ref
+    tracking = ex.T @ Q @ ex + eu.T @ R @ eu
+    integrand = tracking + kappa
+    hamiltonian = integrand + lam.T @ (f + g @ u)
+
+    # Minimiser of H over u: H is quadratic in u with Hessian 2R (eq. 16, sign per NOTES.md).
+    u_free = u_ref - 0.5 * ca.solve(R, g.T @ lam)
+    u_star = ca.fmin(ca.fmax(u_free, ca.DM(problem.u_min)), ca.DM(problem.u_max)) if problem.input_bounded else u_free
+
+    # dH/dx with u held fixed, then u = u*: equals the total derivative (envelope argument).
+    lam_dot = -ca.substitute(ca.gradient(hamiltonian, x), u, u_star)
+    x_dot = ca.substitute(f + g @ u, u, u_star)
+    field = ca.densify(ca.vertcat(x_dot, lam_dot))
+    jac = ca.densify(ca.jacobian(field, z))
+    V = ca.SX.sym("V", 2 * nx, nx + 1)
+
+    phi = ex.T @ P @ ex
+    residual = ca.densify(lam - ca.gradient(phi, x))
+    running = ca.substitute(tracking + kappa_true, u, u_star)
+
+    def fn(name, inputs, outputs, in_names, out_names):
+        return ca.Function(name, inputs, [ca.densify(o) for o in outputs], in_names, out_names)
+
+    return PMPEquations(
+        nx=nx,
+        nu=nu,
+        nc=int(constraint.shape[0]),
+        field=fn("pmpm_field", [t, z, theta], [field], ["t", "z", "theta"], ["F"]),
+        field_jac=fn("pmpm_field_jac", [t, z, theta], [jac], ["t", "z", "theta"], ["J"]),
+        field_jv=fn(
+            "pmpm_field_jv", [t, z, theta, V], [field, jac @ V, running, constraint],
+            ["t", "z", "theta", "V"], ["F", "JV", "L", "C"],
+        ),
+        control=fn("pmpm_control", [t, z], [u_star], ["t", "z"], ["u"]),
+        running=fn("pmpm_running", [t, z], [running, constraint], ["t", "z"], ["L", "C"]),
+        terminal=fn(
+            "pmpm_terminal", [t, z], [residual, ca.jacobian(residual, z), phi], ["t", "z"], ["r", "E", "phi"]
+        ),
+        reference=fn("pmpm_reference", [t], [x_ref, u_ref], ["t"], ["x_ref", "u_ref"]),
+        hamiltonian=fn("pmpm_hamiltonian", [t, x, u, lam, theta], [hamiltonian], ["t", "x", "u", "lam", "theta"], ["H"]),
+        cost_integrand=fn("pmpm_integrand", [t, x, u, theta], [integrand], ["t", "x", "u", "theta"], ["L"]),
+        constraint=fn("pmpm_constraint", [x], [constraint], ["x"], ["C"]),
+    )
