@@ -1,0 +1,105 @@
+"""Load a model class named ``"path/to/file.py:Class"`` or ``"package.module:Class"``."""
+from __future__ import annotations
+
+import hashlib
+import importlib
+import importlib.util
+import inspect
+import sys
+from pathlib import Path
+from typing import Any
+
+from cosim.errors import ModelError
+
+
+def load_class(reference: str, base_dir: str | Path | None = None) -> type:
+    """The class named by ``reference``.
+
+    Parameters
+    ----------
+    reference : str
+        ``"file.py:Class"`` (a file anywhere; relative to ``base_dir`` or the working
+        directory) or ``"package.module:Class"`` (importable).
+    base_dir : str or Path, optional
+        Directory that relative file paths are taken from (e.g. the scenario's folder).
+    """
+    module_part, sep, class_name = reference.rpartition(":")
+    if not sep or not module_part or not class_name:
+        raise ModelError(
+            f"model {reference!r} must be 'path/to/file.py:ClassName' or 'package.module:ClassName'"
+        )
+    if module_part.endswith(".py"):
+        path = Path(module_part).expanduser()
+        if not path.is_absolute() and base_dir is not None:
+            path = Path(base_dir) / path
+        if not path.is_file():
+            raise ModelError(f"model file {path} does not exist (from {reference!r})")
+        # a name unique to the file, so two users' models.py never shadow each other
+        name = f"cosim_user_model_{hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:12]}"
+        spec = importlib.util.spec_from_file_location(name, path)
+        if spec is None or spec.loader is None:
+            raise ModelError(f"model file {path} cannot be imported as Python")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        try:
+            spec.loader.exec_module(module)
+        except Exception as exc:
+            del sys.modules[name]
+            raise ModelError(f"importing model file {path} failed: {type(exc).__name__}: {exc}") from exc
+    else:
+        try:
+            module = importlib.import_module(module_part)
+        except ModuleNotFoundError as exc:
+            raise ModelError(
+                f"module {module_part!r} cannot be imported ({exc}); for a file write 'path/to/file.py:{class_name}'"
+            ) from exc
+    cls = getattr(module, class_name, None)
+    if not inspect.isclass(cls):
+        found = sorted(n for n, v in vars(module).items() if inspect.isclass(v) and v.__module__ == module.__name__)
+        raise ModelError(
+            f"{module_part!r} has no class {class_name!r}; classes defined there: {', '.join(found) or 'none'}"
+        )
+    return cls
+
+
+def accepted_params(cls: type) -> tuple[str, ...]:
+    """Keyword parameters the constructor of ``cls`` accepts."""
+    try:
+        signature = inspect.signature(cls)
+    except (TypeError, ValueError):
+        return ()
+    return tuple(
+        name
+        for name, p in signature.parameters.items()
+        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+    )
+
+
+def instantiate(reference: str, params: dict[str, Any] | None = None, base_dir: str | Path | None = None) -> Any:
+    """Load the class named by ``reference`` and call it with ``params`` as keywords."""
+    cls = load_class(reference, base_dir)
+    params = dict(params or {})
+    accepted = accepted_params(cls)
+    takes_kwargs = any(
+        p.kind is p.VAR_KEYWORD for p in _parameters(cls)
+    )
+    unknown = [k for k in params if k not in accepted]
+    if unknown and not takes_kwargs:
+        raise ModelError(
+            f"{cls.__name__} does not accept parameter(s) {', '.join(map(repr, unknown))}; "
+            f"it accepts: {', '.join(accepted) or 'none'}"
+        )
+    try:
+        return cls(**params)
+    except TypeError as exc:
+        raise ModelError(
+            f"{cls.__name__}({', '.join(f'{k}={v!r}' for k, v in params.items())}) failed: {exc}; "
+            f"it accepts: {', '.join(accepted) or 'none'}"
+        ) from exc
+
+
+def _parameters(cls: type) -> list[inspect.Parameter]:
+    try:
+        return list(inspect.signature(cls).parameters.values())
+    except (TypeError, ValueError):
+        return []
