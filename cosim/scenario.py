@@ -24,14 +24,10 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import hashlib
-import importlib
-import importlib.util
 import inspect
 import ipaddress
 import math
 import re
-import sys
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -43,7 +39,7 @@ import numpy as np
 
 from controller.options import OPTION_NAMES, SolverOptions
 from controller.problem import GaussianPenalty, OptimalControlProblem, QuadraticPenalty
-from cosim.errors import ConfigError
+from cosim.errors import ConfigError, ModelError
 from cosim.expressions import StateExpression, TimeVector, state_expression, time_vector
 
 #: The scenario ``load_scenario(None)`` loads: the paper's example.
@@ -264,7 +260,7 @@ class Scenario:
         if mode is not None:
             changes["mode"] = _mode(mode, "--mode")
         if plant is not None:
-            changes["plant"] = _plant(plant, Path.cwd(), self.controller_model, "--plant")
+            changes["plant"] = _plant(plant, Path.cwd(), self.controller_model, "--plant", base=self.plant)
         if log_path is not None:
             if not isinstance(log_path, (str, Path)) or not str(log_path):
                 raise ConfigError(f"--log must be a file path, got {log_path!r}")
@@ -601,47 +597,53 @@ def _describe(expr: TimeVector | StateExpression) -> str:
     return f"{expr.expression.context} {expr.text!r}"
 
 
-def _plant(value: Any, base_dir: Path, model: ModelRef, where: str) -> Any:
-    """The plant spec; a Python plant of the controller's model when none is given."""
+def _plant(value: Any, base_dir: Path, model: ModelRef, where: str, base: Any = None) -> Any:
+    """The plant spec, paths made absolute; a Python plant of the controller's model if none is given."""
     if value is None:
         value = {"kind": "python", "model": model.ref, "params": dict(model.params), "rtol": 1e-10, "atol": 1e-10}
     if isinstance(value, str):
-        value = _plant_shorthand(value, where)
-    table = dict(_table(value, where, "the top level"))
-    kind = _require(table, "kind", where)
-    if kind not in ("python", "fmu"):
-        raise ConfigError(f"{where} kind = {kind!r} must be 'python' or 'fmu'{_did_you_mean(kind, ('python', 'fmu'))}")
-    if kind == "fmu" and isinstance(table.get("path"), str) and not table["path"].startswith("builtin:"):
-        table["path"] = str(_path(table["path"], base_dir))
-    if kind == "python" and "model" in table:
-        table["model"] = _model_ref(table["model"], base_dir, f"{where} model")
-    return _plant_spec(table, where)
+        kind, sep, rest = value.partition(":")
+        if not sep or kind not in ("python", "fmu") or not rest:
+            raise ConfigError(f"{where} {value!r} must be like 'fmu:path/to/model.fmu' or 'python:package.module:Class'")
+        rest = _plant_paths({"kind": kind, "path": rest, "model": rest}, base_dir)["path" if kind == "fmu" else "model"]
+        return _plant_spec(f"{kind}:{rest}", where, base)
+    table = _table(value, where, "the top level")
+    return _plant_spec(_plant_paths(table, base_dir), where, base)
 
 
-def _plant_shorthand(text: str, where: str) -> dict[str, Any]:
-    kind, sep, rest = text.partition(":")
-    if not sep or kind not in ("python", "fmu") or not rest:
-        raise ConfigError(f"{where} {text!r} must be like 'fmu:path/to/model.fmu' or 'python:package.module:Class'")
-    return {"kind": "fmu", "path": rest} if kind == "fmu" else {"kind": "python", "model": rest}
+def _plant_paths(table: dict[str, Any], base_dir: Path) -> dict[str, Any]:
+    table = dict(table)
+    kind, path, model = table.get("kind"), table.get("path"), table.get("model")
+    if kind == "fmu" and isinstance(path, str) and path and not path.startswith("builtin:"):
+        table["path"] = str(_path(path, base_dir))
+    if kind == "python" and isinstance(model, str) and model.rpartition(":")[0].endswith(".py"):
+        file, _, cls = model.rpartition(":")
+        table["model"] = f"{_path(file, base_dir)}:{cls}"
+    return table
 
 
-def _plant_spec(table: dict[str, Any], where: str) -> Any:
-    # plants.spec owns the [plant] schema; until it exists the checked table is kept as is.
+def _plant_spec(value: dict[str, Any] | str, where: str, base: Any) -> Any:
+    """plants.spec owns the [plant] schema; without it, the path-resolved table is kept."""
     try:
         from plants.spec import PlantSpec
     except ImportError:
-        return table
+        return value
     try:
-        return PlantSpec.from_mapping(table)
+        if isinstance(value, str):
+            return PlantSpec.from_string(value, base=base if isinstance(base, PlantSpec) else None)
+        return PlantSpec.from_mapping(value)
     except ConfigError as exc:
-        raise ConfigError(f"{where} {exc}") from exc
+        message = str(exc)
+        raise ConfigError(message if message.startswith(where) else f"{where}: {message}") from exc
 
 
 def _plant_out(plant: Any) -> dict[str, Any]:
     if isinstance(plant, Mapping):
         return _json(dict(plant))
-    to_mapping = getattr(plant, "to_mapping", None)
-    return _json(to_mapping() if callable(to_mapping) else dataclasses.asdict(plant))
+    from plants.spec import KEYS
+
+    # Only the keys of the plant's kind, so that the output reads back as a [plant] table.
+    return _json({k: v for k, v in dataclasses.asdict(plant).items() if k in KEYS[plant.kind]})
 
 
 def _transport(value: Any, base_dir: Path) -> TransportConfig:
@@ -755,27 +757,20 @@ def _model_ref(ref: Any, base_dir: Path, where: str) -> str:
 
 
 def _load_model(ref: str, params: Mapping[str, Any], where: str) -> Any:
-    """Import the class named by ``ref`` and instantiate it with ``params``."""
-    target, _, name = ref.rpartition(":")
-    if target.endswith(".py"):
-        module = _import_file(Path(target), where)
-    else:
-        try:
-            module = importlib.import_module(target)
-        except ModuleNotFoundError as exc:
-            raise ConfigError(f"{where} model = {ref!r}: no module named {exc.name!r}; check the name and PYTHONPATH") from exc
-        except Exception as exc:  # the user's module failed to import; say so, not where
-            raise ConfigError(f"{where} model = {ref!r}: importing {target!r} failed: {exc!r}") from exc
-    cls = getattr(module, name, None)
-    if not inspect.isclass(cls):
-        classes = [n for n, v in vars(module).items() if inspect.isclass(v) and not n.startswith("_")]
-        raise ConfigError(f"{where} model = {ref!r}: {target!r} has no class {name!r}{_did_you_mean(name, classes)}")
+    """Import the class named by ``ref`` (``ref`` already path-resolved) and instantiate it."""
+    from plants.loading import accepted_params, load_class
+
+    _, _, name = ref.rpartition(":")
     try:
-        accepted = list(inspect.signature(cls).parameters)
-    except (TypeError, ValueError):
-        accepted = []
-    unknown = [k for k in params if accepted and k not in accepted]
-    if unknown:
+        cls = load_class(ref)
+    except ModelError as exc:
+        raise ConfigError(f"{where} model = {ref!r}: {exc}") from exc
+    except Exception as exc:  # the user's module failed to import; say so, not where
+        raise ConfigError(f"{where} model = {ref!r}: importing it failed: {exc!r}") from exc
+    accepted = accepted_params(cls)
+    takes_any = any(p.kind is p.VAR_KEYWORD for p in _signature(cls))
+    unknown = [k for k in params if k not in accepted]
+    if unknown and not takes_any:
         raise ConfigError(
             f"{where} params: {name} takes no parameter {unknown[0]!r}{_did_you_mean(unknown[0], accepted)} "
             f"(accepted: {', '.join(accepted) or 'none'})"
@@ -786,9 +781,19 @@ def _load_model(ref: str, params: Mapping[str, Any], where: str) -> Any:
         raise ConfigError(f"{where} params: {name}(**params) failed: {exc}") from exc
     for attribute in ("state_names", "input_names", "f", "g"):
         if not hasattr(model, attribute):
-            raise ConfigError(f"{where} model = {ref!r}: a controller model needs state_names, input_names, f(x), g(x); {attribute} is missing")
+            raise ConfigError(
+                f"{where} model = {ref!r}: a controller model needs state_names, input_names, f(x) and g(x); "
+                f"{attribute} is missing"
+            )
     _check_model(model, where, ref)
     return model
+
+
+def _signature(cls: type) -> list[inspect.Parameter]:
+    try:
+        return list(inspect.signature(cls).parameters.values())
+    except (TypeError, ValueError):
+        return []
 
 
 def _check_model(model: Any, where: str, ref: str) -> None:
@@ -807,26 +812,6 @@ def _check_model(model: Any, where: str, ref: str) -> None:
             f"{where} model = {ref!r}: f(x) must have shape ({len(names)},) and g(x) ({len(names)}, {len(inputs)}), "
             f"got {f.shape} and {g.shape}"
         )
-
-
-def _import_file(path: Path, where: str) -> Any:
-    if not path.is_file():
-        raise ConfigError(f"{where} model file {str(path)!r} does not exist (relative paths start at the scenario's folder)")
-    # A stable module name per file, registered so that dataclasses and pickling find it.
-    module_name = "cosim_user_model_" + hashlib.sha1(str(path).encode()).hexdigest()[:12]
-    if module_name in sys.modules:
-        return sys.modules[module_name]
-    spec = importlib.util.spec_from_file_location(module_name, path)
-    if spec is None or spec.loader is None:
-        raise ConfigError(f"{where} model file {str(path)!r} cannot be imported")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[module_name] = module
-    try:
-        spec.loader.exec_module(module)
-    except Exception as exc:  # the user's file failed to run
-        del sys.modules[module_name]
-        raise ConfigError(f"{where} model file {str(path)!r} failed to import: {exc!r}") from exc
-    return module
 
 
 # --- small checks ------------------------------------------------------------------------
