@@ -1,0 +1,420 @@
+"""The problem on the direct methods' grid, in CasADi, and CasADi multiple shooting.
+
+:class:`Transcription` discretises an :class:`~controller.problem.OptimalControlProblem`
+exactly as the PMP solver's grid does (``n`` sampling intervals of ``Ts``, ``substeps`` RK4
+steps each) and compiles the pieces every direct baseline needs: one RK4 interval with its
+cost quadrature, the terminal cost, the references, the constraints, and a single-shooting
+cost with its exact gradient. :class:`MultipleShootingController` builds one ``nlpsol``
+(IPOPT or ``sqpmethod``) over ``N = n`` shooting intervals from the same interval map.
+
+This is the only module of the direct baselines that imports CasADi.
+"""
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from controller.problem import GaussianPenalty, OptimalControlProblem
+from controller.result import ControlResult
+from cosim.errors import ConfigError, ModelError, PlantError
+
+#: NLP solvers of :class:`MultipleShootingController`: name suffix -> CasADi plugin.
+NLP_SOLVERS = {"ipopt": "ipopt", "sqp": "sqpmethod"}
+
+
+@contextlib.contextmanager
+def _legacy_numpy_ufuncs() -> Iterator[None]:
+    """Let user code call numpy ufuncs on SX (``np.exp(x[0])``) without CasADi's FutureWarning.
+
+    Legacy mode returns an SX for an SX argument, which is all model code needs; the
+    previous global mode is restored so other modules see what they set.
+    """
+    previous = ca.GlobalOptions.getNumpyMode()
+    ca.GlobalOptions.setNumpyMode(-1)
+    try:
+        yield
+    finally:
+        ca.GlobalOptions.setNumpyMode(previous)
+
+
+def _column(values: Any, n: int, what: str) -> ca.SX:
+    try:
+        column = ca.vertcat(*[ca.SX(v) if isinstance(v, (int, float)) else v for v in values])
+    except Exception as exc:  # user code: any failure means "not CasADi-evaluable"
+        raise ModelError(f"{what} did not evaluate on CasADi symbols ({exc}); use arithmetic and numpy ufuncs only") from exc
+    if column.shape != (n, 1):
+        raise ModelError(f"{what} must return {n} expressions, got shape {column.shape}")
+    return column
+
+
+def _matrix(rows: Any, nx: int, nu: int) -> ca.SX:
+    try:
+        matrix = ca.vertcat(*[ca.horzcat(*row) for row in rows])
+    except Exception as exc:
+        raise ModelError(f"model.g did not evaluate on CasADi symbols ({exc}); use arithmetic and numpy ufuncs only") from exc
+    if matrix.shape != (nx, nu):
+        raise ModelError(f"model.g must return {nx} rows of {nu} expressions, got shape {matrix.shape}")
+    return matrix
+
+
+class Transcription:
+    """The problem discretised on the solver grid, as compiled CasADi Functions.
+
+    Parameters
+    ----------
+    problem : OptimalControlProblem
+        Model, weights, references, box and penalties.
+    substeps : int
+        RK4 steps per sampling interval (``SolverOptions.substeps``), the PMP solver's grid.
+
+    Notes
+    -----
+    The integrand is eq. (7) with penalties (19):
+    ``l = ||x - x_ref(t)||_Q^2 + ||u - u_ref(t)||_R^2 + sum_i kappa_i(x)``, integrated with the
+    state as an extra RK4 component; the terminal cost is ``||x(t+Tp) - x_ref(t+Tp)||_P^2``.
+    ``u_ref = "feedforward"`` is ``g(x_ref)^+ (dx_ref/dt - f(x_ref))`` (Remark 1), with
+    ``dx_ref/dt`` differentiated symbolically.
+    """
+
+    def __init__(self, problem: OptimalControlProblem, substeps: int) -> None:
+        if not isinstance(substeps, int) or substeps < 1:
+            raise ConfigError(f"substeps must be an integer >= 1, got {substeps!r}")
+        self.problem = problem
+        self.substeps = substeps
+        nx, nu = problem.nx, problem.nu
+        x, u, t = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("t")
+        with _legacy_numpy_ufuncs():
+            f = _column(problem.model.f(x), nx, "model.f")
+            g = _matrix(problem.model.g(x), nx, nu)
+            x_ref = self._x_ref(t)
+            u_ref = self._u_ref(t, x_ref)
+            constraints = [_column([p.constraint(x)], 1, f"constraint of penalty {p.name!r}") for p in problem.penalties]
+        kappa = ca.SX(0.0)
+        for penalty, c in zip(problem.penalties, constraints):
+            if isinstance(penalty, GaussianPenalty):
+                kappa += penalty.a * ca.exp(-penalty.b * c**2)
+            else:
+                kappa += penalty.weight * ca.fmax(0.0, c + penalty.margin) ** 2
+        e, du = x - x_ref, u - u_ref
+        integrand = ca.bilin(ca.DM(problem.Q), e, e) + ca.bilin(ca.DM(problem.R), du, du) + kappa
+        self.references = ca.Function("references", [t], [x_ref, u_ref])
+        self.constraints = ca.Function("constraints", [x], [ca.vertcat(*constraints) if constraints else ca.SX(0, 1)])
+        self.terminal = ca.Function("terminal", [x, t], [ca.bilin(ca.DM(problem.P), e, e)])
+        self.interval = self._rk4_interval(ca.Function("ode", [x, u, t], [f + ca.mtimes(g, u), integrand]))
+        self._box = (np.asarray(problem.u_min, dtype=float), np.asarray(problem.u_max, dtype=float))
+
+    def _x_ref(self, t: ca.SX) -> ca.SX:
+        nx, x_ref = self.problem.nx, self.problem.x_ref
+        if callable(x_ref):
+            return _column(x_ref(t), nx, "x_ref(t)")
+        value = np.asarray(x_ref, dtype=float).reshape(-1)
+        if value.shape != (nx,) or not np.all(np.isfinite(value)):
+            raise ConfigError(f"x_ref must be a function of t or {nx} finite numbers, got {x_ref!r}")
+        return ca.SX(ca.DM(value))
+
+    def _u_ref(self, t: ca.SX, x_ref: ca.SX) -> ca.SX:
+        problem, nx, nu = self.problem, self.problem.nx, self.problem.nu
+        u_ref = problem.u_ref
+        if u_ref is None:
+            return ca.SX.zeros(nu)
+        if isinstance(u_ref, str):  # "feedforward", validated by the problem
+            g = _matrix(problem.model.g(x_ref), nx, nu)
+            v = ca.jacobian(x_ref, t) - _column(problem.model.f(x_ref), nx, "model.f")
+            # Least-squares / minimum-norm inverse of g: the pseudo-inverse for full rank g.
+            if nx >= nu:
+                return ca.solve(ca.mtimes(g.T, g), ca.mtimes(g.T, v))
+            return ca.mtimes(g.T, ca.solve(ca.mtimes(g, g.T), v))
+        if callable(u_ref):
+            return _column(u_ref(t), nu, "u_ref(t)")
+        value = np.asarray(u_ref, dtype=float).reshape(-1)
+        if value.shape != (nu,) or not np.all(np.isfinite(value)):
+            raise ConfigError(f"u_ref must be a function of t, {nu} finite numbers, 'feedforward' or None, got {u_ref!r}")
+        return ca.SX(ca.DM(value))
+
+    def _rk4_interval(self, ode: ca.Function) -> ca.Function:
+        nx, nu = self.problem.nx, self.problem.nu
+        x0, u, t0 = ca.SX.sym("x0", nx), ca.SX.sym("u", nu), ca.SX.sym("t0")
+        h = self.problem.Ts / self.substeps
+        x, cost = x0, ca.SX(0.0)
+        for j in range(self.substeps):
+            tj = t0 + j * h
+            k1, q1 = ode(x, u, tj)
+            k2, q2 = ode(x + 0.5 * h * k1, u, tj + 0.5 * h)
+            k3, q3 = ode(x + 0.5 * h * k2, u, tj + 0.5 * h)
+            k4, q4 = ode(x + h * k3, u, tj + h)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            cost = cost + h / 6 * (q1 + 2 * q2 + 2 * q3 + q4)
+        return ca.Function("interval", [x0, u, t0], [x, cost], ["x0", "u", "t0"], ["x1", "cost"])
+
+    # -- single shooting ---------------------------------------------------------------
+
+    def piece_of_interval(self, pieces: int) -> np.ndarray:
+        """Index of the input piece held on each sampling interval, shape (n,)."""
+        n = self.problem.horizon_steps
+        return np.arange(n) * pieces // n
+
+    def shooting(self, pieces: int) -> tuple[ca.Function, ca.Function, ca.Function]:
+        """Single-shooting functions of ``(x0 (nx,), t0, U (pieces*nu,))``, ``U`` time-major.
+
+        Returns
+        -------
+        cost : casadi.Function
+            ``J``.
+        cost_gradient : casadi.Function
+            ``(J, dJ/dU)``, one call for both.
+        predict : casadi.Function
+            ``(X, J)`` with ``X`` shape (nx, n+1) on the sampling grid.
+        """
+        problem, nx, nu = self.problem, self.problem.nx, self.problem.nu
+        x0, t0, U = ca.SX.sym("x0", nx), ca.SX.sym("t0"), ca.SX.sym("U", pieces * nu)
+        columns = ca.reshape(U, nu, pieces)
+        x, cost, states = x0, ca.SX(0.0), [x0]
+        for i, k in enumerate(self.piece_of_interval(pieces)):
+            x, c = self.interval(x, columns[:, int(k)], t0 + i * problem.Ts)
+            cost, states = cost + c, states + [x]
+        cost = cost + self.terminal(x, t0 + problem.Tp)
+        args = [x0, t0, U]
+        return (
+            ca.Function("cost", args, [cost]),
+            ca.Function("cost_gradient", args, [cost, ca.gradient(cost, U)]),
+            ca.Function("predict", args, [ca.horzcat(*states), cost]),
+        )
+
+    # -- what every direct controller shares ------------------------------------------
+
+    def measured(self, x: Any) -> np.ndarray:
+        """The measured state as a finite float array (nx,), or a plain error."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (self.problem.nx,):
+            raise ConfigError(f"the measured state must have {self.problem.nx} entries, got {x.shape[0]}")
+        if not np.all(np.isfinite(x)):
+            raise PlantError(f"the measured state is not finite: {x.tolist()}; the plant diverged")
+        return x
+
+    def initial_inputs(self, t: float, pieces: int) -> np.ndarray:
+        """A cold start: ``u_ref`` at each piece's start clipped to the box, shape (pieces, nu)."""
+        Ts = self.problem.Ts
+        starts = [int(np.argmax(self.piece_of_interval(pieces) == k)) for k in range(pieces)]
+        u = np.array([np.asarray(self.references(t + i * Ts)[1]).reshape(-1) for i in starts])
+        return np.clip(np.where(np.isfinite(u), u, 0.0), *self._box)
+
+    def shifted(self, U: np.ndarray) -> np.ndarray:
+        """Inputs (pieces, nu) shifted by one ``Ts``: each piece takes the old input one interval later."""
+        pieces, n = U.shape[0], self.problem.horizon_steps
+        later = np.minimum(np.arange(pieces) * (n // pieces) + 1, n - 1)
+        return U[self.piece_of_interval(pieces)[later]]
+
+    def bounds(self, pieces: int) -> tuple[np.ndarray, np.ndarray]:
+        """Box on the flat decision vector (pieces*nu,)."""
+        return np.tile(self._box[0], pieces), np.tile(self._box[1], pieces)
+
+    def result(
+        self,
+        t: float,
+        x: np.ndarray,
+        U: np.ndarray,
+        X: np.ndarray,
+        *,
+        status: str,
+        message: str,
+        iterations: int,
+        residual: float,
+        solve_time_ns: int,
+        cost: float,
+    ) -> ControlResult:
+        """Assemble the :class:`ControlResult` for inputs ``U`` (pieces, nu) and states ``X`` (n+1, nx)."""
+        n, Ts = self.problem.horizon_steps, self.problem.Ts
+        per_interval = U[self.piece_of_interval(U.shape[0])]
+        return ControlResult(
+            u=per_interval[0].copy(),
+            status=status,
+            message=message,
+            iterations=int(iterations),
+            residual=float(residual),
+            solve_time_ns=int(solve_time_ns),
+            fallback=status in ("fallback", "non_finite", "failed"),
+            cost=float(cost),
+            candidate="",
+            t=t + Ts * np.arange(n + 1),
+            x=np.asarray(X, dtype=float),
+            lam=np.zeros((n + 1, 0)),
+            u_hat=np.vstack([per_interval, per_interval[-1:]]),
+            x_ref=np.asarray(self.references(t)[0], dtype=float).reshape(-1),
+            constraint=np.asarray(self.constraints(x), dtype=float).reshape(-1),
+        )
+
+
+def _nlp_status(stats: dict[str, Any]) -> str:
+    if stats.get("success"):
+        return "converged"
+    return_status = str(stats.get("return_status", ""))
+    if "Maximum_Iterations" in return_status:
+        return "max_iterations"
+    if "CpuTime" in return_status or "WallTime" in return_status:
+        return "time_budget"
+    return "failed"
+
+
+class MultipleShootingController:
+    """Direct multiple shooting with ``N = n`` intervals, solved by CasADi's IPOPT or SQP method.
+
+    Decision vector ``w = [X_0, U_0, X_1, U_1, ..., U_{N-1}, X_N]``, parameters
+    ``p = [x_measured, t]``; constraints ``X_0 = x_measured`` and the RK4 defects
+    ``F(X_k, U_k, t + k Ts) - X_{k+1} = 0``; the box on each ``U_k`` as variable bounds.
+    Exact Hessian of the Lagrangian (CasADi's default); warm started from the previous
+    primal and dual solution shifted by one ``Ts``.
+
+    Parameters
+    ----------
+    problem : OptimalControlProblem
+        The problem.
+    solver : {"ipopt", "sqp"}
+        IPOPT, or ``sqpmethod`` with the ``qrqp`` active-set QP solver (ships in the wheel).
+    substeps : int
+        RK4 steps per interval, the PMP solver's grid.
+    tolerance : float or None
+        Convergence tolerance (IPOPT ``tol``; SQP ``tol_pr`` and ``tol_du``); None keeps CasADi's default.
+    max_iterations : int or None
+        Iteration cap; None keeps CasADi's default.
+    name : str
+        Method name for messages.
+    """
+
+    def __init__(
+        self,
+        problem: OptimalControlProblem,
+        solver: str,
+        *,
+        substeps: int,
+        tolerance: float | None = None,
+        max_iterations: int | None = None,
+        name: str = "",
+    ) -> None:
+        if solver not in NLP_SOLVERS:
+            raise ConfigError(f"multiple-shooting solver must be one of {tuple(NLP_SOLVERS)}, got {solver!r}")
+        self.name = name or f"casadi-{solver}-ms{problem.horizon_steps}"
+        self.transcription = tr = Transcription(problem, substeps)
+        nx, nu, n = problem.nx, problem.nu, problem.horizon_steps
+        self._nx, self._nu, self._n = nx, nu, n
+        X = [ca.SX.sym(f"X{k}", nx) for k in range(n + 1)]
+        U = [ca.SX.sym(f"U{k}", nu) for k in range(n)]
+        x0, t0 = ca.SX.sym("x_measured", nx), ca.SX.sym("t")
+        cost, defects = ca.SX(0.0), [X[0] - x0]
+        for k in range(n):
+            x_next, c = tr.interval(X[k], U[k], t0 + k * problem.Ts)
+            cost, defects = cost + c, defects + [x_next - X[k + 1]]
+        cost = cost + tr.terminal(X[n], t0 + problem.Tp)
+        w = ca.vertcat(*[v for k in range(n) for v in (X[k], U[k])], X[n])
+        nlp = {"x": w, "p": ca.vertcat(x0, t0), "f": cost, "g": ca.vertcat(*defects)}
+        self._x_index = np.array([k * (nx + nu) + i for k in range(n + 1) for i in range(nx)]).reshape(n + 1, nx)
+        self._u_index = np.array([k * (nx + nu) + nx + i for k in range(n) for i in range(nu)]).reshape(n, nu)
+        lb, ub = np.full(w.shape[0], -np.inf), np.full(w.shape[0], np.inf)
+        lb[self._u_index], ub[self._u_index] = np.asarray(problem.u_min), np.asarray(problem.u_max)
+        self._lbx, self._ubx, self._ng = lb, ub, (n + 1) * nx
+        self._solver = ca.nlpsol(f"ms_{solver}", NLP_SOLVERS[solver], nlp, self._options(solver, tolerance, max_iterations))
+        lam_g, lam_x = ca.SX.sym("lam_g", self._ng), ca.SX.sym("lam_x", w.shape[0])
+        stationarity = ca.gradient(cost, w) + ca.mtimes(ca.jacobian(nlp["g"], w).T, lam_g) + lam_x
+        self._kkt = ca.Function("kkt", [w, nlp["p"], lam_g, lam_x], [ca.mmax(ca.fabs(nlp["g"])), ca.mmax(ca.fabs(stationarity))])
+        self._predict = tr.shooting(n)[2]
+        self.reset()
+
+    @staticmethod
+    def _options(solver: str, tolerance: float | None, max_iterations: int | None) -> dict[str, Any]:
+        if solver == "ipopt":
+            ipopt: dict[str, Any] = {"print_level": 0, "sb": "yes", "warm_start_init_point": "yes"}
+            if tolerance is not None:
+                ipopt["tol"] = tolerance
+            if max_iterations is not None:
+                ipopt["max_iter"] = max_iterations
+            return {"ipopt": ipopt, "print_time": False}
+        options: dict[str, Any] = {
+            "qpsol": "qrqp",
+            "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False},
+            # No convexify_strategy (CasADi's default): on the paper's scenario "regularize" and
+            # "eigen-reflect" ran into the iteration cap on the ridge and "eigen-clip" needed
+            # more iterations, while the plain exact Hessian converged on every sample.
+            "print_header": False,
+            "print_iteration": False,
+            "print_status": False,
+            "print_time": False,
+        }
+        if tolerance is not None:
+            options["tol_pr"] = options["tol_du"] = tolerance
+        if max_iterations is not None:
+            options["max_iter"] = max_iterations
+        return options
+
+    def reset(self) -> None:
+        """Forget the warm start (a new run)."""
+        self._w: np.ndarray | None = None
+        self._lam_x = np.zeros(self._lbx.shape[0])
+        self._lam_g = np.zeros(self._ng)
+
+    def _shift(self, w: np.ndarray, x: np.ndarray) -> np.ndarray:
+        X, U = w[self._x_index], w[self._u_index]
+        shifted = np.empty_like(w)
+        shifted[self._x_index] = np.vstack([x, X[2:], X[-1:]])
+        shifted[self._u_index] = np.vstack([U[1:], U[-1:]])
+        return shifted
+
+    def _cold(self, t: float, x: np.ndarray) -> np.ndarray:
+        U = self.transcription.initial_inputs(t, self._n)
+        w = np.zeros(self._lbx.shape[0])
+        w[self._u_index] = U
+        w[self._x_index] = np.asarray(self._predict(x, t, U.reshape(-1))[0]).T
+        return np.where(np.isfinite(w), w, 0.0)
+
+    def _residual(self, w: np.ndarray, p: np.ndarray) -> float:
+        """KKT residual: max of the defect and the Lagrangian gradient (CasADi's sign convention)."""
+        defect, stationarity = self._kkt(w, p, self._lam_g, self._lam_x)
+        return max(float(defect), float(stationarity))
+
+    def step(self, t: float, x: np.ndarray) -> ControlResult:
+        """Solve the NLP at ``(t, x)`` (nx,) and return the first input, see :class:`ControlResult`."""
+        tr = self.transcription
+        x = tr.measured(x)
+        if self._w is None:
+            guess, lam_x, lam_g = self._cold(t, x), self._lam_x, self._lam_g
+        else:
+            guess = self._shift(self._w, x)
+            nx = self._nx
+            lam_g = np.concatenate([self._lam_g[nx:], self._lam_g[-nx:]])
+            lam_x = self._shift(self._lam_x, np.zeros(nx))
+        p = np.concatenate([x, [t]])
+        start = time.perf_counter_ns()
+        solution = self._solver(x0=guess, p=p, lbx=self._lbx, ubx=self._ubx, lbg=0.0, ubg=0.0, lam_x0=lam_x, lam_g0=lam_g)
+        elapsed = time.perf_counter_ns() - start
+        stats = self._solver.stats()
+        w = np.asarray(solution["x"]).reshape(-1)
+        cost = float(solution["f"])
+        status = _nlp_status(stats)
+        message = f"{self.name}: {stats.get('return_status', '')}"
+        if status != "failed" and not (np.all(np.isfinite(w)) and np.isfinite(cost)):
+            status, message = "non_finite", f"{self.name}: the solution is not finite"
+        if status in ("failed", "non_finite"):
+            self._lam_x, self._lam_g = lam_x, lam_g
+            w = guess
+            U = w[self._u_index]
+            X, cost = self._predict(x, t, U.reshape(-1))
+            X, cost = np.asarray(X).T, float(cost)
+            message += "; holding the shifted previous solution"
+        else:
+            self._lam_x = np.asarray(solution["lam_x"]).reshape(-1)
+            self._lam_g = np.asarray(solution["lam_g"]).reshape(-1)
+            X, U = w[self._x_index], w[self._u_index]
+        self._w = w
+        return tr.result(
+            t, x, U, X,
+            status=status,
+            message=message,
+            iterations=int(stats.get("iter_count", 0)),
+            residual=self._residual(w, p),
+            solve_time_ns=elapsed,
+            cost=cost,
+        )
+
