@@ -299,8 +299,10 @@ def _check_and_compile(text: str, variables: Mapping[str, int], context: str) ->
         detail = (exc.msg or "invalid syntax").split(" (")[0]
         col = exc.offset - 1 if exc.offset and exc.lineno == 1 else None
         raise ConfigError(f"{context}: bad syntax in {_quote(text)}{where(col)}: {detail}") from None
-    except (RecursionError, MemoryError, ValueError) as exc:
-        raise ConfigError(f"{context}: cannot parse {_quote(text)} ({type(exc).__name__})") from None
+    except (RecursionError, MemoryError) as exc:
+        raise ConfigError(f"{context}: expression {_quote(text)} is nested too deeply ({type(exc).__name__})") from None
+    except ValueError as exc:  # e.g. a NUL character
+        raise ConfigError(f"{context}: cannot parse {_quote(text)}: {exc}") from None
     used: set[str] = set()
     try:
         body = _Checker(text, variables, context, where, used).visit(tree.body)
@@ -363,7 +365,7 @@ class _Checker(ast.NodeTransformer):
         if name in _FUNCTION_TABLE:
             raise self.fail(node, f"{name!r} is a function; call it as {name}(...)")
         known = [n for n in self.variables if not n.startswith("_")]
-        close = difflib.get_close_matches(name, known + list(CONSTANTS) + list(FUNCTIONS), n=3)
+        close = difflib.get_close_matches(name, known + list(CONSTANTS) + list(FUNCTIONS), n=3, cutoff=0.5)
         hint = f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
         listing = ", ".join(known + list(CONSTANTS))
         raise self.fail(node, f"unknown name {name!r}", f"{hint} (known names: {listing})")
