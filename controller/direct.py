@@ -78,7 +78,7 @@ def make_direct_controller(
     problem : OptimalControlProblem
         The problem the PMP controller solves.
     options : SolverOptions, optional
-        Only ``substeps`` is used: the RK4 grid shared with the PMP solver.
+        ``substeps``: the RK4 grid shared with the PMP solver (the rest is the PMP solver's).
     direct : DirectOptions, optional
         Optimiser tolerance and iteration cap.
 
@@ -90,7 +90,7 @@ def make_direct_controller(
     options = options or SolverOptions()
     direct = direct or DirectOptions()
     n = problem.horizon_steps
-    settings = {"substeps": options.substeps, "tolerance": direct.tolerance, "max_iterations": direct.max_iterations}
+    settings = {"options": options, "tolerance": direct.tolerance, "max_iterations": direct.max_iterations}
     scipy_match = re.fullmatch(r"(SQP|IP|NM)-(\d+)", name)
     if scipy_match:
         pieces = int(scipy_match.group(2))

@@ -11,55 +11,20 @@ This is the only module of the direct baselines that imports CasADi.
 """
 from __future__ import annotations
 
-import contextlib
 import time
-from collections.abc import Iterator
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from controller.problem import GaussianPenalty, OptimalControlProblem
+from controller.derivation import derive
+from controller.options import SolverOptions
+from controller.problem import OptimalControlProblem
 from controller.result import ControlResult
-from cosim.errors import ConfigError, ModelError, PlantError
+from cosim.errors import ConfigError, PlantError
 
 #: NLP solvers of :class:`MultipleShootingController`: name suffix -> CasADi plugin.
 NLP_SOLVERS = {"ipopt": "ipopt", "sqp": "sqpmethod"}
-
-
-@contextlib.contextmanager
-def _legacy_numpy_ufuncs() -> Iterator[None]:
-    """Let user code call numpy ufuncs on SX (``np.exp(x[0])``) without CasADi's FutureWarning.
-
-    Legacy mode returns an SX for an SX argument, which is all model code needs; the
-    previous global mode is restored so other modules see what they set.
-    """
-    previous = ca.GlobalOptions.getNumpyMode()
-    ca.GlobalOptions.setNumpyMode(-1)
-    try:
-        yield
-    finally:
-        ca.GlobalOptions.setNumpyMode(previous)
-
-
-def _column(values: Any, n: int, what: str) -> ca.SX:
-    try:
-        column = ca.vertcat(*[ca.SX(v) if isinstance(v, (int, float)) else v for v in values])
-    except Exception as exc:  # user code: any failure means "not CasADi-evaluable"
-        raise ModelError(f"{what} did not evaluate on CasADi symbols ({exc}); use arithmetic and numpy ufuncs only") from exc
-    if column.shape != (n, 1):
-        raise ModelError(f"{what} must return {n} expressions, got shape {column.shape}")
-    return column
-
-
-def _matrix(rows: Any, nx: int, nu: int) -> ca.SX:
-    try:
-        matrix = ca.vertcat(*[ca.horzcat(*row) for row in rows])
-    except Exception as exc:
-        raise ModelError(f"model.g did not evaluate on CasADi symbols ({exc}); use arithmetic and numpy ufuncs only") from exc
-    if matrix.shape != (nx, nu):
-        raise ModelError(f"model.g must return {nx} rows of {nu} expressions, got shape {matrix.shape}")
-    return matrix
 
 
 class Transcription:
@@ -69,72 +34,33 @@ class Transcription:
     ----------
     problem : OptimalControlProblem
         Model, weights, references, box and penalties.
-    substeps : int
-        RK4 steps per sampling interval (``SolverOptions.substeps``), the PMP solver's grid.
+    options : SolverOptions
+        ``substeps``: RK4 steps per sampling interval, the PMP solver's grid.
 
     Notes
     -----
-    The integrand is eq. (7) with penalties (19):
-    ``l = ||x - x_ref(t)||_Q^2 + ||u - u_ref(t)||_R^2 + sum_i kappa_i(x)``, integrated with the
-    state as an extra RK4 component; the terminal cost is ``||x(t+Tp) - x_ref(t+Tp)||_P^2``.
-    ``u_ref = "feedforward"`` is ``g(x_ref)^+ (dx_ref/dt - f(x_ref))`` (Remark 1), with
-    ``dx_ref/dt`` differentiated symbolically.
+    The integrand, the references and the constraints are those the PMP controller derives
+    (:func:`controller.derivation.derive`, true penalty ``theta = 1``), and the dynamics are
+    ``x' = dH/dlam = f(x) + g(x) u`` of the same Hamiltonian, so both families solve the
+    very same problem: ``l = ||x - x_ref(t)||_Q^2 + ||u - u_ref(t)||_R^2 + sum_i kappa_i(x)``
+    (eqs. 7, 19), integrated with the state as an extra RK4 component, plus the terminal
+    cost ``||x(t+Tp) - x_ref(t+Tp)||_P^2``.
     """
 
-    def __init__(self, problem: OptimalControlProblem, substeps: int) -> None:
-        if not isinstance(substeps, int) or substeps < 1:
-            raise ConfigError(f"substeps must be an integer >= 1, got {substeps!r}")
+    def __init__(self, problem: OptimalControlProblem, options: SolverOptions) -> None:
         self.problem = problem
-        self.substeps = substeps
+        self.substeps = options.substeps
         nx, nu = problem.nx, problem.nu
-        x, u, t = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("t")
-        with _legacy_numpy_ufuncs():
-            f = _column(problem.model.f(x), nx, "model.f")
-            g = _matrix(problem.model.g(x), nx, nu)
-            x_ref = self._x_ref(t)
-            u_ref = self._u_ref(t, x_ref)
-            constraints = [_column([p.constraint(x)], 1, f"constraint of penalty {p.name!r}") for p in problem.penalties]
-        kappa = ca.SX(0.0)
-        for penalty, c in zip(problem.penalties, constraints):
-            if isinstance(penalty, GaussianPenalty):
-                kappa += penalty.a * ca.exp(-penalty.b * c**2)
-            else:
-                kappa += penalty.weight * ca.fmax(0.0, c + penalty.margin) ** 2
-        e, du = x - x_ref, u - u_ref
-        integrand = ca.bilin(ca.DM(problem.Q), e, e) + ca.bilin(ca.DM(problem.R), du, du) + kappa
-        self.references = ca.Function("references", [t], [x_ref, u_ref])
-        self.constraints = ca.Function("constraints", [x], [ca.vertcat(*constraints) if constraints else ca.SX(0, 1)])
-        self.terminal = ca.Function("terminal", [x, t], [ca.bilin(ca.DM(problem.P), e, e)])
-        self.interval = self._rk4_interval(ca.Function("ode", [x, u, t], [f + ca.mtimes(g, u), integrand]))
+        equations = derive(problem, options)
+        t, x, u, lam = ca.SX.sym("t"), ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("lam", nx)
+        dynamics = ca.gradient(equations.hamiltonian(t, x, u, lam, 1.0), lam)
+        integrand = equations.cost_integrand(t, x, u, 1.0)
+        x_ref = equations.reference(t)[0]
+        self.references = equations.reference
+        self.constraints = equations.constraint
+        self.terminal = ca.Function("terminal", [x, t], [ca.bilin(ca.DM(problem.P), x - x_ref, x - x_ref)])
+        self.interval = self._rk4_interval(ca.Function("ode", [x, u, t], [dynamics, integrand]))
         self._box = (np.asarray(problem.u_min, dtype=float), np.asarray(problem.u_max, dtype=float))
-
-    def _x_ref(self, t: ca.SX) -> ca.SX:
-        nx, x_ref = self.problem.nx, self.problem.x_ref
-        if callable(x_ref):
-            return _column(x_ref(t), nx, "x_ref(t)")
-        value = np.asarray(x_ref, dtype=float).reshape(-1)
-        if value.shape != (nx,) or not np.all(np.isfinite(value)):
-            raise ConfigError(f"x_ref must be a function of t or {nx} finite numbers, got {x_ref!r}")
-        return ca.SX(ca.DM(value))
-
-    def _u_ref(self, t: ca.SX, x_ref: ca.SX) -> ca.SX:
-        problem, nx, nu = self.problem, self.problem.nx, self.problem.nu
-        u_ref = problem.u_ref
-        if u_ref is None:
-            return ca.SX.zeros(nu)
-        if isinstance(u_ref, str):  # "feedforward", validated by the problem
-            g = _matrix(problem.model.g(x_ref), nx, nu)
-            v = ca.jacobian(x_ref, t) - _column(problem.model.f(x_ref), nx, "model.f")
-            # Least-squares / minimum-norm inverse of g: the pseudo-inverse for full rank g.
-            if nx >= nu:
-                return ca.solve(ca.mtimes(g.T, g), ca.mtimes(g.T, v))
-            return ca.mtimes(g.T, ca.solve(ca.mtimes(g, g.T), v))
-        if callable(u_ref):
-            return _column(u_ref(t), nu, "u_ref(t)")
-        value = np.asarray(u_ref, dtype=float).reshape(-1)
-        if value.shape != (nu,) or not np.all(np.isfinite(value)):
-            raise ConfigError(f"u_ref must be a function of t, {nu} finite numbers, 'feedforward' or None, got {u_ref!r}")
-        return ca.SX(ca.DM(value))
 
     def _rk4_interval(self, ode: ca.Function) -> ca.Function:
         nx, nu = self.problem.nx, self.problem.nu
@@ -275,8 +201,8 @@ class MultipleShootingController:
         The problem.
     solver : {"ipopt", "sqp"}
         IPOPT, or ``sqpmethod`` with the ``qrqp`` active-set QP solver (ships in the wheel).
-    substeps : int
-        RK4 steps per interval, the PMP solver's grid.
+    options : SolverOptions
+        ``substeps``: RK4 steps per interval, the PMP solver's grid.
     tolerance : float or None
         Convergence tolerance (IPOPT ``tol``; SQP ``tol_pr`` and ``tol_du``); None keeps CasADi's default.
     max_iterations : int or None
@@ -290,7 +216,7 @@ class MultipleShootingController:
         problem: OptimalControlProblem,
         solver: str,
         *,
-        substeps: int,
+        options: SolverOptions,
         tolerance: float | None = None,
         max_iterations: int | None = None,
         name: str = "",
@@ -298,7 +224,7 @@ class MultipleShootingController:
         if solver not in NLP_SOLVERS:
             raise ConfigError(f"multiple-shooting solver must be one of {tuple(NLP_SOLVERS)}, got {solver!r}")
         self.name = name or f"casadi-{solver}-ms{problem.horizon_steps}"
-        self.transcription = tr = Transcription(problem, substeps)
+        self.transcription = tr = Transcription(problem, options)
         nx, nu, n = problem.nx, problem.nu, problem.horizon_steps
         self._nx, self._nu, self._n = nx, nu, n
         X = [ca.SX.sym(f"X{k}", nx) for k in range(n + 1)]

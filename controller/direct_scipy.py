@@ -15,6 +15,7 @@ import numpy as np
 from scipy.optimize import Bounds, OptimizeResult, minimize
 
 from controller.direct_casadi import Transcription
+from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
 from controller.result import ControlResult
 from cosim.errors import ConfigError
@@ -35,8 +36,8 @@ class ScipyDirectController:
         call that returns cost and gradient together; Nelder-Mead calls the cost alone.
     pieces : int
         Number of piecewise-constant input values over the horizon; must divide ``n``.
-    substeps : int
-        RK4 steps per sampling interval, the PMP solver's grid.
+    options : SolverOptions
+        ``substeps``: RK4 steps per sampling interval, the PMP solver's grid.
     tolerance : float or None
         SLSQP ``ftol``; trust-constr ``gtol`` and ``xtol``; Nelder-Mead ``xatol`` and
         ``fatol``. None keeps scipy's default.
@@ -59,7 +60,7 @@ class ScipyDirectController:
         method: str,
         *,
         pieces: int,
-        substeps: int,
+        options: SolverOptions,
         tolerance: float | None = None,
         max_iterations: int | None = None,
         name: str = "",
@@ -70,7 +71,7 @@ class ScipyDirectController:
         if not isinstance(pieces, int) or pieces < 1 or n % pieces:
             raise ConfigError(f"pieces must be a divisor of horizon_steps = {n}, got {pieces!r}")
         self.method, self.pieces, self.name = method, pieces, name or f"{method}-{pieces}"
-        self.transcription = tr = Transcription(problem, substeps)
+        self.transcription = tr = Transcription(problem, options)
         self._cost, self._cost_gradient, self._predict = tr.shooting(pieces)
         lb, ub = tr.bounds(pieces)
         self._lb, self._ub = lb, ub
