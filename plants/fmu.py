@@ -14,6 +14,7 @@ from collections.abc import Mapping
 from ctypes import byref, c_bool, c_double, c_int32, c_uint32, c_void_p
 from pathlib import Path
 from typing import Any
+from xml.etree import ElementTree
 
 import fmpy
 import numpy as np
@@ -73,15 +74,20 @@ def read_fmu(path: str | Path, interface: str) -> ModelDescription:
     with zipfile.ZipFile(path) as archive:
         if "modelDescription.xml" not in archive.namelist():
             raise FMUError(f"{path} is a zip archive without modelDescription.xml, so not an FMU")
+        try:
+            version = ElementTree.fromstring(archive.read("modelDescription.xml")).get("fmiVersion")
+        except ElementTree.ParseError as exc:
+            raise FMUError(f"{path}: modelDescription.xml is not well-formed XML: {exc}") from exc
+    # checked before fmpy parses, so that an FMI 1.0 FMU is refused by its version, not its layout
+    if version not in STATUS:
+        raise FMUError(
+            f"{path.name} is an FMI {version} FMU; supported are FMI 2.0 (Co-Simulation, Model Exchange) "
+            "and FMI 3.0 (Co-Simulation)"
+        )
     try:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises bare Exceptions for malformed descriptions
         raise FMUError(f"{path}: modelDescription.xml cannot be read: {exc}") from exc
-    if md.fmiVersion not in STATUS:
-        raise FMUError(
-            f"{path.name} is an FMI {md.fmiVersion} FMU; supported are FMI 2.0 (Co-Simulation, Model Exchange) "
-            "and FMI 3.0 (Co-Simulation)"
-        )
     kinds = [k for k, present in (("cs", md.coSimulation), ("me", md.modelExchange)) if present is not None]
     if interface not in kinds:
         offered = " and ".join({"cs": "Co-Simulation", "me": "Model Exchange"}[k] for k in kinds) or "no interface"
