@@ -1,0 +1,465 @@
+"""Scenario loading: the paper's numbers, the shipped files, and one test per validation rule."""
+from __future__ import annotations
+
+import json
+import math
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controller.options import SolverOptions
+from controller.problem import GaussianPenalty, QuadraticPenalty
+from cosim.errors import ConfigError
+from cosim.scenario import (
+    Scenario,
+    load_scenario,
+    parse_scenario,
+    scenario_from_mapping,
+    shipped_scenarios,
+)
+from plants.lotka_volterra import LotkaVolterra
+from plants.spec import PlantSpec
+
+PAPER = (resources.files("cosim") / "scenarios" / "paper.toml").read_text(encoding="utf-8")
+
+
+def edit(old: str, new: str, text: str = PAPER) -> str:
+    assert old in text, f"{old!r} is not in the scenario text"
+    return text.replace(old, new, 1)
+
+
+def parse(text: str, base_dir: Path | None = None) -> Scenario:
+    return parse_scenario(text, base_dir=base_dir or Path("."), name="test")
+
+
+def error(text: str, base_dir: Path | None = None) -> str:
+    with pytest.raises(ConfigError) as info:
+        parse(text, base_dir)
+    return str(info.value)
+
+
+# --- the paper's scenario ------------------------------------------------------------------
+
+
+def test_default_scenario_is_the_papers_example():
+    s = load_scenario()
+    p = s.problem
+    assert s.name == "paper"
+    assert isinstance(p.model, LotkaVolterra)
+    assert (p.model.alpha, p.model.beta, p.model.gamma, p.model.delta) == (0.25, 0.25, 0.008, 0.008)  # Table 1
+    np.testing.assert_array_equal(s.x0, [40.0, 40.0])  # Table 1
+    assert s.Ts == 0.001 and p.horizon_steps == 10 and s.Tp == pytest.approx(0.01)  # Table 2
+    np.testing.assert_array_equal(p.R, 500 * np.eye(2))
+    np.testing.assert_array_equal(p.Q, np.diag([10.0, 35.0]))
+    np.testing.assert_array_equal(p.P, np.diag([10.0, 35.0]))
+    np.testing.assert_array_equal(p.u_min, [-np.inf, -np.inf])  # U_C = R^2
+    np.testing.assert_array_equal(p.u_max, [np.inf, np.inf])
+    assert p.u_ref == "feedforward"  # the reading that reproduces Table 3 (NOTES.md)
+    assert s.duration == 2 * math.pi
+    assert s.mode == "lockstep"
+    assert s.state_names == ("prey", "predator") and s.input_names == ("u_prey", "u_predator")
+
+
+def test_default_reference_is_eq_28():
+    t = np.linspace(0.0, 2 * np.pi, 17)
+    xr = load_scenario().problem.x_ref(t)
+    np.testing.assert_allclose(xr[0], 10 * np.cos(t) + 100, rtol=1e-15)
+    np.testing.assert_allclose(xr[1], 10 * np.sin(t) + 50, rtol=1e-15)
+
+
+def test_default_penalty_is_eq_24_on_the_disk_23():
+    (penalty,) = load_scenario().problem.penalties
+    assert isinstance(penalty, GaussianPenalty)
+    assert (penalty.a, penalty.b) == (5e5, 10.0)
+    C = penalty.constraint
+    assert C(np.array([100.0, 51.5])) == 5.0  # centre: 5 inside
+    assert C(np.array([103.0, 55.5])) == pytest.approx(0.0, abs=1e-14)  # on the circle of radius 5
+    assert C(np.array([40.0, 40.0])) == pytest.approx(5 - math.hypot(60, 11.5), rel=1e-15)
+
+
+def test_default_plant_and_solver():
+    s = load_scenario()
+    assert isinstance(s.plant, PlantSpec)
+    assert (s.plant.kind, s.plant.model, s.plant.rtol, s.plant.atol) == (
+        "python", "plants.lotka_volterra:LotkaVolterra", 1e-10, 1e-10,
+    )  # fmt: skip
+    assert s.solver == SolverOptions()
+    assert s.transport.listen == () and s.transport.connect == ()  # cosim run picks loopback ports
+    assert s.log.dir == Path("logs") and s.log.path is None
+
+
+def test_literal_and_unconstrained_variants_differ_only_where_they_say():
+    paper = load_scenario("paper").resolved()
+    for name, u_ref, n_penalties in [
+        ("paper_literal", "zero", 1),
+        ("paper_unconstrained", "feedforward", 0),
+        ("paper_literal_unconstrained", "zero", 0),
+    ]:
+        other = load_scenario(name).resolved()
+        assert other["controller"]["u_ref"] == u_ref
+        assert len(other["controller"]["penalty"]) == n_penalties
+        for section in ("plant", "run", "transport", "log"):
+            assert other[section] == paper[section], (name, section)
+        same = {k: v for k, v in other["controller"].items() if k not in ("u_ref", "penalty")}
+        assert same == {k: v for k, v in paper["controller"].items() if k not in ("u_ref", "penalty")}
+    assert load_scenario("paper_literal").problem.u_ref is None
+
+
+def test_stabilisation_targets_the_lotka_volterra_equilibrium_inside_the_box():
+    s = load_scenario("stabilisation")
+    p, m = s.problem, s.problem.model
+    np.testing.assert_array_equal(p.x_ref, [m.delta / m.gamma, m.alpha / m.beta])
+    np.testing.assert_allclose(m.f(p.x_ref), [0.0, 0.0], atol=1e-15)  # an equilibrium with u = 0
+    assert p.u_ref is None and not p.penalties
+    assert np.all(p.u_min < 0) and np.all(p.u_max > 0)  # 0 strictly inside the box
+
+
+@pytest.mark.parametrize("name", shipped_scenarios())
+def test_each_shipped_scenario_loads_and_round_trips(name):
+    s = load_scenario(name)
+    file = resources.files("cosim") / "scenarios" / f"{name}.toml"
+    assert s.source_text == file.read_text(encoding="utf-8")
+    resolved = s.resolved()
+    json.dumps(resolved, allow_nan=False)  # JSON-able as is
+    again = scenario_from_mapping(json.loads(json.dumps(resolved)), base_dir=Path("/elsewhere"), name=name)
+    assert again.resolved() == resolved
+
+
+def test_the_shipped_set():
+    assert {"paper", "paper_literal", "paper_unconstrained", "paper_literal_unconstrained", "stabilisation"} <= set(
+        shipped_scenarios()
+    )
+
+
+def test_load_by_path_and_missing_file(tmp_path):
+    (tmp_path / "mine.toml").write_text(PAPER)
+    assert load_scenario(tmp_path / "mine.toml").name == "mine"
+    with pytest.raises(ConfigError, match="does not exist.*paper"):
+        load_scenario(tmp_path / "nope.toml")
+
+
+# --- overrides -----------------------------------------------------------------------------
+
+
+def test_with_overrides(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    s = load_scenario()
+    o = s.with_overrides(duration=20.0, mode="realtime", log_path="run.mcap", plant="fmu:models/lv.fmu")
+    assert (o.duration, o.mode, o.log.path) == (20.0, "realtime", Path("run.mcap"))
+    assert o.plant.kind == "fmu" and o.plant.path == str(tmp_path / "models" / "lv.fmu")  # from the cwd
+    assert o.plant.rtol == s.plant.rtol  # kept from the scenario's plant
+    assert o.resolved()["run"] == {"x0": [40.0, 40.0], "duration": 20.0, "mode": "realtime"}
+    assert s.duration == 2 * math.pi and s.mode == "lockstep"  # the original is unchanged
+    assert s.with_overrides().resolved() == s.resolved()
+    python = s.with_overrides(plant="python:plants.lotka_volterra:LotkaVolterra")
+    assert python.plant.model == "plants.lotka_volterra:LotkaVolterra"
+
+
+@pytest.mark.parametrize(
+    "override, words",
+    [
+        ({"duration": 0.0}, "--duration must be a positive number"),
+        ({"mode": "real-time"}, "did you mean 'realtime'?"),
+        ({"plant": "fmux:a.fmu"}, "must be like 'fmu:"),
+        ({"plant": {"kind": "python", "modle": "x:Y"}}, "did you mean 'model'?"),
+        ({"log_path": ""}, "--log must be a file path"),
+    ],
+)
+def test_bad_overrides(override, words):
+    with pytest.raises(ConfigError) as info:
+        load_scenario().with_overrides(**override)
+    assert words in str(info.value)
+
+
+# --- validation, one rule per test ---------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        ("horizon_steps = 10", "horizn_steps = 10", "unknown key 'horizn_steps' in [controller]; did you mean 'horizon_steps'?"),
+        ("Ts = 0.001", "ts = 0.001", "unknown key 'ts' in [controller]; did you mean 'Ts'?"),
+        ("[run]", "[runn]", "unknown key 'runn' in the top level; did you mean 'run'?"),
+        ("duration =", "duraton =", "unknown key 'duraton' in [run]; did you mean 'duration'?"),
+        ("timeout_s = 10.0", "timeout = 10.0", "unknown key 'timeout' in [transport]; did you mean 'timeout_s'?"),
+        ('dir = "logs"', 'dirs = "logs"', "unknown key 'dirs' in [log]; did you mean 'dir'?"),
+        ("\na = 5e5", "\naa = 5e5", "unknown key 'aa' in [[controller.penalty]] number 1 (kind = 'gaussian'); did you mean 'a'?"),
+        ("[controller.solver]", "[controller.solver]\ntolerence = 1e-8", "unknown key 'tolerence' in [controller.solver]; did you mean 'tolerance'?"),
+        ("rtol = 1e-10", "rtoll = 1e-10", "[plant] has unknown key 'rtoll' for kind 'python'; did you mean 'rtol'?"),
+    ],
+)
+def test_misspelt_keys_are_named_with_the_right_one(old, new, words):
+    assert words in error(edit(old, new))
+
+
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        ("Ts = 0.001", 'Ts = "fast"', "[controller] Ts must be a positive number of seconds"),
+        ("Ts = 0.001", "Ts = 0.0", "[controller] Ts must be a positive number"),
+        ("Ts = 0.001", "Ts = -0.001", "[controller] Ts must be a positive number"),
+        ("Ts = 0.001", "Ts = nan", "[controller] Ts must be a positive number"),
+        ("horizon_steps = 10", "horizon_steps = 2.5", "[controller] horizon_steps must be an integer >= 1"),
+        ("horizon_steps = 10", "horizon_steps = 0", "[controller] horizon_steps must be an integer >= 1"),
+        ("duration = 6.283185307179586", "duration = 0", "[run] duration must be a positive number"),
+        ("duration = 6.283185307179586", "duration = -1.0", "[run] duration must be a positive number"),
+        ('mode = "lockstep"', 'mode = "lockstpe"', "[run] mode = 'lockstpe' must be one of ('lockstep', 'realtime'); did you mean 'lockstep'?"),
+        ('u_ref = "feedforward"', 'u_ref = "feedfoward"', "[controller] u_ref = 'feedfoward' is not one of ('feedforward', 'zero'); did you mean 'feedforward'?"),
+        ('kind = "gaussian"', 'kind = "gauss"', "kind = 'gauss' must be one of ('gaussian', 'quadratic'); did you mean 'gaussian'?"),
+        ("\na = 5e5", "\na = -5e5", "[[controller.penalty]] number 1 a must be a positive number"),
+        ("[controller.solver]", '[controller.solver]\nmethod = "newton"', "[controller.solver] solver method must be one of"),
+        ("[controller.solver]", '[controller.solver]\nsubsteps = "two"', "[controller.solver] solver option substeps must be an integer"),
+        ("timeout_s = 10.0", "timeout_s = 0", "[transport] timeout_s must be a positive number"),
+    ],
+)
+def test_wrong_types_and_ranges_name_the_key(old, new, words):
+    assert words in error(edit(old, new))
+
+
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        ("Q = [10.0, 35.0]", "Q = [10.0, 35.0, 1.0]", "[controller] Q must have shape (2,) (the diagonal, one per prey, predator) or (2, 2), got (3,)"),
+        ("R = [500.0, 500.0]", "R = [[500.0, 0.0], [0.0, 500.0], [0.0, 0.0]]", "[controller] R must have shape (2,) (the diagonal, one per u_prey, u_predator) or (2, 2), got (3, 2)"),
+        ("P = [10.0, 35.0]", "P = [[10.0], [0.0, 35.0]]", "[controller] P must have shape (2,)"),
+        ("P = [10.0, 35.0]", "P = 10.0", "[controller] P must be a list of shape (2,)"),
+        ("Q = [10.0, 35.0]", 'Q = [10.0, "a"]', "[controller] Q[1] must be a finite number"),
+        ("x0 = [40.0, 40.0]", "x0 = [40.0]", "[run] x0 must be a list of 2 numbers (one per prey, predator), shape (2,); got 1 entries"),
+        ("x0 = [40.0, 40.0]", "x0 = [40.0, inf]", "[run] x0[1] must be a finite number"),
+        ('x_ref = ["10*cos(t) + 100", "10*sin(t) + 50"]', 'x_ref = ["10*cos(t) + 100"]', "[controller] x_ref must be a list of 2 expressions of t"),
+        ("R = [500.0, 500.0]", "R = [500.0, -1.0]", "[controller] R must be positive definite"),
+    ],
+)
+def test_wrong_shapes_name_the_array_and_the_expected_shape(old, new, words):
+    assert words in error(edit(old, new))
+
+
+def test_full_weight_matrices_are_accepted():
+    s = parse(edit("Q = [10.0, 35.0]", "Q = [[10.0, 1.0], [1.0, 35.0]]"))
+    np.testing.assert_array_equal(s.problem.Q, [[10.0, 1.0], [1.0, 35.0]])
+
+
+def test_horizon_in_seconds_must_be_a_multiple_of_Ts():
+    ok = parse(edit("horizon_steps = 10", "horizon = 0.01"))
+    assert ok.problem.horizon_steps == 10
+    message = error(edit("horizon_steps = 10", "horizon = 0.0105"))
+    assert "[controller] horizon = 0.0105 s is not a multiple of Ts = 0.001 s (10.5 steps)" in message
+    assert "horizon = 0.01 or horizon = 0.011" in message
+    both = error(edit("horizon_steps = 10", "horizon_steps = 10\nhorizon = 0.01"))
+    assert "either horizon_steps" in both
+    assert "missing horizon_steps" in error(edit("horizon_steps = 10", ""))
+
+
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        ('"5 - sqrt((x1 - 100)^2 + (x2 - 51.5)^2)"', '"5 - sqrt((x1 - 100)^2 + (x3 - 51.5)^2)"',
+         "[[controller.penalty]] number 1 constraint: unknown name 'x3'"),
+        ('"5 - sqrt((x1 - 100)^2 + (x2 - 51.5)^2)"', '"5 - sqrt((pray - 100)^2)"', "did you mean 'prey'"),
+        ('"10*cos(t) + 100"', '"10*cos(tt) + 100"', "[controller] x_ref[0]: unknown name 'tt' in '10*cos(tt) + 100' at column 8; did you mean 't'?"),
+        ('"10*sin(t) + 50"', '"10*sin(t) + x1"', "[controller] x_ref[1]: unknown name 'x1'"),
+        ('"10*cos(t) + 100"', '"log(t)"', "[controller] x_ref = ['log(t)', '10*sin(t) + 50'] cannot be evaluated at t = 0"),
+        ('"10*cos(t) + 100"', '"10*cos(t) +"', "[controller] x_ref[0]: bad syntax in '10*cos(t) +'"),
+        ('"10*cos(t) + 100"', '"__import__(1)"', "[controller] x_ref[0]: unknown function '__import__'"),
+        ('"10*cos(t) + 100"', '"t.real"', "[controller] x_ref[0]: attribute access is not allowed"),
+    ],
+)
+def test_expressions_are_checked_with_their_key(old, new, words):
+    assert words in error(edit(old, new))
+
+
+def test_references_may_be_expressions_numbers_or_words():
+    s = parse(edit('u_ref = "feedforward"', 'u_ref = ["0.1*sin(t)", 0]'))
+    np.testing.assert_allclose(s.problem.u_ref(np.array([0.0, 1.0])), [[0.0, 0.1 * np.sin(1.0)], [0.0, 0.0]])
+    assert s.resolved()["controller"]["u_ref"] == ["0.1*sin(t)", "0.0"]
+    assert parse(edit('u_ref = "feedforward"', 'u_ref = "zero"')).problem.u_ref is None
+    assert parse(edit('u_ref = "feedforward"', "")).problem.u_ref is None  # omitted: u_ref = 0
+    constant = parse(edit('x_ref = ["10*cos(t) + 100", "10*sin(t) + 50"]', 'x_ref = [100, "50 + 1"]'))
+    np.testing.assert_array_equal(constant.problem.x_ref, [100.0, 51.0])  # t-free: a constant array
+    assert "u_ref must be a list of 2 expressions" in error(edit('u_ref = "feedforward"', "u_ref = [1]"))
+
+
+def test_input_bounds_accept_inf_strings_and_are_checked():
+    s = parse(edit("[[controller.penalty]]", 'u_min = ["-inf", -1.0]\nu_max = [inf, "inf"]\n[[controller.penalty]]'))
+    np.testing.assert_array_equal(s.problem.u_min, [-np.inf, -1.0])
+    np.testing.assert_array_equal(s.problem.u_max, [np.inf, np.inf])
+    assert s.resolved()["controller"]["u_min"] == ["-inf", -1.0]
+    message = error(edit("[[controller.penalty]]", "u_min = [1.0, 1.0]\nu_max = [0.0, 2.0]\n[[controller.penalty]]"))
+    assert message.startswith("[controller] u_min must be below u_max")
+    assert "[controller] u_max[0] must be a number, 'inf' or '-inf'" in error(
+        edit("[[controller.penalty]]", 'u_max = ["big", 1.0]\n[[controller.penalty]]')
+    )
+    assert "[controller] u_min must be a list of 2 numbers" in error(
+        edit("[[controller.penalty]]", "u_min = [1.0]\n[[controller.penalty]]")
+    )
+
+
+def test_quadratic_penalty():
+    text = edit('kind = "gaussian"', 'kind = "quadratic"')
+    text = edit("a = 5e5\nb = 10.0", "weight = 1e5\nmargin = 0.5", text)
+    (penalty,) = parse(text).problem.penalties
+    assert isinstance(penalty, QuadraticPenalty) and (penalty.weight, penalty.margin) == (1e5, 0.5)
+    assert penalty.constraint(np.array([100.0, 51.5])) == 5.0
+    wrong = edit('kind = "gaussian"', 'kind = "quadratic"')
+    assert "unknown key 'a' in [[controller.penalty]] number 1 (kind = 'quadratic')" in error(wrong)
+    assert "[[controller.penalty]] number 1 is missing the key 'b'" in error(edit("b = 10.0", ""))
+
+
+def test_missing_model_module_class_and_params():
+    assert "[controller] model = 'no_such_module:Model'" in error(
+        edit('model = "plants.lotka_volterra:LotkaVolterra"\nparams', 'model = "no_such_module:Model"\nparams', _controller_first())
+    )
+    message = error(
+        edit('model = "plants.lotka_volterra:LotkaVolterra"\nparams', 'model = "plants.lotka_volterra:LotkaVoltera"\nparams', _controller_first())
+    )
+    assert "has no class 'LotkaVoltera'" in message and "LotkaVolterra" in message
+    message = error(edit("params = { alpha = 0.25,", "params = { alph = 0.25,", _controller_first()))
+    assert "[controller] params: LotkaVolterra takes no parameter 'alph'; did you mean 'alpha'?" in message
+    assert "[controller] model must be 'package.module:Class'" in error(
+        edit('model = "plants.lotka_volterra:LotkaVolterra"\nparams', 'model = "LotkaVolterra"\nparams', _controller_first())
+    )
+    message = error(edit('model = "plants.lotka_volterra:LotkaVolterra"\nparams', 'model = "lv.py:Model"\nparams', _controller_first()))
+    assert message.startswith("[controller] model = '") and "lv.py:Model'" in message and "does not exist" in message
+    assert "[controller] params: LotkaVolterra(**params) failed" not in error(edit("alpha = 0.25", 'alpha = "x"', _controller_first()))
+
+
+def _controller_first() -> str:
+    """The paper's text with the [plant] table removed, so that edits hit [controller]."""
+    start, end = PAPER.index("[plant]"), PAPER.index("[controller]")
+    return PAPER[:start] + PAPER[end:]
+
+
+def test_model_params_of_the_wrong_type_fail_at_load():
+    message = error(edit("alpha = 0.25", 'alpha = "x"', _controller_first()))
+    assert message.startswith("[controller] model = 'plants.lotka_volterra:LotkaVolterra' cannot be evaluated")
+
+
+MODEL_FILE = '''
+import numpy as np
+
+class Pendulum:
+    state_names = ("angle", "rate")
+    input_names = ("torque",)
+
+    def __init__(self, length=1.0):
+        self.length = length
+
+    def f(self, x):
+        return [x[1], -9.81 / self.length * np.sin(x[0])]
+
+    def g(self, x):
+        return [[0.0], [1.0]]
+'''
+
+PENDULUM = '''
+[controller]
+model = "models/pendulum.py:Pendulum"
+params = { length = 2.0 }
+Ts = 0.01
+horizon_steps = 20
+Q = [1.0, 0.1]
+R = [0.01]
+P = [10.0, 1.0]
+x_ref = ["0.1*sin(t)", 0.0]
+
+[[controller.penalty]]
+kind = "quadratic"
+constraint = "abs(angle) - 0.5"
+weight = 100.0
+
+[run]
+x0 = [0.2, 0.0]
+duration = 1.0
+'''
+
+
+def test_user_model_file_resolves_against_the_scenario_folder(tmp_path, monkeypatch):
+    folder = tmp_path / "study"
+    (folder / "models").mkdir(parents=True)
+    (folder / "models" / "pendulum.py").write_text(MODEL_FILE)
+    (folder / "pendulum.toml").write_text(PENDULUM)
+    monkeypatch.chdir(tmp_path)  # elsewhere: relative paths must not depend on the cwd
+    s = load_scenario(folder / "pendulum.toml")
+    assert s.state_names == ("angle", "rate") and s.input_names == ("torque",)
+    assert s.problem.model.length == 2.0
+    model_path = str((folder / "models" / "pendulum.py").resolve())
+    assert s.controller_model.ref == f"{model_path}:Pendulum"
+    # no [plant]: the controller's model as a Python plant with tight tolerances
+    assert (s.plant.kind, s.plant.model, s.plant.rtol) == ("python", f"{model_path}:Pendulum", 1e-10)
+    assert s.problem.penalties[0].constraint(np.array([-0.7, 0.0])) == pytest.approx(0.2)
+    assert s.transport.timeout_s == 10.0 and s.mode == "lockstep"
+    missing = error(PENDULUM, base_dir=tmp_path)
+    assert "[controller] model = " in missing and "does not exist" in missing
+
+
+@pytest.mark.parametrize(
+    "endpoint, words",
+    [
+        ("tcp:127.0.0.1:7447", "is not an endpoint; write it like 'tcp/127.0.0.1:7447'"),
+        ("tcp/127.0.0.1", "is not an endpoint"),
+        ("tcp/127.0.0.1:99999", "port must be 0-65535"),
+        ("ftp/127.0.0.1:7447", "protocol must be one of"),
+        ("tcp/999.0.0.1:7447", "'999.0.0.1' is not an IP address"),
+        ("tcp/[::1:7447", "is not an endpoint"),
+    ],
+)
+def test_bad_endpoints_are_refused(endpoint, words):
+    message = error(edit("timeout_s = 10.0", f'timeout_s = 10.0\nlisten = ["{endpoint}"]'))
+    assert message.startswith("[transport] listen[0] = ")
+    assert words in message
+
+
+def test_good_endpoints_are_kept():
+    s = parse(edit("timeout_s = 10.0", 'listen = ["tcp/127.0.0.1:7447"]\nconnect = ["tcp/[::1]:7448", "udp/plant-host.lan:7449"]'))
+    assert s.transport.listen == ("tcp/127.0.0.1:7447",)
+    assert s.transport.connect == ("tcp/[::1]:7448", "udp/plant-host.lan:7449")
+
+
+def test_tls_and_auth_files_resolve_and_must_exist(tmp_path):
+    for name in ("ca.pem", "node.pem", "node.key", "password", "users.txt"):
+        (tmp_path / name).write_text("x")
+    secure = """listen = ["tls/127.0.0.1:7447"]
+[transport.tls]
+root_ca = "ca.pem"
+cert = "node.pem"
+key = "node.key"
+mtls = true
+[transport.auth]
+user = "plant"
+password_file = "password"
+dictionary_file = "users.txt"
+"""
+    s = parse(edit("timeout_s = 10.0\n", "timeout_s = 10.0\n" + secure), tmp_path)
+    assert s.transport.tls.root_ca == tmp_path / "ca.pem" and s.transport.tls.mtls
+    assert s.transport.auth.user == "plant" and s.transport.auth.password_file == tmp_path / "password"
+    assert s.resolved()["transport"]["tls"]["key"] == str(tmp_path / "node.key")
+    gone = error(edit("timeout_s = 10.0\n", "timeout_s = 10.0\n" + secure.replace('"ca.pem"', '"nope.pem"')), tmp_path)
+    assert gone.startswith("[transport.tls] root_ca = 'nope.pem': file") and "does not exist" in gone
+    bare = error(edit("timeout_s = 10.0", 'timeout_s = 10.0\nlisten = ["tls/127.0.0.1:7447"]'))
+    assert "needs a [transport.tls] table with root_ca" in bare
+    half = error(edit("timeout_s = 10.0\n", "timeout_s = 10.0\n" + secure.replace('password_file = "password"\n', "")), tmp_path)
+    assert "[transport.auth] needs both user and password_file" in half
+    typo = error(edit("timeout_s = 10.0\n", "timeout_s = 10.0\n" + secure.replace("mtls", "mtsl")), tmp_path)
+    assert "unknown key 'mtsl' in [transport.tls]; did you mean 'mtls'?" in typo
+
+
+def test_log_options():
+    s = parse(edit('dir = "logs"', 'dir = "out"\npath = "run.mcap"\nchunk_size = 65536'))
+    assert (s.log.dir, s.log.path, s.log.chunk_size, s.log.chunk_duration) == (Path("out"), Path("run.mcap"), 65536, None)
+    assert load_scenario().log.chunk_duration == 0.1
+    assert "either chunk_size (bytes) or chunk_duration" in error(edit('dir = "logs"', "chunk_size = 10\nchunk_duration = 0.1"))
+    assert "[log] chunk_size must be an integer number of bytes >= 1" in error(edit('dir = "logs"', "chunk_size = -1"))
+
+
+def test_missing_tables_and_keys_are_named():
+    assert "[controller] in the top level must be a table, got int 3" in error("controller = 3\n")
+    assert "missing the [controller] table" in error("[run]\nx0 = [1.0, 1.0]\nduration = 1.0\n")
+    assert "[run] is missing the key 'x0'" in error(edit("x0 = [40.0, 40.0]", ""))
+    assert "[controller] is missing the key 'Q'" in error(edit("Q = [10.0, 35.0]", ""))
+
+
+def test_toml_syntax_errors_give_the_line():
+    message = error(edit("Ts = 0.001", "Ts = = 0.001"))
+    assert message.startswith("scenario 'test' is not valid TOML") and "line" in message
