@@ -64,15 +64,7 @@ def load_class(reference: str, base_dir: str | Path | None = None) -> type:
 
 def accepted_params(cls: type) -> tuple[str, ...]:
     """Keyword parameters the constructor of ``cls`` accepts."""
-    try:
-        signature = inspect.signature(cls)
-    except (TypeError, ValueError):
-        return ()
-    return tuple(
-        name
-        for name, p in signature.parameters.items()
-        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
-    )
+    return tuple(p.name for p in _parameters(cls) if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY))
 
 
 def instantiate(reference: str, params: dict[str, Any] | None = None, base_dir: str | Path | None = None) -> Any:
@@ -80,9 +72,7 @@ def instantiate(reference: str, params: dict[str, Any] | None = None, base_dir: 
     cls = load_class(reference, base_dir)
     params = dict(params or {})
     accepted = accepted_params(cls)
-    takes_kwargs = any(
-        p.kind is p.VAR_KEYWORD for p in _parameters(cls)
-    )
+    takes_kwargs = any(p.kind is p.VAR_KEYWORD for p in _parameters(cls))
     unknown = [k for k in params if k not in accepted]
     if unknown and not takes_kwargs:
         raise ModelError(
