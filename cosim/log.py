@@ -34,7 +34,7 @@ from types import TracebackType
 from typing import Any, BinaryIO
 
 import numpy as np
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Channel, Schema
 from mcap.records import Message as McapMessage
 from mcap.writer import CompressionType, Writer
@@ -365,7 +365,9 @@ def iter_decoded(path: str | os.PathLike[str]) -> Iterator[tuple[Schema | None, 
     name = os.fspath(path)
     data = _open_checked(name)
     try:
-        reader = make_reader(io.BytesIO(data), decoder_factories=[DecoderFactory()])
+        # One linear pass: cheaper than the seeking reader's index walk when every
+        # message is wanted.
+        reader = NonSeekingReader(io.BytesIO(data), decoder_factories=[DecoderFactory()])
         yield from reader.iter_decoded_messages(log_time_order=False)
     # The bytes are untrusted: the mcap reader, zstd and protobuf raise a zoo of
     # exception types on damaged input (McapError, struct.error, ZstdError, DecodeError,
@@ -411,20 +413,22 @@ def read_log(path: str | os.PathLike[str]) -> RunLog:
     metadata = read_metadata(name)
     cols = _Columns()
     prefix = messages.PACKAGE + "."
+    kinds: dict[int, str | None] = {}  # channel id -> message type, None if not ours
+    targets = {"PlantState": cols.state, "Control": cols.control, "HorizonSolution": cols.horizon}
     for schema, channel, _message, decoded in iter_decoded(name):
-        if schema is None or not schema.name.startswith(prefix):
+        kind = kinds.get(channel.id, "")
+        if kind == "":
+            ours = schema is not None and schema.name.startswith(prefix)
+            kind = kinds[channel.id] = schema.name[len(prefix):] if ours else None
+        if kind is None:
             continue
         cols.counts[channel.topic] = cols.counts.get(channel.topic, 0) + 1
-        kind = schema.name[len(prefix):]
-        cols.run_ids.add(decoded.run_id)
-        if kind == "PlantState":
-            cols.state[decoded.k] = decoded
-        elif kind == "Control":
-            cols.control[decoded.k] = decoded
-        elif kind == "HorizonSolution":
-            cols.horizon[decoded.k] = decoded
+        target = targets.get(kind)
+        if target is not None:
+            target[decoded.k] = decoded
         elif kind == "EndOfRun":
             cols.end = decoded
+        cols.run_ids.add(decoded.run_id)
     if not cols.counts:
         raise LogError(f"{name!r} holds no cosim messages (no channel with a cosim.* protobuf schema)")
     run_id = metadata.get(RUN_RECORD, {}).get("run_id") or (sorted(cols.run_ids)[0] if cols.run_ids else "")
