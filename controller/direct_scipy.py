@@ -110,26 +110,27 @@ class ScipyDirectController:
         res = minimize(fun, flat, jac=jac, method=self.method, bounds=self._bounds, options=self._options)
         elapsed = time.perf_counter_ns() - start
         status, message = _status(self.method, res)
-        U = np.asarray(res.x, dtype=float)
-        if status == "converged" or status == "max_iterations":
-            if not np.all(np.isfinite(U)):
-                status, message = "non_finite", "the optimiser returned a non-finite input"
+        # A bounded Nelder-Mead may step a hair outside the box; the box is a hard constraint.
+        U = np.clip(np.asarray(res.x, dtype=float), self._lb, self._ub)
+        X, J = self._predict(x, t, U)
+        X, J = np.asarray(X).T, float(J)
+        if status != "failed" and not (np.all(np.isfinite(X)) and np.isfinite(J)):
+            status, message = "non_finite", "the predicted path or its cost is not finite"
         if status in ("non_finite", "failed"):
             U = flat
+            X, J = self._predict(x, t, U)
+            X, J = np.asarray(X).T, float(J)
             message += "; holding the shifted previous solution"
-        # A bounded Nelder-Mead may step a hair outside the box; the box is a hard constraint.
-        U = np.clip(U, self._lb, self._ub)
-        X, J = self._predict(x, t, U)
         grad = self.objective(t, x)(U)[1]
         self._U = U.reshape(self.pieces, self._nu)
         return tr.result(
-            t, x, self._U, np.asarray(X).T,
+            t, x, self._U, X,
             status=status,
             message=f"{self.name}: {message}",
             iterations=int(getattr(res, "nit", 0)),
             residual=float(np.max(np.abs(np.clip(U - grad, self._lb, self._ub) - U))),
             solve_time_ns=elapsed,
-            cost=float(J),
+            cost=J,
         )
 
 
