@@ -297,7 +297,7 @@ class Scenario:
         if t.auth is not None:
             transport["auth"] = _paths_out(dataclasses.asdict(t.auth))
         log = _paths_out(dataclasses.asdict(self.log))
-        return {
+        return _json({
             "name": self.name,
             "state_names": list(self.state_names),
             "input_names": list(self.input_names),
@@ -308,7 +308,7 @@ class Scenario:
             "run": {"x0": self.x0.tolist(), "duration": self.duration, "mode": self.mode},
             "transport": transport,
             "log": log,
-        }
+        })
 
 
 # --- loading -----------------------------------------------------------------------------
@@ -401,6 +401,7 @@ def scenario_from_mapping(
     run = _table(doc.get("run"), "[run]", "the top level", required=True)
     _check_keys(run, _RUN_KEYS, "[run]")
     x0 = _vector(_require(run, "x0", "[run]"), len(problem.model.state_names), "x0", "[run]", problem.model.state_names)
+    _check_model(problem.model, x0, "[controller]", model_ref.ref)
     for expr in _expressions(problem):
         _trial(expr, x0, problem)
     return Scenario(
@@ -427,6 +428,7 @@ def _controller_model(controller: dict[str, Any], base_dir: Path) -> tuple[Model
     _check_keys(controller, _CONTROLLER_KEYS, "[controller]")
     ref = _require(controller, "model", "[controller]")
     params = _table(controller.get("params", {}), "[controller] params", "[controller]")
+    _require_finite(params, "[controller] params")
     ref = _model_ref(ref, base_dir, "[controller] model")
     return ModelRef(ref, dict(params)), _load_model(ref, params, "[controller]")
 
@@ -565,6 +567,7 @@ def _penalty(table: dict[str, Any], index: int, names: Sequence[str]) -> Gaussia
 def _solver(value: Any) -> SolverOptions:
     table = _table(value, "[controller.solver]", "[controller]")
     _check_keys(table, OPTION_NAMES, "[controller.solver]")
+    _require_finite(table, "[controller.solver]")
     try:
         return SolverOptions(**table)
     except ConfigError as exc:
@@ -608,6 +611,7 @@ def _plant(value: Any, base_dir: Path, model: ModelRef, where: str, base: Any = 
         rest = _plant_paths({"kind": kind, "path": rest, "model": rest}, base_dir)["path" if kind == "fmu" else "model"]
         return _plant_spec(f"{kind}:{rest}", where, base)
     table = _table(value, where, "the top level")
+    _require_finite(table, where)
     return _plant_spec(_plant_paths(table, base_dir), where, base)
 
 
@@ -785,7 +789,9 @@ def _load_model(ref: str, params: Mapping[str, Any], where: str) -> Any:
                 f"{where} model = {ref!r}: a controller model needs state_names, input_names, f(x) and g(x); "
                 f"{attribute} is missing"
             )
-    _check_model(model, where, ref)
+    names = (model.state_names, model.input_names)
+    if not all(isinstance(n, (list, tuple)) and n and all(isinstance(v, str) for v in n) for n in names):
+        raise ConfigError(f"{where} model = {ref!r}: state_names and input_names must be non-empty sequences of strings")
     return model
 
 
@@ -796,22 +802,21 @@ def _signature(cls: type) -> list[inspect.Parameter]:
         return []
 
 
-def _check_model(model: Any, where: str, ref: str) -> None:
-    """Evaluate f and g once on a float state: wrong shapes or params fail here, not in a run."""
+def _check_model(model: Any, x0: np.ndarray, where: str, ref: str) -> None:
+    """Evaluate f and g once at x0: wrong shapes or params fail here, not in a run."""
+    nx, nu = len(model.state_names), len(model.input_names)
     try:
-        names, inputs = tuple(model.state_names), tuple(model.input_names)
-        if not all(isinstance(n, str) for n in names + inputs) or not names or not inputs:
-            raise TypeError("state_names and input_names must be non-empty sequences of strings")
-        x = np.ones(len(names))
-        f = np.asarray(model.f(x), dtype=float)
-        g = np.asarray(model.g(x), dtype=float)
+        with np.errstate(all="raise"):
+            f = np.asarray(model.f(x0), dtype=float)
+            g = np.asarray(model.g(x0), dtype=float)
     except Exception as exc:  # any failure of the user's model code is a config problem
-        raise ConfigError(f"{where} model = {ref!r} cannot be evaluated: {exc}") from exc
-    if f.shape != (len(names),) or g.shape != (len(names), len(inputs)):
+        raise ConfigError(f"{where} model = {ref!r} cannot be evaluated at x0 = {x0.tolist()}: {exc}") from exc
+    if f.shape != (nx,) or g.shape != (nx, nu):
         raise ConfigError(
-            f"{where} model = {ref!r}: f(x) must have shape ({len(names)},) and g(x) ({len(names)}, {len(inputs)}), "
-            f"got {f.shape} and {g.shape}"
+            f"{where} model = {ref!r}: f(x) must have shape ({nx},) and g(x) ({nx}, {nu}), got {f.shape} and {g.shape}"
         )
+    if not (np.all(np.isfinite(f)) and np.all(np.isfinite(g))):
+        raise ConfigError(f"{where} model = {ref!r}: f(x0) or g(x0) is not finite at x0 = {x0.tolist()}; check params")
 
 
 # --- small checks ------------------------------------------------------------------------
@@ -854,6 +859,16 @@ def _positive(value: Any, where: str, unit: str) -> float:
     if not _is_number(value) or not math.isfinite(value) or value <= 0:
         raise ConfigError(f"{where} must be a positive number of {unit}; got {_kind(value)}")
     return float(value)
+
+
+def _require_finite(value: Any, where: str) -> None:
+    """No inf or NaN anywhere in a table: no option means anything at infinity."""
+    items = value.items() if isinstance(value, Mapping) else enumerate(value) if isinstance(value, list) else ()
+    for key, item in items:
+        label = f"{where} {key}" if isinstance(key, str) else f"{where}[{key}]"
+        if isinstance(item, float) and not math.isfinite(item):
+            raise ConfigError(f"{label} must be a finite number, got {item}")
+        _require_finite(item, label)
 
 
 def _numbers(value: list[Any], where: str) -> list[float]:

@@ -322,7 +322,6 @@ def test_missing_model_module_class_and_params():
     )
     message = error(edit('model = "plants.lotka_volterra:LotkaVolterra"\nparams', 'model = "lv.py:Model"\nparams', _controller_first()))
     assert message.startswith("[controller] model = '") and "lv.py:Model'" in message and "does not exist" in message
-    assert "[controller] params: LotkaVolterra(**params) failed" not in error(edit("alpha = 0.25", 'alpha = "x"', _controller_first()))
 
 
 def _controller_first() -> str:
@@ -331,9 +330,12 @@ def _controller_first() -> str:
     return PAPER[:start] + PAPER[end:]
 
 
-def test_model_params_of_the_wrong_type_fail_at_load():
+def test_model_params_of_the_wrong_type_or_not_finite_fail_at_load():
+    assert "[controller] params alpha must be a finite number, got inf" in error(edit("alpha = 0.25", "alpha = inf", _controller_first()))
+    assert "[plant] rtol must be a finite number" in error(edit("rtol = 1e-10", "rtol = inf"))
+    assert "[controller.solver] tolerance must be a finite number" in error(edit("[controller.solver]", "[controller.solver]\ntolerance = inf"))
     message = error(edit("alpha = 0.25", 'alpha = "x"', _controller_first()))
-    assert message.startswith("[controller] model = 'plants.lotka_volterra:LotkaVolterra' cannot be evaluated")
+    assert message.startswith("[controller] model = 'plants.lotka_volterra:LotkaVolterra' cannot be evaluated at x0")
 
 
 MODEL_FILE = '''
