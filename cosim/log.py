@@ -357,18 +357,29 @@ def _open_checked(path: str | os.PathLike[str]) -> bytes:
 
 
 def iter_decoded(path: str | os.PathLike[str]) -> Iterator[tuple[Schema | None, Channel, McapMessage, Any]]:
-    """Messages of a finished log decoded by the mcap reader with the protobuf decoders.
+    """Messages of a finished log, cosim ones decoded by the mcap protobuf decoder factory.
 
-    Yields ``(schema, channel, message, decoded)`` in file order. Any damage (bad
-    records, bad compression, payloads that are not their schema) raises :class:`LogError`.
+    Yields ``(schema, channel, message, decoded)`` in file order; ``decoded`` is None for
+    channels that are not cosim protobuf channels (foreign channels are skipped, not
+    errors). Any damage (bad records, bad compression, payloads that are not their
+    schema) raises :class:`LogError`.
     """
     name = os.fspath(path)
     data = _open_checked(name)
+    factory = DecoderFactory()
+    decoders: dict[int, Any] = {}
+    prefix = messages.PACKAGE + "."
     try:
         # One linear pass: cheaper than the seeking reader's index walk when every
         # message is wanted.
-        reader = NonSeekingReader(io.BytesIO(data), decoder_factories=[DecoderFactory()])
-        yield from reader.iter_decoded_messages(log_time_order=False)
+        for schema, channel, message in NonSeekingReader(io.BytesIO(data), validate_crcs=True).iter_messages(
+            log_time_order=False
+        ):
+            decoder = decoders.get(channel.id, False)
+            if decoder is False:
+                ours = schema is not None and schema.name.startswith(prefix)
+                decoder = decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema) if ours else None
+            yield schema, channel, message, decoder(message.data) if decoder is not None else None
     # The bytes are untrusted: the mcap reader, zstd and protobuf raise a zoo of
     # exception types on damaged input (McapError, struct.error, ZstdError, DecodeError,
     # KeyError, ...); every one of them means "damaged log".
@@ -413,15 +424,14 @@ def read_log(path: str | os.PathLike[str]) -> RunLog:
     metadata = read_metadata(name)
     cols = _Columns()
     prefix = messages.PACKAGE + "."
-    kinds: dict[int, str | None] = {}  # channel id -> message type, None if not ours
+    kinds: dict[int, str] = {}  # channel id -> message type
     targets = {"PlantState": cols.state, "Control": cols.control, "HorizonSolution": cols.horizon}
     for schema, channel, _message, decoded in iter_decoded(name):
-        kind = kinds.get(channel.id, "")
-        if kind == "":
-            ours = schema is not None and schema.name.startswith(prefix)
-            kind = kinds[channel.id] = schema.name[len(prefix):] if ours else None
-        if kind is None:
+        if decoded is None:
             continue
+        kind = kinds.get(channel.id)
+        if kind is None:
+            kind = kinds[channel.id] = schema.name[len(prefix):]
         cols.counts[channel.topic] = cols.counts.get(channel.topic, 0) + 1
         target = targets.get(kind)
         if target is not None:
