@@ -107,7 +107,9 @@ def _send_run(rec: rr.RecordingStream, run: RunLog, label: str, color: np.ndarra
     rr.send_columns(f"{label}/status", indexes=index, columns=rr.TextLog.columns(text=text, level=levels),
                     recording=rec)
 
-    counts, _ = np.histogram(run.solve_time[np.isfinite(run.solve_time)] * 1e3, bins=edges)
+    # the slowest 0.5 % go into the last bin rather than off the chart
+    solve_ms = np.clip(run.solve_time[np.isfinite(run.solve_time)] * 1e3, edges[0], edges[-1])
+    counts, _ = np.histogram(solve_ms, bins=edges)
     rec.log(f"{label}/solve_time_histogram",
             rr.BarChart(counts.astype(np.float64), abscissa=(edges[:-1] + edges[1:]) / 2, color=color.tolist()),
             static=True)
