@@ -9,6 +9,7 @@ scipy's default tolerances (as the paper ran MATLAB's defaults) unless told othe
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -106,9 +107,12 @@ class ScipyDirectController:
             fun, jac = (lambda U: float(cost(x, t, U))), None
         else:
             fun, jac = self.objective(t, x), True
-        start = time.perf_counter_ns()
-        res = minimize(fun, flat, jac=jac, method=self.method, bounds=self._bounds, options=self._options)
-        elapsed = time.perf_counter_ns() - start
+        with warnings.catch_warnings():
+            # trust-constr's BFGS warns when a warm start is already optimal (zero step): not news.
+            warnings.filterwarnings("ignore", message="delta_grad == 0.0", category=UserWarning)
+            start = time.perf_counter_ns()
+            res = minimize(fun, flat, jac=jac, method=self.method, bounds=self._bounds, options=self._options)
+            elapsed = time.perf_counter_ns() - start
         status, message = _status(self.method, res)
         # A bounded Nelder-Mead may step a hair outside the box; the box is a hard constraint.
         U = np.clip(np.asarray(res.x, dtype=float), self._lb, self._ub)
