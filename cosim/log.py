@@ -460,21 +460,15 @@ def _assemble(cols: _Columns, run_id: str, metadata: dict[str, dict[str, str]]) 
 
     def matrix(rows: list[Any], field: str, n: int, per_row: int = 1) -> np.ndarray:
         """(K, per_row * n) from a repeated field; short or missing rows are NaN-padded."""
-        flat: list[float] = []
-        lengths = []
-        for row in rows:
-            values = getattr(row, field) if row is not None else ()
-            flat.extend(values)
-            lengths.append(len(values))
         width_ = per_row * n
-        if len(flat) == K * width_ and all(length == width_ for length in lengths):
-            return np.array(flat, dtype=float).reshape(K, width_)
+        # [:] copies a protobuf repeated field into a list far faster than iterating it
+        values = [getattr(row, field)[:] if row is not None else [] for row in rows]
+        if all(len(v) == width_ for v in values):
+            return np.array(values, dtype=float).reshape(K, width_)
         out = np.full((K, width_), np.nan)
-        start = 0
-        for i, length in enumerate(lengths):
-            used = min(length, width_)
-            out[i, :used] = flat[start : start + used]
-            start += length
+        for i, v in enumerate(values):
+            used = min(len(v), width_)
+            out[i, :used] = v[:used]
         return out
 
     def scalar(rows: list[Any], field: str, fill: Any, dtype: Any) -> np.ndarray:
