@@ -1,6 +1,7 @@
 """Replay to Rerun: the .rrd passes Rerun's verifier and reads back with one row per sample."""
 from __future__ import annotations
 
+import socket
 import subprocess
 
 import numpy as np
@@ -97,3 +98,24 @@ def test_replay_of_a_truncated_log_fails_clearly(tmp_path, logs, capsys):
     cut.write_bytes(logs[0].read_bytes()[:-64])
     assert cli(["replay", str(cut), "--save", str(tmp_path / "x.rrd")]) == 2
     assert "cosim recover" in capsys.readouterr().err
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_replay_serve_accepts_connections_on_loopback(logs):
+    grpc_port, web_port = _free_port(), _free_port()
+    child = subprocess.Popen(["cosim", "replay", str(logs[0]), "--serve", "--port", str(grpc_port),
+                              "--web-port", str(web_port)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().startswith(f"serving rerun+http://127.0.0.1:{grpc_port}/proxy")
+        for port in (grpc_port, web_port):
+            with socket.create_connection(("127.0.0.1", port), timeout=10):
+                pass
+    finally:
+        child.kill()
+        child.wait(timeout=10)
+        child.stdout.close()
