@@ -25,6 +25,7 @@ import json
 import math
 import os
 import platform
+import re
 import socket
 import time
 from collections.abc import Iterator, Mapping
@@ -548,11 +549,30 @@ def _names(metadata: dict[str, dict[str, str]], nx: int, nu: int) -> tuple[tuple
     return result[0], result[1]
 
 
-def disks(run: RunLog) -> list[tuple[np.ndarray, float]]:
-    """Disk-shaped forbidden regions ``C(x) = r - ||x - c|| <= 0`` named in the resolved scenario.
+_NUMBER = r"([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)"
+_SQUARE = rf"\(\s*(\w+)\s*-\s*{_NUMBER}\s*\)\s*(?:\^|\*\*)\s*2"
+#: ``r - sqrt((xi - a)^2 + (xj - b)^2)``, the scenario text of a disk constraint.
+_DISK = re.compile(rf"^\s*{_NUMBER}\s*-\s*sqrt\(\s*{_SQUARE}\s*\+\s*{_SQUARE}\s*\)\s*$")
 
-    Looks for objects with a ``center`` (nx numbers) and a ``radius`` (a positive number)
-    anywhere in the resolved scenario; returns ``[(center (nx,), radius)]``, possibly empty.
+
+def _disk_from_text(text: str, state_names: tuple[str, ...]) -> tuple[np.ndarray, float] | None:
+    match = _DISK.match(text)
+    if match is None:
+        return None
+    radius, first, a, second, b = match.groups()
+    index = {name: i for i, name in enumerate(state_names)} | {f"x{i + 1}": i for i in range(len(state_names))}
+    if index.get(first) != 0 or index.get(second) != 1 or float(radius) <= 0:
+        return None  # a disk in other coordinates than the phase plane's (x1, x2)
+    return np.array([float(a), float(b)]), float(radius)
+
+
+def disks(run: RunLog) -> list[tuple[np.ndarray, float]]:
+    """Disk-shaped forbidden regions ``C(x) = r - ||x - c|| > 0`` of the resolved scenario.
+
+    Recognises constraint texts ``"r - sqrt((x1 - a)^2 + (x2 - b)^2)"`` (state names or
+    ``x1, x2``) and objects with a ``center`` and a positive ``radius``, anywhere in the
+    resolved scenario. Returns ``[(center (2,) or (nx,), radius)]``, possibly empty: other
+    constraint shapes are not drawn.
     """
     found: list[tuple[np.ndarray, float]] = []
     queue: list[Any] = [run.scenario_resolved]
@@ -565,6 +585,11 @@ def disks(run: RunLog) -> list[tuple[np.ndarray, float]]:
                 and isinstance(radius, int | float) and radius > 0
             ):
                 found.append((np.asarray(center, dtype=float), float(radius)))
+            text = node.get("constraint")
+            if isinstance(text, str):
+                disk = _disk_from_text(text, run.state_names)
+                if disk is not None:
+                    found.append(disk)
             queue.extend(node.values())
         elif isinstance(node, list):
             queue.extend(node)

@@ -138,7 +138,7 @@ def _send_run(rec: rr.RecordingStream, run: RunLog, label: str, color: np.ndarra
                             columns=rr.LineStrips2D.columns(strips=horizon).partition(ones), recording=rec)
             rec.log(f"{label}/phase/horizon",
                     rr.LineStrips2D.from_fields(colors=[_shade(color, 1, 2)], radii=[0.3]), static=True)
-        found = [(c, r) for c, r in disks(run) if c.size == nx]
+        found = [(c, r) for c, r in disks(run) if c.size >= 2]
         if found:
             rec.log(f"{label}/phase/forbidden", rr.Ellipses2D(
                 centers=[c[:2] for c, _ in found], half_sizes=[[r, r] for _, r in found],

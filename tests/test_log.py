@@ -276,3 +276,19 @@ def test_rerun_mcap_convert_decodes_our_fields(tmp_path, log300):
     assert first["u"] == list(synth(1).u[0]) and first["status"] in ("converged", "max_iterations")
     horizons = [row[0] for row in columns["cosim.HorizonSolution:message"]]
     assert len(horizons) == 300 and len(horizons[0]["lam"]) == 22
+
+
+def test_names_and_disk_come_from_the_shipped_scenario(tmp_path, run300):
+    from cosim.scenario import load_scenario
+
+    scenario = load_scenario()  # the paper's example
+    path = tmp_path / "paper.mcap"
+    with LogWriter(path, "paper", scenario_toml="x0 = [40, 40]", scenario_resolved=scenario.resolved()) as log:
+        for k in range(5):
+            for message_type, t_ns, payload in payloads(run300, "paper", k):
+                log.write(message_type, t_ns, payload)
+    run = read_log(path)
+    assert run.state_names == tuple(scenario.state_names) and run.input_names == tuple(scenario.input_names)
+    [(center, radius)] = disks(run)
+    np.testing.assert_array_equal(center, [100.0, 51.5])
+    assert radius == 5.0
