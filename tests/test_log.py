@@ -89,8 +89,7 @@ def test_read_log_equals_what_was_written(log300, run300):
 def test_chunks_hold_at_most_100_ms_of_samples(log300):
     with open(log300, "rb") as file:
         summary = make_reader(file).get_summary()
-    data_chunks = [c for c in summary.chunk_indexes if c.message_end_time > 0 or c.message_start_time == 0]
-    assert len(data_chunks) >= 3  # 300 samples at 1 ms -> three 0.1 s chunks
+    assert len(summary.chunk_indexes) == 3  # 300 samples at 1 ms -> three 0.1 s chunks
     for chunk in summary.chunk_indexes:
         assert chunk.message_end_time - chunk.message_start_time < 100_000_000
         assert chunk.compression == "zstd"
