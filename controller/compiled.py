@@ -32,7 +32,7 @@ SCALARS = (
     "B_MARGIN", "B_WARM_VALID", "B_HOM_VALID", "B_NEAR",
 )
 CANDIDATE_REPORT_LEN = 12  # 3 candidates x (status, cost, margin, iterations)
-CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99", "-D_POSIX_C_SOURCE=199309L")  # never -ffast-math
+CFLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-std=c99", "-D_POSIX_C_SOURCE=199309L")  # never -ffast-math
 _DRIVER = "pmp_driver.c"
 
 
