@@ -29,9 +29,9 @@ SCALARS = (
     "B_T", "B_TS", "B_SUBSTEPS", "B_EVAL_SUBSTEPS", "B_TOL", "B_MAX_ITER", "B_MAX_HALV",
     "B_TIME_BUDGET", "B_MODE", "B_HOM_STEPS", "B_RESET",
     "B_STATUS", "B_ITER", "B_RESIDUAL", "B_COST", "B_CANDIDATE", "B_FALLBACK", "B_SOLVE_NS",
-    "B_MARGIN", "B_WARM_VALID", "B_HOM_VALID", "B_NEAR",
+    "B_MARGIN", "B_WARM_VALID", "B_HOM_VALID", "B_NEAR", "B_ALT_VALID",
 )
-CANDIDATE_REPORT_LEN = 12  # 3 candidates x (status, cost, margin, iterations)
+CANDIDATE_REPORT_LEN = 16  # 4 candidates x (status, cost, margin, iterations)
 CFLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-std=c99", "-D_POSIX_C_SOURCE=199309L")  # never -ffast-math
 _DRIVER = "pmp_driver.c"
 
@@ -56,8 +56,8 @@ class Layout:
         arrays = [
             ("O_XK", nx), ("O_U0", nu), ("O_XREF", nx), ("O_CK", max(nc, 1)),
             ("O_S", nodes * nz), ("O_U", nodes * nu), ("O_UPREV", nodes * nu),
-            ("O_SWARM", nodes * nz), ("O_SHOM", nodes * nz), ("O_SHOMTRY", nodes * nz),
-            ("O_SCAND", 3 * nodes * nz), ("O_STRIAL", nodes * nz), ("O_DS", nodes * nz),
+            ("O_SWARM", nodes * nz), ("O_SALT", nodes * nz), ("O_SHOM", nodes * nz),
+            ("O_SHOMTRY", nodes * nz), ("O_SCAND", 4 * nodes * nz), ("O_STRIAL", nodes * nz), ("O_DS", nodes * nz),
             ("O_AB", nodes * nz * (nx + 1)), ("O_ABT", nodes * nz * (nx + 1)),
         ]
         for name, length in arrays:

@@ -10,9 +10,11 @@ From a :class:`~controller.problem.OptimalControlProblem` this module builds, sy
 - the terminal residual ``lam(T) - dphi/dx`` with ``phi = ||x - x_ref||_P^2`` (eq. 15).
 
 Nothing here is specific to a model: the derivatives come from CasADi's algorithmic
-differentiation of the user's ``f`` and ``g``. The homotopy parameter ``theta`` blends
-each Gaussian penalty with a monotone one, ``kappa_theta = theta kappa_gauss +
-(1 - theta) w max(0, C + margin)^2``; ``theta = 1`` is the problem as posed.
+differentiation of the user's ``f`` and ``g``. Two continuation parameters
+``par = (theta, sigma)`` enter the penalty: ``theta`` blends each Gaussian penalty with a
+monotone one and ``sigma`` scales all penalties,
+``kappa = sigma (theta kappa_gauss + (1 - theta) w max(0, C + margin)^2 + kappa_quadratic)``;
+``par = (1, 1)`` is the problem as posed (a scalar 1 broadcasts to it).
 """
 from __future__ import annotations
 
@@ -40,11 +42,11 @@ class PMPEquations:
     nx, nu, nc : int
         Numbers of states, inputs and soft constraints.
     field : casadi.Function
-        ``(t, z, theta) -> F`` with ``z = (x, lam)`` (2 nx,).
+        ``(t, z, par) -> F`` with ``z = (x, lam)`` (2 nx,).
     field_jac : casadi.Function
-        ``(t, z, theta) -> dF/dz`` (2 nx, 2 nx).
+        ``(t, z, par) -> dF/dz`` (2 nx, 2 nx).
     field_jv : casadi.Function
-        ``(t, z, theta, V) -> (F, dF/dz V, L, C)``, ``V`` of shape (2 nx, nx + 1); ``L`` and
+        ``(t, z, par, V) -> (F, dF/dz V, L, C)``, ``V`` of shape (2 nx, nx + 1); ``L`` and
         ``C`` as in ``running``, so one pass gives the residual, the cost and the margin.
     control : casadi.Function
         ``(t, z) -> u*`` (nu,).
@@ -56,9 +58,9 @@ class PMPEquations:
     reference : casadi.Function
         ``t -> (x_ref, u_ref)``.
     hamiltonian : casadi.Function
-        ``(t, x, u, lam, theta) -> H``.
+        ``(t, x, u, lam, par) -> H``.
     cost_integrand : casadi.Function
-        ``(t, x, u, theta) -> L`` for any ``u``.
+        ``(t, x, u, par) -> L`` for any ``u``.
     constraint : casadi.Function
         ``x -> C`` (nc,).
     """
@@ -127,8 +129,8 @@ def _reference(problem: OptimalControlProblem, t: ca.SX) -> tuple[ca.SX, ca.SX]:
     return x_ref, u_ref
 
 
-def _penalty(problem: OptimalControlProblem, options: SolverOptions, x: ca.SX, theta: ca.SX):
-    """Penalty at homotopy level ``theta``, the true penalty, and the constraint values."""
+def _penalty(problem: OptimalControlProblem, options: SolverOptions, x: ca.SX, theta: ca.SX, sigma: ca.SX):
+    """Penalty at continuation level ``(theta, sigma)``, the true penalty, and the constraint values."""
     xs = ca.vertsplit(x)
     blended, true, values = ca.SX(0), ca.SX(0), []
     for penalty in problem.penalties:
@@ -148,7 +150,7 @@ def _penalty(problem: OptimalControlProblem, options: SolverOptions, x: ca.SX, t
         else:  # pragma: no cover - the problem's type excludes it
             raise ModelError(f"unknown penalty type {type(penalty).__name__}")
     constraint = ca.vertcat(*values) if values else ca.SX(0, 1)
-    return blended, true, constraint
+    return sigma * blended, true, constraint
 
 
 def derive(problem: OptimalControlProblem, options: SolverOptions | None = None) -> PMPEquations:
@@ -176,13 +178,14 @@ def derive(problem: OptimalControlProblem, options: SolverOptions | None = None)
     x = ca.SX.sym("x", nx)
     lam = ca.SX.sym("lam", nx)
     u = ca.SX.sym("u", nu)
-    theta = ca.SX.sym("theta")
+    par = ca.SX.sym("par", 2)
+    theta, sigma = par[0], par[1]
     z = ca.vertcat(x, lam)
     try:
         f = _column(problem.model.f(ca.vertsplit(x)), nx, "f(x)")
         g = _matrix(problem.model.g(ca.vertsplit(x)), nx, nu, "g(x)")
         x_ref, u_ref = _reference(problem, t)
-        kappa, kappa_true, constraint = _penalty(problem, options, x, theta)
+        kappa, kappa_true, constraint = _penalty(problem, options, x, theta, sigma)
     except ModelError:
         raise
     except Exception as exc:  # the user's code failed on symbols
@@ -219,11 +222,11 @@ def derive(problem: OptimalControlProblem, options: SolverOptions | None = None)
         nx=nx,
         nu=nu,
         nc=int(constraint.shape[0]),
-        field=fn("pmpm_field", [t, z, theta], [field], ["t", "z", "theta"], ["F"]),
-        field_jac=fn("pmpm_field_jac", [t, z, theta], [jac], ["t", "z", "theta"], ["J"]),
+        field=fn("pmpm_field", [t, z, par], [field], ["t", "z", "par"], ["F"]),
+        field_jac=fn("pmpm_field_jac", [t, z, par], [jac], ["t", "z", "par"], ["J"]),
         field_jv=fn(
-            "pmpm_field_jv", [t, z, theta, V], [field, jac @ V, running, constraint],
-            ["t", "z", "theta", "V"], ["F", "JV", "L", "C"],
+            "pmpm_field_jv", [t, z, par, V], [field, jac @ V, running, constraint],
+            ["t", "z", "par", "V"], ["F", "JV", "L", "C"],
         ),
         control=fn("pmpm_control", [t, z], [u_star], ["t", "z"], ["u"]),
         running=fn("pmpm_running", [t, z], [running, constraint], ["t", "z"], ["L", "C"]),
@@ -231,7 +234,7 @@ def derive(problem: OptimalControlProblem, options: SolverOptions | None = None)
             "pmpm_terminal", [t, z], [residual, ca.jacobian(residual, z), phi], ["t", "z"], ["r", "E", "phi"]
         ),
         reference=fn("pmpm_reference", [t], [x_ref, u_ref], ["t"], ["x_ref", "u_ref"]),
-        hamiltonian=fn("pmpm_hamiltonian", [t, x, u, lam, theta], [hamiltonian], ["t", "x", "u", "lam", "theta"], ["H"]),
-        cost_integrand=fn("pmpm_integrand", [t, x, u, theta], [integrand], ["t", "x", "u", "theta"], ["L"]),
+        hamiltonian=fn("pmpm_hamiltonian", [t, x, u, lam, par], [hamiltonian], ["t", "x", "u", "lam", "par"], ["H"]),
+        cost_integrand=fn("pmpm_integrand", [t, x, u, par], [integrand], ["t", "x", "u", "par"], ["L"]),
         constraint=fn("pmpm_constraint", [x], [constraint], ["x"], ["C"]),
     )

@@ -12,7 +12,7 @@ from controller.result import ControlResult
 #: Driver status codes, in the order of the C enum.
 STATUS_NAMES = ("converged", "max_iterations", "time_budget", "fallback", "non_finite", "failed")
 #: Candidate codes of the C driver.
-CANDIDATE_NAMES = ("warm", "homotopy", "cold", "hold")
+CANDIDATE_NAMES = ("warm", "alternative", "homotopy", "cold", "hold")
 
 
 class PMPController:
@@ -52,7 +52,7 @@ class PMPController:
         self._u_nodes = self._solver.view("O_U", (n + 1) * nu).reshape(n + 1, nu)
         self._x_ref = self._solver.view("O_XREF", nx)
         self._constraint = self._solver.view("O_CK", nc)
-        self._candidates = self._solver.buffer[o["B_CAND_REPORT"]:o["B_CAND_REPORT"] + 12].reshape(3, 4)
+        self._candidates = self._solver.buffer[o["B_CAND_REPORT"]:o["B_CAND_REPORT"] + 16].reshape(4, 4)
         self._grid = problem.Ts * np.arange(n + 1)
         self.last: ControlResult | None = None
 

@@ -37,7 +37,7 @@ int pmpm_reference(const double** arg, double** res, casadi_int* iw, double* w, 
 #define ALEN (NODES * NZ * NDIR)
 
 enum { ST_CONVERGED = 0, ST_MAX_ITER = 1, ST_TIME = 2, ST_FALLBACK = 3, ST_NONFINITE = 4, ST_FAILED = 5 };
-enum { CAND_WARM = 0, CAND_HOMOTOPY = 1, CAND_COLD = 2, CAND_HOLD = 3 };
+enum { CAND_WARM = 0, CAND_ALT = 1, CAND_HOMOTOPY = 2, CAND_COLD = 3, NCAND = 4, CAND_HOLD = 4 };
 
 typedef struct {
     double* b;                 /* the shared buffer */
@@ -56,15 +56,15 @@ typedef struct {
 
 /* ---------------------------------------------------------------- model calls */
 
-static void field(Ctx* c, double t, const double* z, double theta, double* F) {
-    c->arg[0] = &t; c->arg[1] = z; c->arg[2] = &theta;
+static void field(Ctx* c, double t, const double* z, const double* par, double* F) {
+    c->arg[0] = &t; c->arg[1] = z; c->arg[2] = par;
     c->res[0] = F;
     pmpm_field(c->arg, c->res, c->iw, c->w, 0);
 }
 
-static void field_jv(Ctx* c, double t, const double* z, double theta, const double* V,
+static void field_jv(Ctx* c, double t, const double* z, const double* par, const double* V,
                      double* F, double* JV, double* L, double* C) {
-    c->arg[0] = &t; c->arg[1] = z; c->arg[2] = &theta; c->arg[3] = V;
+    c->arg[0] = &t; c->arg[1] = z; c->arg[2] = par; c->arg[3] = V;
     c->res[0] = F; c->res[1] = JV; c->res[2] = L; c->res[3] = C;
     pmpm_field_jv(c->arg, c->res, c->iw, c->w, 0);
 }
@@ -116,18 +116,18 @@ static double max_abs(const double* v, int n) {
 }
 
 /* One RK4 interval of the field from z (in place), time t, nsub steps. */
-static void rk4_interval(Ctx* c, double t, double* z, double theta, int nsub) {
+static void rk4_interval(Ctx* c, double t, double* z, const double* par, int nsub) {
     double k1[NZ], k2[NZ], k3[NZ], k4[NZ], y[NZ];
     const double h = c->ts / nsub;
     for (int m = 0; m < nsub; ++m) {
         const double tm = t + h * m;
-        field(c, tm, z, theta, k1);
+        field(c, tm, z, par, k1);
         for (int j = 0; j < NZ; ++j) y[j] = z[j] + 0.5 * h * k1[j];
-        field(c, tm + 0.5 * h, y, theta, k2);
+        field(c, tm + 0.5 * h, y, par, k2);
         for (int j = 0; j < NZ; ++j) y[j] = z[j] + 0.5 * h * k2[j];
-        field(c, tm + 0.5 * h, y, theta, k3);
+        field(c, tm + 0.5 * h, y, par, k3);
         for (int j = 0; j < NZ; ++j) y[j] = z[j] + h * k3[j];
-        field(c, tm + h, y, theta, k4);
+        field(c, tm + h, y, par, k4);
         for (int j = 0; j < NZ; ++j) z[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
     }
 }
@@ -136,7 +136,7 @@ static void rk4_interval(Ctx* c, double t, double* z, double theta, int nsub) {
  * RK4 interval with the exact derivative of the discrete map along V (NZ x NDIR,
  * col-major); also integrates the running cost into *J and tracks max_i C_i in *worst.
  */
-static void rk4_interval_jv(Ctx* c, double t, double* z, double* V, double theta, double* J, double* worst) {
+static void rk4_interval_jv(Ctx* c, double t, double* z, double* V, const double* par, double* J, double* worst) {
     double k[4][NZ], dk[4][NZ * NDIR], y[NZ], Y[NZ * NDIR], L, C[NC + 1];
     const int nsub = c->substeps;
     const double h = c->ts / nsub;
@@ -147,11 +147,11 @@ static void rk4_interval_jv(Ctx* c, double t, double* z, double* V, double theta
         for (int s = 0; s < 4; ++s) {
             const double a = stage_c[s] * h;
             if (s == 0) {
-                field_jv(c, tm, z, theta, V, k[0], dk[0], &L, C);
+                field_jv(c, tm, z, par, V, k[0], dk[0], &L, C);
             } else {
                 for (int j = 0; j < NZ; ++j) y[j] = z[j] + a * k[s - 1][j];
                 for (int j = 0; j < NZ * NDIR; ++j) Y[j] = V[j] + a * dk[s - 1][j];
-                field_jv(c, tm + a, y, theta, Y, k[s], dk[s], &L, C);
+                field_jv(c, tm + a, y, par, Y, k[s], dk[s], &L, C);
             }
             *J += h / 6.0 * weight[s] * L;
             for (int j = 0; j < NC; ++j) *worst = fmax(*worst, C[j]);
@@ -205,7 +205,7 @@ typedef struct {
 } Pass;
 
 /* Forward pass: defects and the directions [A_i | b_i] (stored in AB, node-major). */
-static int forward(Ctx* c, const double* S, double theta, double* AB, Pass* out) {
+static int forward(Ctx* c, const double* S, const double* par, double* AB, Pass* out) {
     double z[NZ], V[NZ * NDIR], phi, L, C[NC + 1];
     double merit = 0.0, resmax = 0.0, J = 0.0, worst = -INFINITY;
     memset(AB, 0, sizeof(double) * NZ * NDIR);
@@ -213,7 +213,7 @@ static int forward(Ctx* c, const double* S, double theta, double* AB, Pass* out)
     for (int i = 0; i < NSTEPS; ++i) {
         memcpy(z, S + i * NZ, sizeof z);
         memcpy(V, AB + i * NZ * NDIR, sizeof V);
-        rk4_interval_jv(c, node_time(c, i), z, V, theta, &J, &worst);
+        rk4_interval_jv(c, node_time(c, i), z, V, par, &J, &worst);
         double* next = AB + (i + 1) * NZ * NDIR;
         memcpy(next, V, sizeof V);
         for (int j = 0; j < NZ; ++j) {
@@ -242,12 +242,12 @@ static int converged(const Ctx* c, const double* S, const Pass* p) {
 }
 
 /*
- * Newton iterations on S (in place) at homotopy level theta. Every forward pass beyond
+ * Newton iterations on S (in place) at continuation level par. Every forward pass beyond
  * the first (each iteration's full step and each backtracking halving) spends one unit
  * of c->budget_left. Returns a status; *iters counts Newton iterations, *final holds the
  * residual, cost and margin of the returned S.
  */
-static int newton(Ctx* c, double* S, double theta, int cap, int* iters, Pass* final) {
+static int newton(Ctx* c, double* S, const double* par, int cap, int* iters, Pass* final) {
     double* AB = c->b + O_AB;
     double* ABt = c->b + O_ABT;
     double* St = c->b + O_STRIAL;
@@ -255,7 +255,7 @@ static int newton(Ctx* c, double* S, double theta, int cap, int* iters, Pass* fi
     Pass trial;
     int spent = 0;
     *iters = 0;
-    if (!forward(c, S, theta, AB, final)) {
+    if (!forward(c, S, par, AB, final)) {
         final->resmax = INFINITY;
         return ST_NONFINITE;
     }
@@ -296,7 +296,7 @@ static int newton(Ctx* c, double* S, double theta, int cap, int* iters, Pass* fi
             for (int j = 0; j < SLEN; ++j) St[j] = S[j] + alpha * dS[j];
             ++spent;
             --c->budget_left;
-            if (forward(c, St, theta, ABt, &trial) && trial.merit <= (1.0 - 2e-4 * alpha) * final->merit) {
+            if (forward(c, St, par, ABt, &trial) && trial.merit <= (1.0 - 2e-4 * alpha) * final->merit) {
                 accepted = 1;
                 break;
             }
@@ -310,35 +310,32 @@ static int newton(Ctx* c, double* S, double theta, int cap, int* iters, Pass* fi
 
 /* ---------------------------------------------------------------- starts and evaluation */
 
-/* Cold start: lam from the terminal gradient at x_k, nodes integrated forward from (x_k, lam). */
-static void cold_start(Ctx* c, double* S, double theta) {
-    const double* xk = c->b + O_XK;
+/*
+ * Cold start: every node at (x_k, lam) with lam = dphi/dx at x_k. Constant nodes, not a
+ * forward integration: near a penalty ridge the co-state dynamics are too stiff for
+ * single shooting, while multiple shooting starts fine from defects.
+ */
+static void cold_start(Ctx* c, double* S) {
     double z[NZ], r[NX], E[NX * NZ], phi;
-    memcpy(z, xk, sizeof(double) * NX);
+    memcpy(z, c->b + O_XK, sizeof(double) * NX);
     memset(z + NX, 0, sizeof(double) * NX);
     terminal(c, node_time(c, NSTEPS), z, r, E, &phi);
-    for (int j = 0; j < NX; ++j) z[NX + j] = -r[j];  /* lam = dphi/dx at x_k */
-    memcpy(S, z, sizeof z);
-    for (int i = 0; i < NSTEPS; ++i) {
-        rk4_interval(c, node_time(c, i), z, theta, c->substeps);
-        memcpy(S + (i + 1) * NZ, z, sizeof z);
-    }
-    if (!all_finite(S, SLEN))
-        for (int i = 1; i < NODES; ++i) memcpy(S + i * NZ, S, sizeof z);
+    for (int j = 0; j < NX; ++j) z[NX + j] = -r[j];
+    for (int i = 0; i < NODES; ++i) memcpy(S + i * NZ, z, sizeof z);
 }
 
 /* Shift a previous solution by one interval; the new last node is integrated on. */
-static void shift(Ctx* c, const double* prev, double* S, double theta) {
+static void shift(Ctx* c, const double* prev, double* S, const double* par) {
     memmove(S, prev + NZ, sizeof(double) * NSTEPS * NZ);
     double z[NZ];
     memcpy(z, prev + NSTEPS * NZ, sizeof z);
-    rk4_interval(c, node_time(c, NSTEPS - 1), z, theta, c->substeps);
+    rk4_interval(c, node_time(c, NSTEPS - 1), z, par, c->substeps);
     memcpy(S + NSTEPS * NZ, all_finite(z, NZ) ? z : prev + NSTEPS * NZ, sizeof z);
     memcpy(S, c->b + O_XK, sizeof(double) * NX);
 }
 
 /* Cost (true penalty) and constraint margin of S on a grid of nsub RK4 steps per interval. */
-static void evaluate(Ctx* c, const double* S, double theta, int nsub, double* cost, double* margin) {
+static void evaluate(Ctx* c, const double* S, const double* par, int nsub, double* cost, double* margin) {
     double z[NZ], y[NZ], k[NZ], acc[NZ], L, C[NC + 1], r[NX], E[NX * NZ], phi;
     const double h = c->ts / nsub;
     double J = 0.0, worst = -INFINITY;
@@ -354,7 +351,7 @@ static void evaluate(Ctx* c, const double* S, double theta, int nsub, double* co
                 if (s > 0)
                     for (int j = 0; j < NZ; ++j) y[j] = z[j] + stage_c[s] * h * k[j];
                 running(c, tm + stage_c[s] * h, y, &L, C);
-                field(c, tm + stage_c[s] * h, y, theta, k);
+                field(c, tm + stage_c[s] * h, y, par, k);
                 J += h / 6.0 * weight[s] * L;
                 for (int j = 0; j < NC; ++j) worst = fmax(worst, C[j]);
                 for (int j = 0; j < NZ; ++j) acc[j] += weight[s] * k[j];
@@ -378,20 +375,51 @@ static int usable(const Ctx* c, int status, const double* S, double res) {
 
 typedef struct {
     int status, iters, ok, tried;
-    double res, cost, margin, theta;
+    double res, cost, margin, par[2];
 } Candidate;
 
-static void run_candidate(Ctx* c, Candidate* k, double* S, double theta, int cap) {
+static void run_candidate(Ctx* c, Candidate* k, double* S, double theta, double sigma, int cap) {
     Pass p;
     int it = 0;
     k->tried = 1;
-    k->theta = theta;
-    k->status = newton(c, S, theta, cap, &it, &p);
+    k->par[0] = theta;
+    k->par[1] = sigma;
+    k->status = newton(c, S, k->par, cap, &it, &p);
     k->iters += it;
     k->res = p.resmax;
     k->cost = p.cost;
     k->margin = p.margin;
     k->ok = usable(c, k->status, S, p.resmax);
+}
+
+/*
+ * Continuation on one parameter (0: theta, 1: sigma) from its level in k->par to 1,
+ * each step warm started from the last root. The step starts at 1/steps, halves after a
+ * failed step and doubles after a good one; sigma moves quadratically in the level, so
+ * the first penalty increments are small. Only a root continued all the way to
+ * par = (1, 1) solves the problem as posed.
+ */
+static void continuation(Ctx* c, Candidate* k, double* S, int which, int steps) {
+    double* St = c->b + O_SHOMTRY;
+    double level = which == 0 ? k->par[0] : sqrt(k->par[1]);
+    double delta = 1.0 / steps;
+    while (k->ok && level < 1.0 && delta > 1e-3 && !c->out_of_time && c->budget_left > 0) {
+        const double next = fmin(1.0, level + delta);
+        Candidate step = *k;
+        memcpy(St, S, sizeof(double) * SLEN);
+        run_candidate(c, &step, St, which == 0 ? next : k->par[0], which == 1 ? next * next : k->par[1],
+                      c->budget_left);
+        k->iters = step.iters;
+        if (step.ok) {
+            memcpy(S, St, sizeof(double) * SLEN);
+            *k = step;
+            level = next;
+            delta *= 2.0;
+        } else {
+            delta *= 0.5;
+        }
+    }
+    k->ok = k->ok && k->par[0] == 1.0 && k->par[1] == 1.0;
 }
 
 /* Same root: the initial co-states agree to the solver tolerance. */
@@ -400,6 +428,20 @@ static int same_root(const Ctx* c, const double* S1, const double* S2) {
     for (int j = NX; j < NZ; ++j)
         if (fabs(S1[j] - S2[j]) > 1e3 * c->tol * scale) return 0;
     return 1;
+}
+
+/* Feasible roots first; among feasible the cheapest, among infeasible the least violating. */
+static int better(const Candidate* a, const Candidate* b) {
+    const int fa = a->margin >= 0.0, fb = b->margin >= 0.0;
+    if (fa != fb) return fa;
+    return fa ? a->cost < b->cost : a->margin > b->margin;
+}
+
+/* Some usable candidate before index `upto` keeps every constraint on the solver grid. */
+static int feasible_so_far(const Candidate* cand, int upto) {
+    for (int i = 0; i < upto; ++i)
+        if (cand[i].ok && cand[i].margin >= 0.0) return 1;
+    return 0;
 }
 
 /* ---------------------------------------------------------------- entry point */
@@ -429,71 +471,82 @@ void pmp_solve(double* b) {
     const double near = b[B_NEAR];
     if (b[B_RESET] != 0.0) {
         b[B_WARM_VALID] = 0.0;
+        b[B_ALT_VALID] = 0.0;
         b[B_HOM_VALID] = 0.0;
         b[B_RESET] = 0.0;
     }
-    double* cand_S[3] = {b + O_SCAND, b + O_SCAND + SLEN, b + O_SCAND + 2 * SLEN};
-    Candidate cand[3];
+    double* cand_S[NCAND];
+    for (int i = 0; i < NCAND; ++i) cand_S[i] = b + O_SCAND + i * SLEN;
+    Candidate cand[NCAND];
     memset(cand, 0, sizeof cand);
+    static const double ONE[2] = {1.0, 1.0};
+    static const double MONOTONE[2] = {0.0, 1.0};
 
     /* Warm start: the previous solution shifted by Ts; it may not take the whole budget. */
     if (b[B_WARM_VALID] != 0.0) {
-        shift(&c, b + O_SWARM, cand_S[CAND_WARM], 1.0);
-        run_candidate(&c, &cand[CAND_WARM], cand_S[CAND_WARM], 1.0, (2 * budget + 2) / 3);
+        shift(&c, b + O_SWARM, cand_S[CAND_WARM], ONE);
+        run_candidate(&c, &cand[CAND_WARM], cand_S[CAND_WARM], 1.0, 1.0, (2 * budget + 2) / 3);
     }
-    /* Feasible mode looks for other roots only when the warm path comes near a constraint. */
+    /*
+     * Feasible mode competes only when the warm path comes near a constraint. It tracks a
+     * second branch (the runner-up root of the last sample, warm started), and searches
+     * for new roots - homotopy from the monotone penalty, then cold - only while no
+     * candidate so far keeps every constraint on the solver grid.
+     */
     const int compete = feasible_mode && !(cand[CAND_WARM].ok && cand[CAND_WARM].margin > near);
+    if (compete && b[B_ALT_VALID] != 0.0 && !c.out_of_time && c.budget_left > 0) {
+        Candidate* k = &cand[CAND_ALT];
+        shift(&c, b + O_SALT, cand_S[CAND_ALT], ONE);
+        run_candidate(&c, k, cand_S[CAND_ALT], 1.0, 1.0, c.budget_left);
+        if (k->ok && cand[CAND_WARM].ok && same_root(&c, cand_S[CAND_ALT], cand_S[CAND_WARM])) k->ok = 0;
+    }
+    const int search = compete && !feasible_so_far(cand, CAND_HOMOTOPY);
 
     /* Homotopy: monotone penalty (no "through" root) continued to the Gaussian. */
-    if (compete && !c.out_of_time && c.budget_left > 0) {
+    if (search && !c.out_of_time && c.budget_left > 0) {
         double* S = cand_S[CAND_HOMOTOPY];
         double* Sh = b + O_SHOM;
         Candidate* hc = &cand[CAND_HOMOTOPY];
-        if (b[B_HOM_VALID] != 0.0) shift(&c, Sh, S, 0.0); else cold_start(&c, S, 0.0);
-        run_candidate(&c, hc, S, 0.0, c.budget_left);
+        if (b[B_HOM_VALID] != 0.0) shift(&c, Sh, S, MONOTONE); else cold_start(&c, S);
+        run_candidate(&c, hc, S, 0.0, 1.0, c.budget_left);
         b[B_HOM_VALID] = hc->ok ? 1.0 : 0.0;
-        if (hc->ok) {
-            memcpy(Sh, S, sizeof(double) * SLEN);
-            double* St = b + O_SHOMTRY;
-            for (int j = 1; j <= hom_steps && !c.out_of_time && c.budget_left > 0; ++j) {
-                Candidate step = *hc;
-                memcpy(St, S, sizeof(double) * SLEN);
-                run_candidate(&c, &step, St, (double)j / hom_steps, c.budget_left);
-                hc->iters = step.iters;
-                if (!step.ok) break;
-                memcpy(S, St, sizeof(double) * SLEN);
-                *hc = step;
-            }
-            /* Only a root continued all the way to theta = 1 solves the problem as posed. */
-            hc->ok = hc->theta == 1.0;
-            if (hc->ok && cand[CAND_WARM].ok && same_root(&c, S, cand_S[CAND_WARM])) hc->ok = 0;
-        }
+        if (hc->ok) memcpy(Sh, S, sizeof(double) * SLEN);
+        continuation(&c, hc, S, 0, hom_steps);
+        for (int i = 0; i < CAND_HOMOTOPY && hc->ok; ++i)
+            if (cand[i].ok && same_root(&c, S, cand_S[i])) hc->ok = 0;
     }
 
-    /* Cold start: when the warm start failed, or as a further candidate when competing. */
-    if ((compete || !cand[CAND_WARM].ok) && !c.out_of_time && c.budget_left > 0) {
+    /* Cold start, continued from no penalty: when nothing else gave a (feasible) root. */
+    const int need_cold = !(cand[CAND_WARM].ok || cand[CAND_ALT].ok || cand[CAND_HOMOTOPY].ok)
+                          || (search && !feasible_so_far(cand, CAND_COLD));
+    if (need_cold && !c.out_of_time && c.budget_left > 0) {
         Candidate* k = &cand[CAND_COLD];
-        cold_start(&c, cand_S[CAND_COLD], 1.0);
-        run_candidate(&c, k, cand_S[CAND_COLD], 1.0, c.budget_left);
-        for (int i = 0; i < 2 && k->ok; ++i)
-            if (cand[i].ok && same_root(&c, cand_S[CAND_COLD], cand_S[i])) k->ok = 0;
+        double* S = cand_S[CAND_COLD];
+        cold_start(&c, S);
+        run_candidate(&c, k, S, 1.0, NC > 0 ? 0.0 : 1.0, c.budget_left);
+        if (NC > 0) continuation(&c, k, S, 1, hom_steps);
+        for (int i = 0; i < CAND_COLD && k->ok; ++i)
+            if (cand[i].ok && same_root(&c, S, cand_S[i])) k->ok = 0;
     }
 
-    /* Choose: warm, else cold; when competing, the cheapest root whose fine path is feasible. */
+    /* Choose: warm, else the first root; when competing, the cheapest root whose fine path is feasible. */
     int chosen = -1, n_ok = 0;
-    for (int i = 0; i < 3; ++i) n_ok += cand[i].ok;
-    for (int i = 0; i < 3; ++i) {
+    for (int i = 0; i < NCAND; ++i) n_ok += cand[i].ok;
+    for (int i = 0; i < NCAND; ++i) {
         if (!cand[i].ok) continue;
         if (compete && n_ok > 1)
-            evaluate(&c, cand_S[i], cand[i].theta, eval_sub, &cand[i].cost, &cand[i].margin);
+            evaluate(&c, cand_S[i], cand[i].par, eval_sub, &cand[i].cost, &cand[i].margin);
         if (chosen < 0) { chosen = i; continue; }
-        const int f_i = cand[i].margin >= 0.0, f_c = cand[chosen].margin >= 0.0;
-        if ((f_i && !f_c) || (f_i == f_c && (f_i ? cand[i].cost < cand[chosen].cost
-                                                   : cand[i].margin > cand[chosen].margin)))
-            chosen = i;
+        if (better(&cand[i], &cand[chosen])) chosen = i;
     }
+    /* Keep the best other root as the branch to track next sample. */
+    int runner_up = -1;
+    for (int i = 0; i < NCAND; ++i)
+        if (cand[i].ok && i != chosen && (runner_up < 0 || better(&cand[i], &cand[runner_up]))) runner_up = i;
+    if (runner_up >= 0) memcpy(b + O_SALT, cand_S[runner_up], sizeof(double) * SLEN);
+    b[B_ALT_VALID] = runner_up >= 0 ? 1.0 : 0.0;
     int total_iters = 0;
-    for (int i = 0; i < 3; ++i) {
+    for (int i = 0; i < NCAND; ++i) {
         total_iters += cand[i].iters;
         b[B_CAND_REPORT + 4 * i + 0] = !cand[i].tried ? -100.0 : cand[i].ok ? (double)cand[i].status : -1.0 - cand[i].status;
         b[B_CAND_REPORT + 4 * i + 1] = cand[i].cost;
@@ -525,12 +578,12 @@ void pmp_solve(double* b) {
         b[B_FALLBACK] = 1.0;
         b[B_RESIDUAL] = NAN;
         if (b[B_WARM_VALID] != 0.0) {
-            shift(&c, b + O_SWARM, S, 1.0);
+            shift(&c, b + O_SWARM, S, ONE);
             double* Up = b + O_UPREV;
             memmove(U, Up + NU, sizeof(double) * NSTEPS * NU);
             memcpy(U + NSTEPS * NU, Up + NSTEPS * NU, sizeof(double) * NU);
         } else {
-            cold_start(&c, S, 1.0);
+            cold_start(&c, S);
             for (int i = 0; i < NODES; ++i) control(&c, node_time(&c, i), S + i * NZ, U + i * NU);
         }
         if (!all_finite(U, NODES * NU)) {

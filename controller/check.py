@@ -1,0 +1,141 @@
+"""Built-in checks of the derived PMP equations against finite differences.
+
+Usable on any user model: ``cosim check SCENARIO.toml`` runs both at the scenario's x0.
+
+- :func:`check_field`: the canonical field equals ``(dH/dlam, -dH/dx)`` by central
+  differences of the Hamiltonian (8), with ``u`` held at ``u*`` — this checks the
+  derivation, penalties included, without solving anything.
+- :func:`check_costate`: the co-state at the start of the horizon equals the gradient
+  of the optimal cost with respect to the measured state, ``lam(t_k) = dJ*/dx_k`` (the
+  adjoint gradient), by central differences of re-solved problems.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from controller.derivation import PMPEquations
+from controller.options import SolverOptions
+from controller.problem import OptimalControlProblem
+
+
+@dataclass(frozen=True)
+class FieldCheck:
+    """Derived field vs finite differences of H at one point.
+
+    Attributes
+    ----------
+    field : ndarray, shape (2 nx,)
+        ``(x', lam')`` from the derived equations.
+    finite_difference : ndarray, shape (2 nx,)
+        ``(dH/dlam, -dH/dx)`` by central differences.
+    relative_error : float
+        ``max |field - fd| / (1 + max |fd|)``.
+    """
+
+    field: np.ndarray
+    finite_difference: np.ndarray
+    relative_error: float
+
+
+@dataclass(frozen=True)
+class CostateCheck:
+    """Co-state vs the finite-difference gradient of the optimal cost.
+
+    Attributes
+    ----------
+    lam0 : ndarray, shape (nx,)
+        Co-state at the start of the horizon.
+    gradient : ndarray, shape (nx,)
+        Central differences of the optimal cost J*(x_k).
+    relative_error : float
+        ``max |lam0 - gradient| / max(1, max |gradient|)``.
+    status : str
+        Solver status of the unperturbed solve.
+    """
+
+    lam0: np.ndarray
+    gradient: np.ndarray
+    relative_error: float
+    status: str
+
+
+def check_field(equations: PMPEquations, t: float, x: np.ndarray, lam: np.ndarray,
+                par: tuple[float, float] = (1.0, 1.0), step: float = 1e-6) -> FieldCheck:
+    """Compare the derived field with central differences of the Hamiltonian.
+
+    Parameters
+    ----------
+    equations : PMPEquations
+    t : float
+        Time [s].
+    x, lam : array_like, shape (nx,)
+        State and co-state.
+    par : (float, float)
+        Continuation level ``(theta, sigma)``; ``(1, 1)`` is the problem as posed.
+    step : float
+        Relative difference step.
+    """
+    x, lam = np.asarray(x, dtype=float), np.asarray(lam, dtype=float)
+    z = np.concatenate([x, lam])
+    field = np.array(equations.field(t, z, par)).ravel()
+    u = np.array(equations.control(t, z)).ravel()
+
+    def H(xx: np.ndarray, ll: np.ndarray) -> float:
+        return float(equations.hamiltonian(t, xx, u, ll, par))
+
+    n = x.size
+    fd = np.empty(2 * n)
+    for i in range(n):
+        h = step * (1.0 + abs(x[i]))
+        e = np.zeros(n)
+        e[i] = h
+        fd[n + i] = -(H(x + e, lam) - H(x - e, lam)) / (2 * h)
+        h = step * (1.0 + abs(lam[i]))
+        e = np.zeros(n)
+        e[i] = h
+        fd[i] = (H(x, lam + e) - H(x, lam - e)) / (2 * h)
+    error = float(np.max(np.abs(field - fd)) / (1.0 + np.max(np.abs(fd))))
+    return FieldCheck(field=field, finite_difference=fd, relative_error=error)
+
+
+def check_costate(problem: OptimalControlProblem, t: float, x: np.ndarray, options: SolverOptions | None = None,
+                  step: float = 1e-4) -> CostateCheck:
+    """Compare the co-state with finite differences of the optimal cost.
+
+    Each perturbed problem is solved from a cold start with a tight tolerance, so the
+    check does not depend on warm-start history.
+
+    Parameters
+    ----------
+    problem : OptimalControlProblem
+    t : float
+        Sample time [s].
+    x : array_like, shape (nx,)
+        Measured state.
+    options : SolverOptions, optional
+        Solver settings (the tolerance is tightened to 1e-13).
+    step : float
+        Relative difference step.
+    """
+    from controller.pmp import PMPController
+
+    options = replace(options or SolverOptions(), method="pmp", mode="fast", tolerance=1e-13, max_iterations=200)
+    controller = PMPController(problem, options)
+    x = np.asarray(x, dtype=float)
+
+    def solve(xx: np.ndarray):
+        controller.reset()
+        return controller.step(t, xx)
+
+    base = solve(x)
+    gradient = np.empty(x.size)
+    for i in range(x.size):
+        h = step * (1.0 + abs(x[i]))
+        e = np.zeros(x.size)
+        e[i] = h
+        gradient[i] = (solve(x + e).cost - solve(x - e).cost) / (2 * h)
+    lam0 = base.lam[0]
+    error = float(np.max(np.abs(lam0 - gradient)) / max(1.0, np.max(np.abs(gradient))))
+    return CostateCheck(lam0=lam0, gradient=gradient, relative_error=error, status=base.status)
