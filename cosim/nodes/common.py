@@ -1,0 +1,153 @@
+"""What the three nodes share: their configuration, their result, the command line, signals."""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from types import FrameType
+
+from cosim.scenario import Scenario, load_scenario
+from cosim.transport import NodeSession
+
+#: Prefix of the one line of JSON a node prints on stdout when it ends (read by ``cosim run``).
+RESULT_PREFIX = "cosim-node-result "
+#: How long a node that has finished waits for the others to leave [s].
+LINGER_S = 2.0
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """Everything a node needs to join a run.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Validated, with any command-line overrides applied (every node of a run must get
+        the same one).
+    run_id : str
+        The run's id; every key lives under ``cosim/<run_id>/``.
+    listen, connect : tuple of str
+        zenoh endpoints replacing the scenario's ``[transport]`` ones.
+    peers : tuple of str
+        The nodes this one waits for at the start and whose loss ends it.
+    """
+
+    scenario: Scenario
+    run_id: str
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    peers: tuple[str, ...] = ("plant", "controller", "recorder")
+
+    @property
+    def samples(self) -> int:
+        """K, the number of controls of the run (states 0..K)."""
+        return int(round(self.scenario.duration / self.scenario.Ts))
+
+    @property
+    def Ts_ns(self) -> int:
+        """Sampling period [ns]."""
+        return int(round(self.scenario.Ts * 1e9))
+
+    @property
+    def start_timeout_s(self) -> float:
+        """The start barrier's timeout [s]: three times ``timeout_s``, since peers compile and import first."""
+        return 3.0 * self.scenario.transport.timeout_s
+
+
+@dataclass(frozen=True)
+class NodeResult:
+    """How a node's part of the run ended.
+
+    Attributes
+    ----------
+    node : str
+    ok : bool
+        True if the run completed.
+    samples : int
+        Samples this node handled (states published, controls sent, samples logged).
+    reason : str
+        Why it ended, in words.
+    rejected : int
+        Messages rejected: another run, an unexpected k, or undecodable.
+    late : int
+        Real-time mode: controls that arrived after their deadline (discarded).
+    deadline_misses : int
+        Real-time mode: samples over which the previous control was held.
+    wall_s : float
+        Wall time from the start barrier to the end [s].
+    extra : dict of str to float
+        Node-specific counters (e.g. the recorder's messages per type).
+    """
+
+    node: str
+    ok: bool
+    samples: int
+    reason: str
+    rejected: int = 0
+    late: int = 0
+    deadline_misses: int = 0
+    wall_s: float = 0.0
+    extra: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> str:
+        """One line of JSON."""
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> NodeResult:
+        """Inverse of :meth:`to_json`."""
+        return cls(**json.loads(text))
+
+
+def open_session(config: NodeConfig, name: str, subscribe: Sequence[str]) -> NodeSession:
+    """The node's zenoh session, with the run's peers and the given subscriptions."""
+    return NodeSession(
+        config.run_id, name, config.scenario.transport, config.listen, config.connect,
+        peers=config.peers, subscribe=subscribe,
+    )
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments every node verb takes."""
+    parser.add_argument("scenario", nargs="?", default=None, help="scenario TOML file or shipped name (default: the paper's)")
+    parser.add_argument("--run-id", required=True, help="the run's id (same for every node of the run)")
+    parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                        help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; default: the "
+                             "scenario's, else loopback with a free port)")
+    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                        help="zenoh endpoint of a peer, e.g. tcp/10.0.0.2:7447 (repeatable)")
+    parser.add_argument("--duration", type=float, default=None, help="simulated time [s] (overrides the scenario)")
+    parser.add_argument("--plant", default=None, help="'fmu:<path>' or 'python:<module:Class>' (overrides the scenario)")
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default=None, help="overrides the scenario")
+    parser.add_argument("--without", action="append", default=[], choices=("recorder",),
+                        help="run without this node (no log)")
+
+
+def config_from_args(args: argparse.Namespace, log_path: str | Path | None = None) -> NodeConfig:
+    """Load the scenario named on the command line and apply the overrides."""
+    scenario = load_scenario(args.scenario).with_overrides(
+        duration=args.duration, plant=args.plant, mode=args.mode, log_path=log_path
+    )
+    peers = tuple(p for p in ("plant", "controller", "recorder") if p not in args.without)
+    return NodeConfig(scenario, args.run_id, tuple(args.listen), tuple(args.connect), peers)
+
+
+def report(result: NodeResult) -> int:
+    """Print the result line on stdout (and the reason on stderr if it failed); the exit status."""
+    print(RESULT_PREFIX + result.to_json(), flush=True)
+    if not result.ok:
+        print(f"cosim {result.node}: {result.reason}", file=sys.stderr, flush=True)
+    return 0 if result.ok else 1
+
+
+def stop_on_sigterm() -> None:
+    """Turn SIGTERM into KeyboardInterrupt, so a node ends as on Ctrl-C (cleanly, end-of-run sent)."""
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    signal.signal(signal.SIGTERM, handler)

@@ -1,0 +1,136 @@
+"""The controller node: answers each plant state with a control and its horizon solution.
+
+The controller is built (derived and compiled) before the node announces itself, so the
+start barrier also waits for the compile. Control k is published before the horizon
+solution k, so the log message is built while the plant already steps.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from cosim import messages
+from cosim.errors import CosimError, MessageError, PeerLostError, TransportError
+from cosim.nodes import common
+from cosim.nodes.common import NodeConfig, NodeResult
+from controller.result import ControlResult
+
+NAME = "controller"
+
+
+def control_message(run_id: str, k: int, t_ns: int, result: ControlResult) -> messages.Message:
+    """The ``Control`` message of ``result`` for sample ``k``."""
+    message = messages.Control(
+        run_id=run_id, k=k, t_ns=t_ns, wall_time_ns=time.time_ns(), solve_time_ns=result.solve_time_ns,
+        iterations=result.iterations, status=result.status, message=result.message,
+        residual=result.residual, fallback=result.fallback, cost=result.cost, candidate=result.candidate,
+    )
+    message.u.extend(result.u.tolist())
+    message.x_ref.extend(result.x_ref.tolist())
+    message.constraint.extend(result.constraint.tolist())
+    return message
+
+
+def solution_message(run_id: str, k: int, t_ns: int, result: ControlResult) -> messages.Message:
+    """The ``HorizonSolution`` message of ``result`` (arrays flattened time-major)."""
+    message = messages.HorizonSolution(
+        run_id=run_id, k=k, t_ns=t_ns, nx=result.x.shape[1], nu=result.u_hat.shape[1],
+    )
+    message.t.extend(result.t.tolist())
+    message.x.extend(result.x.ravel().tolist())
+    message.lam.extend(result.lam.ravel().tolist())
+    message.u.extend(result.u_hat.ravel().tolist())
+    return message
+
+
+def run(config: NodeConfig) -> NodeResult:
+    """Run the controller node until the plant ends the run; never raises for run failures.
+
+    Parameters
+    ----------
+    config : NodeConfig
+
+    Returns
+    -------
+    NodeResult
+        ``samples`` is the number of controls sent.
+    """
+    from controller import make_controller
+
+    scenario = config.scenario
+    controller = make_controller(scenario.problem, scenario.solver)
+    nx = len(scenario.state_names)
+    with common.open_session(config, NAME, ["PlantState", "EndOfRun"]) as session:
+        control_pub = session.publisher("Control")
+        solution_pub = session.publisher("HorizonSolution")
+        end_pub = session.publisher("EndOfRun")
+        session.start_barrier(config.start_timeout_s)
+        start = time.monotonic()
+        run_id, Ts, timeout = config.run_id, scenario.Ts, scenario.transport.timeout_s
+        realtime = scenario.mode == "realtime"
+        expected, sent, rejected = 0, 0, 0
+        ok, reason, mine = False, "", False
+        try:
+            while True:
+                received = session.receive(timeout)
+                if received is None:
+                    raise TransportError(f"no plant state for sample {expected} within {timeout:g} s")
+                if received.message_type == "EndOfRun":
+                    try:
+                        end = messages.decode("EndOfRun", received.payload, run_id=run_id)
+                    except MessageError:
+                        rejected += 1
+                        continue
+                    ok = end.ok and end.node == "plant"
+                    reason = f"the {end.node or 'unknown'} node ended the run: {end.reason}"
+                    break
+                if received.message_type != "PlantState":
+                    rejected += 1
+                    continue
+                try:
+                    state = messages.decode("PlantState", received.payload, run_id=run_id)
+                except MessageError:
+                    rejected += 1
+                    continue
+                k = state.k
+                x = np.array(state.x, dtype=float)
+                # Real time may skip samples (the plant does not wait); lockstep may not.
+                if (k != expected and not (realtime and k > expected)) or x.shape != (nx,):
+                    rejected += 1
+                    continue
+                expected = k + 1
+                if k >= config.samples:
+                    continue  # the final state: logged, not controlled
+                # The same call as controller.closed_loop.simulate, so the run is bit for bit the same.
+                result = controller.step(0.0 + k * Ts, x)
+                t_ns = k * config.Ts_ns
+                control_pub.put(control_message(run_id, k, t_ns, result).SerializeToString())
+                solution_pub.put(solution_message(run_id, k, t_ns, result).SerializeToString())
+                sent += 1
+        except PeerLostError as exc:
+            reason, mine = str(exc).removeprefix(f"{NAME}: "), True
+        except TransportError as exc:
+            reason, mine = str(exc), True
+        except KeyboardInterrupt:
+            reason, mine = "interrupted", True
+        try:
+            if mine:
+                end = messages.EndOfRun(run_id=run_id, samples=sent, ok=False, reason=reason, node=NAME)
+                end_pub.put(end.SerializeToString())
+            session.wait_gone(("recorder",), common.LINGER_S if ok else 1.0)
+        except CosimError:
+            pass  # the peers are gone already
+        return NodeResult(NAME, ok, sent, reason, rejected=rejected, wall_s=time.monotonic() - start)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``cosim controller``."""
+    common.add_arguments(parser)
+
+
+def main(args: argparse.Namespace) -> int:
+    """``cosim controller``: run the controller node; exit status 0 if the run completed."""
+    common.stop_on_sigterm()
+    return common.report(run(common.config_from_args(args)))

@@ -1,0 +1,204 @@
+"""The plant node: publishes the state each sample and holds the controls it receives.
+
+Lockstep: it waits for control k before stepping to sample k+1 (deterministic). Real time:
+it is paced by the wall clock at ``Ts``; a control that is not there by the next tick is
+not waited for, the previous one is held, and the miss is counted and flagged in the next
+``PlantState`` (``deadline_miss``, ``held_control``).
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from cosim import messages
+from cosim.errors import CosimError, MessageError, PeerLostError, PlantError, TransportError
+from cosim.nodes import common
+from cosim.nodes.common import NodeConfig, NodeResult
+
+NAME = "plant"
+
+
+class _EndedElsewhere(Exception):
+    """Another node published EndOfRun."""
+
+    def __init__(self, end: messages.Message) -> None:
+        self.end = end
+        super().__init__(f"the {end.node or 'unknown'} node ended the run: {end.reason}")
+
+
+class _Plant:
+    """The loop state of the plant node (counters and the held input)."""
+
+    def __init__(self, config: NodeConfig, session, nu: int) -> None:
+        self.config = config
+        self.session = session
+        self.nu = nu
+        self.rejected = 0
+        self.late = 0
+        self.misses = 0
+        self.applied = 0
+        self.state_pub = session.publisher("PlantState")
+        self.end_pub = session.publisher("EndOfRun")
+
+    def publish_state(self, k: int, x: np.ndarray, held: np.ndarray | None, miss: bool) -> None:
+        message = messages.PlantState(
+            run_id=self.config.run_id, k=k, t_ns=k * self.config.Ts_ns, wall_time_ns=time.time_ns(),
+            deadline_miss=miss, status="ok",
+        )
+        message.x.extend(x.tolist())
+        if held is not None:
+            message.held_control.extend(held.tolist())
+        self.state_pub.put(message.SerializeToString())
+
+    def publish_end(self, samples: int, ok: bool, reason: str) -> None:
+        end = messages.EndOfRun(run_id=self.config.run_id, samples=samples, ok=ok, reason=reason, node=NAME)
+        self.end_pub.put(end.SerializeToString())
+
+    def wait_control(self, k: int, deadline: float) -> np.ndarray | None:
+        """Control k, or None if the monotonic ``deadline`` passed first."""
+        run_id = self.config.run_id
+        realtime = self.config.scenario.mode == "realtime"
+        while True:
+            received = self.session.receive(max(0.0, deadline - time.monotonic()))
+            if received is None:
+                return None
+            if received.message_type == "EndOfRun":
+                try:
+                    end = messages.decode("EndOfRun", received.payload, run_id=run_id)
+                except MessageError:
+                    self.rejected += 1
+                    continue
+                if end.node != NAME:
+                    raise _EndedElsewhere(end)
+                continue
+            if received.message_type != "Control":
+                self.rejected += 1
+                continue
+            try:
+                control = messages.decode("Control", received.payload, run_id=run_id)
+            except MessageError:
+                self.rejected += 1
+                continue
+            if realtime and control.k < k:
+                self.late += 1
+                continue
+            u = np.array(control.u, dtype=float)
+            if control.k != k or u.shape != (self.nu,) or not np.all(np.isfinite(u)):
+                self.rejected += 1
+                continue
+            return u
+
+
+def run(config: NodeConfig) -> NodeResult:
+    """Run the plant node until the end of the run; never raises for run failures.
+
+    Parameters
+    ----------
+    config : NodeConfig
+
+    Returns
+    -------
+    NodeResult
+        ``samples`` is the number of controls applied.
+    """
+    from plants.spec import open_plant
+
+    scenario = config.scenario
+    plant = open_plant(scenario.plant, scenario.base_dir)
+    try:
+        with common.open_session(config, NAME, ["Control", "EndOfRun"]) as session:
+            loop = _Plant(config, session, len(scenario.input_names))
+            session.start_barrier(config.start_timeout_s)
+            start = time.monotonic()
+            ok, reason = False, ""
+            try:
+                (_lockstep if scenario.mode == "lockstep" else _realtime)(loop, plant, start)
+                ok, reason = True, f"completed {loop.applied} samples"
+            except _EndedElsewhere as exc:
+                reason = str(exc)
+            except PeerLostError as exc:
+                reason = str(exc).removeprefix(f"{NAME}: ")
+            except (PlantError, TransportError) as exc:
+                reason = str(exc)
+            except KeyboardInterrupt:
+                reason = "interrupted"
+            applied = loop.applied
+            try:
+                loop.publish_end(applied, ok, reason)
+                # Stay until the recorder has the end-of-run (its token goes when the file is done).
+                session.wait_gone(("recorder", "controller"), common.LINGER_S if ok else 1.0)
+            except CosimError:
+                pass  # the peers are gone already; nothing left to tell them
+            return NodeResult(
+                NAME, ok, applied, reason, rejected=loop.rejected, late=loop.late,
+                deadline_misses=loop.misses, wall_s=time.monotonic() - start,
+            )
+    finally:
+        plant.close()
+
+
+def _lockstep(loop: _Plant, plant, start: float) -> None:
+    config = loop.config
+    scenario = config.scenario
+    timeout = scenario.transport.timeout_s
+    x = plant.reset(np.asarray(scenario.x0, dtype=float), 0.0)
+    held: np.ndarray | None = None
+    for k in range(config.samples + 1):
+        loop.publish_state(k, x, held, False)
+        if k == config.samples:
+            break
+        u = loop.wait_control(k, time.monotonic() + timeout)
+        if u is None:
+            raise TransportError(
+                f"no control for sample {k} within {timeout:g} s: the controller is connected but does not answer"
+            )
+        x = plant.step(u, scenario.Ts)
+        held = u
+        loop.applied = k + 1
+
+
+def _realtime(loop: _Plant, plant, start: float) -> None:
+    config = loop.config
+    scenario = config.scenario
+    Ts = scenario.Ts
+    x = plant.reset(np.asarray(scenario.x0, dtype=float), 0.0)
+    held = np.zeros(len(scenario.input_names))
+    last: np.ndarray | None = None
+    miss = False
+    for k in range(config.samples + 1):
+        loop.publish_state(k, x, last, miss)
+        if k == config.samples:
+            break
+        # Ticks come from k, so pacing never drifts.
+        tick = start + (k + 1) * Ts
+        u = loop.wait_control(k, tick)
+        miss = u is None
+        if miss:
+            loop.misses += 1
+            u = held
+        x = plant.step(u, Ts)
+        held = last = u
+        loop.applied = k + 1
+        _sleep_until(tick)
+
+
+def _sleep_until(when: float) -> None:
+    """Sleep until the monotonic time ``when``; the last 0.3 ms are spun for precision."""
+    remaining = when - time.monotonic()
+    if remaining > 3e-4:
+        time.sleep(remaining - 3e-4)
+    while time.monotonic() < when:
+        pass
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``cosim plant``."""
+    common.add_arguments(parser)
+
+
+def main(args: argparse.Namespace) -> int:
+    """``cosim plant``: run the plant node; exit status 0 if the run completed."""
+    common.stop_on_sigterm()
+    return common.report(run(common.config_from_args(args)))

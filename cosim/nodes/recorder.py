@@ -1,0 +1,198 @@
+"""The recorder node: writes every message of the run to the MCAP log, bytes as received.
+
+It subscribes to ``cosim/<run>/**``, so it logs whatever the run publishes. At the plant's
+end-of-run it waits (briefly) until every announced sample is in, finishes the file and
+leaves; when a node vanishes it drains what is still in flight, finishes the file and
+reports the node. Optional progress lines on stdout feed ``cosim run``'s progress bar.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cosim import messages
+from cosim.errors import CosimError, LogError, MessageError, PeerLostError
+from cosim.log import LogWriter
+from cosim.nodes import common
+from cosim.nodes.common import NodeConfig, NodeResult
+
+NAME = "recorder"
+#: Prefix of a progress line on stdout (JSON follows).
+PROGRESS_PREFIX = "cosim-progress "
+#: After an end-of-run, how long to wait for the last messages in flight [s].
+END_GRACE_S = 1.0
+#: After a failure, the stream is drained until it is quiet this long [s].
+QUIET_S = 0.1
+
+
+def log_path(config: NodeConfig) -> Path:
+    """The MCAP file of the run: ``[log] path`` (``--log``), else ``<dir>/<run_id>.mcap``."""
+    log = config.scenario.log
+    return Path(log.path) if log.path is not None else Path(log.dir) / f"{config.run_id}.mcap"
+
+
+class _Stats:
+    """What the recorder has seen, for the progress line and the end check."""
+
+    def __init__(self) -> None:
+        self.counts = dict.fromkeys(messages.SCHEMA, 0)
+        self.rejected = 0
+        self.last_k = -1
+        self.solve_ns: list[int] = []
+        self.misses = 0
+        self.fallbacks = 0
+
+    def progress(self, Ts: float, wall_s: float) -> dict[str, float]:
+        solve = np.asarray(self.solve_ns[-5000:], dtype=float) * 1e-3
+        return {
+            "k": self.last_k,
+            "t": max(self.last_k, 0) * Ts,
+            "samples_per_s": self.counts["Control"] / wall_s if wall_s > 0 else 0.0,
+            "solve_p50_us": float(np.median(solve)) if solve.size else 0.0,
+            "solve_max_us": float(max(self.solve_ns)) * 1e-3 if self.solve_ns else 0.0,
+            "deadline_misses": self.misses,
+            "fallbacks": self.fallbacks,
+        }
+
+
+def run(config: NodeConfig, progress: bool = False) -> NodeResult:
+    """Record the run until its end; never raises for run failures.
+
+    Parameters
+    ----------
+    config : NodeConfig
+    progress : bool
+        Print a progress line (``cosim-progress {json}``) on stdout every 0.25 s.
+
+    Returns
+    -------
+    NodeResult
+        ``samples`` is the number of ``PlantState`` messages logged; ``extra`` holds the
+        count per message type and ``"path"`` is in ``reason`` when the run completed.
+    """
+    scenario = config.scenario
+    path = log_path(config)
+    writer = LogWriter(
+        path, config.run_id,
+        metadata={"scenario": scenario.name, "mode": scenario.mode, "Ts": repr(scenario.Ts)},
+        scenario_toml=scenario.source_text, scenario_resolved=scenario.resolved(),
+        **_chunking(config),
+    )
+    stats = _Stats()
+    ok, reason = False, ""
+    start = time.monotonic()
+    try:
+        with common.open_session(config, NAME, ["**"]) as session:
+            session.start_barrier(config.start_timeout_s)
+            start = time.monotonic()
+            ok, reason = _record(config, session, writer, stats, progress, start)
+            # The file is complete before the token goes: the others wait for that.
+            writer.finish()
+    except KeyboardInterrupt:
+        reason = "interrupted"
+    except (CosimError, OSError) as exc:
+        reason = str(exc)
+    finally:
+        try:
+            writer.finish()
+        except LogError as exc:
+            ok, reason = False, f"{reason}; the log could not be finished: {exc}"
+    if progress:
+        _print_progress(stats, scenario.Ts, time.monotonic() - start)
+    extra = {f"messages_{name}": float(n) for name, n in stats.counts.items()}
+    return NodeResult(
+        NAME, ok, stats.counts["PlantState"], f"{reason}; log {path}" if reason else f"log {path}",
+        rejected=stats.rejected, deadline_misses=stats.misses, wall_s=time.monotonic() - start, extra=extra,
+    )
+
+
+def _chunking(config: NodeConfig) -> dict[str, int]:
+    log = config.scenario.log
+    if log.chunk_size is not None:
+        # Chunks by size only: a bucket of simulated time longer than any run.
+        return {"chunk_bytes": int(log.chunk_size), "chunk_duration_ns": 1 << 62}
+    return {"chunk_duration_ns": max(1, int(round(log.chunk_duration * 1e9)))}
+
+
+def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progress: bool, start: float) -> tuple[bool, str]:
+    """Log messages until the end; (ok, reason)."""
+    run_id, Ts, timeout = config.run_id, config.scenario.Ts, config.scenario.transport.timeout_s
+    last_t_ns = 0
+    next_progress = start
+    end = None
+    lost = ""
+    wait_until = None
+    while True:
+        if wait_until is not None and (time.monotonic() >= wait_until or (end is not None and _complete(stats, end))):
+            break
+        try:
+            received = session.receive(QUIET_S if wait_until is not None else timeout, check_peers=not lost)
+        except PeerLostError as exc:
+            lost = str(exc).removeprefix(f"{NAME}: ")
+            wait_until = time.monotonic() + END_GRACE_S
+            continue
+        if progress and time.monotonic() >= next_progress:
+            _print_progress(stats, Ts, time.monotonic() - start)
+            next_progress = time.monotonic() + 0.25
+        if received is None:
+            if wait_until is not None and (lost or (end is not None and not end.ok)):
+                break  # quiet after a failure: everything in flight is in
+            if wait_until is None:
+                return False, f"no message of run {run_id} for {timeout:g} s"
+            continue
+        message_type = received.message_type
+        try:
+            if not message_type:
+                raise MessageError("a key of this run that is no cosim message")
+            message = messages.decode(message_type, received.payload, run_id=run_id)
+        except MessageError:
+            stats.rejected += 1
+            continue
+        t_ns = last_t_ns if message_type == "EndOfRun" else message.t_ns
+        writer.write(message_type, t_ns, received.payload)
+        stats.counts[message_type] += 1
+        if message_type == "PlantState":
+            last_t_ns = max(last_t_ns, t_ns)
+            stats.last_k = max(stats.last_k, message.k)
+            stats.misses += bool(message.deadline_miss)
+        elif message_type == "Control":
+            stats.solve_ns.append(message.solve_time_ns)
+            stats.fallbacks += bool(message.fallback)
+        elif message_type == "EndOfRun" and (end is None or (end.ok and not message.ok)):
+            end = message
+            wait_until = time.monotonic() + END_GRACE_S
+    if end is not None and end.ok and end.node == "plant":
+        if not _complete(stats, end):
+            return False, f"the run ended but samples are missing from the log: {stats.counts}"
+        return True, f"completed {end.samples} samples"
+    if end is not None:
+        return False, f"the {end.node or 'unknown'} node ended the run: {end.reason}"
+    return False, lost
+
+
+def _complete(stats: _Stats, end) -> bool:
+    """True once every sample the plant's end-of-run announces is logged."""
+    n = stats.counts
+    return n["PlantState"] >= end.samples + 1 and n["Control"] >= end.samples and n["HorizonSolution"] >= end.samples
+
+
+def _print_progress(stats: _Stats, Ts: float, wall_s: float) -> None:
+    print(PROGRESS_PREFIX + json.dumps(stats.progress(Ts, wall_s)), file=sys.stdout, flush=True)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``cosim record``."""
+    common.add_arguments(parser)
+    parser.add_argument("--log", default=None, metavar="PATH", help="MCAP file to write (default: logs/<run-id>.mcap)")
+    parser.add_argument("--progress", action="store_true", help="print progress lines (JSON) on stdout")
+
+
+def main(args: argparse.Namespace) -> int:
+    """``cosim record``: run the recorder node; exit status 0 if the run completed and the log is whole."""
+    common.stop_on_sigterm()
+    return common.report(run(common.config_from_args(args, log_path=args.log), progress=args.progress))

@@ -1,0 +1,408 @@
+"""zenoh sessions of the run's nodes: safe defaults, liveliness, a start barrier, timed waits.
+
+The only module that imports zenoh. A :class:`NodeSession` is one node of one run: a peer
+session that listens only on explicit endpoints (loopback by default), with multicast
+scouting off; reliable publishers whose congestion control blocks rather than drops; a
+liveliness token ``cosim/<run>/node/<name>``; and a liveliness subscriber that notices a
+peer that vanishes.
+
+Received samples are handed to the node's thread through zenoh FIFO channels, filled by
+zenoh's own threads without any Python callback (so nothing runs, let alone blocks, on a
+zenoh thread, and those threads never wait for the GIL). :meth:`NodeSession.receive`
+polls the channels: it spins (yielding the CPU) for a short while, which keeps the
+lockstep round trip near the loopback latency, then sleeps in short steps; every wait has a
+deadline.
+"""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+
+import zenoh
+
+from cosim import messages
+from cosim.errors import ConfigError, PeerLostError, TransportError
+from cosim.scenario import TransportConfig
+
+#: Loopback endpoint with an OS-picked port: where a node listens if told nothing.
+DEFAULT_LISTEN = "tcp/127.0.0.1:0"
+#: The node names of a run.
+NODES = ("plant", "controller", "recorder")
+#: A wait spins (with ``sched_yield``) this long before it sleeps in steps [s].
+SPIN_S = 0.002
+#: Sleep step of a wait after the spin [s].
+SLEEP_S = 100e-6
+#: Capacity of each receive channel [samples]; full channels make zenoh push back.
+CHANNEL_CAPACITY = 1 << 16
+#: Link lease [ms]: a peer silent this long (cable pulled, host frozen) is declared gone.
+#: A killed process closes its sockets, which is noticed at once.
+LEASE_MS = 1000
+#: zenoh's low-latency transport (no batching, no QoS lanes): about 30 % less round-trip
+#: time on loopback. Every peer of a run must use the same setting; messages must fit
+#: in one 64 KiB batch (a horizon solution of nx = 16, N = 100 is ~30 KiB).
+LOW_LATENCY = True
+
+
+def node_key(run_id: str, name: str) -> str:
+    """Liveliness key of node ``name`` of run ``run_id``."""
+    return f"cosim/{messages.check_run_id(run_id)}/node/{name}"
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that is free on ``host`` right now (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
+
+
+def session_config(
+    transport: TransportConfig, listen: Sequence[str] = (), connect: Sequence[str] = ()
+) -> zenoh.Config:
+    """The zenoh configuration of a node.
+
+    Parameters
+    ----------
+    transport : TransportConfig
+        The scenario's ``[transport]``: its endpoints are used where ``listen`` /
+        ``connect`` are empty, its ``timeout_s`` bounds the connect attempts, and its TLS
+        and user/password settings are applied.
+    listen, connect : sequence of str
+        Endpoints like ``"tcp/127.0.0.1:7447"`` (command line); they replace the scenario's.
+
+    Notes
+    -----
+    Peer mode, multicast scouting off (gossip over established links stays on, so nodes
+    that know one peer find the others). Nothing listens unless named: the default is
+    :data:`DEFAULT_LISTEN`. ``connect/exit_on_failure`` is off with a finite
+    ``connect/timeout_ms``, so a peer that is not up yet is retried in the background and
+    the start barrier's timeout reports it by name.
+    """
+    listen = list(listen) or list(transport.listen) or [DEFAULT_LISTEN]
+    connect = list(connect) or list(transport.connect)
+    config = zenoh.Config()
+    timeout_ms = int(transport.timeout_s * 1000)
+    items: dict[str, object] = {
+        "mode": "peer",
+        "scouting/multicast/enabled": False,
+        "listen/endpoints": listen,
+        "connect/endpoints": connect,
+        "connect/timeout_ms": min(timeout_ms, 1000),
+        "connect/exit_on_failure": False,
+        "connect/retry": {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2},
+        "transport/link/tx/lease": LEASE_MS,
+    }
+    if LOW_LATENCY:
+        items["transport/unicast/lowlatency"] = True
+        items["transport/unicast/qos/enabled"] = False
+    items.update(_security_items(transport))
+    for key, value in items.items():
+        try:
+            config.insert_json5(key, json.dumps(value))
+        except zenoh.ZError as exc:
+            raise ConfigError(f"zenoh rejected {key} = {value!r}: {exc}") from exc
+    return config
+
+
+def _security_items(transport: TransportConfig) -> dict[str, object]:
+    """zenoh settings of the scenario's TLS and user/password authentication."""
+    items: dict[str, object] = {}
+    tls = transport.tls
+    if tls is not None:
+        items["transport/link/tls/root_ca_certificate"] = str(tls.root_ca)
+        if tls.cert is not None and tls.key is not None:
+            items["transport/link/tls/listen_certificate"] = str(tls.cert)
+            items["transport/link/tls/listen_private_key"] = str(tls.key)
+            if tls.mtls:
+                items["transport/link/tls/connect_certificate"] = str(tls.cert)
+                items["transport/link/tls/connect_private_key"] = str(tls.key)
+        items["transport/link/tls/enable_mtls"] = bool(tls.mtls)
+    auth = transport.auth
+    if auth is not None:
+        if auth.user is not None and auth.password_file is not None:
+            items["transport/auth/usrpwd/user"] = auth.user
+            items["transport/auth/usrpwd/password"] = _password(auth.password_file)
+        if auth.dictionary_file is not None:
+            items["transport/auth/usrpwd/dictionary_file"] = str(auth.dictionary_file)
+    return items
+
+
+def _password(path: Path) -> str:
+    try:
+        password = Path(path).read_text(encoding="utf-8").strip()
+    except OSError as exc:
+        raise ConfigError(f"cannot read the password file {str(path)!r}: {exc.strerror}") from exc
+    if not password:
+        raise ConfigError(f"the password file {str(path)!r} is empty")
+    return password
+
+
+@dataclass(frozen=True)
+class Received:
+    """One sample as received: its message type and the payload bytes, untouched."""
+
+    message_type: str
+    payload: bytes
+
+
+class Publisher:
+    """A reliable, blocking publisher of one message type of the run."""
+
+    def __init__(self, publisher: zenoh.Publisher, message_type: str) -> None:
+        self._publisher = publisher
+        self.message_type = message_type
+
+    @property
+    def matched(self) -> bool:
+        """True once some subscriber of this key is known."""
+        return bool(self._publisher.matching_status.matching)
+
+    def put(self, payload: bytes) -> None:
+        """Publish ``payload`` (serialized protobuf)."""
+        try:
+            self._publisher.put(payload)
+        except zenoh.ZError as exc:
+            raise TransportError(f"cannot publish {self.message_type}: {exc}") from exc
+
+
+class NodeSession:
+    """One node of one run on zenoh: a context manager, closed idempotently.
+
+    Parameters
+    ----------
+    run_id : str
+    name : str
+        This node's name (one of :data:`NODES`, or another for tools).
+    transport : TransportConfig
+    listen, connect : sequence of str
+        Endpoints overriding the scenario's (see :func:`session_config`).
+    peers : sequence of str
+        Nodes this one needs: the start barrier waits for them, and losing one ends the
+        wait with :class:`PeerLostError` naming it.
+    subscribe : sequence of str
+        Message types to receive (keys of :data:`cosim.messages.TOPICS`), or ``["**"]``
+        for every key of the run.
+
+    Notes
+    -----
+    Subscribers and publishers are declared before the liveliness token, and all of a
+    node's declarations travel in order on each link, so a peer that sees the token also
+    knows the subscribers: a put made after the barrier is not lost.
+    """
+
+    def __init__(
+        self,
+        run_id: str,
+        name: str,
+        transport: TransportConfig,
+        listen: Sequence[str] = (),
+        connect: Sequence[str] = (),
+        peers: Sequence[str] = (),
+        subscribe: Sequence[str] = (),
+    ) -> None:
+        self.run_id = messages.check_run_id(run_id)
+        self.name = name
+        self.peers = tuple(p for p in peers if p != name)
+        self.timeout_s = float(transport.timeout_s)
+        self._prefix = f"cosim/{self.run_id}/"
+        self._types = {topic: message_type for message_type, topic in messages.TOPICS.items()}
+        config = session_config(transport, listen, connect)
+        try:
+            self._session = zenoh.open(config)
+        except zenoh.ZError as exc:
+            raise TransportError(f"{name}: cannot open a zenoh session: {exc}") from exc
+        self._closed = False
+        self._alive: set[str] = set()
+        self._lost: list[str] = []
+        self._publishers: list[Publisher] = []
+        try:
+            self._channels = [self._declare_subscriber(t) for t in subscribe]
+            self._liveliness = self._session.liveliness().declare_subscriber(
+                f"{self._prefix}node/*", zenoh.handlers.FifoChannel(1024), history=True
+            )
+        except zenoh.ZError as exc:
+            self.close()
+            raise TransportError(f"{name}: cannot subscribe: {exc}") from exc
+        self._token: zenoh.LivelinessToken | None = None
+
+    def _declare_subscriber(self, message_type: str) -> zenoh.Subscriber:
+        key = f"{self._prefix}**" if message_type == "**" else messages.key(self.run_id, message_type)
+        return self._session.declare_subscriber(key, zenoh.handlers.FifoChannel(CHANNEL_CAPACITY))
+
+    def publisher(self, message_type: str) -> Publisher:
+        """A publisher of ``message_type`` (RELIABLE, congestion control BLOCK, express)."""
+        try:
+            publisher = self._session.declare_publisher(
+                messages.key(self.run_id, message_type),
+                reliability=zenoh.Reliability.RELIABLE,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                # Express skips the batching wait: one message per sample, sent now.
+                express=True,
+            )
+        except zenoh.ZError as exc:
+            raise TransportError(f"{self.name}: cannot declare a publisher of {message_type}: {exc}") from exc
+        wrapped = Publisher(publisher, message_type)
+        self._publishers.append(wrapped)
+        return wrapped
+
+    def announce(self) -> None:
+        """Declare this node's liveliness token (after its subscribers and publishers)."""
+        if self._token is None:
+            self._token = self._session.liveliness().declare_token(node_key(self.run_id, self.name))
+
+    # --- liveliness ---------------------------------------------------------------------
+
+    def _poll_liveliness(self) -> None:
+        while True:
+            sample = self._liveliness.try_recv()
+            if sample is None:
+                return
+            node = str(sample.key_expr).rsplit("/", 1)[-1]
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(node)
+            else:
+                self._alive.discard(node)
+                if node in self.peers and node not in self._lost:
+                    self._lost.append(node)
+
+    @property
+    def lost(self) -> tuple[str, ...]:
+        """Needed peers whose liveliness was lost, in the order noticed."""
+        self._poll_liveliness()
+        return tuple(self._lost)
+
+    def alive(self) -> frozenset[str]:
+        """Nodes of this run whose liveliness token is seen now."""
+        self._poll_liveliness()
+        return frozenset(self._alive)
+
+    def check_peers(self) -> None:
+        """Raise :class:`PeerLostError` if a needed peer vanished."""
+        lost = self.lost
+        if lost:
+            raise PeerLostError(
+                f"{self.name}: the {lost[0]} node of run {self.run_id} vanished (liveliness lost)"
+            )
+
+    def start_barrier(self, timeout_s: float | None = None) -> float:
+        """Announce this node and wait until every needed peer is up and matched.
+
+        Returns
+        -------
+        float
+            Seconds waited.
+
+        Raises
+        ------
+        TransportError
+            A peer did not appear (or a publisher found no subscriber) within the timeout.
+        PeerLostError
+            A peer appeared and vanished again.
+        """
+        self.announce()
+        timeout_s = self.timeout_s if timeout_s is None else float(timeout_s)
+        start = time.monotonic()
+        deadline = start + timeout_s
+        while True:
+            self.check_peers()
+            missing = [p for p in self.peers if p not in self._alive]
+            unmatched = [p.message_type for p in self._publishers if not p.matched]
+            if not missing and not unmatched:
+                return time.monotonic() - start
+            if time.monotonic() >= deadline:
+                if missing:
+                    raise TransportError(
+                        f"{self.name}: no {', '.join(missing)} node of run {self.run_id} appeared within "
+                        f"{timeout_s:g} s; start it with the same --run-id and check --listen/--connect"
+                    )
+                raise TransportError(
+                    f"{self.name}: nobody subscribes to {', '.join(unmatched)} of run {self.run_id} "
+                    f"after {timeout_s:g} s"
+                )
+            time.sleep(0.002)
+
+    def wait_gone(self, nodes: Sequence[str], timeout_s: float) -> bool:
+        """Wait until none of ``nodes`` is alive; True if they left within ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while self.alive() & set(nodes):
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.002)
+        return True
+
+    # --- receiving ----------------------------------------------------------------------
+
+    def _try_receive(self) -> Received | None:
+        for channel in self._channels:
+            sample = channel.try_recv()
+            if sample is not None:
+                topic = str(sample.key_expr)
+                message_type = self._types.get(topic[len(self._prefix):], "") if topic.startswith(self._prefix) else ""
+                return Received(message_type, sample.payload.to_bytes())
+        return None
+
+    def receive(self, timeout_s: float, *, check_peers: bool = True) -> Received | None:
+        """The next sample of the subscribed keys, or None when ``timeout_s`` [s] passed.
+
+        Samples already received are returned before a lost peer is reported, so a node
+        handles everything its peer sent before it vanished.
+
+        Parameters
+        ----------
+        timeout_s : float
+            Longest wait [s]; 0 polls once.
+        check_peers : bool
+            Raise :class:`PeerLostError` when a needed peer vanished and nothing is pending.
+
+        Returns
+        -------
+        Received or None
+            ``message_type`` is ``""`` for a key that is no message of this run.
+        """
+        received = self._try_receive()
+        if received is not None:
+            return received
+        now = time.monotonic()
+        deadline = now + timeout_s
+        spin_until = now + SPIN_S
+        while True:
+            if check_peers:
+                self.check_peers()
+            received = self._try_receive()
+            if received is not None:
+                return received
+            now = time.monotonic()
+            if now >= deadline:
+                return None
+            if now < spin_until:
+                os.sched_yield()
+            else:
+                time.sleep(min(SLEEP_S, deadline - now))
+
+    # --- closing ------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Withdraw the token and close the session; later calls do nothing."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._token is not None:
+                self._token.undeclare()
+        except zenoh.ZError:
+            pass  # the session is going away anyway
+        finally:
+            self._session.close()
+
+    def __enter__(self) -> NodeSession:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
