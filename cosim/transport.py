@@ -36,6 +36,8 @@ DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 NODES = ("plant", "controller", "recorder")
 #: A wait spins (with ``sched_yield``) this long before it sleeps in steps [s].
 SPIN_S = 0.002
+#: A waiting node looks at its peers' liveliness this often [s].
+PEER_CHECK_S = 0.001
 #: Sleep step of a wait after the spin [s].
 SLEEP_S = 100e-6
 #: Capacity of each receive channel [samples]; full channels make zenoh push back.
@@ -234,8 +236,11 @@ class NodeSession:
         key = f"{self._prefix}**" if message_type == "**" else messages.key(self.run_id, message_type)
         return self._session.declare_subscriber(key, zenoh.handlers.FifoChannel(CHANNEL_CAPACITY))
 
-    def publisher(self, message_type: str) -> Publisher:
-        """A publisher of ``message_type`` (RELIABLE, congestion control BLOCK, express)."""
+    def publisher(self, message_type: str, *, required: bool = True) -> Publisher:
+        """A publisher of ``message_type`` (RELIABLE, congestion control BLOCK, express).
+
+        The start barrier waits until a ``required`` publisher has a subscriber.
+        """
         try:
             publisher = self._session.declare_publisher(
                 messages.key(self.run_id, message_type),
@@ -247,7 +252,8 @@ class NodeSession:
         except zenoh.ZError as exc:
             raise TransportError(f"{self.name}: cannot declare a publisher of {message_type}: {exc}") from exc
         wrapped = Publisher(publisher, message_type)
-        self._publishers.append(wrapped)
+        if required:
+            self._publishers.append(wrapped)
         return wrapped
 
     def announce(self) -> None:
@@ -370,9 +376,12 @@ class NodeSession:
         now = time.monotonic()
         deadline = now + timeout_s
         spin_until = now + SPIN_S
+        next_check = now
         while True:
-            if check_peers:
+            if check_peers and now >= next_check:
+                # Liveliness changes are rare: a look every PEER_CHECK_S keeps the spin tight.
                 self.check_peers()
+                next_check = now + PEER_CHECK_S
             received = self._try_receive()
             if received is not None:
                 return received

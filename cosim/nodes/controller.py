@@ -64,8 +64,8 @@ def run(config: NodeConfig) -> NodeResult:
     nx = len(scenario.state_names)
     with common.open_session(config, NAME, ["PlantState", "EndOfRun"]) as session:
         control_pub = session.publisher("Control")
-        solution_pub = session.publisher("HorizonSolution")
-        end_pub = session.publisher("EndOfRun")
+        solution_pub = session.publisher("HorizonSolution", required=False)
+        end_pub = session.publisher("EndOfRun", required=False)
         session.start_barrier(config.start_timeout_s)
         start = time.monotonic()
         run_id, Ts, timeout = config.run_id, scenario.Ts, scenario.transport.timeout_s

@@ -40,7 +40,7 @@ class _Plant:
         self.misses = 0
         self.applied = 0
         self.state_pub = session.publisher("PlantState")
-        self.end_pub = session.publisher("EndOfRun")
+        self.end_pub = session.publisher("EndOfRun", required=False)
 
     def publish_state(self, k: int, x: np.ndarray, held: np.ndarray | None, miss: bool) -> None:
         message = messages.PlantState(

@@ -1,0 +1,407 @@
+"""``cosim run``: one command that runs a scenario as three zenoh processes and sums it up.
+
+The scenario is validated first (nothing starts on bad input). Then a fresh run id and
+free loopback ports are picked and the plant, controller and recorder start as
+``python -m cosim.cli <verb>`` subprocesses, fully meshed over ``tcp/127.0.0.1``. The
+recorder's progress lines drive a plain-text progress bar on stderr; at the end the log is
+read back for the summary. Ctrl-C or SIGTERM stops every child cleanly (each sends its
+end-of-run, the recorder finishes the file); a child that does not stop in time is killed.
+
+Subprocesses rather than ``multiprocessing``: each node is then exactly what a user starts
+by hand on another host, and a spawn start costs the same imports either way.
+"""
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from types import FrameType
+
+import numpy as np
+
+from cosim.errors import LogError
+from cosim.nodes.common import RESULT_PREFIX, NodeResult
+from cosim.nodes.recorder import PROGRESS_PREFIX
+from cosim.scenario import Scenario, load_scenario
+from cosim.transport import free_port
+
+#: The nodes in start order.
+VERBS = ("record", "controller", "plant")
+_NODE = {"record": "recorder", "controller": "controller", "plant": "plant"}
+#: After one child failed, how long the others get to stop on their own [s].
+STOP_GRACE_S = 3.0
+#: After SIGTERM, how long a child gets before SIGKILL [s].
+KILL_GRACE_S = 3.0
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What a run did, from the nodes' results and the log.
+
+    Attributes
+    ----------
+    ok : bool
+    run_id : str
+    log_path : str
+    replay : str
+        The command that replays the log in Rerun.
+    samples : int
+        Controls logged (``K`` when the run completed).
+    wall_s : float
+        Wall time of the sample loop [s] (the plant's, start barrier to end).
+    total_s : float
+        Wall time of the whole command, process starts included [s].
+    samples_per_s : float
+    tracking_error : float
+        Mean ``||x_k - x_ref(t_k)||`` over the controlled samples.
+    constraint_margin : float
+        ``min_k -max_i C_i(x_k)``; negative means a forbidden region was entered.
+    solve_mean_us, solve_median_us, solve_p99_us, solve_max_us : float
+        Solve-time statistics [us].
+    fallbacks : int
+    deadline_misses : int
+    rejected : int
+        Messages rejected by all nodes (another run, an unexpected k, undecodable).
+    reason : str
+        How it ended, in words (the failing node's reason if any).
+    """
+
+    ok: bool
+    run_id: str
+    log_path: str
+    replay: str
+    samples: int
+    wall_s: float
+    total_s: float
+    samples_per_s: float
+    tracking_error: float
+    constraint_margin: float
+    solve_mean_us: float
+    solve_median_us: float
+    solve_p99_us: float
+    solve_max_us: float
+    fallbacks: int
+    deadline_misses: int
+    rejected: int
+    reason: str
+
+    def to_json(self) -> str:
+        """The summary as JSON (NaN and infinities as strings)."""
+        return json.dumps({k: _jsonable(v) for k, v in asdict(self).items()}, indent=2)
+
+    def to_text(self) -> str:
+        """The summary as a few lines for a terminal."""
+        lines = [
+            f"run {self.run_id}: {'completed' if self.ok else 'FAILED'} - {self.reason}",
+            f"  samples          {self.samples} in {self.wall_s:.3f} s ({self.samples_per_s:.0f} samples/s; "
+            f"{self.total_s:.2f} s with process start)",
+            f"  tracking error   {self.tracking_error:.6g}",
+            f"  constraint margin {self.constraint_margin:.6g}",
+            f"  solve time [us]  mean {self.solve_mean_us:.1f}, median {self.solve_median_us:.1f}, "
+            f"p99 {self.solve_p99_us:.1f}, max {self.solve_max_us:.1f}",
+            f"  fallbacks        {self.fallbacks}",
+            f"  deadline misses  {self.deadline_misses}",
+            f"  rejected messages {self.rejected}",
+            f"  log              {self.log_path}",
+            f"  replay with      {self.replay}",
+        ]
+        return "\n".join(lines)
+
+
+def _jsonable(value: object) -> object:
+    if isinstance(value, float) and not np.isfinite(value):
+        return str(value)
+    return value
+
+
+def new_run_id() -> str:
+    """A fresh run id: UTC date and time plus 6 random hex digits."""
+    return time.strftime("%Y%m%d-%H%M%S", time.gmtime()) + "-" + secrets.token_hex(3)
+
+
+def node_commands(
+    scenario_arg: str | None, run_id: str, log_path: Path, overrides: list[str], ports: dict[str, int]
+) -> dict[str, list[str]]:
+    """The command line of each node: each listens on its own port and connects to the others."""
+    commands = {}
+    for verb in VERBS:
+        node = _NODE[verb]
+        command = [sys.executable, "-m", "cosim.cli", verb]
+        if scenario_arg is not None:
+            command.append(scenario_arg)
+        command += ["--run-id", run_id, "--listen", f"tcp/127.0.0.1:{ports[node]}"]
+        for other, port in ports.items():
+            if other != node:
+                command += ["--connect", f"tcp/127.0.0.1:{port}"]
+        command += overrides
+        if verb == "record":
+            command += ["--log", str(log_path), "--progress"]
+        commands[node] = command
+    return commands
+
+
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM if ``cosim run`` dies, so no node outlives it (Linux)."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # not Linux: the nodes still stop when their peers vanish
+
+
+class _Child:
+    """One node process and what it printed."""
+
+    def __init__(self, node: str, command: list[str], out: _Console) -> None:
+        self.node = node
+        self.result: NodeResult | None = None
+        self.stderr: list[str] = []
+        self._out = out
+        self.process = subprocess.Popen(
+            command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            text=True, bufsize=1, preexec_fn=_die_with_parent,
+            # Own process group (Ctrl-C reaches only `cosim run`, which stops the nodes in
+            # order) but the same session: a new session is a new scheduler autogroup, across
+            # which the waiting nodes' sched_yield does not hand the CPU to a working peer.
+            process_group=0,
+        )
+        self._threads = [
+            threading.Thread(target=self._read_stdout, daemon=True),
+            threading.Thread(target=self._read_stderr, daemon=True),
+        ]
+        for thread in self._threads:
+            thread.start()
+
+    def _read_stdout(self) -> None:
+        for line in self.process.stdout:
+            if line.startswith(RESULT_PREFIX):
+                self.result = NodeResult.from_json(line[len(RESULT_PREFIX):])
+            elif line.startswith(PROGRESS_PREFIX):
+                self._out.progress = json.loads(line[len(PROGRESS_PREFIX):])
+            else:
+                self._out.message(f"[{self.node}] {line.rstrip()}")
+
+    def _read_stderr(self) -> None:
+        for line in self.process.stderr:
+            self.stderr.append(line.rstrip())
+            self._out.message(f"[{self.node}] {line.rstrip()}")
+
+    def join(self) -> None:
+        for thread in self._threads:
+            thread.join(timeout=2.0)
+
+    @property
+    def running(self) -> bool:
+        return self.process.poll() is None
+
+
+class _Console:
+    """The progress bar and the children's messages on stderr, one writer at a time."""
+
+    def __init__(self, samples: int, Ts: float, enabled: bool) -> None:
+        self.samples, self.Ts, self.enabled = samples, Ts, enabled
+        self.progress: dict[str, float] | None = None
+        self._lock = threading.Lock()
+        self._tty = sys.stderr.isatty()
+        self._shown = False
+        self._last_line = 0.0
+
+    def message(self, text: str) -> None:
+        with self._lock:
+            if self._shown and self._tty:
+                sys.stderr.write("\r\033[K")
+            sys.stderr.write(text + "\n")
+            sys.stderr.flush()
+            self._shown = False
+
+    def refresh(self) -> None:
+        p = self.progress
+        if not self.enabled or p is None:
+            return
+        now = time.monotonic()
+        if not self._tty and now - self._last_line < 2.0:
+            return  # a log file gets a line every 2 s, not a stream of carriage returns
+        self._last_line = now
+        done = min(1.0, max(0.0, (p["k"]) / self.samples)) if self.samples else 1.0
+        bar = "#" * int(30 * done) + "-" * (30 - int(30 * done))
+        text = (
+            f"[{bar}] t {p['t']:.3f}/{self.samples * self.Ts:.3f} s | {p['samples_per_s']:.0f} samples/s | "
+            f"solve p50 {p['solve_p50_us']:.0f} us max {p['solve_max_us']:.0f} us | misses {p['deadline_misses']}"
+        )
+        with self._lock:
+            sys.stderr.write(("\r\033[K" + text) if self._tty else text + "\n")
+            sys.stderr.flush()
+            self._shown = True
+
+    def done(self) -> None:
+        with self._lock:
+            if self._shown and self._tty:
+                sys.stderr.write("\n")
+                sys.stderr.flush()
+            self._shown = False
+
+
+def run_scenario(
+    scenario: Scenario, scenario_arg: str | None, overrides: list[str], log_path: Path | None = None,
+    progress: bool = True,
+) -> RunSummary:
+    """Run ``scenario`` as three processes and return the summary.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Validated, overrides applied (used for the log path and the summary).
+    scenario_arg : str or None
+        How the children name the scenario (the command line's argument).
+    overrides : list of str
+        Command-line overrides the children get (``--duration``, ``--plant``, ``--mode``).
+    log_path : Path, optional
+        Default: ``[log] path`` or ``<[log] dir>/<run-id>.mcap``.
+    progress : bool
+        Show the progress bar on stderr.
+    """
+    start = time.monotonic()
+    run_id = new_run_id()
+    if log_path is None:
+        log = scenario.log
+        log_path = Path(log.path) if log.path is not None else Path(log.dir) / f"{run_id}.mcap"
+    ports: dict[str, int] = {}
+    while len(set(ports.values())) < 3:
+        ports = {node: free_port() for node in ("plant", "controller", "recorder")}
+    samples = int(round(scenario.duration / scenario.Ts))
+    console = _Console(samples, scenario.Ts, progress)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    children: list[_Child] = []
+    interrupted = False
+    try:
+        for node, command in node_commands(scenario_arg, run_id, log_path, overrides, ports).items():
+            children.append(_Child(node, command, console))
+        failed_at: float | None = None
+        while any(c.running for c in children):
+            if stop.is_set() and not interrupted:
+                interrupted = True
+                console.message("cosim run: stopping the nodes")
+                _terminate([c for c in children if c.running])
+            if failed_at is None and any(c.process.poll() not in (None, 0) for c in children):
+                failed_at = time.monotonic()
+            if failed_at is not None and time.monotonic() - failed_at > STOP_GRACE_S:
+                _terminate([c for c in children if c.running])
+                failed_at = float("inf")
+            console.refresh()
+            time.sleep(0.05)
+    finally:
+        _terminate([c for c in children if c.running])
+        for child in children:
+            child.join()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        console.done()
+    return _summarize(scenario, run_id, log_path, children, time.monotonic() - start, interrupted)
+
+
+def _terminate(children: list[_Child]) -> None:
+    """SIGTERM, then SIGKILL after :data:`KILL_GRACE_S`; returns when all have exited."""
+    for child in children:
+        if child.running:
+            child.process.terminate()
+    deadline = time.monotonic() + KILL_GRACE_S
+    for child in children:
+        try:
+            child.process.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            child.process.kill()
+            child.process.wait()
+
+
+def _summarize(
+    scenario: Scenario, run_id: str, log_path: Path, children: list[_Child], total_s: float, interrupted: bool
+) -> RunSummary:
+    from cosim.log import read_log
+
+    results = {c.node: c.result for c in children}
+    codes = {c.node: c.process.returncode for c in children}
+    reasons = []
+    for child in children:
+        result = child.result
+        if result is not None and not result.ok:
+            reasons.append(f"{child.node}: {result.reason}")
+        elif result is None and codes[child.node] != 0:
+            last = child.stderr[-1] if child.stderr else "no output"
+            reasons.append(f"{child.node} exited with status {codes[child.node]}: {last}")
+    if interrupted:
+        reasons.insert(0, "interrupted")
+    nan = float("nan")
+    stats = {"tracking_error": nan, "constraint_margin": nan, "solve": np.array([]), "fallbacks": 0, "misses": 0, "samples": 0}
+    try:
+        log = read_log(log_path)
+        controlled = ~np.isnan(log.u).any(axis=1) if log.u.size else np.zeros(log.samples, dtype=bool)
+        rows = controlled & ~np.isnan(log.x).any(axis=1)
+        stats["samples"] = int(np.count_nonzero(controlled))
+        if rows.any():
+            stats["tracking_error"] = float(np.mean(np.linalg.norm(log.x[rows] - log.x_ref[rows], axis=1)))
+            if log.constraint.shape[1]:
+                stats["constraint_margin"] = float(np.min(-log.constraint[rows].max(axis=1)))
+            else:
+                stats["constraint_margin"] = float("inf")
+        stats["solve"] = log.solve_time[controlled] * 1e6
+        stats["fallbacks"] = int(np.count_nonzero(log.fallback[controlled]))
+        stats["misses"] = int(np.count_nonzero(log.deadline_miss))
+    except LogError as exc:
+        reasons.append(f"log: {exc}; try `cosim recover {log_path}`")
+    solve = stats["solve"]
+    plant = results.get("plant")
+    wall = plant.wall_s if plant is not None else total_s
+    ok = not reasons and all(code == 0 for code in codes.values())
+    reason = "; ".join(reasons) if reasons else (plant.reason if plant is not None else "")
+    return RunSummary(
+        ok=ok, run_id=run_id, log_path=str(log_path), replay=f"cosim replay {log_path}",
+        samples=stats["samples"], wall_s=wall, total_s=total_s,
+        samples_per_s=stats["samples"] / wall if wall > 0 else 0.0,
+        tracking_error=stats["tracking_error"], constraint_margin=stats["constraint_margin"],
+        solve_mean_us=float(solve.mean()) if solve.size else nan,
+        solve_median_us=float(np.median(solve)) if solve.size else nan,
+        solve_p99_us=float(np.percentile(solve, 99)) if solve.size else nan,
+        solve_max_us=float(solve.max()) if solve.size else nan,
+        fallbacks=stats["fallbacks"], deadline_misses=stats["misses"],
+        rejected=sum(r.rejected for r in results.values() if r is not None),
+        reason=reason,
+    )
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``cosim run``."""
+    parser.add_argument("scenario", nargs="?", default=None, help="scenario TOML file or shipped name (default: the paper's)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S", help="simulated time [s]")
+    parser.add_argument("--plant", default=None, help="'fmu:<path>' or 'python:<module:Class>'")
+    parser.add_argument("--log", default=None, metavar="PATH", help="MCAP file to write (default: logs/<run-id>.mcap)")
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default=None)
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+
+
+def main(args: argparse.Namespace) -> int:
+    """``cosim run``: exit status 0 if every node completed and the log is whole."""
+    scenario = load_scenario(args.scenario).with_overrides(
+        duration=args.duration, plant=args.plant, mode=args.mode, log_path=args.log
+    )
+    overrides = []
+    if args.duration is not None:
+        overrides += ["--duration", repr(float(args.duration))]
+    if args.plant is not None:
+        overrides += ["--plant", args.plant]
+    if args.mode is not None:
+        overrides += ["--mode", args.mode]
+    summary = run_scenario(scenario, args.scenario, overrides, Path(args.log) if args.log else None)
+    print(summary.to_json() if args.json else summary.to_text(), flush=True)
+    return 0 if summary.ok else 1
