@@ -18,6 +18,7 @@ monotone one and ``sigma`` scales all penalties,
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -94,6 +95,17 @@ def _column(values, n: int, what: str) -> ca.SX:
     if column.shape != (n, 1):
         raise ModelError(f"{what} must have {n} entries, got shape {column.shape}")
     return column
+
+
+def _reject_nan(expression: ca.SX, what: str) -> None:
+    """Refuse constant NaN entries: what ``math.exp`` and friends return on a CasADi symbol."""
+    for i in range(expression.numel()):
+        entry = expression.nz[i] if expression.nnz() == expression.numel() else expression[i]
+        if entry.is_constant() and math.isnan(float(entry)):
+            raise ModelError(
+                f"{what} evaluates to NaN on symbols (entry {i}); the model probably calls the math "
+                "module: use arithmetic and numpy ufuncs only (np.exp, np.sin, ...)"
+            )
 
 
 def _matrix(rows, n: int, m: int, what: str) -> ca.SX:
@@ -186,6 +198,9 @@ def derive(problem: OptimalControlProblem, options: SolverOptions | None = None)
         g = _matrix(problem.model.g(ca.vertsplit(x)), nx, nu, "g(x)")
         x_ref, u_ref = _reference(problem, t)
         kappa, kappa_true, constraint = _penalty(problem, options, x, theta, sigma)
+        for expression, what in ((f, "f(x)"), (g, "g(x)"), (x_ref, "x_ref(t)"), (u_ref, "u_ref(t)"),
+                                 (constraint, "a constraint C(x)")):
+            _reject_nan(expression, what)
     except ModelError:
         raise
     except Exception as exc:  # the user's code failed on symbols
