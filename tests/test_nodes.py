@@ -1,0 +1,140 @@
+"""The plant node against stand-in controllers speaking the protocol over real zenoh.
+
+The stand-in is a plain :class:`cosim.transport.NodeSession` named "controller" in the
+test's thread; the plant node runs in another thread of the same process.
+"""
+from __future__ import annotations
+
+import dataclasses
+import secrets
+import threading
+
+import numpy as np
+import pytest
+
+from cosim import messages
+from cosim.nodes import plant as plant_node
+from cosim.nodes.common import NodeConfig
+from cosim.scenario import load_scenario
+from cosim.transport import NodeSession, free_port
+from plants.spec import open_plant
+
+PEERS = ("plant", "controller")
+
+
+def _scenario(duration: float, mode: str = "lockstep", timeout_s: float = 10.0):
+    scenario = load_scenario(None).with_overrides(duration=duration, mode=mode)
+    return dataclasses.replace(scenario, transport=dataclasses.replace(scenario.transport, timeout_s=timeout_s))
+
+
+def _start_plant(scenario):
+    run_id = "t" + secrets.token_hex(4)
+    port = free_port()
+    config = NodeConfig(scenario, run_id, (f"tcp/127.0.0.1:{port}",), (), PEERS)
+    box = {}
+    thread = threading.Thread(target=lambda: box.setdefault("result", plant_node.run(config)), daemon=True)
+    thread.start()
+    standin = NodeSession(run_id, "controller", scenario.transport, [f"tcp/127.0.0.1:{free_port()}"],
+                          [f"tcp/127.0.0.1:{port}"], peers=("plant",), subscribe=["PlantState", "EndOfRun"])
+    return run_id, config, standin, thread, box
+
+
+def _control(run_id: str, k: int, u) -> bytes:
+    return messages.Control(run_id=run_id, k=k, u=list(u)).SerializeToString()
+
+
+def _states_until_end(standin: NodeSession, run_id: str, on_state=None):
+    states = []
+    while True:
+        received = standin.receive(10.0, check_peers=False)
+        assert received is not None, "the plant went silent"
+        if received.message_type == "EndOfRun":
+            return states, messages.decode("EndOfRun", received.payload, run_id=run_id)
+        state = messages.decode("PlantState", received.payload, run_id=run_id)
+        states.append(state)
+        if on_state is not None:
+            on_state(state)
+
+
+def test_wrong_run_and_wrong_k_are_rejected_and_counted_not_applied():
+    scenario = _scenario(0.02)
+    run_id, config, standin, thread, box = _start_plant(scenario)
+    u = np.array([0.5, -0.25])
+    with standin:
+        pub = standin.publisher("Control")
+        standin.start_barrier(30.0)
+
+        def answer(state):
+            if state.k < config.samples:
+                pub.put(_control("someone-else", state.k, [99.0, 99.0]))  # another run
+                pub.put(_control(run_id, state.k + 5, [-99.0, 99.0]))     # a wrong k
+                pub.put(_control(run_id, state.k, u))
+
+        states, end = _states_until_end(standin, run_id, answer)
+    thread.join(10.0)
+    result = box["result"]
+    assert result.ok and end.ok and end.samples == config.samples == 20
+    assert result.rejected == 2 * config.samples
+    # Only the right controls were applied: the same plant stepped with u gives the same bits.
+    reference = open_plant(scenario.plant, scenario.base_dir)
+    x = [reference.reset(scenario.x0, 0.0)]
+    for _ in range(config.samples):
+        x.append(reference.step(u, scenario.Ts))
+    assert [s.k for s in states] == list(range(config.samples + 1))
+    assert np.array_equal(np.array([list(s.x) for s in states]), np.array(x))
+    assert all(list(s.held_control) == u.tolist() for s in states[1:])
+
+
+def test_lockstep_times_out_on_a_controller_that_never_answers():
+    scenario = _scenario(0.02, timeout_s=0.5)
+    run_id, config, standin, thread, box = _start_plant(scenario)
+    with standin:
+        standin.publisher("Control")
+        standin.start_barrier(30.0)
+        states, end = _states_until_end(standin, run_id)
+    thread.join(10.0)
+    result = box["result"]
+    assert not result.ok and not end.ok
+    assert "no control for sample 0" in result.reason and "does not answer" in end.reason
+    assert [s.k for s in states] == [0] and result.samples == 0
+
+
+def test_realtime_holds_the_previous_control_and_counts_misses():
+    scenario = _scenario(0.03, mode="realtime")
+    run_id, config, standin, thread, box = _start_plant(scenario)
+    u = [0.5, -0.25]
+    with standin:
+        pub = standin.publisher("Control")
+        standin.start_barrier(30.0)
+
+        def answer_first_only(state):
+            if state.k == 0:
+                pub.put(_control(run_id, 0, u))
+
+        states, end = _states_until_end(standin, run_id, answer_first_only)
+    thread.join(10.0)
+    result = box["result"]
+    assert result.ok and end.ok and result.samples == config.samples == 30
+    # Control 0 may itself miss its 1 ms deadline on a busy machine; all later ones never come.
+    misses = [s.deadline_miss for s in states[1:]]
+    assert all(misses[1:]) and result.deadline_misses == sum(misses) >= config.samples - 1
+    held = [list(s.held_control) for s in states[2:]]
+    assert held == [held[0]] * len(held) and held[0] in (u, [0.0, 0.0])
+
+
+@pytest.mark.parametrize("bad", [b"\xff\xff\xff", messages.EndOfRun(run_id="x").SerializeToString()])
+def test_garbage_on_the_control_key_is_rejected(bad):
+    scenario = _scenario(0.005)
+    run_id, config, standin, thread, box = _start_plant(scenario)
+    with standin:
+        pub = standin.publisher("Control")
+        standin.start_barrier(30.0)
+
+        def answer(state):
+            if state.k < config.samples:
+                pub.put(bad)
+                pub.put(_control(run_id, state.k, [0.0, 0.0]))
+
+        _states_until_end(standin, run_id, answer)
+    thread.join(10.0)
+    assert box["result"].ok and box["result"].rejected == config.samples

@@ -1,0 +1,122 @@
+"""The zenoh transport: safe defaults, exact payloads, the start barrier, a vanished peer.
+
+Real zenoh sessions on 127.0.0.1 (no mocks).
+"""
+from __future__ import annotations
+
+import json
+import secrets
+import time
+from pathlib import Path
+
+import pytest
+
+from cosim import messages
+from cosim.errors import PeerLostError, TransportError
+from cosim.scenario import AuthConfig, TLSConfig, TransportConfig
+from cosim.transport import NodeSession, free_port, session_config
+
+
+def _get(config, key):
+    return json.loads(config.get_json(key))
+
+
+def test_defaults_listen_on_loopback_only_without_multicast():
+    config = session_config(TransportConfig())
+    assert _get(config, "mode") == "peer"
+    assert _get(config, "listen/endpoints") == ["tcp/127.0.0.1:0"]
+    assert _get(config, "scouting/multicast/enabled") is False
+    # Never exit_on_failure without a finite connect timeout (it can hang forever).
+    assert _get(config, "connect/exit_on_failure") is False
+    assert 0 < _get(config, "connect/timeout_ms") <= 10_000
+
+
+def test_command_line_endpoints_replace_the_scenarios():
+    transport = TransportConfig(listen=("tcp/10.0.0.1:7447",), connect=("tcp/10.0.0.2:7447",))
+    assert _get(session_config(transport), "connect/endpoints") == ["tcp/10.0.0.2:7447"]
+    config = session_config(transport, listen=["tcp/127.0.0.1:9000"], connect=["tcp/127.0.0.1:9001"])
+    assert _get(config, "listen/endpoints") == ["tcp/127.0.0.1:9000"]
+    assert _get(config, "connect/endpoints") == ["tcp/127.0.0.1:9001"]
+
+
+def test_tls_and_user_password_reach_the_zenoh_config(tmp_path: Path):
+    files = {name: tmp_path / name for name in ("ca.pem", "cert.pem", "key.pem", "pw", "dict")}
+    for path in files.values():
+        path.write_text("secret\n")
+    transport = TransportConfig(
+        tls=TLSConfig(files["ca.pem"], files["cert.pem"], files["key.pem"], mtls=True),
+        auth=AuthConfig("alice", files["pw"], files["dict"]),
+    )
+    config = session_config(transport)
+    tls = _get(config, "transport/link/tls")
+    assert tls["root_ca_certificate"] == str(files["ca.pem"])
+    assert tls["listen_certificate"] == str(files["cert.pem"]) == tls["connect_certificate"]
+    assert tls["enable_mtls"] is True
+    usrpwd = _get(config, "transport/auth/usrpwd")
+    assert (usrpwd["user"], usrpwd["password"], usrpwd["dictionary_file"]) == ("alice", "secret", str(files["dict"]))
+
+
+def _pair(run_id: str, transport: TransportConfig = TransportConfig()):
+    port = free_port()
+    a = NodeSession(run_id, "plant", transport, [f"tcp/127.0.0.1:{port}"], [], peers=["controller"],
+                    subscribe=["Control"])
+    b = NodeSession(run_id, "controller", transport, [f"tcp/127.0.0.1:{free_port()}"], [f"tcp/127.0.0.1:{port}"],
+                    peers=["plant"], subscribe=["PlantState"])
+    return a, b
+
+
+def test_payload_bytes_arrive_exactly_and_in_order():
+    run_id = "t" + secrets.token_hex(4)
+    a, b = _pair(run_id)
+    with a, b:
+        pub_a, pub_b = a.publisher("PlantState"), b.publisher("Control")
+        b.announce()
+        a.start_barrier(10.0)
+        b.start_barrier(10.0)
+        payloads = [bytes([i % 256]) * (1 + 37 * i) for i in range(50)]
+        for p in payloads:
+            pub_a.put(p)
+        got = [b.receive(5.0) for _ in payloads]
+        assert [g.message_type for g in got] == ["PlantState"] * len(payloads)
+        assert [g.payload for g in got] == payloads
+        pub_b.put(b"answer")
+        reply = a.receive(5.0)
+        assert (reply.message_type, reply.payload) == ("Control", b"answer")
+        # Nothing else pending: a wait ends empty at its deadline.
+        assert a.receive(0.05) is None
+
+
+def test_barrier_names_the_missing_node():
+    session = NodeSession("t" + secrets.token_hex(4), "plant", TransportConfig(), peers=["controller"])
+    with session, pytest.raises(TransportError, match="no controller node"):
+        session.start_barrier(0.3)
+
+
+def test_vanished_peer_is_reported_by_name_after_pending_samples():
+    run_id = "t" + secrets.token_hex(4)
+    a, b = _pair(run_id)
+    with a:
+        with b:
+            pub = b.publisher("Control")
+            b.announce()
+            a.start_barrier(10.0)
+            pub.put(b"last words")
+            time.sleep(0.2)
+        # b is closed: what it sent first is still delivered, then its loss is reported.
+        first = a.receive(2.0)
+        assert first is not None and first.payload == b"last words"
+        with pytest.raises(PeerLostError, match="controller node of run " + run_id):
+            a.receive(2.0)
+        assert a.lost == ("controller",)
+
+
+def test_other_runs_are_invisible():
+    run_a, run_b = "t" + secrets.token_hex(4), "t" + secrets.token_hex(4)
+    port = free_port()
+    listener = NodeSession(run_a, "controller", TransportConfig(), [f"tcp/127.0.0.1:{port}"], subscribe=["PlantState"])
+    other = NodeSession(run_b, "plant", TransportConfig(), connect=[f"tcp/127.0.0.1:{port}"])
+    with listener, other:
+        pub = other.publisher("PlantState", required=False)
+        time.sleep(0.3)
+        pub.put(messages.PlantState(run_id=run_b, k=0).SerializeToString())
+        assert listener.receive(0.5) is None
