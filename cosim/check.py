@@ -1,0 +1,57 @@
+"""``cosim check``: validate a scenario and check its derived PMP equations.
+
+Runs before any process starts and on any user model: the scenario is loaded (every key
+checked), the PMP equations are derived, the field is compared with finite differences
+of the Hamiltonian and the co-state with finite differences of the optimal cost, both at
+the scenario's initial state.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+#: A derivation passes when both relative errors stay below this.
+THRESHOLD = 1e-5
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """``cosim check [SCENARIO] [--json]``."""
+    parser.add_argument("scenario", nargs="?", default=None,
+                        help="scenario TOML file or shipped name (default: the paper's example)")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Load, derive and check; exit 0 if both checks pass, 1 otherwise."""
+    from controller.check import check_costate, check_field
+    from controller.derivation import derive
+    from cosim.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    problem = scenario.problem
+    costate = check_costate(problem, 0.0, scenario.x0, scenario.solver)
+    field = check_field(derive(problem, scenario.solver), 0.0, scenario.x0, costate.lam0)
+    ok = costate.relative_error < THRESHOLD and field.relative_error < THRESHOLD
+    report = {
+        "scenario": scenario.name,
+        "x0": scenario.x0.tolist(),
+        "field_vs_dH": field.relative_error,
+        "costate_vs_dJ": costate.relative_error,
+        "lam0": costate.lam0.tolist(),
+        "dJ_dx0": costate.gradient.tolist(),
+        "solver_status": costate.status,
+        "ok": ok,
+    }
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        np.set_printoptions(precision=8)
+        print(f"scenario          {scenario.name} (valid)")
+        print(f"x0                {scenario.x0}")
+        print(f"field vs dH       {field.relative_error:.2e} relative (derived x', lam' vs differences of H)")
+        print(f"co-state vs dJ*   {costate.relative_error:.2e} relative (lam(t0) {costate.lam0} "
+              f"vs dJ*/dx0 {costate.gradient})")
+        print("result            " + ("ok" if ok else f"FAILED (threshold {THRESHOLD:g})"))
+    return 0 if ok else 1

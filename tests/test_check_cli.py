@@ -1,0 +1,59 @@
+"""``cosim check`` on shipped scenarios and on a user's own model file."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+
+def run_check(*args: str) -> tuple[int, dict]:
+    done = subprocess.run([sys.executable, "-m", "cosim.cli", "check", *args, "--json"],
+                          capture_output=True, text=True, timeout=120)
+    return done.returncode, json.loads(done.stdout) if done.stdout else {}
+
+
+def test_check_passes_on_the_paper_scenario():
+    code, report = run_check()
+    assert code == 0 and report["ok"]
+    assert report["costate_vs_dJ"] < 1e-5 and report["field_vs_dH"] < 1e-5
+    assert report["x0"] == [40.0, 40.0]
+
+
+def test_check_runs_on_a_users_model_file(tmp_path):
+    (tmp_path / "pendulum.py").write_text(textwrap.dedent('''
+        import numpy as np
+
+        class Pendulum:
+            state_names = ("angle", "rate")
+            input_names = ("torque",)
+
+            def __init__(self, damping=0.1):
+                self.damping = damping
+
+            def f(self, x):
+                return [x[1], -9.81 * np.sin(x[0]) - self.damping * x[1]]
+
+            def g(self, x):
+                return [[0.0], [1.0]]
+    '''))
+    (tmp_path / "pendulum.toml").write_text(textwrap.dedent('''
+        [controller]
+        model = "pendulum.py:Pendulum"
+        params = { damping = 0.2 }
+        Ts = 0.01
+        horizon_steps = 20
+        Q = [10, 1]
+        R = [0.1]
+        P = [10, 1]
+        x_ref = ["0", "0"]
+        u_min = [-5]
+        u_max = [5]
+
+        [run]
+        x0 = [0.5, 0.0]
+        duration = 1.0
+    '''))
+    code, report = run_check(str(tmp_path / "pendulum.toml"))
+    assert code == 0, report
+    assert report["costate_vs_dJ"] < 1e-5
