@@ -1,0 +1,127 @@
+"""End to end: three processes over zenoh on loopback, checked against the in-process loop."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.log import read_log
+from cosim.run import node_commands
+from cosim.scenario import load_scenario
+from cosim.transport import free_port
+from controller import make_controller
+from controller.closed_loop import simulate
+from plants.spec import open_plant
+
+DURATION = 0.25
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """The in-process closed loop of the paper's scenario over DURATION."""
+    scenario = load_scenario(None).with_overrides(duration=DURATION)
+    plant = open_plant(scenario.plant, scenario.base_dir)
+    return simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration, scenario.Ts)
+
+
+def _cosim_run(log: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "run", "--duration", str(DURATION), "--log", str(log), "--json", *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+
+
+def _check_log(path: Path, reference) -> None:
+    log = read_log(path)
+    K = len(reference.u)
+    topics = {t.rsplit("/", 2)[-2] + "/" + t.rsplit("/", 1)[-1]: n for t, n in log.counts.items()}
+    # Exactly one state per sample 0..K and one control and horizon per sample 0..K-1.
+    assert topics == {"plant/state": K + 1, "controller/control": K, "controller/solution": K, "run/end": 1}
+    assert np.array_equal(log.k, np.arange(K + 1))
+    assert np.array_equal(log.x, reference.x)          # bit for bit
+    assert np.array_equal(log.u[:K], reference.u)
+    assert np.isnan(log.u[K]).all()
+    assert log.end is not None and log.end.ok and log.end.samples == K
+
+
+def test_short_run_logs_the_in_process_trajectory_bit_for_bit(tmp_path, reference):
+    proc = _cosim_run(tmp_path / "run.mcap")
+    out, err = proc.communicate(timeout=90)
+    assert proc.returncode == 0, err
+    summary = json.loads(out)
+    assert summary["ok"] and summary["samples"] == len(reference.u)
+    assert summary["tracking_error"] == pytest.approx(reference.tracking_error, rel=1e-12)
+    assert summary["fallbacks"] == reference.fallbacks
+    _check_log(tmp_path / "run.mcap", reference)
+
+
+def test_two_concurrent_runs_each_log_only_their_own(tmp_path, reference):
+    procs = [_cosim_run(tmp_path / f"run{i}.mcap") for i in range(2)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    run_ids = set()
+    for i, (proc, (out, err)) in enumerate(zip(procs, outs)):
+        assert proc.returncode == 0, err
+        summary = json.loads(out)
+        run_ids.add(summary["run_id"])
+        log = read_log(tmp_path / f"run{i}.mcap")
+        assert log.run_id == summary["run_id"]
+        assert all(topic.startswith(f"cosim/{summary['run_id']}/") for topic in log.counts)
+        _check_log(tmp_path / f"run{i}.mcap", reference)
+    assert len(run_ids) == 2
+
+
+def test_bad_scenario_is_rejected_before_any_process_starts(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "run", str(tmp_path / "missing.toml"), "--log", str(tmp_path / "x.mcap")],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert proc.returncode == 2 and "does not exist" in proc.stderr
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_kill_9_of_the_controller_stops_the_others_within_2_s(tmp_path):
+    ports = {node: free_port() for node in ("plant", "controller", "recorder")}
+    run_id = "kill" + os.urandom(3).hex()
+    log = tmp_path / "killed.mcap"
+    commands = node_commands(None, run_id, log, ["--duration", "60"], ports)
+    procs = {
+        node: subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for node, cmd in commands.items()
+    }
+    try:
+        # Wait for the run to be well under way (the recorder's progress lines).
+        for line in procs["recorder"].stdout:
+            if line.startswith("cosim-progress ") and json.loads(line.split(" ", 1)[1])["k"] > 300:
+                break
+        procs["controller"].send_signal(signal.SIGKILL)
+        killed = time.monotonic()
+        for node in ("plant", "recorder"):
+            procs[node].wait(timeout=10)
+            assert time.monotonic() - killed < 2.0, f"{node} took too long to stop"
+            assert procs[node].returncode != 0
+            err = procs[node].stderr.read()
+            assert "controller node" in err and "vanished" in err, err
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait()
+    run = read_log(log)
+    n = run.counts[f"cosim/{run_id}/controller/control"]
+    assert n > 300
+    # Every sample before the kill: states 0..n (the plant applied n controls), controls 0..n-1.
+    assert np.array_equal(run.k, np.arange(run.samples)) and run.samples in (n, n + 1)
+    assert not np.isnan(run.x).any() and not np.isnan(run.u[:n]).any()
+    assert run.end is not None and not run.end.ok and "controller" in run.end.reason
+    # The prefix is the in-process trajectory.
+    scenario = load_scenario(None).with_overrides(duration=n * 1e-3)
+    ref = simulate(make_controller(scenario.problem, scenario.solver), open_plant(scenario.plant, scenario.base_dir),
+                   scenario.x0, scenario.duration, scenario.Ts)
+    assert np.array_equal(run.x[: n], ref.x[: n]) and np.array_equal(run.u[:n], ref.u[:n])
