@@ -352,7 +352,9 @@ class NodeSession:
                 return Received(message_type, sample.payload.to_bytes())
         return None
 
-    def receive(self, timeout_s: float, *, check_peers: bool = True) -> Received | None:
+    def receive(
+        self, timeout_s: float, *, check_peers: bool = True, spin_s: float = SPIN_S, sleep_s: float = SLEEP_S
+    ) -> Received | None:
         """The next sample of the subscribed keys, or None when ``timeout_s`` [s] passed.
 
         Samples already received are returned before a lost peer is reported, so a node
@@ -364,6 +366,10 @@ class NodeSession:
             Longest wait [s]; 0 polls once.
         check_peers : bool
             Raise :class:`PeerLostError` when a needed peer vanished and nothing is pending.
+        spin_s, sleep_s : float
+            Spin this long [s] before sleeping in steps of ``sleep_s`` [s]. A node off the
+            critical path (the recorder) spins 0 and sleeps longer, leaving the CPU to the
+            plant and the controller.
 
         Returns
         -------
@@ -375,7 +381,7 @@ class NodeSession:
             return received
         now = time.monotonic()
         deadline = now + timeout_s
-        spin_until = now + SPIN_S
+        spin_until = now + spin_s
         next_check = now
         while True:
             if check_peers and now >= next_check:
@@ -391,7 +397,7 @@ class NodeSession:
             if now < spin_until:
                 os.sched_yield()
             else:
-                time.sleep(min(SLEEP_S, deadline - now))
+                time.sleep(min(sleep_s, deadline - now))
 
     # --- closing ------------------------------------------------------------------------
 

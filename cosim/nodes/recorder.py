@@ -26,6 +26,9 @@ NAME = "recorder"
 PROGRESS_PREFIX = "cosim-progress "
 #: After an end-of-run, how long to wait for the last messages in flight [s].
 END_GRACE_S = 1.0
+#: The recorder is off the critical path: it sleeps this long when nothing is pending [s],
+#: then drains everything that came meanwhile.
+POLL_S = 0.001
 #: After a failure, the stream is drained until it is quiet this long [s].
 QUIET_S = 0.1
 
@@ -131,7 +134,9 @@ def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progr
         if wait_until is not None and (time.monotonic() >= wait_until or (end is not None and _complete(stats, end))):
             break
         try:
-            received = session.receive(QUIET_S if wait_until is not None else timeout, check_peers=not lost)
+            received = session.receive(
+                QUIET_S if wait_until is not None else timeout, check_peers=not lost, spin_s=0.0, sleep_s=POLL_S
+            )
         except PeerLostError as exc:
             lost = str(exc).removeprefix(f"{NAME}: ")
             wait_until = time.monotonic() + END_GRACE_S
