@@ -444,6 +444,32 @@ static int feasible_so_far(const Candidate* cand, int upto) {
     return 0;
 }
 
+/* Homotopy: monotone penalty (no "through" root) continued to the Gaussian. */
+static void homotopy_candidate(Ctx* c, Candidate* cand, double** cand_S, int hom_steps) {
+    static const double MONOTONE[2] = {0.0, 1.0};
+    double* S = cand_S[CAND_HOMOTOPY];
+    double* Sh = c->b + O_SHOM;
+    Candidate* hc = &cand[CAND_HOMOTOPY];
+    if (c->b[B_HOM_VALID] != 0.0) shift(c, Sh, S, MONOTONE); else cold_start(c, S);
+    run_candidate(c, hc, S, 0.0, 1.0, c->budget_left);
+    c->b[B_HOM_VALID] = hc->ok ? 1.0 : 0.0;
+    if (hc->ok) memcpy(Sh, S, sizeof(double) * SLEN);
+    continuation(c, hc, S, 0, hom_steps);
+    for (int i = 0; i < NCAND && hc->ok; ++i)
+        if (i != CAND_HOMOTOPY && cand[i].ok && same_root(c, S, cand_S[i])) hc->ok = 0;
+}
+
+/* Cold start, continued from no penalty to the full one. */
+static void cold_candidate(Ctx* c, Candidate* cand, double** cand_S, int hom_steps) {
+    Candidate* k = &cand[CAND_COLD];
+    double* S = cand_S[CAND_COLD];
+    cold_start(c, S);
+    run_candidate(c, k, S, 1.0, NC > 0 ? 0.0 : 1.0, c->budget_left);
+    if (NC > 0) continuation(c, k, S, 1, hom_steps);
+    for (int i = 0; i < NCAND && k->ok; ++i)
+        if (i != CAND_COLD && cand[i].ok && same_root(c, S, cand_S[i])) k->ok = 0;
+}
+
 /* ---------------------------------------------------------------- entry point */
 
 /*
@@ -480,7 +506,6 @@ void pmp_solve(double* b) {
     Candidate cand[NCAND];
     memset(cand, 0, sizeof cand);
     static const double ONE[2] = {1.0, 1.0};
-    static const double MONOTONE[2] = {0.0, 1.0};
 
     /* Warm start: the previous solution shifted by Ts; it may not take the whole budget. */
     if (b[B_WARM_VALID] != 0.0) {
@@ -502,31 +527,20 @@ void pmp_solve(double* b) {
     }
     const int search = compete && !feasible_so_far(cand, CAND_HOMOTOPY);
 
-    /* Homotopy: monotone penalty (no "through" root) continued to the Gaussian. */
-    if (search && !c.out_of_time && c.budget_left > 0) {
-        double* S = cand_S[CAND_HOMOTOPY];
-        double* Sh = b + O_SHOM;
-        Candidate* hc = &cand[CAND_HOMOTOPY];
-        if (b[B_HOM_VALID] != 0.0) shift(&c, Sh, S, MONOTONE); else cold_start(&c, S);
-        run_candidate(&c, hc, S, 0.0, 1.0, c.budget_left);
-        b[B_HOM_VALID] = hc->ok ? 1.0 : 0.0;
-        if (hc->ok) memcpy(Sh, S, sizeof(double) * SLEN);
-        continuation(&c, hc, S, 0, hom_steps);
-        for (int i = 0; i < CAND_HOMOTOPY && hc->ok; ++i)
-            if (cand[i].ok && same_root(&c, S, cand_S[i])) hc->ok = 0;
-    }
-
-    /* Cold start, continued from no penalty: when nothing else gave a (feasible) root. */
-    const int need_cold = !(cand[CAND_WARM].ok || cand[CAND_ALT].ok || cand[CAND_HOMOTOPY].ok)
-                          || (search && !feasible_so_far(cand, CAND_COLD));
-    if (need_cold && !c.out_of_time && c.budget_left > 0) {
-        Candidate* k = &cand[CAND_COLD];
-        double* S = cand_S[CAND_COLD];
-        cold_start(&c, S);
-        run_candidate(&c, k, S, 1.0, NC > 0 ? 0.0 : 1.0, c.budget_left);
-        if (NC > 0) continuation(&c, k, S, 1, hom_steps);
-        for (int i = 0; i < CAND_COLD && k->ok; ++i)
-            if (cand[i].ok && same_root(&c, S, cand_S[i])) k->ok = 0;
+    /* New roots: homotopy first when a warm start existed, else the cold start first; the
+     * first search gets half of what is left of the budget. */
+    const int cold_first = !cand[CAND_WARM].tried;
+    for (int pass = 0; pass < 2; ++pass) {
+        const int cold_turn = (pass == 0) == cold_first;
+        int any_ok = 0;
+        for (int i = 0; i < NCAND; ++i) any_ok |= cand[i].ok;
+        const int wanted = !any_ok || (search && !feasible_so_far(cand, NCAND));
+        if (!wanted || c.out_of_time || c.budget_left <= 0) continue;
+        const int reserve = pass == 0 ? c.budget_left / 2 : 0;
+        c.budget_left -= reserve;
+        if (cold_turn) cold_candidate(&c, cand, cand_S, hom_steps);
+        else homotopy_candidate(&c, cand, cand_S, hom_steps);
+        c.budget_left += reserve;
     }
 
     /* Choose: warm, else the first root; when competing, the cheapest root whose fine path is feasible. */
