@@ -62,7 +62,7 @@ class SolverOptions:
     eval_substeps: int = 8
     homotopy_steps: int = 4
     monotone_weight: float = 1e5
-    monotone_margin: float = 0.5
+    monotone_margin: float = 1.0
     bvp_tolerance: float = 1e-6
     bvp_max_nodes: int = 5000
 

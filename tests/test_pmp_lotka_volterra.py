@@ -224,3 +224,12 @@ def test_a_model_that_cannot_take_symbols_is_refused_clearly():
     problem = paper_problem(model=MathModel())
     with pytest.raises(ModelError, match="math module"):
         derive(problem)
+
+
+def test_feasible_mode_keeps_out_of_the_disk_from_the_papers_initial_state():
+    problem = paper_problem()
+    fast = _closed_loop(problem, SolverOptions(), duration=0.1)
+    feasible = _closed_loop(problem, SolverOptions(mode="feasible"), duration=0.1)
+    assert np.linalg.norm(fast.x - CENTRE, axis=1).min() < 5.0  # the cheapest root tunnels
+    assert np.linalg.norm(feasible.x - CENTRE, axis=1).min() >= 5.0  # feasible-first goes around
+    assert feasible.fallbacks == 0
