@@ -6,6 +6,8 @@ import subprocess
 import sys
 import textwrap
 
+from user_models import PENDULUM_SOURCE
+
 
 def run_check(*args: str) -> tuple[int, dict]:
     done = subprocess.run([sys.executable, "-m", "cosim.cli", "check", *args, "--json"],
@@ -21,22 +23,7 @@ def test_check_passes_on_the_paper_scenario():
 
 
 def test_check_runs_on_a_users_model_file(tmp_path):
-    (tmp_path / "pendulum.py").write_text(textwrap.dedent('''
-        import numpy as np
-
-        class Pendulum:
-            state_names = ("angle", "rate")
-            input_names = ("torque",)
-
-            def __init__(self, damping=0.1):
-                self.damping = damping
-
-            def f(self, x):
-                return [x[1], -9.81 * np.sin(x[0]) - self.damping * x[1]]
-
-            def g(self, x):
-                return [[0.0], [1.0]]
-    '''))
+    (tmp_path / "pendulum.py").write_text(PENDULUM_SOURCE)
     (tmp_path / "pendulum.toml").write_text(textwrap.dedent('''
         [controller]
         model = "pendulum.py:Pendulum"

@@ -2,36 +2,20 @@
 from __future__ import annotations
 
 import re
-import textwrap
 from pathlib import Path
 
 import numpy as np
 
 from controller import make_controller
 from cosim.scenario import parse_scenario
+from user_models import PENDULUM_SOURCE
 
 README = Path(__file__).resolve().parents[1] / "README.md"
-PENDULUM = textwrap.dedent('''
-    import numpy as np
-
-    class Pendulum:
-        state_names = ("angle", "rate")
-        input_names = ("torque",)
-
-        def __init__(self, damping=0.1):
-            self.damping = damping
-
-        def f(self, x):
-            return [x[1], -9.81 * np.sin(x[0]) - self.damping * x[1]]
-
-        def g(self, x):
-            return [[0.0], [1.0]]
-''')
 
 
 def test_readme_scenario_example_loads_and_controls(tmp_path):
     example = re.findall(r"```toml\n(.*?)```", README.read_text(), flags=re.S)[0]
-    (tmp_path / "my_models.py").write_text(PENDULUM)
+    (tmp_path / "my_models.py").write_text(PENDULUM_SOURCE)
     scenario = parse_scenario(example, base_dir=tmp_path, name="readme")
     assert scenario.state_names == ("angle", "rate")
     assert scenario.solver.mode == "feasible"
