@@ -58,7 +58,7 @@ class Layout:
             ("O_S", nodes * nz), ("O_U", nodes * nu), ("O_UPREV", nodes * nu),
             ("O_SWARM", nodes * nz), ("O_SALT", nodes * nz), ("O_SHOM", nodes * nz),
             ("O_SHOMTRY", nodes * nz), ("O_SCAND", 4 * nodes * nz), ("O_STRIAL", nodes * nz), ("O_DS", nodes * nz),
-            ("O_AB", nodes * nz * (nx + 1)), ("O_ABT", nodes * nz * (nx + 1)),
+            ("O_AB", nodes * nz * (nx + 1)),
         ]
         for name, length in arrays:
             offsets[name] = position

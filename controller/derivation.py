@@ -44,6 +44,9 @@ class PMPEquations:
         Numbers of states, inputs and soft constraints.
     field : casadi.Function
         ``(t, z, par) -> F`` with ``z = (x, lam)`` (2 nx,).
+    field_lc : casadi.Function
+        ``(t, z, par) -> (F, L, C)``: the field with the running cost and constraints of
+        ``running``, for the passes that need no derivatives.
     field_jac : casadi.Function
         ``(t, z, par) -> dF/dz`` (2 nx, 2 nx).
     field_jv : casadi.Function
@@ -70,6 +73,7 @@ class PMPEquations:
     nu: int
     nc: int
     field: ca.Function
+    field_lc: ca.Function
     field_jac: ca.Function
     field_jv: ca.Function
     control: ca.Function
@@ -82,7 +86,7 @@ class PMPEquations:
 
     def generated(self) -> list[ca.Function]:
         """The functions the compiled solver calls, in a fixed order."""
-        return [self.field, self.field_jv, self.control, self.running, self.terminal, self.reference]
+        return [self.field_lc, self.field_jv, self.control, self.running, self.terminal, self.reference]
 
 
 def _column(values, n: int, what: str) -> ca.SX:
@@ -238,6 +242,7 @@ def derive(problem: OptimalControlProblem, options: SolverOptions | None = None)
         nu=nu,
         nc=int(constraint.shape[0]),
         field=fn("pmpm_field", [t, z, par], [field], ["t", "z", "par"], ["F"]),
+        field_lc=fn("pmpm_field_lc", [t, z, par], [field, running, constraint], ["t", "z", "par"], ["F", "L", "C"]),
         field_jac=fn("pmpm_field_jac", [t, z, par], [jac], ["t", "z", "par"], ["J"]),
         field_jv=fn(
             "pmpm_field_jv", [t, z, par, V], [field, jac @ V, running, constraint],

@@ -53,7 +53,7 @@ class SolverOptions:
 
     method: str = "pmp"
     substeps: int = 2
-    max_iterations: int = 80
+    max_iterations: int = 120
     max_halvings: int = 10
     tolerance: float = 1e-9
     time_budget: float = 0.0

@@ -23,7 +23,7 @@
 #include "pmp_config.h"
 
 typedef long long int casadi_int;
-int pmpm_field(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+int pmpm_field_lc(const double** arg, double** res, casadi_int* iw, double* w, int mem);
 int pmpm_field_jv(const double** arg, double** res, casadi_int* iw, double* w, int mem);
 int pmpm_control(const double** arg, double** res, casadi_int* iw, double* w, int mem);
 int pmpm_running(const double** arg, double** res, casadi_int* iw, double* w, int mem);
@@ -34,7 +34,6 @@ int pmpm_reference(const double** arg, double** res, casadi_int* iw, double* w, 
 #define NDIR (NX + 1)
 #define NODES (NSTEPS + 1)
 #define SLEN (NODES * NZ)
-#define ALEN (NODES * NZ * NDIR)
 
 enum { ST_CONVERGED = 0, ST_MAX_ITER = 1, ST_TIME = 2, ST_FALLBACK = 3, ST_NONFINITE = 4, ST_FAILED = 5 };
 enum { CAND_WARM = 0, CAND_ALT = 1, CAND_HOMOTOPY = 2, CAND_COLD = 3, NCAND = 4, CAND_HOLD = 4 };
@@ -56,10 +55,10 @@ typedef struct {
 
 /* ---------------------------------------------------------------- model calls */
 
-static void field(Ctx* c, double t, const double* z, const double* par, double* F) {
+static void field_lc(Ctx* c, double t, const double* z, const double* par, double* F, double* L, double* C) {
     c->arg[0] = &t; c->arg[1] = z; c->arg[2] = par;
-    c->res[0] = F;
-    pmpm_field(c->arg, c->res, c->iw, c->w, 0);
+    c->res[0] = F; c->res[1] = L; c->res[2] = C;
+    pmpm_field_lc(c->arg, c->res, c->iw, c->w, 0);
 }
 
 static void field_jv(Ctx* c, double t, const double* z, const double* par, const double* V,
@@ -115,20 +114,26 @@ static double max_abs(const double* v, int n) {
     return m;
 }
 
-/* One RK4 interval of the field from z (in place), time t, nsub steps. */
-static void rk4_interval(Ctx* c, double t, double* z, const double* par, int nsub) {
-    double k1[NZ], k2[NZ], k3[NZ], k4[NZ], y[NZ];
+/*
+ * One RK4 interval of the field from z (in place), time t, nsub steps; integrates the
+ * running cost into *J and tracks max_i C_i over the stage points in *worst.
+ */
+static void rk4_interval(Ctx* c, double t, double* z, const double* par, int nsub, double* J, double* worst) {
+    double k[4][NZ], y[NZ], L, C[NC + 1];
     const double h = c->ts / nsub;
+    static const double stage_c[4] = {0.0, 0.5, 0.5, 1.0};
+    static const double weight[4] = {1.0, 2.0, 2.0, 1.0};
     for (int m = 0; m < nsub; ++m) {
         const double tm = t + h * m;
-        field(c, tm, z, par, k1);
-        for (int j = 0; j < NZ; ++j) y[j] = z[j] + 0.5 * h * k1[j];
-        field(c, tm + 0.5 * h, y, par, k2);
-        for (int j = 0; j < NZ; ++j) y[j] = z[j] + 0.5 * h * k2[j];
-        field(c, tm + 0.5 * h, y, par, k3);
-        for (int j = 0; j < NZ; ++j) y[j] = z[j] + h * k3[j];
-        field(c, tm + h, y, par, k4);
-        for (int j = 0; j < NZ; ++j) z[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
+        for (int s = 0; s < 4; ++s) {
+            const double a = stage_c[s] * h;
+            if (s == 0) memcpy(y, z, sizeof y);
+            else for (int j = 0; j < NZ; ++j) y[j] = z[j] + a * k[s - 1][j];
+            field_lc(c, tm + a, y, par, k[s], &L, C);
+            *J += h / 6.0 * weight[s] * L;
+            for (int j = 0; j < NC; ++j) *worst = fmax(*worst, C[j]);
+        }
+        for (int j = 0; j < NZ; ++j) z[j] += h / 6.0 * (k[0][j] + 2.0 * k[1][j] + 2.0 * k[2][j] + k[3][j]);
     }
 }
 
@@ -204,21 +209,32 @@ typedef struct {
     double E[NX * NZ]; /* its Jacobian, col-major */
 } Pass;
 
-/* Forward pass: defects and the directions [A_i | b_i] (stored in AB, node-major). */
+/*
+ * Forward pass: defects, terminal residual, cost and margin of S on the solver grid and,
+ * if AB is given, the directions [A_i | b_i] (stored in AB, node-major). Without AB it
+ * needs no derivatives: line-search trials use it.
+ */
 static int forward(Ctx* c, const double* S, const double* par, double* AB, Pass* out) {
     double z[NZ], V[NZ * NDIR], phi, L, C[NC + 1];
     double merit = 0.0, resmax = 0.0, J = 0.0, worst = -INFINITY;
-    memset(AB, 0, sizeof(double) * NZ * NDIR);
-    for (int j = 0; j < NX; ++j) AB[(NX + j) + j * NZ] = 1.0;  /* A_0 = [0; I], b_0 = 0 */
+    if (AB) {
+        memset(AB, 0, sizeof(double) * NZ * NDIR);
+        for (int j = 0; j < NX; ++j) AB[(NX + j) + j * NZ] = 1.0;  /* A_0 = [0; I], b_0 = 0 */
+    }
     for (int i = 0; i < NSTEPS; ++i) {
         memcpy(z, S + i * NZ, sizeof z);
-        memcpy(V, AB + i * NZ * NDIR, sizeof V);
-        rk4_interval_jv(c, node_time(c, i), z, V, par, &J, &worst);
-        double* next = AB + (i + 1) * NZ * NDIR;
-        memcpy(next, V, sizeof V);
+        double* next = NULL;
+        if (AB) {
+            memcpy(V, AB + i * NZ * NDIR, sizeof V);
+            rk4_interval_jv(c, node_time(c, i), z, V, par, &J, &worst);
+            next = AB + (i + 1) * NZ * NDIR;
+            memcpy(next, V, sizeof V);
+        } else {
+            rk4_interval(c, node_time(c, i), z, par, c->substeps, &J, &worst);
+        }
         for (int j = 0; j < NZ; ++j) {
             const double d = z[j] - S[(i + 1) * NZ + j];
-            next[j + NX * NZ] += d;  /* b_{i+1} = G b_i + d_i */
+            if (next) next[j + NX * NZ] += d;  /* b_{i+1} = G b_i + d_i */
             merit += d * d;
             resmax = fmax(resmax, fabs(d));
         }
@@ -234,7 +250,7 @@ static int forward(Ctx* c, const double* S, const double* par, double* AB, Pass*
     }
     out->merit = merit;
     out->resmax = resmax;
-    return isfinite(merit) && all_finite(AB + NSTEPS * NZ * NDIR, NZ * NDIR);
+    return isfinite(merit) && (!AB || all_finite(AB + NSTEPS * NZ * NDIR, NZ * NDIR));
 }
 
 static int converged(const Ctx* c, const double* S, const Pass* p) {
@@ -249,7 +265,6 @@ static int converged(const Ctx* c, const double* S, const Pass* p) {
  */
 static int newton(Ctx* c, double* S, const double* par, int cap, int* iters, Pass* final) {
     double* AB = c->b + O_AB;
-    double* ABt = c->b + O_ABT;
     double* St = c->b + O_STRIAL;
     double* dS = c->b + O_DS;
     Pass trial;
@@ -296,15 +311,20 @@ static int newton(Ctx* c, double* S, const double* par, int cap, int* iters, Pas
             for (int j = 0; j < SLEN; ++j) St[j] = S[j] + alpha * dS[j];
             ++spent;
             --c->budget_left;
-            if (forward(c, St, par, ABt, &trial) && trial.merit <= (1.0 - 2e-4 * alpha) * final->merit) {
+            if (forward(c, St, par, NULL, &trial) && trial.merit <= (1.0 - 2e-4 * alpha) * final->merit) {
                 accepted = 1;
                 break;
             }
         }
         if (!accepted) return spent >= cap || c->budget_left <= 0 ? ST_MAX_ITER : ST_FAILED;
         memcpy(S, St, sizeof(double) * SLEN);
-        memcpy(AB, ABt, sizeof(double) * ALEN);
         *final = trial;
+        if (converged(c, S, final)) return ST_CONVERGED;
+        /* Derivatives at the accepted point, for the next iteration. */
+        if (spent >= cap || c->budget_left <= 0) return ST_MAX_ITER;
+        ++spent;
+        --c->budget_left;
+        if (!forward(c, S, par, AB, final)) return ST_NONFINITE;
     }
 }
 
@@ -327,37 +347,20 @@ static void cold_start(Ctx* c, double* S) {
 /* Shift a previous solution by one interval; the new last node is integrated on. */
 static void shift(Ctx* c, const double* prev, double* S, const double* par) {
     memmove(S, prev + NZ, sizeof(double) * NSTEPS * NZ);
-    double z[NZ];
+    double z[NZ], J = 0.0, worst = -INFINITY;
     memcpy(z, prev + NSTEPS * NZ, sizeof z);
-    rk4_interval(c, node_time(c, NSTEPS - 1), z, par, c->substeps);
+    rk4_interval(c, node_time(c, NSTEPS - 1), z, par, c->substeps, &J, &worst);
     memcpy(S + NSTEPS * NZ, all_finite(z, NZ) ? z : prev + NSTEPS * NZ, sizeof z);
     memcpy(S, c->b + O_XK, sizeof(double) * NX);
 }
 
 /* Cost (true penalty) and constraint margin of S on a grid of nsub RK4 steps per interval. */
 static void evaluate(Ctx* c, const double* S, const double* par, int nsub, double* cost, double* margin) {
-    double z[NZ], y[NZ], k[NZ], acc[NZ], L, C[NC + 1], r[NX], E[NX * NZ], phi;
-    const double h = c->ts / nsub;
+    double z[NZ], L, C[NC + 1], r[NX], E[NX * NZ], phi;
     double J = 0.0, worst = -INFINITY;
-    static const double stage_c[4] = {0.0, 0.5, 0.5, 1.0};
-    static const double weight[4] = {1.0, 2.0, 2.0, 1.0};
     for (int i = 0; i < NSTEPS; ++i) {
         memcpy(z, S + i * NZ, sizeof z);
-        for (int m = 0; m < nsub; ++m) {
-            const double tm = node_time(c, i) + h * m;
-            memset(acc, 0, sizeof acc);
-            memcpy(y, z, sizeof z);
-            for (int s = 0; s < 4; ++s) {
-                if (s > 0)
-                    for (int j = 0; j < NZ; ++j) y[j] = z[j] + stage_c[s] * h * k[j];
-                running(c, tm + stage_c[s] * h, y, &L, C);
-                field(c, tm + stage_c[s] * h, y, par, k);
-                J += h / 6.0 * weight[s] * L;
-                for (int j = 0; j < NC; ++j) worst = fmax(worst, C[j]);
-                for (int j = 0; j < NZ; ++j) acc[j] += weight[s] * k[j];
-            }
-            for (int j = 0; j < NZ; ++j) z[j] += h / 6.0 * acc[j];
-        }
+        rk4_interval(c, node_time(c, i), z, par, nsub, &J, &worst);
     }
     running(c, node_time(c, NSTEPS), S + NSTEPS * NZ, &L, C);
     for (int j = 0; j < NC; ++j) worst = fmax(worst, C[j]);
