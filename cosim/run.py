@@ -293,7 +293,7 @@ def run_scenario(
             if stop.is_set() and not interrupted:
                 interrupted = True
                 console.message("cosim run: stopping the nodes")
-                _terminate([c for c in children if c.running])
+                _interrupt(children)
             if failed_at is None and any(c.process.poll() not in (None, 0) for c in children):
                 failed_at = time.monotonic()
             if failed_at is not None and time.monotonic() - failed_at > STOP_GRACE_S:
@@ -309,6 +309,22 @@ def run_scenario(
             signal.signal(s, handler)
         console.done()
     return _summarize(scenario, run_id, log_path, children, time.monotonic() - start, interrupted)
+
+
+def _interrupt(children: list[_Child]) -> None:
+    """Stop a run on the user's request: the plant first, so its end-of-run reaches the log.
+
+    SIGTERM makes the plant publish an end-of-run ("interrupted"); the controller and the
+    recorder end on it, the recorder after logging it and finishing the file. Whoever is
+    still running after :data:`KILL_GRACE_S` gets SIGTERM (then SIGKILL) directly.
+    """
+    first = [c for c in children if c.node == "plant" and c.running]
+    for child in first:
+        child.process.terminate()
+    deadline = time.monotonic() + (KILL_GRACE_S if first else 0.0)
+    while any(c.running for c in children) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    _terminate([c for c in children if c.running])
 
 
 def _terminate(children: list[_Child]) -> None:

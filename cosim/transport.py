@@ -45,6 +45,8 @@ CHANNEL_CAPACITY = 1 << 16
 #: Link lease [ms]: a peer silent this long (cable pulled, host frozen) is declared gone.
 #: A killed process closes its sockets, which is noticed at once.
 LEASE_MS = 1000
+#: Timeout of a link handshake (TCP, TLS and authentication included) [ms].
+OPEN_TIMEOUT_MS = 1000
 #: zenoh's low-latency transport (no batching, no QoS lanes): about 30 % less round-trip
 #: time on loopback. Every peer of a run must use the same setting; messages must fit
 #: in one 64 KiB batch (a horizon solution of nx = 16, N = 100 is ~30 KiB).
@@ -98,6 +100,10 @@ def session_config(
         "connect/exit_on_failure": False,
         "connect/retry": {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2},
         "transport/link/tx/lease": LEASE_MS,
+        # A link handshake with a frozen peer (SIGSTOP, hung host) hangs until this timeout,
+        # and closing the session waits for it: zenoh's 10 s default held a finished node.
+        "transport/unicast/open_timeout": OPEN_TIMEOUT_MS,
+        "transport/unicast/accept_timeout": OPEN_TIMEOUT_MS,
     }
     if LOW_LATENCY:
         items["transport/unicast/lowlatency"] = True

@@ -1,0 +1,255 @@
+"""Faults of whole processes: kill -9 of each node, SIGINT/SIGTERM of ``cosim run``, a frozen controller.
+
+Real node processes over zenoh on 127.0.0.1, real MCAP files. Each test checks what the
+user sees (the surviving nodes' messages and exit status), that they stop within 2 s, that
+the log holds every sample before the fault (bit for bit the in-process trajectory), and
+that no process of the run is left.
+"""
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+from mcap.reader import make_reader
+
+from controller import make_controller
+from controller.closed_loop import simulate
+from cosim import messages
+from cosim.errors import TruncatedLogError
+from cosim.log import read_log
+from cosim.recover import recover
+from cosim.run import node_commands
+from cosim.scenario import load_scenario
+from cosim.transport import free_port
+from plants.spec import open_plant
+
+#: Seed of the random sample at which a node is killed (printed on failure via the id).
+SEED = 20240607
+NODES = ("plant", "controller", "recorder")
+#: MCAP chunks of the shipped scenarios close every 0.1 s of simulated time (Ts = 1 ms).
+CHUNK_SAMPLES = 100
+
+
+def _reference(samples: int):
+    """The in-process closed loop of the paper's scenario over ``samples`` samples."""
+    scenario = load_scenario(None).with_overrides(duration=samples * 1e-3)
+    plant = open_plant(scenario.plant, scenario.base_dir)
+    return simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration, scenario.Ts)
+
+
+def _start_nodes(tmp_path: Path, scenario_arg: str | None = None, overrides: tuple[str, ...] = ("--duration", "60")):
+    ports: dict[str, int] = {}
+    while len(set(ports.values())) < 3:
+        ports = {node: free_port() for node in NODES}
+    run_id = "fault" + os.urandom(3).hex()
+    log = tmp_path / "run.mcap"
+    commands = node_commands(scenario_arg, run_id, log, list(overrides), ports)
+    procs = {
+        node: subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for node, cmd in commands.items()
+    }
+    return run_id, log, procs
+
+
+def _progress_until(recorder: subprocess.Popen, k: int) -> int:
+    """Read the recorder's progress lines until sample ``k`` is logged; the k reached."""
+    for line in recorder.stdout:
+        if line.startswith("cosim-progress "):
+            reached = json.loads(line.split(" ", 1)[1])["k"]
+            if reached >= k:
+                return int(reached)
+    raise AssertionError("the recorder ended before the run got under way")
+
+
+def _reap(procs: dict[str, subprocess.Popen]) -> None:
+    for proc in procs.values():
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+
+
+def _check_prefix(run, n_controls: int) -> None:
+    """Rows 0..n are consecutive samples and equal the in-process loop bit for bit."""
+    assert np.array_equal(run.k, np.arange(run.samples))
+    assert not np.isnan(run.x).any() and not np.isnan(run.u[:n_controls]).any()
+    ref = _reference(n_controls)
+    assert np.array_equal(run.x[:n_controls], ref.x[:n_controls])
+    assert np.array_equal(run.u[:n_controls], ref.u[:n_controls])
+
+
+@pytest.mark.parametrize("victim", NODES)
+def test_kill_9_of_a_node_stops_the_others_within_2_s_and_keeps_the_log(tmp_path, victim):
+    kill_at = random.Random(f"{SEED}-{victim}").randint(200, 800)
+    run_id, log, procs = _start_nodes(tmp_path)
+    survivors = [n for n in NODES if n != victim]
+    try:
+        reached = _progress_until(procs["recorder"], kill_at)
+        procs[victim].send_signal(signal.SIGKILL)
+        killed = time.monotonic()
+        errors = {}
+        for node in survivors:
+            procs[node].wait(timeout=10)
+            assert time.monotonic() - killed < 2.0, f"{node} took {time.monotonic() - killed:.2f} s to stop"
+            assert procs[node].returncode == 1, f"{node} exited with {procs[node].returncode}"
+            errors[node] = procs[node].stderr.read()
+        for node, err in errors.items():
+            # One line naming the vanished node (or the node that relayed it).
+            assert f"cosim {node}: " in err and f"{victim} node" in err and "vanished" in err, err
+    finally:
+        _reap(procs)
+    assert procs[victim].returncode == -signal.SIGKILL
+    if victim == "recorder":
+        # The writer died: the file has no footer; recovery keeps all but the last chunk.
+        with pytest.raises(TruncatedLogError, match="recover"):
+            read_log(log)
+        fixed = tmp_path / "fixed.mcap"
+        report = recover(log, fixed)
+        assert not report.complete
+        run = read_log(fixed)
+        assert run.samples >= reached + 1 - CHUNK_SAMPLES
+        _check_prefix(run, run.samples - 1)
+        assert run.end is None
+    else:
+        run = read_log(log)
+        n = run.counts[f"cosim/{run_id}/controller/control"]
+        assert n > kill_at - CHUNK_SAMPLES and run.samples in (n, n + 1)
+        _check_prefix(run, n)
+        assert run.end is not None and not run.end.ok and f"{victim} node" in run.end.reason
+
+
+def _run_children(proc: psutil.Process, timeout: float = 60.0) -> list[psutil.Process]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        children = proc.children(recursive=True)
+        if len(children) >= 3:
+            return children
+        time.sleep(0.05)
+    raise AssertionError(f"cosim run started {len(proc.children(recursive=True))} nodes, not 3")
+
+
+def _wait_for_chunks(log: Path, minimum_bytes: int = 20_000, timeout: float = 60.0) -> None:
+    """Wait until the recorder has written a few chunks (the run is under way)."""
+    deadline = time.monotonic() + timeout
+    while not (log.exists() and log.stat().st_size >= minimum_bytes):
+        assert time.monotonic() < deadline, "the log never grew"
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_to_cosim_run_stops_every_node_and_finishes_the_log(tmp_path, signum):
+    log = tmp_path / "run.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "run", "--duration", "60", "--log", str(log), "--json"],
+        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        children = _run_children(psutil.Process(proc.pid))
+        _wait_for_chunks(log)
+        proc.send_signal(signum)
+        sent = time.monotonic()
+        out, err = proc.communicate(timeout=15)
+        elapsed = time.monotonic() - sent
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 1 and elapsed < 2.0, (proc.returncode, elapsed, err)
+    summary = json.loads(out)
+    assert not summary["ok"] and summary["reason"].startswith("interrupted")
+    assert "stopping the nodes" in err
+    # No node outlives the run.
+    assert not [c.pid for c in children if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
+    # SIGINT/SIGTERM finish the file: it reads without recovery and ends with the interruption.
+    run = read_log(log)
+    assert summary["samples"] == run.counts[f"cosim/{summary['run_id']}/controller/control"] > 100
+    assert run.end is not None and not run.end.ok and "interrupted" in run.end.reason
+    _check_prefix(run, summary["samples"])
+
+
+def _scenario_file(tmp_path: Path, name: str, **replace: str) -> Path:
+    """A copy of a shipped scenario with some ``key = value`` lines replaced."""
+    from importlib import resources
+
+    text = resources.files("cosim").joinpath("scenarios", f"{name}.toml").read_text()
+    lines = []
+    for line in text.splitlines():
+        key = line.split("=", 1)[0].strip()
+        lines.append(f"{key} = {replace.pop(key)}" if key in replace and "=" in line else line)
+    assert not replace, f"keys not in {name}.toml: {replace}"
+    path = tmp_path / f"{name}.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_frozen_controller_in_lockstep_ends_the_run_with_a_clear_message(tmp_path):
+    # timeout_s below the link lease: the plant's wait for the control gives up first.
+    scenario = _scenario_file(tmp_path, "paper", timeout_s="0.5")
+    run_id, log, procs = _start_nodes(tmp_path, str(scenario))
+    try:
+        _progress_until(procs["recorder"], 300)
+        procs["controller"].send_signal(signal.SIGSTOP)
+        stopped = time.monotonic()
+        procs["plant"].wait(timeout=10)
+        # The wait for the control gives up after timeout_s; then the plant stops within 2 s.
+        assert time.monotonic() - stopped < 0.5 + 2.0
+        err = procs["plant"].stderr.read()
+        assert procs["plant"].returncode == 1
+        assert "no control for sample" in err and "controller is connected but does not answer" in err, err
+        procs["recorder"].wait(timeout=10)
+        assert procs["recorder"].returncode == 1
+    finally:
+        procs["controller"].send_signal(signal.SIGCONT)
+        _reap(procs)
+    run = read_log(log)
+    n = run.counts[f"cosim/{run_id}/controller/control"]
+    _check_prefix(run, n)
+    assert run.end is not None and run.end.node == "plant" and "does not answer" in run.end.reason
+
+
+def test_frozen_controller_in_real_time_is_ridden_out_on_held_controls(tmp_path):
+    # The stabilisation scenario at Ts = 10 ms leaves real-time slack on a busy machine.
+    scenario = _scenario_file(tmp_path, "stabilisation", duration="3.0", mode='"realtime"')
+    run_id, log, procs = _start_nodes(tmp_path, str(scenario), overrides=())
+    freeze_s = 0.4  # below the 1 s link lease: the controller counts as alive throughout
+    try:
+        _progress_until(procs["recorder"], 50)
+        procs["controller"].send_signal(signal.SIGSTOP)
+        time.sleep(freeze_s)
+        procs["controller"].send_signal(signal.SIGCONT)
+        for node in NODES:
+            procs[node].wait(timeout=30)
+        results = {}
+        for node in NODES:
+            line = [s for s in procs[node].stdout.read().splitlines() if s.startswith("cosim-node-result ")][-1]
+            results[node] = json.loads(line.split(" ", 1)[1])
+    finally:
+        procs["controller"].send_signal(signal.SIGCONT)
+        _reap(procs)
+    plant = results["plant"]
+    assert all(procs[n].returncode == 0 for n in NODES), results
+    assert plant["ok"] and plant["samples"] == 300
+    # The plant kept its pace through the freeze: about freeze_s / Ts samples ran on held controls.
+    assert plant["deadline_misses"] >= 0.6 * freeze_s / 0.01
+    run = read_log(log)
+    assert run.samples == 301 and np.array_equal(run.k, np.arange(301))
+    misses = np.flatnonzero(run.deadline_miss)
+    assert misses.size == plant["deadline_misses"]
+    # A missed sample k was reached with u_{k-1} held: the state at k+1 came from the same input.
+    states = {}
+    with open(log, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(topics=[messages.key(run_id, "PlantState")]):
+            state = messages.decode("PlantState", message.data, run_id=run_id)
+            states[state.k] = list(state.held_control)
+    longest = max(np.split(misses, np.flatnonzero(np.diff(misses) != 1) + 1), key=len)
+    assert longest.size >= 0.6 * freeze_s / 0.01 - 1
+    held = [states[int(k)] for k in [longest[0] - 1, *longest]]
+    assert held[1:] == held[:-1]
