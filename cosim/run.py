@@ -349,10 +349,12 @@ def _summarize(
     results = {c.node: c.result for c in children}
     codes = {c.node: c.process.returncode for c in children}
     reasons = []
+    failed = {c.node: c.result.reason for c in children if c.result is not None and not c.result.ok}
     for child in children:
         result = child.result
         if result is not None and not result.ok:
-            reasons.append(f"{child.node}: {result.reason}")
+            if not _relayed(result.reason, failed):
+                reasons.append(f"{child.node}: {result.reason}")
         elif result is None and codes[child.node] != 0:
             last = child.stderr[-1] if child.stderr else "no output"
             reasons.append(f"{child.node} exited with status {codes[child.node]}: {last}")
@@ -394,6 +396,12 @@ def _summarize(
         rejected=sum(r.rejected for r in results.values() if r is not None),
         reason=reason,
     )
+
+
+def _relayed(reason: str, failed: dict[str, str]) -> bool:
+    """True if ``reason`` only repeats another failed node's end-of-run (the cause is said once)."""
+    reason = reason.split("; log ", 1)[0]  # the recorder appends its log path
+    return any(reason == f"the {node} node ended the run: {theirs}" for node, theirs in failed.items())
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -120,7 +120,11 @@ def run(config: NodeConfig) -> NodeResult:
                 reason = str(exc)
             except PeerLostError as exc:
                 reason = str(exc).removeprefix(f"{NAME}: ")
-            except (PlantError, TransportError) as exc:
+            except PlantError as exc:
+                # The FMU call and its status (or the integrator's complaint) are in exc.
+                k = loop.applied
+                reason = f"the plant failed stepping sample {k} (t = {k * scenario.Ts:.9g} s): {exc}"
+            except TransportError as exc:
                 reason = str(exc)
             except KeyboardInterrupt:
                 reason = "interrupted"
