@@ -398,6 +398,20 @@ def _summarize(
     )
 
 
+def check_plant(scenario: Scenario) -> None:
+    """Open and close the scenario's plant once, so a missing model file or FMU, or an FMU
+    variable that does not exist, is refused before any process starts.
+
+    Raises
+    ------
+    ModelError, FMUError
+        The plant cannot be built as the scenario says.
+    """
+    from plants.spec import open_plant
+
+    open_plant(scenario.plant, scenario.base_dir).close()
+
+
 def _relayed(reason: str, failed: dict[str, str]) -> bool:
     """True if ``reason`` only repeats another failed node's end-of-run (the cause is said once)."""
     reason = reason.split("; log ", 1)[0]  # the recorder appends its log path
@@ -419,6 +433,7 @@ def main(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario).with_overrides(
         duration=args.duration, plant=args.plant, mode=args.mode, log_path=args.log
     )
+    check_plant(scenario)
     overrides = []
     if args.duration is not None:
         overrides += ["--duration", repr(float(args.duration))]
