@@ -43,8 +43,9 @@ SLEEP_S = 100e-6
 #: Capacity of each receive channel [samples]; full channels make zenoh push back.
 CHANNEL_CAPACITY = 1 << 16
 #: Link lease [ms]: a peer silent this long (cable pulled, host frozen) is declared gone.
-#: A killed process closes its sockets, which is noticed at once.
-LEASE_MS = 1000
+#: A killed process closes its sockets, which is noticed at once. 1 s was too short: in a
+#: soak on a 2-core machine at load 10 a starved but healthy recorder was declared gone.
+LEASE_MS = 2000
 #: Timeout of a link handshake (TCP, TLS and authentication included) [ms].
 OPEN_TIMEOUT_MS = 1000
 #: zenoh's low-latency transport (no batching, no QoS lanes): about 30 % less round-trip

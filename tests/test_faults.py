@@ -191,7 +191,7 @@ def _scenario_file(tmp_path: Path, name: str, **replace: str) -> Path:
 
 
 def test_frozen_controller_in_lockstep_ends_the_run_with_a_clear_message(tmp_path):
-    # timeout_s below the link lease: the plant's wait for the control gives up first.
+    # timeout_s below the link lease (2 s): the plant's wait for the control gives up first.
     scenario = _scenario_file(tmp_path, "paper", timeout_s="0.5")
     run_id, log, procs = _start_nodes(tmp_path, str(scenario))
     try:
@@ -199,8 +199,9 @@ def test_frozen_controller_in_lockstep_ends_the_run_with_a_clear_message(tmp_pat
         procs["controller"].send_signal(signal.SIGSTOP)
         stopped = time.monotonic()
         procs["plant"].wait(timeout=10)
-        # The wait for the control gives up after timeout_s; then the plant stops within 2 s.
-        assert time.monotonic() - stopped < 0.5 + 2.0
+        # The wait for the control gives up after timeout_s; then the plant stops within 2.5 s
+        # (it waits up to 1 s for its peers to leave; the frozen one never does).
+        assert time.monotonic() - stopped < 0.5 + 2.5
         err = procs["plant"].stderr.read()
         assert procs["plant"].returncode == 1
         assert "no control for sample" in err and "controller is connected but does not answer" in err, err
@@ -219,7 +220,7 @@ def test_frozen_controller_in_real_time_is_ridden_out_on_held_controls(tmp_path)
     # The stabilisation scenario at Ts = 10 ms leaves real-time slack on a busy machine.
     scenario = _scenario_file(tmp_path, "stabilisation", duration="3.0", mode='"realtime"')
     run_id, log, procs = _start_nodes(tmp_path, str(scenario), overrides=())
-    freeze_s = 0.4  # below the 1 s link lease: the controller counts as alive throughout
+    freeze_s = 0.4  # below the 2 s link lease: the controller counts as alive throughout
     try:
         _progress_until(procs["recorder"], 50)
         procs["controller"].send_signal(signal.SIGSTOP)
