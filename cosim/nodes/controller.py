@@ -11,38 +11,12 @@ import time
 
 import numpy as np
 
-from cosim import messages
+from cosim import messages, samples
 from cosim.errors import CosimError, MessageError, PeerLostError, TransportError
 from cosim.nodes import common
 from cosim.nodes.common import NodeConfig, NodeResult
-from controller.result import ControlResult
 
 NAME = "controller"
-
-
-def control_message(run_id: str, k: int, t_ns: int, result: ControlResult) -> messages.Message:
-    """The ``Control`` message of ``result`` for sample ``k``."""
-    message = messages.Control(
-        run_id=run_id, k=k, t_ns=t_ns, wall_time_ns=time.time_ns(), solve_time_ns=result.solve_time_ns,
-        iterations=result.iterations, status=result.status, message=result.message,
-        residual=result.residual, fallback=result.fallback, cost=result.cost, candidate=result.candidate,
-    )
-    message.u.extend(result.u.tolist())
-    message.x_ref.extend(result.x_ref.tolist())
-    message.constraint.extend(result.constraint.tolist())
-    return message
-
-
-def solution_message(run_id: str, k: int, t_ns: int, result: ControlResult) -> messages.Message:
-    """The ``HorizonSolution`` message of ``result`` (arrays flattened time-major)."""
-    message = messages.HorizonSolution(
-        run_id=run_id, k=k, t_ns=t_ns, nx=result.x.shape[1], nu=result.u_hat.shape[1],
-    )
-    message.t.extend(result.t.tolist())
-    message.x.extend(result.x.ravel().tolist())
-    message.lam.extend(result.lam.ravel().tolist())
-    message.u.extend(result.u_hat.ravel().tolist())
-    return message
 
 
 def run(config: NodeConfig) -> NodeResult:
@@ -105,9 +79,8 @@ def run(config: NodeConfig) -> NodeResult:
                     continue  # the final state: logged, not controlled
                 # The same call as controller.closed_loop.simulate, so the run is bit for bit the same.
                 result = controller.step(0.0 + k * Ts, x)
-                t_ns = k * config.Ts_ns
-                control_pub.put(control_message(run_id, k, t_ns, result).SerializeToString())
-                solution_pub.put(solution_message(run_id, k, t_ns, result).SerializeToString())
+                control_pub.put(samples.control(run_id, k, Ts, result).SerializeToString())
+                solution_pub.put(samples.horizon(run_id, k, Ts, result).SerializeToString())
                 sent += 1
         except PeerLostError as exc:
             reason, mine = str(exc).removeprefix(f"{NAME}: "), True
@@ -117,8 +90,7 @@ def run(config: NodeConfig) -> NodeResult:
             reason, mine = "interrupted", True
         try:
             if mine:
-                end = messages.EndOfRun(run_id=run_id, samples=sent, ok=False, reason=reason, node=NAME)
-                end_pub.put(end.SerializeToString())
+                end_pub.put(samples.end_of_run(run_id, sent, False, reason, NAME).SerializeToString())
             session.wait_gone(("recorder",), common.LINGER_S if ok else 1.0)
         except CosimError:
             pass  # the peers are gone already

@@ -49,6 +49,7 @@ class _Stats:
         self.solve_ns: list[int] = []
         self.misses = 0
         self.fallbacks = 0
+        self.cpu = (0.0, 0.0)
 
     def progress(self, Ts: float, wall_s: float) -> dict[str, float]:
         solve = np.asarray(self.solve_ns[-5000:], dtype=float) * 1e-3
@@ -93,7 +94,9 @@ def run(config: NodeConfig, progress: bool = False) -> NodeResult:
         with common.open_session(config, NAME, ["**"]) as session:
             session.start_barrier(config.start_timeout_s)
             start = time.monotonic()
+            cpu0, main0 = time.process_time(), time.thread_time()
             ok, reason = _record(config, session, writer, stats, progress, start)
+            stats.cpu = (time.process_time() - cpu0, time.thread_time() - main0)
             # The file is complete before the token goes: the others wait for that.
             writer.finish()
     except KeyboardInterrupt:
@@ -108,6 +111,7 @@ def run(config: NodeConfig, progress: bool = False) -> NodeResult:
     if progress:
         _print_progress(stats, scenario.Ts, time.monotonic() - start)
     extra = {f"messages_{name}": float(n) for name, n in stats.counts.items()}
+    extra |= {"cpu_s": stats.cpu[0], "main_thread_cpu_s": stats.cpu[1]}
     return NodeResult(
         NAME, ok, stats.counts["PlantState"], f"{reason}; log {path}" if reason else f"log {path}",
         rejected=stats.rejected, deadline_misses=stats.misses, wall_s=time.monotonic() - start, extra=extra,
@@ -124,7 +128,8 @@ def _chunking(config: NodeConfig) -> dict[str, int]:
 
 def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progress: bool, start: float) -> tuple[bool, str]:
     """Log messages until the end; (ok, reason)."""
-    run_id, Ts, timeout = config.run_id, config.scenario.Ts, config.scenario.transport.timeout_s
+    # Twice the nodes' own wait: a node that gives up after timeout_s still gets its end-of-run logged.
+    run_id, Ts, timeout = config.run_id, config.scenario.Ts, 2.0 * config.scenario.transport.timeout_s
     last_t_ns = 0
     next_progress = start
     end = None
