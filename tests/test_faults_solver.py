@@ -120,7 +120,7 @@ atol = 1e-13
     loaded = load_scenario(scenario)
     plant = open_plant(loaded.plant, loaded.base_dir)
     try:
-        ref = simulate(make_controller(loaded.problem, loaded.solver), plant, loaded.x0, 1.0, loaded.Ts)
+        simulate(make_controller(loaded.problem, loaded.solver), plant, loaded.x0, 1.0, loaded.Ts)
         failed_at = None
     except Exception as exc:  # the in-process loop meets the same FMU error
         failed_at = exc
