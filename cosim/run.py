@@ -15,12 +15,14 @@ from __future__ import annotations
 import argparse
 import ctypes
 import json
+import os
 import secrets
 import signal
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import FrameType
@@ -156,6 +158,31 @@ def _die_with_parent() -> None:
         pass  # not Linux: the nodes still stop when their peers vanish
 
 
+def node_cpus(node: str, cpus: Sequence[int]) -> set[int] | None:
+    """The CPUs ``cosim run`` pins ``node`` to, given the usable ``cpus``; None: not pinned.
+
+    On exactly two CPUs the plant and the controller share the first and the recorder gets
+    the second. The lockstep pair never computes at the same time, so the waiting node's
+    ``sched_yield`` hands its CPU straight to the working one, and the recorder's work no
+    longer preempts either: about 25 % more samples/s on a loaded 2-core machine
+    (benchmarks/cosim_throughput.txt). With one CPU there is no choice; with three or more
+    every node can have its own.
+    """
+    ordered = sorted(cpus)
+    if len(ordered) != 2:
+        return None
+    return {ordered[1]} if node == "recorder" else {ordered[0]}
+
+
+def _start_child(node: str) -> None:
+    """In the child, before exec: die with the parent; pin the node's CPUs (Linux)."""
+    _die_with_parent()
+    if hasattr(os, "sched_setaffinity"):
+        cpus = node_cpus(node, os.sched_getaffinity(0))
+        if cpus is not None:
+            os.sched_setaffinity(0, cpus)
+
+
 class _Child:
     """One node process and what it printed."""
 
@@ -166,7 +193,7 @@ class _Child:
         self._out = out
         self.process = subprocess.Popen(
             command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-            text=True, bufsize=1, preexec_fn=_die_with_parent,
+            text=True, bufsize=1, preexec_fn=lambda: _start_child(node),
             # Own process group (Ctrl-C reaches only `cosim run`, which stops the nodes in
             # order) but the same session: a new session is a new scheduler autogroup, across
             # which the waiting nodes' sched_yield does not hand the CPU to a working peer.

@@ -59,18 +59,21 @@ def log_closed_loop(path, run_id: str, Ts: float, result, *, metadata=None, scen
                     scenario_resolved="") -> None:
     """Write an in-process closed loop (``controller.closed_loop.ClosedLoopResult``) as MCAP.
 
-    The messages are those a zenoh run would carry for the same samples, so ``cosim
-    replay`` and ``cosim inspect`` treat both alike.
+    The messages are those a zenoh run would carry for the same samples: states 0..K
+    (the final state x_K too, uncontrolled), controls and horizons 0..K-1, one end-of-run;
+    so ``cosim replay`` and ``cosim inspect`` treat both alike.
     """
     from cosim.log import LogWriter
 
+    samples = len(result.results)
     with LogWriter(path, run_id, metadata, scenario_toml=scenario_toml, scenario_resolved=scenario_resolved) as log:
-        for k, step in enumerate(result.results):
+        for k in range(samples + 1):
             t_ns = sample_time_ns(k, Ts)
             held = None if k == 0 else result.u[k - 1]
             log.write("PlantState", t_ns, plant_state(run_id, k, Ts, result.x[k], held_control=held).SerializeToString())
-            log.write("Control", t_ns, control(run_id, k, Ts, step).SerializeToString())
-            log.write("HorizonSolution", t_ns, horizon(run_id, k, Ts, step).SerializeToString())
-        samples = len(result.results)
+            if k < samples:
+                step = result.results[k]
+                log.write("Control", t_ns, control(run_id, k, Ts, step).SerializeToString())
+                log.write("HorizonSolution", t_ns, horizon(run_id, k, Ts, step).SerializeToString())
         log.write("EndOfRun", sample_time_ns(samples, Ts),
                   end_of_run(run_id, samples, True, "completed", "closed_loop").SerializeToString())
