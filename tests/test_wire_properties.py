@@ -124,15 +124,18 @@ def test_the_plant_node_rejects_and_counts_garbage_and_applies_only_good_control
             state = messages.decode("PlantState", received.payload, run_id=run_id)
             states.append(list(state.x))
             if state.k < config.samples:
-                # Garbage before the good control of every sample but the last (the plant reads
-                # its EndOfRun key while it waits for the next control; after the last it ends).
+                # Garbage before the good control of every sample but the last.
                 for message_type, payload in garbage if state.k < config.samples - 1 else ():
                     pubs[message_type].put(payload)
                 pubs["Control"].put(messages.Control(run_id=run_id, k=state.k, u=u).SerializeToString())
     thread.join(10.0)
     result = box["result"]
     assert result.ok and result.samples == config.samples == 4
-    assert result.rejected == len(garbage) * (config.samples - 1)
+    # Garbage on the control key is read before the good control (one FIFO): each is counted.
+    # On the end-of-run key it is read while the plant waits, so some of the last batch may
+    # still be pending when the run ends; none of it ends the run or is applied.
+    on_control = sum(t == "Control" for t, _ in garbage) * (config.samples - 1)
+    assert on_control <= result.rejected <= len(garbage) * (config.samples - 1)
     reference = open_plant(scenario.plant, scenario.base_dir)
     x = [reference.reset(scenario.x0, 0.0).tolist()]
     for _ in range(config.samples):
