@@ -4,7 +4,8 @@ The paper's scenario over 20 s (20 000 samples at Ts = 1 ms), lockstep, logging 
 processes over zenoh on loopback. The in-process baseline makes the same calls in the same
 order (controller.step, plant.step) in one process. Per-sample wall time over zenoh comes
 from the logged ``PlantState.wall_time_ns`` (publish to publish); the zenoh overhead is its
-median minus the in-process median.
+median minus the in-process median. ``cosim run`` pins the nodes on a 2-CPU machine (plant
+and controller share one CPU, the recorder has the other; see ``cosim.run.node_cpus``).
 
     python benchmarks/cosim_throughput.py [--duration 20] [--repeat 1]
 """
@@ -73,14 +74,18 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=1)
     args = parser.parse_args()
     rows = []
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.repeat):
             wall_ip, per_ip = in_process(args.duration)
             summary, per_z, total = over_zenoh(args.duration, Path(tmp))
             rows.append((wall_ip, per_ip, summary, per_z, total))
+    load_after = os.getloadavg()
     K = int(round(args.duration / 1e-3))
     print(f"# cosim throughput: paper scenario, {args.duration:g} s = {K} samples, lockstep, logging on")
     print(f"# machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}, Python {platform.python_version()}")
+    print(f"# load average (1, 5, 15 min) before {tuple(round(v, 2) for v in load_before)}, "
+          f"after {tuple(round(v, 2) for v in load_after)}")
     print("# (the machine is shared with other jobs; medians of per-sample times are the robust numbers)")
     print()
     print("| run | in-process samples/s | in-process median/sample [us] | zenoh samples/s | zenoh median/sample [us] "

@@ -1,0 +1,107 @@
+"""What logging costs a run: the paper's scenario over zenoh with the recorder vs without it, same run.
+
+Both variants start the nodes exactly as ``cosim run`` does (same command lines, same CPU
+pinning from ``cosim.run.node_cpus``); "off" runs the plant and the controller with
+``--without recorder`` and no link to a recorder. The runs alternate (on, off, on, off, ...)
+so both see the same machine load. Wall times are the plant's, from the start barrier until
+it leaves, which with logging on includes waiting for the recorder to finish the file.
+
+    python benchmarks/logging_overhead.py [--duration 20] [--repeat 2]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cosim.nodes.common import RESULT_PREFIX, NodeResult
+from cosim.run import new_run_id, node_cpus, node_commands
+from cosim.transport import free_port
+
+TARGET = 0.10
+
+
+def _pin(node: str):
+    def pin() -> None:
+        cpus = node_cpus(node, os.sched_getaffinity(0))
+        if cpus is not None:
+            os.sched_setaffinity(0, cpus)
+    return pin
+
+
+def run_once(duration: float, folder: Path, logging: bool) -> tuple[float, float, NodeResult | None]:
+    """(plant wall from the barrier [s], command wall incl. process start [s], recorder result)."""
+    run_id = new_run_id()
+    ports: dict[str, int] = {}
+    while len(set(ports.values())) < 3:
+        ports = {node: free_port() for node in ("plant", "controller", "recorder")}
+    overrides = ["--duration", repr(duration)] + ([] if logging else ["--without", "recorder"])
+    commands = node_commands(None, run_id, folder / f"{run_id}.mcap", overrides, ports)
+    if not logging:
+        del commands["recorder"]
+        recorder_endpoint = f"tcp/127.0.0.1:{ports['recorder']}"
+        for command in commands.values():
+            i = command.index(recorder_endpoint)
+            del command[i - 1:i + 1]  # the "--connect <recorder>" pair
+    start = time.perf_counter()
+    procs = {node: subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                    preexec_fn=_pin(node), process_group=0)
+             for node, command in commands.items()}
+    results: dict[str, NodeResult] = {}
+    for node, proc in procs.items():
+        out, err = proc.communicate(timeout=300)
+        if proc.returncode != 0:
+            raise SystemExit(f"{node} failed: {err[-2000:]}")
+        line = next(li for li in out.splitlines() if li.startswith(RESULT_PREFIX))
+        results[node] = NodeResult.from_json(line[len(RESULT_PREFIX):])
+    total = time.perf_counter() - start
+    for path in folder.glob("*.mcap"):
+        path.unlink()
+    return results["plant"].wall_s, total, results.get("recorder")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=20.0)
+    parser.add_argument("--repeat", type=int, default=2)
+    args = parser.parse_args()
+    load_before = os.getloadavg()
+    rows: dict[bool, list[tuple[float, float, NodeResult | None]]] = {True: [], False: []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(args.repeat):
+            for logging in (True, False):
+                rows[logging].append(run_once(args.duration, Path(tmp), logging))
+    load_after = os.getloadavg()
+    K = int(round(args.duration / 1e-3))
+    print(f"# logging overhead: paper scenario, {args.duration:g} s = {K} samples, lockstep, over zenoh, "
+          f"recorder on vs off, alternating, {args.repeat} runs each")
+    print(f"# machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}, "
+          f"Python {platform.python_version()}")
+    print(f"# load average (1, 5, 15 min) before {tuple(round(v, 2) for v in load_before)}, "
+          f"after {tuple(round(v, 2) for v in load_after)} (the machine is shared with other jobs)")
+    print()
+    print("| run | logging | loop wall [s] | samples/s | wall incl. start [s] | recorder CPU [us/sample] |")
+    print("|---|---|---|---|---|---|")
+    for i in range(args.repeat):
+        for logging in (True, False):
+            wall, total, recorder = rows[logging][i]
+            cpu = f"{recorder.extra['cpu_s'] / K * 1e6:.0f}" if recorder is not None and "cpu_s" in recorder.extra else "-"
+            print(f"| {i} | {'on' if logging else 'off'} | {wall:.3f} | {K / wall:.0f} | {total:.2f} | {cpu} |")
+    on = float(np.median([r[0] for r in rows[True]]))
+    off = float(np.median([r[0] for r in rows[False]]))
+    overhead = on / off - 1.0
+    print()
+    print(f"median loop wall: on {on:.3f} s, off {off:.3f} s; logging adds {overhead * 100:.1f} % "
+          f"(target <= {TARGET * 100:.0f} %: {'met' if overhead <= TARGET else 'MISSED'})")
+    print(json.dumps({"on_s": on, "off_s": off, "overhead": overhead}))
+
+
+if __name__ == "__main__":
+    main()
