@@ -3,8 +3,9 @@
 Both variants start the nodes exactly as ``cosim run`` does (same command lines, same CPU
 pinning from ``cosim.run.node_cpus``); "off" runs the plant and the controller with
 ``--without recorder`` and no link to a recorder. The runs alternate (on, off, on, off, ...)
-so both see the same machine load. Wall times are the plant's, from the start barrier until
-it leaves, which with logging on includes waiting for the recorder to finish the file.
+so both see the same machine load. The run's wall time is the longest of the nodes' own
+(each from its start barrier until it ends), so with logging on it includes the recorder
+catching up and finishing the file, not only the plant's loop.
 
     python benchmarks/logging_overhead.py [--duration 20] [--repeat 2]
 """
@@ -37,7 +38,7 @@ def _pin(node: str):
 
 
 def run_once(duration: float, folder: Path, logging: bool) -> tuple[float, float, NodeResult | None]:
-    """(plant wall from the barrier [s], command wall incl. process start [s], recorder result)."""
+    """(run wall: longest node wall from its barrier [s], command wall incl. process start [s], recorder result)."""
     run_id = new_run_id()
     ports: dict[str, int] = {}
     while len(set(ports.values())) < 3:
@@ -64,7 +65,7 @@ def run_once(duration: float, folder: Path, logging: bool) -> tuple[float, float
     total = time.perf_counter() - start
     for path in folder.glob("*.mcap"):
         path.unlink()
-    return results["plant"].wall_s, total, results.get("recorder")
+    return max(r.wall_s for r in results.values()), total, results.get("recorder")
 
 
 def main() -> None:
@@ -87,7 +88,7 @@ def main() -> None:
     print(f"# load average (1, 5, 15 min) before {tuple(round(v, 2) for v in load_before)}, "
           f"after {tuple(round(v, 2) for v in load_after)} (the machine is shared with other jobs)")
     print()
-    print("| run | logging | loop wall [s] | samples/s | wall incl. start [s] | recorder CPU [us/sample] |")
+    print("| run | logging | run wall [s] | samples/s | wall incl. start [s] | recorder CPU [us/sample] |")
     print("|---|---|---|---|---|---|")
     for i in range(args.repeat):
         for logging in (True, False):
@@ -98,7 +99,7 @@ def main() -> None:
     off = float(np.median([r[0] for r in rows[False]]))
     overhead = on / off - 1.0
     print()
-    print(f"median loop wall: on {on:.3f} s, off {off:.3f} s; logging adds {overhead * 100:.1f} % "
+    print(f"median run wall: on {on:.3f} s, off {off:.3f} s; logging adds {overhead * 100:.1f} % "
           f"(target <= {TARGET * 100:.0f} %: {'met' if overhead <= TARGET else 'MISSED'})")
     print(json.dumps({"on_s": on, "off_s": off, "overhead": overhead}))
 
