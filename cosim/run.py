@@ -164,9 +164,9 @@ def node_cpus(node: str, cpus: Sequence[int]) -> set[int] | None:
     On exactly two CPUs the plant and the controller share the first and the recorder gets
     the second. The lockstep pair never computes at the same time, so the waiting node's
     ``sched_yield`` hands its CPU straight to the working one, and the recorder's work no
-    longer preempts either: about 25 % more samples/s on a loaded 2-core machine
-    (benchmarks/cosim_throughput.txt). With one CPU there is no choice; with three or more
-    every node can have its own.
+    longer preempts either. Measured on a shared 2-core machine, interleaved 4 s runs at load
+    5-10: 2.2-2.4k samples/s pinned vs 1.2-1.8k unpinned (recorder alone pinned: 1.0-1.3k).
+    With one CPU there is no choice; with three or more every node can have its own.
     """
     ordered = sorted(cpus)
     if len(ordered) != 2:
