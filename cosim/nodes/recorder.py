@@ -11,6 +11,7 @@ import argparse
 import json
 import sys
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -46,19 +47,20 @@ class _Stats:
         self.counts = dict.fromkeys(messages.SCHEMA, 0)
         self.rejected = 0
         self.last_k = -1
-        self.solve_ns: list[int] = []
+        self.solve_ns: deque[int] = deque(maxlen=5000)  # recent samples: memory stays flat
+        self.solve_max_ns = 0
         self.misses = 0
         self.fallbacks = 0
         self.cpu = (0.0, 0.0)
 
     def progress(self, Ts: float, wall_s: float) -> dict[str, float]:
-        solve = np.asarray(self.solve_ns[-5000:], dtype=float) * 1e-3
+        solve = np.asarray(self.solve_ns, dtype=float) * 1e-3
         return {
             "k": self.last_k,
             "t": max(self.last_k, 0) * Ts,
             "samples_per_s": self.counts["Control"] / wall_s if wall_s > 0 else 0.0,
             "solve_p50_us": float(np.median(solve)) if solve.size else 0.0,
-            "solve_max_us": float(max(self.solve_ns)) * 1e-3 if self.solve_ns else 0.0,
+            "solve_max_us": self.solve_max_ns * 1e-3,
             "deadline_misses": self.misses,
             "fallbacks": self.fallbacks,
         }
@@ -172,6 +174,7 @@ def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progr
             stats.misses += bool(message.deadline_miss)
         elif message_type == "Control":
             stats.solve_ns.append(message.solve_time_ns)
+            stats.solve_max_ns = max(stats.solve_max_ns, message.solve_time_ns)
             stats.fallbacks += bool(message.fallback)
         elif message_type == "EndOfRun" and (end is None or (end.ok and not message.ok)):
             end = message
