@@ -45,12 +45,14 @@ def test_table3_rows_logs_and_metrics_agree(table3):
             assert r.samples == 4 and math.isfinite(r.tracking_error) and r.all_finite
             assert r.mean_ms > 0 and r.median_ms <= r.max_ms and r.p99_ms <= r.max_ms
             log = read_log(row.log)  # readable, and it is this run: recompute the row from it
-            assert log.run_id == r.method and log.samples == r.samples
-            error = float(np.mean(np.linalg.norm(log.x - log.x_ref, axis=1)))
+            n = r.samples  # the log may add the final state x_K as a row without a control
+            assert log.run_id == r.method and log.samples in (n, n + 1)
+            error = float(np.mean(np.linalg.norm(log.x[:n] - log.x_ref[:n], axis=1)))
             assert error == pytest.approx(r.tracking_error, rel=1e-12)
-            assert float(np.mean(log.solve_time)) * 1e3 == pytest.approx(r.mean_ms, rel=1e-9)
+            assert float(np.mean(log.solve_time[:n])) * 1e3 == pytest.approx(r.mean_ms, rel=1e-9)
             if table.scenario == "paper":
-                assert r.constraint_margin == pytest.approx(float(np.min(-log.constraint.max(axis=1))), rel=1e-12)
+                margin = float(np.min(-log.constraint[:n].max(axis=1)))
+                assert r.constraint_margin == pytest.approx(margin, rel=1e-12)
             else:
                 assert r.constraint_margin == math.inf and log.constraint.shape[1] == 0
         pmp = table.rows[0].ours
