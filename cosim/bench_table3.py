@@ -201,7 +201,7 @@ def format_table3(report: Table3Report) -> str:
                 f"{fmt(r.tracking_error, 9)} | {row.paper_column or '-':>6s} {fmt(row.paper_mean_ms, 6, 1)} "
                 f"{fmt(row.paper_max_ms, 6, 1)} {fmt(row.paper_sd_ms, 5, 2)} {fmt(row.paper_tracking_error, 6)} | "
                 f"{fmt(r.median_ms, 8)} {fmt(r.p99_ms, 8)} {r.fallbacks:5d} {r.not_converged:5d} "
-                f"{fmt(r.constraint_margin, 7)} {r.mean_ratio:7.0f}x")
+                f"{fmt(r.constraint_margin, 7)} {r.mean_ratio:7.1f}x")
         lines.append("")
     lines.append(f"logs: {', '.join(sorted({os.path.dirname(os.path.dirname(r.log)) for t in report.tables for r in t.rows}))}"
                  "  (cosim replay / cosim plot read them)")
