@@ -35,6 +35,10 @@ int pmpm_reference(const double** arg, double** res, casadi_int* iw, double* w, 
 #define NODES (NSTEPS + 1)
 #define SLEN (NODES * NZ)
 
+/* The classical RK4 tableau: stage times and weights (the weights sum to 6). */
+static const double RK4_C[4] = {0.0, 0.5, 0.5, 1.0};
+static const double RK4_W[4] = {1.0, 2.0, 2.0, 1.0};
+
 enum { ST_CONVERGED = 0, ST_MAX_ITER = 1, ST_TIME = 2, ST_FALLBACK = 3, ST_NONFINITE = 4, ST_FAILED = 5 };
 enum { CAND_WARM = 0, CAND_ALT = 1, CAND_HOMOTOPY = 2, CAND_COLD = 3, NCAND = 4, CAND_HOLD = 4 };
 
@@ -121,16 +125,14 @@ static double max_abs(const double* v, int n) {
 static void rk4_interval(Ctx* c, double t, double* z, const double* par, int nsub, double* J, double* worst) {
     double k[4][NZ], y[NZ], L, C[NC + 1];
     const double h = c->ts / nsub;
-    static const double stage_c[4] = {0.0, 0.5, 0.5, 1.0};
-    static const double weight[4] = {1.0, 2.0, 2.0, 1.0};
     for (int m = 0; m < nsub; ++m) {
         const double tm = t + h * m;
         for (int s = 0; s < 4; ++s) {
-            const double a = stage_c[s] * h;
+            const double a = RK4_C[s] * h;
             if (s == 0) memcpy(y, z, sizeof y);
             else for (int j = 0; j < NZ; ++j) y[j] = z[j] + a * k[s - 1][j];
             field_lc(c, tm + a, y, par, k[s], &L, C);
-            *J += h / 6.0 * weight[s] * L;
+            *J += h / 6.0 * RK4_W[s] * L;
             for (int j = 0; j < NC; ++j) *worst = fmax(*worst, C[j]);
         }
         for (int j = 0; j < NZ; ++j) z[j] += h / 6.0 * (k[0][j] + 2.0 * k[1][j] + 2.0 * k[2][j] + k[3][j]);
@@ -145,12 +147,10 @@ static void rk4_interval_jv(Ctx* c, double t, double* z, double* V, const double
     double k[4][NZ], dk[4][NZ * NDIR], y[NZ], Y[NZ * NDIR], L, C[NC + 1];
     const int nsub = c->substeps;
     const double h = c->ts / nsub;
-    static const double stage_c[4] = {0.0, 0.5, 0.5, 1.0};
-    static const double weight[4] = {1.0, 2.0, 2.0, 1.0};
     for (int m = 0; m < nsub; ++m) {
         const double tm = t + h * m;
         for (int s = 0; s < 4; ++s) {
-            const double a = stage_c[s] * h;
+            const double a = RK4_C[s] * h;
             if (s == 0) {
                 field_jv(c, tm, z, par, V, k[0], dk[0], &L, C);
             } else {
@@ -158,14 +158,14 @@ static void rk4_interval_jv(Ctx* c, double t, double* z, double* V, const double
                 for (int j = 0; j < NZ * NDIR; ++j) Y[j] = V[j] + a * dk[s - 1][j];
                 field_jv(c, tm + a, y, par, Y, k[s], dk[s], &L, C);
             }
-            *J += h / 6.0 * weight[s] * L;
+            *J += h / 6.0 * RK4_W[s] * L;
             for (int j = 0; j < NC; ++j) *worst = fmax(*worst, C[j]);
         }
         for (int j = 0; j < NZ; ++j)
             z[j] += h / 6.0 * (k[0][j] + 2.0 * k[1][j] + 2.0 * k[2][j] + k[3][j]);
         for (int j = 0; j < NZ * NDIR; ++j) {
             double acc = 0.0;
-            for (int s = 0; s < 4; ++s) acc += weight[s] * dk[s][j];
+            for (int s = 0; s < 4; ++s) acc += RK4_W[s] * dk[s][j];
             V[j] += h / 6.0 * acc;
         }
     }
