@@ -5,6 +5,7 @@ import argparse
 import json
 import signal
 import sys
+import threading
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -142,6 +143,31 @@ def report(result: NodeResult) -> int:
     if not result.ok:
         print(f"cosim {result.node}: {result.reason}", file=sys.stderr, flush=True)
     return 0 if result.ok else 1
+
+
+#: Set by SIGINT/SIGTERM in a node that stops at safe points (:func:`stop_at_safe_points`).
+STOP_REQUESTED = threading.Event()
+
+
+def stop_at_safe_points() -> None:
+    """Make SIGINT/SIGTERM a request that :func:`check_stop` turns into KeyboardInterrupt.
+
+    A KeyboardInterrupt raised asynchronously inside a zenoh call can leave the session
+    unable to send the end-of-run; the plant, whose end-of-run ends the run, stops only
+    between messages.
+    """
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        STOP_REQUESTED.set()
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, handler)
+
+
+def check_stop() -> None:
+    """Raise KeyboardInterrupt if a stop was requested (a safe point of the node's loop)."""
+    if STOP_REQUESTED.is_set():
+        raise KeyboardInterrupt("stop requested")
 
 
 def stop_on_sigterm() -> None:

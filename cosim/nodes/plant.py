@@ -18,6 +18,8 @@ from cosim.nodes import common
 from cosim.nodes.common import NodeConfig, NodeResult
 
 NAME = "plant"
+#: Longest a wait for a control goes without looking for a stop request [s].
+STOP_POLL_S = 0.05
 
 
 class _EndedElsewhere(Exception):
@@ -61,9 +63,13 @@ class _Plant:
         run_id = self.config.run_id
         realtime = self.config.scenario.mode == "realtime"
         while True:
-            received = self.session.receive(max(0.0, deadline - time.monotonic()))
+            common.check_stop()
+            remaining = max(0.0, deadline - time.monotonic())
+            received = self.session.receive(min(STOP_POLL_S, remaining))
             if received is None:
-                return None
+                if remaining <= STOP_POLL_S:
+                    return None
+                continue
             if received.message_type == "EndOfRun":
                 try:
                     end = messages.decode("EndOfRun", received.payload, run_id=run_id)
@@ -150,6 +156,7 @@ def _lockstep(loop: _Plant, plant, start: float) -> None:
     x = plant.reset(np.asarray(scenario.x0, dtype=float), 0.0)
     held: np.ndarray | None = None
     for k in range(config.samples + 1):
+        common.check_stop()
         loop.publish_state(k, x, held, False)
         if k == config.samples:
             break
@@ -172,6 +179,7 @@ def _realtime(loop: _Plant, plant, start: float) -> None:
     last: np.ndarray | None = None
     miss = False
     for k in range(config.samples + 1):
+        common.check_stop()
         loop.publish_state(k, x, last, miss)
         if k == config.samples:
             break
@@ -204,5 +212,5 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """``cosim plant``: run the plant node; exit status 0 if the run completed."""
-    common.stop_on_sigterm()
+    common.stop_at_safe_points()
     return common.report(run(common.config_from_args(args)))
