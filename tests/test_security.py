@@ -178,13 +178,24 @@ def test_a_peer_without_credentials_never_sees_the_run(creds, case):
             time.sleep(1.0)  # several connect retries
             state.put(b"sample 0")
             got = peer.receive(1.0, check_peers=False)
-            seen = peer.alive()
+            seen = _alive_within(peer, {"plant", "controller"}, 3.0)
             # The authenticated peer always gets it.
             assert controller.receive(2.0).payload == b"sample 0"
     if case.endswith("(control)"):
         assert got is not None and got.payload == b"sample 0" and {"plant", "controller"} <= seen
     else:
         assert got is None and not seen & {"plant", "controller"}
+
+
+def _alive_within(session: NodeSession, nodes: set[str], timeout_s: float) -> frozenset[str]:
+    """The nodes ``session`` sees alive, waiting up to ``timeout_s`` for all of ``nodes``
+    (liveliness of a node it is not connected to directly arrives through the others)."""
+    deadline = time.monotonic() + timeout_s
+    seen = session.alive()
+    while not nodes <= seen and time.monotonic() < deadline:
+        time.sleep(0.05)
+        seen = session.alive()
+    return seen
 
 
 def _scenario(tmp_path: Path, creds: Credentials, mtls: bool) -> Path:
