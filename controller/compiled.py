@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from controller.derivation import PMPEquations
-from cosim.errors import BuildError
+from controller.errors import BuildError
 
 #: Scalar slots at the start of the buffer (index -> meaning), shared with the C driver.
 SCALARS = (

@@ -26,7 +26,7 @@ import numpy as np
 
 from controller.options import SolverOptions
 from controller.problem import GaussianPenalty, OptimalControlProblem, QuadraticPenalty
-from cosim.errors import ModelError
+from controller.errors import ModelError
 
 # Model code uses numpy ufuncs (np.exp, np.sin, ...) that dispatch to CasADi on symbols;
 # keep CasADi's established behaviour for that and silence its notice about it.

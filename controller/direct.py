@@ -23,7 +23,7 @@ from controller.direct_scipy import SCIPY_METHODS, ScipyDirectController
 from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
 from controller.result import Controller
-from cosim.errors import ConfigError
+from controller.errors import ProblemError
 
 #: The baselines of the paper's example (n = 10), in Table 3's order, then CasADi's.
 DIRECT_METHODS = (
@@ -48,11 +48,11 @@ class DirectOptions:
 
     def __post_init__(self) -> None:
         if self.tolerance is not None and not (isinstance(self.tolerance, (int, float)) and self.tolerance > 0):
-            raise ConfigError(f"direct tolerance must be a positive number or None, got {self.tolerance!r}")
+            raise ProblemError(f"direct tolerance must be a positive number or None, got {self.tolerance!r}")
         if self.max_iterations is not None and (
             not isinstance(self.max_iterations, int) or isinstance(self.max_iterations, bool) or self.max_iterations < 1
         ):
-            raise ConfigError(f"direct max_iterations must be an integer >= 1 or None, got {self.max_iterations!r}")
+            raise ProblemError(f"direct max_iterations must be an integer >= 1 or None, got {self.max_iterations!r}")
 
 
 def direct_method_names(horizon_steps: int) -> tuple[str, ...]:
@@ -95,7 +95,7 @@ def make_direct_controller(
     if scipy_match:
         pieces = int(scipy_match.group(2))
         if pieces < 1 or n % pieces:
-            raise ConfigError(
+            raise ProblemError(
                 f"{name!r}: the number of input pieces must divide horizon_steps = {n}; use e.g. "
                 f"'{scipy_match.group(1)}-1' or '{scipy_match.group(1)}-{n}'"
             )
@@ -103,7 +103,7 @@ def make_direct_controller(
     casadi_match = re.fullmatch(r"casadi-(ipopt|sqp)-ms(\d+)", name)
     if casadi_match and casadi_match.group(1) in NLP_SOLVERS:
         if int(casadi_match.group(2)) != n:
-            raise ConfigError(
+            raise ProblemError(
                 f"{name!r}: multiple shooting uses one interval per sampling period, N = horizon_steps = {n}; "
                 f"use 'casadi-{casadi_match.group(1)}-ms{n}'"
             )
@@ -111,4 +111,4 @@ def make_direct_controller(
     known = direct_method_names(n)
     close = difflib.get_close_matches(name, known, n=1)
     hint = f"; did you mean {close[0]!r}?" if close else ""
-    raise ConfigError(f"unknown direct method {name!r}: choose one of {', '.join(known)}{hint}")
+    raise ProblemError(f"unknown direct method {name!r}: choose one of {', '.join(known)}{hint}")

@@ -21,7 +21,7 @@ from controller.derivation import derive
 from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
 from controller.result import ControlResult
-from cosim.errors import ConfigError, PlantError
+from controller.errors import ProblemError, StateError
 
 #: NLP solvers of :class:`MultipleShootingController`: name suffix -> CasADi plugin.
 NLP_SOLVERS = {"ipopt": "ipopt", "sqp": "sqpmethod"}
@@ -117,9 +117,9 @@ class Transcription:
         """The measured state as a finite float array (nx,), or a plain error."""
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.shape != (self.problem.nx,):
-            raise ConfigError(f"the measured state must have {self.problem.nx} entries, got {x.shape[0]}")
+            raise StateError(f"the measured state must have {self.problem.nx} entries, got {x.shape[0]}")
         if not np.all(np.isfinite(x)):
-            raise PlantError(f"the measured state is not finite: {x.tolist()}; the plant diverged")
+            raise StateError(f"the measured state is not finite: {x.tolist()}; the plant diverged")
         return x
 
     def initial_inputs(self, t: float, pieces: int) -> np.ndarray:
@@ -222,7 +222,7 @@ class MultipleShootingController:
         name: str = "",
     ) -> None:
         if solver not in NLP_SOLVERS:
-            raise ConfigError(f"multiple-shooting solver must be one of {tuple(NLP_SOLVERS)}, got {solver!r}")
+            raise ProblemError(f"multiple-shooting solver must be one of {tuple(NLP_SOLVERS)}, got {solver!r}")
         self.name = name or f"casadi-{solver}-ms{problem.horizon_steps}"
         self.transcription = tr = Transcription(problem, options)
         nx, nu, n = problem.nx, problem.nu, problem.horizon_steps

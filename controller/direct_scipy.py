@@ -19,7 +19,7 @@ from controller.direct_casadi import Transcription
 from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
 from controller.result import ControlResult
-from cosim.errors import ConfigError
+from controller.errors import ProblemError
 
 #: Paper abbreviation -> scipy.optimize.minimize method.
 SCIPY_METHODS = {"SQP": "SLSQP", "IP": "trust-constr", "NM": "Nelder-Mead"}
@@ -67,10 +67,10 @@ class ScipyDirectController:
         name: str = "",
     ) -> None:
         if method not in SCIPY_METHODS.values():
-            raise ConfigError(f"scipy method must be one of {tuple(SCIPY_METHODS.values())}, got {method!r}")
+            raise ProblemError(f"scipy method must be one of {tuple(SCIPY_METHODS.values())}, got {method!r}")
         n = problem.horizon_steps
         if not isinstance(pieces, int) or pieces < 1 or n % pieces:
-            raise ConfigError(f"pieces must be a divisor of horizon_steps = {n}, got {pieces!r}")
+            raise ProblemError(f"pieces must be a divisor of horizon_steps = {n}, got {pieces!r}")
         self.method, self.pieces, self.name = method, pieces, name or f"{method}-{pieces}"
         self.transcription = tr = Transcription(problem, options)
         self._cost, self._cost_gradient, self._predict = tr.shooting(pieces)

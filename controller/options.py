@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-from cosim.errors import ConfigError
+from controller.errors import ProblemError
 
 METHODS = ("pmp", "solve_bvp")
 MODES = ("fast", "feasible")
@@ -68,23 +68,23 @@ class SolverOptions:
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
-            raise ConfigError(f"solver method must be one of {METHODS}, got {self.method!r}")
+            raise ProblemError(f"solver method must be one of {METHODS}, got {self.method!r}")
         if self.mode not in MODES:
-            raise ConfigError(f"solver mode must be one of {MODES}, got {self.mode!r}")
+            raise ProblemError(f"solver mode must be one of {MODES}, got {self.mode!r}")
         for name in ("substeps", "max_iterations", "eval_substeps", "homotopy_steps", "bvp_max_nodes"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ConfigError(f"solver option {name} must be an integer >= 1, got {value!r}")
+                raise ProblemError(f"solver option {name} must be an integer >= 1, got {value!r}")
         if not isinstance(self.max_halvings, int) or self.max_halvings < 0:
-            raise ConfigError(f"solver option max_halvings must be an integer >= 0, got {self.max_halvings!r}")
+            raise ProblemError(f"solver option max_halvings must be an integer >= 0, got {self.max_halvings!r}")
         for name in ("tolerance", "monotone_weight", "bvp_tolerance"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0):
-                raise ConfigError(f"solver option {name} must be a positive number, got {value!r}")
+                raise ProblemError(f"solver option {name} must be a positive number, got {value!r}")
         for name in ("time_budget", "monotone_margin", "candidate_margin"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value >= 0):
-                raise ConfigError(f"solver option {name} must be a number >= 0, got {value!r}")
+                raise ProblemError(f"solver option {name} must be a number >= 0, got {value!r}")
 
 
 #: Names of the options, for scenario validation and "did you mean" suggestions.

@@ -11,7 +11,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from cosim.errors import ConfigError
+from controller.errors import ProblemError
 
 #: A function of time returning a sequence of expressions (floats or CasADi symbols).
 TimeFunction = Callable[[Any], Sequence[Any]]
@@ -92,7 +92,7 @@ class QuadraticPenalty:
     def __post_init__(self) -> None:
         _require_positive(f"penalty {self.name!r}: weight", self.weight)
         if not np.isfinite(self.margin) or self.margin < 0:
-            raise ConfigError(f"penalty {self.name!r}: margin must be finite and >= 0, got {self.margin}")
+            raise ProblemError(f"penalty {self.name!r}: margin must be finite and >= 0, got {self.margin}")
 
 
 Penalty = GaussianPenalty | QuadraticPenalty
@@ -139,10 +139,10 @@ class OptimalControlProblem:
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, ControlAffineModel):
-            raise ConfigError("model must have state_names, input_names, f(x) and g(x)")
+            raise ProblemError("model must have state_names, input_names, f(x) and g(x)")
         nx, nu = self.nx, self.nu
         if nx == 0 or nu == 0:
-            raise ConfigError("model must have at least one state and one input")
+            raise ProblemError("model must have at least one state and one input")
         set_ = object.__setattr__
         set_(self, "Q", _weight("Q", self.Q, nx, definite=False))
         set_(self, "R", _weight("R", self.R, nu, definite=True))
@@ -150,18 +150,18 @@ class OptimalControlProblem:
         set_(self, "u_min", _bound("u_min", self.u_min, nu, -np.inf))
         set_(self, "u_max", _bound("u_max", self.u_max, nu, np.inf))
         if np.any(self.u_min >= self.u_max):
-            raise ConfigError(f"u_min must be below u_max, got {self.u_min} and {self.u_max}")
+            raise ProblemError(f"u_min must be below u_max, got {self.u_min} and {self.u_max}")
         if self.input_bounded and np.count_nonzero(self.R - np.diag(np.diag(self.R))):
-            raise ConfigError(
+            raise ProblemError(
                 "R must be diagonal when the input is bounded: the saturated control law (18) "
                 "is the box minimiser of H only for a diagonal R"
             )
         if not (np.isfinite(self.Ts) and self.Ts > 0):
-            raise ConfigError(f"Ts must be a positive number of seconds, got {self.Ts}")
+            raise ProblemError(f"Ts must be a positive number of seconds, got {self.Ts}")
         if int(self.horizon_steps) != self.horizon_steps or self.horizon_steps < 1:
-            raise ConfigError(f"horizon_steps must be an integer >= 1, got {self.horizon_steps}")
+            raise ProblemError(f"horizon_steps must be an integer >= 1, got {self.horizon_steps}")
         if isinstance(self.u_ref, str) and self.u_ref != "feedforward":
-            raise ConfigError(f"u_ref must be a function, an array, None or 'feedforward', got {self.u_ref!r}")
+            raise ProblemError(f"u_ref must be a function, an array, None or 'feedforward', got {self.u_ref!r}")
         set_(self, "penalties", tuple(self.penalties))
 
     @property
@@ -187,7 +187,7 @@ class OptimalControlProblem:
 
 def _require_positive(name: str, value: float) -> None:
     if not (np.isfinite(value) and value > 0):
-        raise ConfigError(f"{name} must be a positive finite number, got {value}")
+        raise ProblemError(f"{name} must be a positive finite number, got {value}")
 
 
 def _weight(name: str, value: Any, n: int, *, definite: bool) -> np.ndarray:
@@ -195,19 +195,19 @@ def _weight(name: str, value: Any, n: int, *, definite: bool) -> np.ndarray:
     try:
         w = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{name} must be numbers, got {value!r}") from exc
+        raise ProblemError(f"{name} must be numbers, got {value!r}") from exc
     if w.ndim == 1 and w.shape == (n,):
         w = np.diag(w)
     if w.shape != (n, n):
-        raise ConfigError(f"{name} must have shape ({n},) or ({n}, {n}), got {w.shape}")
+        raise ProblemError(f"{name} must have shape ({n},) or ({n}, {n}), got {w.shape}")
     if not np.all(np.isfinite(w)):
-        raise ConfigError(f"{name} must be finite, got {w.tolist()}")
+        raise ProblemError(f"{name} must be finite, got {w.tolist()}")
     if not np.allclose(w, w.T):
-        raise ConfigError(f"{name} must be symmetric, got {w.tolist()}")
+        raise ProblemError(f"{name} must be symmetric, got {w.tolist()}")
     smallest = np.linalg.eigvalsh(w).min()
     if (definite and smallest <= 0) or smallest < -1e-12 * max(1.0, np.abs(w).max()):
         kind = "positive definite" if definite else "positive semidefinite"
-        raise ConfigError(f"{name} must be {kind}, its smallest eigenvalue is {smallest:g}")
+        raise ProblemError(f"{name} must be {kind}, its smallest eigenvalue is {smallest:g}")
     return w
 
 
@@ -218,7 +218,7 @@ def _bound(name: str, value: Any, n: int, default: float) -> np.ndarray:
     if b.shape == (1,):
         b = np.full(n, b[0])
     if b.shape != (n,):
-        raise ConfigError(f"{name} must have {n} entries, got {b.shape[0]}")
+        raise ProblemError(f"{name} must have {n} entries, got {b.shape[0]}")
     if np.any(np.isnan(b)):
-        raise ConfigError(f"{name} must not contain NaN")
+        raise ProblemError(f"{name} must not contain NaN")
     return b

@@ -9,7 +9,7 @@ import argparse
 import importlib
 import sys
 
-from cosim.errors import CosimError
+from cosim.errors import LIBRARY_ERRORS
 
 #: verb -> (module, one-line help)
 VERBS: dict[str, tuple[str, str]] = {
@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(importlib.import_module(VERBS[args.verb][0]).main(args) or 0)
-    except CosimError as exc:
+    except LIBRARY_ERRORS as exc:
         print(f"cosim {args.verb}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,52 +1,23 @@
-"""The project's exception tree, rooted in :class:`CosimError`.
+"""The service's exception tree, rooted in :class:`CosimError`.
 
-Misuse and bad input raise; numerical non-convergence is reported as a status.
-Each error mixes in the builtin it specialises, so ``except ValueError`` still works.
-This module imports nothing of the project, so ``plants`` and ``controller`` use it too.
+Misuse and bad input raise; numerical non-convergence is reported as a status. Each error
+mixes in the builtin it specialises, so ``except ValueError`` still works. The libraries
+below have their own roots (:class:`controller.errors.ControllerError`,
+:class:`plants.errors.PlantError`); :data:`LIBRARY_ERRORS` lists all three for the places
+that turn any of them into a plain message.
 """
 from __future__ import annotations
 
+from controller.errors import ControllerError
+from plants.errors import PlantError
+
 
 class CosimError(Exception):
-    """Root of every error this project raises on purpose."""
+    """Root of every error the service raises on purpose."""
 
 
 class ConfigError(CosimError, ValueError):
-    """A scenario, problem or option is malformed; the message names the key and the fix."""
-
-
-class ModelError(CosimError, ValueError):
-    """A model cannot be loaded or differentiated (bad module path, wrong shapes, ...)."""
-
-
-class BuildError(CosimError, RuntimeError):
-    """Generated C code (solver or FMU) failed to compile; the message carries gcc's output."""
-
-
-class PlantError(CosimError, RuntimeError):
-    """The plant cannot go on (integration failure, non-finite state, FMU trouble)."""
-
-
-class FMUError(PlantError):
-    """An FMU is missing, malformed, or does not fit the scenario's mapping."""
-
-
-class FMICallError(FMUError):
-    """An FMI function returned an error status.
-
-    Parameters
-    ----------
-    function : str
-        Name of the FMI call, e.g. ``"fmi2DoStep"``.
-    status : str
-        The status it returned, e.g. ``"fmi2Error"``.
-    """
-
-    def __init__(self, function: str, status: str, detail: str = "") -> None:
-        self.function = function
-        self.status = status
-        message = f"FMU call {function} returned {status}"
-        super().__init__(f"{message}: {detail}" if detail else message)
+    """A scenario or a command-line value is malformed; the message names the key and the fix."""
 
 
 class MessageError(CosimError, ValueError):
@@ -67,3 +38,7 @@ class LogError(CosimError, ValueError):
 
 class TruncatedLogError(LogError):
     """An MCAP log ends before its footer (its writer was killed); `cosim recover` salvages it."""
+
+
+#: The roots of the service and of both libraries: what the command line reports as one line.
+LIBRARY_ERRORS: tuple[type[Exception], ...] = (CosimError, ControllerError, PlantError)

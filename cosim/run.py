@@ -431,7 +431,7 @@ def check_plant(scenario: Scenario) -> None:
 
     Raises
     ------
-    ModelError, FMUError
+    plants.errors.PlantError
         The plant cannot be built as the scenario says.
     """
     from plants.spec import open_plant

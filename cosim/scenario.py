@@ -39,7 +39,9 @@ import numpy as np
 
 from controller.options import OPTION_NAMES, SolverOptions
 from controller.problem import GaussianPenalty, OptimalControlProblem, QuadraticPenalty
-from cosim.errors import ConfigError, ModelError
+from controller.errors import ProblemError
+from cosim.errors import ConfigError
+from plants.errors import ModelError, PlantConfigError
 from cosim.expressions import StateExpression, TimeVector, state_expression, time_vector
 
 #: The scenario ``load_scenario(None)`` loads: the paper's example.
@@ -467,7 +469,7 @@ def _problem(controller: dict[str, Any], model: Any) -> OptimalControlProblem:
             model=model, Ts=Ts, horizon_steps=steps, x_ref=x_ref, u_ref=u_ref, penalties=penalties,
             **weights, **bounds,
         )  # fmt: skip
-    except ConfigError as exc:
+    except ProblemError as exc:
         raise ConfigError(f"[controller] {exc}") from exc
     except (ValueError, TypeError, np.linalg.LinAlgError) as exc:
         raise ConfigError(f"[controller] cannot build the problem: {exc}") from exc
@@ -570,7 +572,7 @@ def _solver(value: Any) -> SolverOptions:
     _require_finite(table, "[controller.solver]")
     try:
         return SolverOptions(**table)
-    except ConfigError as exc:
+    except ProblemError as exc:
         raise ConfigError(f"[controller.solver] {exc}") from exc
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"[controller.solver] invalid option value: {exc}") from exc
@@ -636,7 +638,7 @@ def _plant_spec(value: dict[str, Any] | str, where: str, base: Any) -> Any:
         if isinstance(value, str):
             return PlantSpec.from_string(value, base=base if isinstance(base, PlantSpec) else None)
         return PlantSpec.from_mapping(value)
-    except ConfigError as exc:
+    except PlantConfigError as exc:
         message = str(exc)
         raise ConfigError(message if message.startswith(where) else f"{where}: {message}") from exc
 

@@ -13,7 +13,7 @@ class Plant(Protocol):
 
     Implementations hold the input constant over each step (zero-order hold) and integrate
     with their own error control, independently of any controller grid. A non-finite state
-    or an integration failure raises :class:`cosim.errors.PlantError`.
+    or an integration failure raises :class:`plants.errors.SimulationError`.
 
     Attributes
     ----------

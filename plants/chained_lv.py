@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from cosim.errors import ConfigError
+from plants.errors import PlantConfigError
 
 
 @dataclass(frozen=True)
@@ -38,7 +38,7 @@ class ChainedLotkaVolterra:
 
     def __post_init__(self) -> None:
         if not isinstance(self.n, int) or isinstance(self.n, bool) or self.n < 2:
-            raise ConfigError(f"a Lotka-Volterra chain needs n >= 2 species (an integer), got {self.n!r}")
+            raise PlantConfigError(f"a Lotka-Volterra chain needs n >= 2 species (an integer), got {self.n!r}")
 
     @property
     def state_names(self) -> tuple[str, ...]:

@@ -23,7 +23,7 @@ from fmpy.fmi3 import FMU3Slave
 from fmpy.model_description import ModelDescription, ScalarVariable, read_model_description
 from scipy.integrate import ode
 
-from cosim.errors import FMICallError, FMUError, PlantError
+from plants.errors import FMICallError, FMUError, SimulationError
 from plants.base import PlantBase
 
 INTERFACES = ("cs", "me")
@@ -361,7 +361,7 @@ class FMUPlant(PlantBase):
         self._check(function, self._get_real(*args))
         x = self._x_view.copy()
         if not np.all(np.isfinite(x)):
-            raise PlantError(f"the FMU state became non-finite at t = {self._t:.9g} s: {x.tolist()}")
+            raise SimulationError(f"the FMU state became non-finite at t = {self._t:.9g} s: {x.tolist()}")
         return x
 
     # ---- Model Exchange ---------------------------------------------------------------
@@ -373,11 +373,11 @@ class FMUPlant(PlantBase):
         for _ in range(MAX_EVENT_ITERATIONS):
             self._check("fmi2NewDiscreteStates", f["fmi2NewDiscreteStates"](c, byref(info)))
             if info.terminateSimulation:
-                raise PlantError(f"the FMU asked to terminate the simulation at t = {self._t:.9g} s")
+                raise SimulationError(f"the FMU asked to terminate the simulation at t = {self._t:.9g} s")
             if not info.newDiscreteStatesNeeded:
                 break
         else:
-            raise PlantError(f"the FMU's event iteration did not settle at t = {self._t:.9g} s")
+            raise SimulationError(f"the FMU's event iteration did not settle at t = {self._t:.9g} s")
         self._next_event = info.nextEventTime if info.nextEventTimeDefined else np.inf
 
     def _derivatives(self, t: float, x: np.ndarray) -> np.ndarray:
@@ -398,7 +398,7 @@ class FMUPlant(PlantBase):
                 solver.set_initial_value(self._cs_view.copy(), self._t)
                 x = solver.integrate(t_stop)
                 if not solver.successful():
-                    raise PlantError(
+                    raise SimulationError(
                         f"{self.method} failed on [{self._t:.9g}, {t_stop:.9g}] s (code {solver.get_return_code()})"
                     )
                 self._derivatives(t_stop, x)  # leaves time and states of the FMU at t_stop
@@ -411,7 +411,7 @@ class FMUPlant(PlantBase):
                 f["fmi2CompletedIntegratorStep"](c, 1, byref(enter), byref(terminate)),
             )
             if terminate.value:
-                raise PlantError(f"the FMU asked to terminate the simulation at t = {self._t:.9g} s")
+                raise SimulationError(f"the FMU asked to terminate the simulation at t = {self._t:.9g} s")
             state_event = False
             if self._nz:
                 z_before = self._z_view.copy()
@@ -436,12 +436,12 @@ class FMUPlant(PlantBase):
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> np.ndarray:
         """Re-initialize the FMU at state ``x0`` (nx,) and time ``t0`` [s]; return the state (nx,)."""
         if self._fmu is None:
-            raise PlantError("the FMU plant is closed")
+            raise SimulationError("the FMU plant is closed")
         x = np.array(x0, dtype=float).reshape(-1)
         if x.shape != (len(self.state_names),):
-            raise PlantError(f"x0 has {x.size} entries, the plant has {len(self.state_names)} states {self.state_names}")
+            raise SimulationError(f"x0 has {x.size} entries, the plant has {len(self.state_names)} states {self.state_names}")
         if not np.all(np.isfinite(x)):
-            raise PlantError(f"x0 = {x.tolist()} is not finite")
+            raise SimulationError(f"x0 = {x.tolist()} is not finite")
         self._initialize(x, float(t0))
         return self._x.copy()
 
@@ -465,7 +465,7 @@ class FMUPlant(PlantBase):
                 "fmi3DoStep", self._fmu._functions["fmi3DoStep"](self._component, t0, dt, True, *self._flag_refs)
             )
             if self._flags[1].value or self._flags[2].value:
-                raise PlantError(f"the FMU stopped early (terminate or early return) at t = {self._last_time.value:.9g} s")
+                raise SimulationError(f"the FMU stopped early (terminate or early return) at t = {self._last_time.value:.9g} s")
             self._t = t0 + dt
         self._x = self._read_states()
         return self._x.copy()

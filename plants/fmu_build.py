@@ -16,7 +16,7 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-from cosim.errors import BuildError, ConfigError
+from plants.errors import BuildError, PlantConfigError
 
 SOURCE_ROOT = Path(__file__).with_name("fmu_src")
 CACHE_ENV = "COSIM_CACHE_DIR"
@@ -76,9 +76,9 @@ def build_fmu(name: str, fmi_version: str = "2.0") -> Path:
         The ``.fmu`` file in the cache.
     """
     if name not in builtin_fmus():
-        raise ConfigError(f"no built-in FMU {name!r}; built-in FMUs: {', '.join(builtin_fmus())}")
+        raise PlantConfigError(f"no built-in FMU {name!r}; built-in FMUs: {', '.join(builtin_fmus())}")
     if fmi_version not in WRAPPERS:
-        raise ConfigError(f"fmi_version {fmi_version!r} is not supported; use one of {', '.join(WRAPPERS)}")
+        raise PlantConfigError(f"fmi_version {fmi_version!r} is not supported; use one of {', '.join(WRAPPERS)}")
     source = SOURCE_ROOT / name
     wrapper, description = WRAPPERS[fmi_version]
     headers = fmi_headers()

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from cosim.errors import ModelError
+from plants.errors import ModelError
 
 
 def load_class(reference: str, base_dir: str | Path | None = None) -> type:

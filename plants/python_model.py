@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 from scipy.integrate import ode, solve_ivp
 
-from cosim.errors import ModelError, PlantError
+from plants.errors import ModelError, SimulationError
 from plants.base import PlantBase
 
 #: Explicit Runge-Kutta codes kept alive across steps (scipy's ``ode``): ~10-20 us a step.
@@ -117,9 +117,9 @@ class PythonModelPlant(PlantBase):
         """Restart at ``x0`` (nx,) and time ``t0`` [s]; return a copy of the state (nx,)."""
         x = np.array(x0, dtype=float).reshape(-1)
         if x.shape != (self._nx,):
-            raise PlantError(f"x0 has {x.size} entries, the plant has {self._nx} states {self.state_names}")
+            raise SimulationError(f"x0 has {x.size} entries, the plant has {self._nx} states {self.state_names}")
         if not np.all(np.isfinite(x)):
-            raise PlantError(f"x0 = {x.tolist()} is not finite")
+            raise SimulationError(f"x0 = {x.tolist()} is not finite")
         dx = np.asarray(self._rhs(float(t0), x, self._u), dtype=float)
         if dx.shape != (self._nx,):
             raise ModelError(
@@ -138,7 +138,7 @@ class PythonModelPlant(PlantBase):
             solver.set_initial_value(self._x, t0)
             x = solver.integrate(t1)
             if not solver.successful():
-                raise PlantError(
+                raise SimulationError(
                     f"{self.method} failed on [{t0:.9g}, {t1:.9g}] s (code {solver.get_return_code()}) "
                     f"from x = {self._x.tolist()}, u = {self._u.tolist()}"
                 )
@@ -149,9 +149,9 @@ class PythonModelPlant(PlantBase):
                 method=self.method, rtol=self.rtol, atol=self.atol,
             )
             if not sol.success:
-                raise PlantError(f"{self.method} failed on [{t0:.9g}, {t1:.9g}] s: {sol.message}")
+                raise SimulationError(f"{self.method} failed on [{t0:.9g}, {t1:.9g}] s: {sol.message}")
             x = sol.y[:, -1]
         if not np.all(np.isfinite(x)):
-            raise PlantError(f"the state became non-finite at t = {t1:.9g} s: {x.tolist()}")
+            raise SimulationError(f"the state became non-finite at t = {t1:.9g} s: {x.tolist()}")
         self._x, self._t = np.array(x), t1
         return self._x.copy()

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from cosim.errors import ConfigError
+from plants.errors import PlantConfigError
 from plants.base import Plant
 from plants.python_model import METHODS
 
@@ -83,12 +83,12 @@ class PlantSpec:
 
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any]) -> PlantSpec:
-        """Parse and check a ``[plant]`` table; a ConfigError names the first bad key."""
+        """Parse and check a ``[plant]`` table; a PlantConfigError names the first bad key."""
         if not isinstance(d, Mapping):
-            raise ConfigError(f"[plant] must be a table, got {type(d).__name__}")
+            raise PlantConfigError(f"[plant] must be a table, got {type(d).__name__}")
         kind = d.get("kind")
         if kind not in KINDS:
-            raise ConfigError(f"[plant] kind = {kind!r} is not known; use one of {', '.join(map(repr, KINDS))}")
+            raise PlantConfigError(f"[plant] kind = {kind!r} is not known; use one of {', '.join(map(repr, KINDS))}")
         allowed = KEYS[kind]
         for key in d:
             if key not in allowed:
@@ -97,26 +97,26 @@ class PlantSpec:
                 hint = f"; did you mean {close[0]!r}?" if close else ""
                 if others and not close:
                     hint = f"; {key!r} belongs to a plant of another kind"
-                raise ConfigError(f"[plant] has unknown key {key!r} for kind {kind!r}{hint} (keys: {', '.join(allowed)})")
+                raise PlantConfigError(f"[plant] has unknown key {key!r} for kind {kind!r}{hint} (keys: {', '.join(allowed)})")
         values: dict[str, Any] = {"kind": kind}
         for key in ("rtol", "atol"):
             if key in d:
                 v = d[key]
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-                    raise ConfigError(f"[plant] {key} must be a positive number, got {v!r}")
+                    raise PlantConfigError(f"[plant] {key} must be a positive number, got {v!r}")
                 values[key] = float(v)
         for key in ("model", "path", "method", "interface", "fmi_version"):
             if key in d:
                 if not isinstance(d[key], str) or not d[key]:
-                    raise ConfigError(f"[plant] {key} must be a non-empty string, got {d[key]!r}")
+                    raise PlantConfigError(f"[plant] {key} must be a non-empty string, got {d[key]!r}")
                 values[key] = d[key]
         for key in ("params", "parameters", "start_values", "states", "inputs"):
             if key in d:
                 table = d[key]
                 if not isinstance(table, Mapping):
-                    raise ConfigError(f"[plant] {key} must be a table, got {table!r}")
+                    raise PlantConfigError(f"[plant] {key} must be a table, got {table!r}")
                 if key in ("states", "inputs") and not all(isinstance(v, str) for v in table.values()):
-                    raise ConfigError(f"[plant] {key} must map controller names to FMU variable names (strings)")
+                    raise PlantConfigError(f"[plant] {key} must map controller names to FMU variable names (strings)")
                 values[key] = dict(table)
         spec = cls(**values)
         spec._check()
@@ -135,7 +135,7 @@ class PlantSpec:
         """
         kind, sep, rest = text.partition(":")
         if not sep or kind not in KINDS or not rest:
-            raise ConfigError(
+            raise PlantConfigError(
                 f"plant {text!r} must be 'python:<module:Class>' or 'fmu:<path.fmu>' "
                 "(or 'fmu:builtin:lotka_volterra')"
             )
@@ -149,27 +149,27 @@ class PlantSpec:
     def _check(self) -> None:
         if self.method not in METHODS:
             close = difflib.get_close_matches(self.method, METHODS, n=1)
-            raise ConfigError(
+            raise PlantConfigError(
                 f"[plant] method {self.method!r} is not known{f'; did you mean {close[0]!r}?' if close else ''} "
                 f"(methods: {', '.join(METHODS)})"
             )
         if self.kind == "python":
             if not self.model:
-                raise ConfigError("[plant] kind = 'python' needs model = 'file.py:Class' or 'package.module:Class'")
+                raise PlantConfigError("[plant] kind = 'python' needs model = 'file.py:Class' or 'package.module:Class'")
             return
         if not self.path:
-            raise ConfigError("[plant] kind = 'fmu' needs path = 'file.fmu' or 'builtin:<name>'")
+            raise PlantConfigError("[plant] kind = 'fmu' needs path = 'file.fmu' or 'builtin:<name>'")
         if self.interface not in ("cs", "me"):
-            raise ConfigError(f"[plant] interface {self.interface!r} is not known; use 'cs' or 'me'")
+            raise PlantConfigError(f"[plant] interface {self.interface!r} is not known; use 'cs' or 'me'")
         if self.fmi_version not in ("2.0", "3.0"):
-            raise ConfigError(f"[plant] fmi_version {self.fmi_version!r} is not known; use '2.0' or '3.0'")
+            raise PlantConfigError(f"[plant] fmi_version {self.fmi_version!r} is not known; use '2.0' or '3.0'")
         if self.path.startswith(BUILTIN_PREFIX) and self.path[len(BUILTIN_PREFIX):] not in BUILTIN_MAPPINGS:
-            raise ConfigError(
+            raise PlantConfigError(
                 f"[plant] path {self.path!r}: no such built-in FMU; built-in: "
                 f"{', '.join(BUILTIN_PREFIX + n for n in BUILTIN_MAPPINGS)}"
             )
         if self.method not in ("dop853", "dopri5"):
-            raise ConfigError(f"[plant] method {self.method!r} cannot integrate an FMU; use 'dop853' or 'dopri5'")
+            raise PlantConfigError(f"[plant] method {self.method!r} cannot integrate an FMU; use 'dop853' or 'dopri5'")
 
 
 def open_plant(spec: PlantSpec, base_dir: str | Path | None = None) -> Plant:

@@ -6,7 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from cosim.errors import ConfigError
+from plants.errors import PlantConfigError
 from plants.chained_lv import ChainedLotkaVolterra
 from plants.lotka_volterra import LotkaVolterra
 
@@ -67,5 +67,5 @@ def test_feedforward_makes_the_reference_an_equilibrium(n):
 
 @pytest.mark.parametrize("n", [1, 0, 2.5, True])
 def test_too_short_or_non_integer_chain_is_refused(n):
-    with pytest.raises(ConfigError, match="n >= 2"):
+    with pytest.raises(PlantConfigError, match="n >= 2"):
         ChainedLotkaVolterra(n)

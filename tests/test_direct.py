@@ -17,7 +17,7 @@ from controller.direct import DIRECT_METHODS, DirectOptions, direct_method_names
 from controller.direct_casadi import Transcription
 from controller.options import SolverOptions
 from controller.problem import GaussianPenalty, OptimalControlProblem
-from cosim.errors import ConfigError
+from controller.errors import ProblemError, StateError
 from plants.lotka_volterra import LotkaVolterra
 
 TIGHT = DirectOptions(tolerance=1e-12, max_iterations=500)
@@ -276,11 +276,11 @@ def test_names() -> None:
     U = make_direct_controller("SQP-5", problem, direct=TIGHT).step(0.0, X0).u_hat[:-1, 0]
     assert U[0::2] == pytest.approx(U[1::2])  # five pieces, each held two intervals
     assert abs(U[0] - U[2]) > 1e-3
-    with pytest.raises(ConfigError, match="did you mean 'SQP-10'"):
+    with pytest.raises(ProblemError, match="did you mean 'SQP-10'"):
         make_direct_controller("SPQ-10", problem)
-    with pytest.raises(ConfigError, match="must divide horizon_steps = 10"):
+    with pytest.raises(ProblemError, match="must divide horizon_steps = 10"):
         make_direct_controller("IP-3", problem)
-    with pytest.raises(ConfigError, match="use 'casadi-sqp-ms20'"):
+    with pytest.raises(ProblemError, match="use 'casadi-sqp-ms20'"):
         make_direct_controller("casadi-sqp-ms10", linear_problem("stable", n=20))
-    with pytest.raises(ConfigError, match="measured state must have 2 entries"):
+    with pytest.raises(StateError, match="measured state must have 2 entries"):
         make_direct_controller("NM-1", problem).step(0.0, np.zeros(3))

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.errors import FMICallError, FMUError
+from plants.errors import FMICallError, FMUError
 from plants.fmu import FMUPlant
 from plants.fmu_build import build_fmu
 from plants.spec import PlantSpec, open_plant

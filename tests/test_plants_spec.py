@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.errors import ConfigError, ModelError
+from plants.errors import ModelError, PlantConfigError
 from plants.loading import instantiate, load_class
 from plants.lotka_volterra import LotkaVolterra
 from plants.spec import PlantSpec, open_plant
@@ -91,24 +91,24 @@ def test_control_affine_plant_matches_f_plus_g_u():
 
 
 def test_unknown_key_suggests_the_closest():
-    with pytest.raises(ConfigError, match=r"unknown key 'rtoll' for kind 'python'; did you mean 'rtol'"):
+    with pytest.raises(PlantConfigError, match=r"unknown key 'rtoll' for kind 'python'; did you mean 'rtol'"):
         PlantSpec.from_mapping({"kind": "python", "model": "a:B", "rtoll": 1e-9})
-    with pytest.raises(ConfigError, match=r"unknown key 'start_value'.*did you mean 'start_values'"):
+    with pytest.raises(PlantConfigError, match=r"unknown key 'start_value'.*did you mean 'start_values'"):
         PlantSpec.from_mapping({"kind": "fmu", "path": "x.fmu", "start_value": {}})
 
 
 def test_bad_values_are_named():
-    with pytest.raises(ConfigError, match="kind = 'matlab' is not known"):
+    with pytest.raises(PlantConfigError, match="kind = 'matlab' is not known"):
         PlantSpec.from_mapping({"kind": "matlab"})
-    with pytest.raises(ConfigError, match="rtol must be a positive number"):
+    with pytest.raises(PlantConfigError, match="rtol must be a positive number"):
         PlantSpec.from_mapping({"kind": "python", "model": "a:B", "rtol": -1})
-    with pytest.raises(ConfigError, match=r"method 'dop85' is not known; did you mean 'dop853'"):
+    with pytest.raises(PlantConfigError, match=r"method 'dop85' is not known; did you mean 'dop853'"):
         PlantSpec.from_mapping({"kind": "python", "model": "a:B", "method": "dop85"})
-    with pytest.raises(ConfigError, match="interface 'cosim' is not known"):
+    with pytest.raises(PlantConfigError, match="interface 'cosim' is not known"):
         PlantSpec.from_mapping({"kind": "fmu", "path": "x.fmu", "interface": "cosim"})
-    with pytest.raises(ConfigError, match="no such built-in FMU"):
+    with pytest.raises(PlantConfigError, match="no such built-in FMU"):
         PlantSpec.from_mapping({"kind": "fmu", "path": "builtin:pendulum"})
-    with pytest.raises(ConfigError, match="needs model"):
+    with pytest.raises(PlantConfigError, match="needs model"):
         PlantSpec.from_mapping({"kind": "python"})
 
 
@@ -120,5 +120,5 @@ def test_shorthand_swaps_the_plant_and_keeps_the_scenario_settings():
     other = PlantSpec.from_string("fmu:b.fmu", mapped)
     assert (other.path, other.states, other.interface) == ("b.fmu", {"prey": "x1"}, "me")
     assert PlantSpec.from_string("python:my.py:Decay").model == "my.py:Decay"
-    with pytest.raises(ConfigError, match="must be 'python:<module:Class>' or 'fmu:<path.fmu>'"):
+    with pytest.raises(PlantConfigError, match="must be 'python:<module:Class>' or 'fmu:<path.fmu>'"):
         PlantSpec.from_string("simulink:model.slx")

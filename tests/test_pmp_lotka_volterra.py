@@ -13,7 +13,7 @@ from controller.closed_loop import simulate
 from controller.derivation import derive
 from controller.options import SolverOptions
 from controller.problem import GaussianPenalty, OptimalControlProblem, QuadraticPenalty
-from cosim.errors import ConfigError, ModelError
+from controller.errors import ModelError, ProblemError
 from plants.lotka_volterra import LotkaVolterra
 from plants.python_model import PythonModelPlant
 
@@ -204,15 +204,15 @@ def test_monotone_penalty_is_offered_and_keeps_out():
 
 
 def test_bad_problems_are_refused_with_the_argument_named():
-    with pytest.raises(ConfigError, match="R must be positive definite"):
+    with pytest.raises(ProblemError, match="R must be positive definite"):
         paper_problem(R=[500, 0])
-    with pytest.raises(ConfigError, match=r"Q must have shape \(2,\) or \(2, 2\)"):
+    with pytest.raises(ProblemError, match=r"Q must have shape \(2,\) or \(2, 2\)"):
         paper_problem(Q=[1, 2, 3])
-    with pytest.raises(ConfigError, match="R must be diagonal when the input is bounded"):
+    with pytest.raises(ProblemError, match="R must be diagonal when the input is bounded"):
         paper_problem(R=[[500, 1], [1, 500]], u_min=[-1, -1], u_max=[1, 1])
-    with pytest.raises(ConfigError, match="Ts must be a positive"):
+    with pytest.raises(ProblemError, match="Ts must be a positive"):
         paper_problem(Ts=0.0)
-    with pytest.raises(ConfigError, match="horizon_steps must be an integer"):
+    with pytest.raises(ProblemError, match="horizon_steps must be an integer"):
         paper_problem(horizon_steps=0)
 
 

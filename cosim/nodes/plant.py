@@ -13,7 +13,8 @@ import time
 import numpy as np
 
 from cosim import messages
-from cosim.errors import CosimError, MessageError, PeerLostError, PlantError, TransportError
+from cosim.errors import CosimError, MessageError, PeerLostError, TransportError
+from plants.errors import PlantError
 from cosim.nodes import common
 from cosim.nodes.common import NodeConfig, NodeResult
 
