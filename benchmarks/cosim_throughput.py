@@ -5,7 +5,7 @@ processes over zenoh on loopback. The in-process baseline makes the same calls i
 order (controller.step, plant.step) in one process. Per-sample wall time over zenoh comes
 from the logged ``PlantState.wall_time_ns`` (publish to publish); the zenoh overhead is its
 median minus the in-process median. ``cosim run`` pins the nodes on a 2-CPU machine (plant
-and controller share one CPU, the recorder has the other; see ``cosim.run.node_cpus``).
+and controller share one CPU, the recorder has the other; see ``cosim.service.launch.node_cpus``).
 
     python benchmarks/cosim_throughput.py [--duration 20] [--repeat 1]
 """
@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim import messages
-from cosim.log import iter_decoded
-from cosim.scenario import load_scenario
 from controller import make_controller
+from cosim import messages
+from cosim.log.reader import iter_decoded
+from cosim.scenario import load_scenario
 from plants.spec import open_plant
 
 

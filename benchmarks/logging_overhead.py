@@ -1,7 +1,7 @@
 """What logging costs a run: the paper's scenario over zenoh with the recorder vs without it, same run.
 
 Both variants start the nodes exactly as ``cosim run`` does (same command lines, same CPU
-pinning from ``cosim.run.node_cpus``); "off" runs the plant and the controller with
+pinning from ``cosim.service.launch.node_cpus``); "off" runs the plant and the controller with
 ``--without recorder`` and no link to a recorder. The runs alternate (on, off, on, off, ...)
 so both see the same machine load. The run's wall time is the longest of the nodes' own
 (each from its start barrier until it ends), so with logging on it includes the recorder
@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.nodes.common import RESULT_PREFIX, NodeResult
-from cosim.run import new_run_id, node_cpus, node_commands
-from cosim.transport import free_port
+from cosim.service.launch import new_run_id, node_commands, node_cpus
+from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
+from cosim.service.transport import free_port
 
 TARGET = 0.10
 

@@ -1,7 +1,7 @@
 """Replay of a 20,000-sample log (20 s at Ts = 1 ms) to .rrd, and the cost of writing it.
 
 Stages, each the median of a few runs: ``read_log`` (mcap reader + protobuf decoders into
-arrays), ``send`` (``rr.send_columns`` into a file sink), the whole ``cosim.replay.save``,
+arrays), ``send`` (``rr.send_columns`` into a file sink), the whole ``cosim.log.replay.save``,
 and ``cosim replay LOG --save OUT`` as a fresh process (imports included). Baseline in the
 same run: the same per-sample entities logged row by row with ``rr.log`` (measured on
 2,000 samples and scaled to 20,000). The log is synthetic (tests/test_log_synth.py).
@@ -23,8 +23,9 @@ import rerun as rr
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from test_log_synth import payloads, synth, write_run  # noqa: E402
 
-from cosim.log import LogWriter, read_log  # noqa: E402
-from cosim.replay import recording, save, send  # noqa: E402
+from cosim.log.reader import read_log  # noqa: E402
+from cosim.log.replay import recording, save, send  # noqa: E402
+from cosim.log.writer import LogWriter  # noqa: E402
 
 SAMPLES, REPEATS, BASELINE_SAMPLES = 20_000, 5, 2_000
 
@@ -103,7 +104,7 @@ def main() -> None:
     rows = [
         ("read_log (mcap reader + protobuf decoders)", t_read),
         ("send (rr.send_columns, file sink)", t_send),
-        ("cosim.replay.save (read + send), target <= 2 s", t_save),
+        ("cosim.log.replay.save (read + send), target <= 2 s", t_save),
         ("`cosim replay LOG --save OUT` process (with imports)", t_cli),
         (f"baseline: per-sample rr.log, send part (x{SAMPLES // BASELINE_SAMPLES} of {BASELINE_SAMPLES})", t_base),
     ]

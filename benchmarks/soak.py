@@ -28,11 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.nodes.common import RESULT_PREFIX
-from cosim.nodes.recorder import PROGRESS_PREFIX
-from cosim.run import node_commands
 from cosim.scenario import load_scenario
-from cosim.transport import free_port
+from cosim.service.launch import node_commands
+from cosim.service.nodes.common import RESULT_PREFIX
+from cosim.service.nodes.recorder import PROGRESS_PREFIX
+from cosim.service.transport import free_port
 
 NODES = ("plant", "controller", "recorder")
 

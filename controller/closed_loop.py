@@ -10,7 +10,7 @@ from typing import Protocol
 
 import numpy as np
 
-from controller.result import ControlResult, Controller
+from controller.result import Controller, ControlResult
 
 
 class SteppablePlant(Protocol):

@@ -24,9 +24,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from controller.errors import ModelError
 from controller.options import SolverOptions
 from controller.problem import GaussianPenalty, OptimalControlProblem, QuadraticPenalty
-from controller.errors import ModelError
 
 # Model code uses numpy ufuncs (np.exp, np.sin, ...) that dispatch to CasADi on symbols;
 # keep CasADi's established behaviour for that and silence its notice about it.

@@ -13,16 +13,16 @@ from cosim.errors import LIBRARY_ERRORS
 
 #: verb -> (module, one-line help)
 VERBS: dict[str, tuple[str, str]] = {
-    "run": ("cosim.run", "run a scenario: plant, controller and recorder as zenoh processes"),
-    "plant": ("cosim.nodes.plant", "run the plant node alone"),
-    "controller": ("cosim.nodes.controller", "run the controller node alone"),
-    "record": ("cosim.nodes.recorder", "run the recorder node alone"),
-    "replay": ("cosim.replay", "open MCAP logs in the Rerun viewer (or save .rrd / PNG)"),
-    "plot": ("cosim.plot", "write the paper's figures as PNG from MCAP logs"),
-    "inspect": ("cosim.inspect", "print what an MCAP log holds"),
-    "recover": ("cosim.recover", "salvage an MCAP log whose writer was killed"),
+    "run": ("cosim.service.launch", "run a scenario: plant, controller and recorder as zenoh processes"),
+    "plant": ("cosim.service.nodes.plant", "run the plant node alone"),
+    "controller": ("cosim.service.nodes.controller", "run the controller node alone"),
+    "record": ("cosim.service.nodes.recorder", "run the recorder node alone"),
+    "replay": ("cosim.log.replay", "open MCAP logs in the Rerun viewer (or save .rrd / PNG)"),
+    "plot": ("cosim.log.plot", "write the paper's figures as PNG from MCAP logs"),
+    "inspect": ("cosim.log.inspect", "print what an MCAP log holds"),
+    "recover": ("cosim.log.recover", "salvage an MCAP log whose writer was killed"),
     "check": ("cosim.check", "check a scenario and its derived co-state against finite differences"),
-    "bench": ("cosim.bench", "run the benchmarks (solver, table3, ...)"),
+    "bench": ("cosim.bench.command", "run the benchmarks (solver, table3, ...)"),
 }
 
 

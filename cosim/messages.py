@@ -1,4 +1,4 @@
-"""Wire and log messages: one protobuf schema per message type, defined once here.
+"""Wire and log messages: one protobuf schema per message type and one encoder each, defined here.
 
 The bytes published on zenoh are the bytes written to MCAP, so Rerun and Foxglove
 decode the log natively. The schema is built in code from descriptor protos (no
@@ -6,15 +6,21 @@ generated ``_pb2`` files, no ``protoc`` at install time); :func:`file_descriptor
 gives the serialized ``FileDescriptorSet`` that MCAP stores as each channel's schema.
 
 Keys: every key of a run lives under ``cosim/<run_id>/``; :func:`key` builds them and
-the MCAP topic of a message is its zenoh key.
+the MCAP topic of a message is its zenoh key. The encoders (:func:`plant_state`,
+:func:`control`, :func:`horizon`, :func:`end_of_run`) are the only places a message is
+built, by the nodes and by the in-process log alike; times are integer nanoseconds from
+``k`` and ``Ts``, never accumulated floats.
 """
 from __future__ import annotations
 
 import re
+import time
 
+import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.message import DecodeError, Message
 
+from controller.result import ControlResult
 from cosim.errors import MessageError
 
 PACKAGE = "cosim"
@@ -162,3 +168,47 @@ def decode(message_type: str, payload: bytes, *, run_id: str | None = None) -> M
     if run_id is not None and message.run_id != run_id:
         raise MessageError(f"{message_type} belongs to run {message.run_id!r}, not {run_id!r}")
     return message
+
+
+# --- encoders ----------------------------------------------------------------------------
+
+
+def sample_time_ns(k: int, Ts: float) -> int:
+    """``k Ts`` in integer nanoseconds."""
+    return int(k) * round(Ts * 1e9)
+
+
+def plant_state(run_id: str, k: int, Ts: float, x: np.ndarray, *, held_control: np.ndarray | None = None,
+                deadline_miss: bool = False, status: str = "ok"):
+    """The PlantState message of sample ``k``: measured state ``x`` (nx,)."""
+    return PlantState(
+        run_id=run_id, k=k, t_ns=sample_time_ns(k, Ts), wall_time_ns=time.time_ns(),
+        x=np.asarray(x, dtype=float).tolist(), deadline_miss=deadline_miss,
+        held_control=[] if held_control is None else np.asarray(held_control, dtype=float).tolist(),
+        status=status,
+    )
+
+
+def control(run_id: str, k: int, Ts: float, result: ControlResult):
+    """The Control message answering sample ``k``."""
+    return Control(
+        run_id=run_id, k=k, t_ns=sample_time_ns(k, Ts), wall_time_ns=time.time_ns(),
+        u=result.u.tolist(), solve_time_ns=int(result.solve_time_ns), iterations=int(result.iterations),
+        status=result.status, message=result.message, residual=float(result.residual),
+        fallback=bool(result.fallback), cost=float(result.cost), x_ref=result.x_ref.tolist(),
+        constraint=result.constraint.tolist(), candidate=result.candidate,
+    )
+
+
+def horizon(run_id: str, k: int, Ts: float, result: ControlResult):
+    """The HorizonSolution message behind Control ``k`` (time-major arrays, flattened)."""
+    return HorizonSolution(
+        run_id=run_id, k=k, t_ns=sample_time_ns(k, Ts), nx=result.x.shape[1], nu=result.u_hat.shape[1],
+        t=result.t.tolist(), x=result.x.ravel().tolist(), lam=result.lam.ravel().tolist(),
+        u=result.u_hat.ravel().tolist(),
+    )
+
+
+def end_of_run(run_id: str, samples: int, ok: bool, reason: str, node: str):
+    """The EndOfRun message."""
+    return EndOfRun(run_id=run_id, samples=samples, ok=ok, reason=reason, node=node)

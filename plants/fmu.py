@@ -23,8 +23,8 @@ from fmpy.fmi3 import FMU3Slave
 from fmpy.model_description import ModelDescription, ScalarVariable, read_model_description
 from scipy.integrate import ode
 
-from plants.errors import FMICallError, FMUError, SimulationError
 from plants.base import PlantBase
+from plants.errors import FMICallError, FMUError, SimulationError
 
 INTERFACES = ("cs", "me")
 STATUS = {

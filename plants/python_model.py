@@ -7,8 +7,8 @@ from typing import Any
 import numpy as np
 from scipy.integrate import ode, solve_ivp
 
-from plants.errors import ModelError, SimulationError
 from plants.base import PlantBase
+from plants.errors import ModelError, SimulationError
 
 #: Explicit Runge-Kutta codes kept alive across steps (scipy's ``ode``): ~10-20 us a step.
 PERSISTENT_METHODS = ("dop853", "dopri5")

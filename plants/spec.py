@@ -23,8 +23,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from plants.errors import PlantConfigError
 from plants.base import Plant
+from plants.errors import PlantConfigError
 from plants.python_model import METHODS
 
 KINDS = ("python", "fmu")
@@ -93,7 +93,7 @@ class PlantSpec:
         for key in d:
             if key not in allowed:
                 close = difflib.get_close_matches(str(key), allowed, n=1, cutoff=0.5)
-                others = [k for kd, keys in KEYS.items() if kd != kind and key in keys]
+                others = [kd for kd, keys in KEYS.items() if kd != kind and key in keys]
                 hint = f"; did you mean {close[0]!r}?" if close else ""
                 if others and not close:
                     hint = f"; {key!r} belongs to a plant of another kind"

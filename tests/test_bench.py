@@ -9,12 +9,12 @@ import math
 import numpy as np
 import pytest
 
-from cosim.bench_common import to_json
-from cosim.bench_solver import DISK_CENTRE, DISK_RADIUS, ring_starts, run_solver
-from cosim.bench_stability import run_stability
-from cosim.bench_table3 import PAPER, format_table3, run_table3
+from cosim.bench.common import to_json
+from cosim.bench.solver import DISK_CENTRE, DISK_RADIUS, ring_starts, run_solver
+from cosim.bench.stability import run_stability
+from cosim.bench.table3 import PAPER, format_table3, run_table3
 from cosim.cli import main as cli_main
-from cosim.log import read_log
+from cosim.log.reader import read_log
 
 TABLE3_METHODS = ["pmp", "solve_bvp", "SQP-1", "casadi-sqp-ms10"]
 TABLE3_SCENARIOS = ["paper", "paper_literal_unconstrained"]

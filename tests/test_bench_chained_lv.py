@@ -6,8 +6,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from plants.errors import PlantConfigError
 from plants.chained_lv import ChainedLotkaVolterra
+from plants.errors import PlantConfigError
 from plants.lotka_volterra import LotkaVolterra
 
 RNG = np.random.default_rng(7)

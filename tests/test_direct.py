@@ -14,10 +14,10 @@ import pytest
 import scipy.linalg
 
 from controller.direct import DIRECT_METHODS, DirectOptions, direct_method_names, make_direct_controller
-from controller.direct_casadi import Transcription
+from controller.direct.transcription import Transcription
+from controller.errors import ProblemError, StateError
 from controller.options import SolverOptions
 from controller.problem import GaussianPenalty, OptimalControlProblem
-from controller.errors import ProblemError, StateError
 from plants.lotka_volterra import LotkaVolterra
 
 TIGHT = DirectOptions(tolerance=1e-12, max_iterations=500)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from cosim.errors import ConfigError
-from cosim.expressions import (
+from cosim.scenario.expressions import (
     FUNCTIONS,
     compile_expression,
     state_expression,

@@ -25,11 +25,11 @@ from controller import make_controller
 from controller.closed_loop import simulate
 from cosim import messages
 from cosim.errors import TruncatedLogError
-from cosim.log import read_log
-from cosim.recover import recover
-from cosim.run import node_commands
+from cosim.log.reader import read_log
+from cosim.log.recover import recover
 from cosim.scenario import load_scenario
-from cosim.transport import free_port
+from cosim.service.launch import node_commands
+from cosim.service.transport import free_port
 from plants.spec import open_plant
 
 #: Seed of the random sample at which a node is killed (printed on failure via the id).
@@ -179,7 +179,7 @@ def _scenario_file(tmp_path: Path, name: str, **replace: str) -> Path:
     """A copy of a shipped scenario with some ``key = value`` lines replaced."""
     from importlib import resources
 
-    text = resources.files("cosim").joinpath("scenarios", f"{name}.toml").read_text()
+    text = resources.files("cosim.scenario").joinpath("shipped", f"{name}.toml").read_text()
     lines = []
     for line in text.splitlines():
         key = line.split("=", 1)[0].strip()

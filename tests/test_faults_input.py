@@ -12,11 +12,10 @@ import json
 import subprocess
 import sys
 from importlib import resources
-from pathlib import Path
 
 import pytest
 
-PAPER = resources.files("cosim").joinpath("scenarios", "paper.toml").read_text()
+PAPER = resources.files("cosim.scenario").joinpath("shipped", "paper.toml").read_text()
 FMU_PLANT = '[plant]\nkind = "fmu"\npath = "builtin:lotka_volterra"\n'
 
 #: name -> (text replaced in the paper's scenario, replacement, words the message must hold)

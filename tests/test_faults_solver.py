@@ -17,7 +17,7 @@ import numpy as np
 
 from controller import make_controller
 from controller.closed_loop import simulate
-from cosim.log import read_log
+from cosim.log.reader import read_log
 from cosim.scenario import load_scenario
 from plants.spec import open_plant
 
@@ -49,7 +49,7 @@ class Blowup:
 
 def _paper_with(tmp_path: Path, plant: str | None = None, solver: str | None = None) -> Path:
     """The paper's scenario with its [plant] and/or [controller.solver] table replaced."""
-    text = resources.files("cosim").joinpath("scenarios", "paper.toml").read_text()
+    text = resources.files("cosim.scenario").joinpath("shipped", "paper.toml").read_text()
     if plant is not None:
         head, rest = text.split("[plant]\n", 1)
         text = head + plant.strip() + "\n\n[controller]\n" + rest.split("[controller]\n", 1)[1]

@@ -14,10 +14,10 @@ import sys
 import numpy as np
 import pytest
 
-from cosim.log import read_log
-from cosim.scenario import load_scenario
 from controller import make_controller
 from controller.closed_loop import simulate
+from cosim.log.reader import read_log
+from cosim.scenario import load_scenario
 from plants.spec import PlantSpec, open_plant
 
 SCENARIO = "paper_unconstrained"

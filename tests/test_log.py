@@ -18,9 +18,11 @@ from test_log_synth import CENTER, RADIUS, RESOLVED, TOML, payloads, synth, writ
 from cosim import messages
 from cosim.cli import main as cli
 from cosim.errors import LogError, TruncatedLogError
-from cosim.inspect import summarize
-from cosim.log import RUN_RECORD, SCENARIO_RECORD, VERSIONS_RECORD, LogWriter, disks, read_log
-from cosim.recover import recover
+from cosim.log.inspect import summarize
+from cosim.log.reader import read_log
+from cosim.log.recover import recover
+from cosim.log.regions import disks
+from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD, VERSIONS_RECORD, LogWriter
 
 SYNTH = Path(__file__).with_name("test_log_synth.py")
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cosim import messages
-from cosim.log import LogWriter
+from cosim.log.writer import LogWriter
 
 TS_NS = 1_000_000
 HORIZON = 10

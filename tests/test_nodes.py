@@ -1,6 +1,6 @@
 """The plant node against stand-in controllers speaking the protocol over real zenoh.
 
-The stand-in is a plain :class:`cosim.transport.NodeSession` named "controller" in the
+The stand-in is a plain :class:`cosim.service.transport.NodeSession` named "controller" in the
 test's thread; the plant node runs in another thread of the same process.
 """
 from __future__ import annotations
@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from cosim import messages
-from cosim.nodes import plant as plant_node
-from cosim.nodes.common import NodeConfig
 from cosim.scenario import load_scenario
-from cosim.transport import NodeSession, free_port
+from cosim.service.nodes import plant as plant_node
+from cosim.service.nodes.common import NodeConfig
+from cosim.service.transport import NodeSession, free_port
 from plants.spec import open_plant
 
 PEERS = ("plant", "controller")

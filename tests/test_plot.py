@@ -8,8 +8,8 @@ from matplotlib.patches import Circle
 from test_log_synth import CENTER, RADIUS, synth, write_run
 
 from cosim.errors import LogError
-from cosim.log import read_log
-from cosim.plot import FIGURES, controls, phase_plane, solve_time_histogram, states, write_figures
+from cosim.log.plot import FIGURES, controls, phase_plane, solve_time_histogram, states, write_figures
+from cosim.log.reader import read_log
 
 
 @pytest.fixture(scope="module")

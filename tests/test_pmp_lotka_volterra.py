@@ -11,9 +11,9 @@ from controller import make_controller
 from controller.check import check_costate, check_field
 from controller.closed_loop import simulate
 from controller.derivation import derive
+from controller.errors import ModelError, ProblemError
 from controller.options import SolverOptions
 from controller.problem import GaussianPenalty, OptimalControlProblem, QuadraticPenalty
-from controller.errors import ModelError, ProblemError
 from plants.lotka_volterra import LotkaVolterra
 from plants.python_model import PythonModelPlant
 

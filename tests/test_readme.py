@@ -5,10 +5,10 @@ import re
 from pathlib import Path
 
 import numpy as np
+from user_models import PENDULUM_SOURCE
 
 from controller import make_controller
 from cosim.scenario import parse_scenario
-from user_models import PENDULUM_SOURCE
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

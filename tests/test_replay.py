@@ -11,8 +11,8 @@ import rerun.chunk as rrc
 from test_log_synth import CENTER, RADIUS, synth, write_run
 
 from cosim.cli import main as cli
-from cosim.log import read_log
-from cosim.replay import labels
+from cosim.log.reader import read_log
+from cosim.log.replay import labels
 
 PER_SAMPLE = ("state", "reference", "error", "control", "costate", "solve_time", "iterations", "status",
               "phase/trajectory", "phase/state", "phase/reference_point", "phase/horizon")

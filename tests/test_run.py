@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.log import read_log
-from cosim.run import node_commands
-from cosim.scenario import load_scenario
-from cosim.transport import free_port
 from controller import make_controller
 from controller.closed_loop import simulate
+from cosim.log.reader import read_log
+from cosim.scenario import load_scenario
+from cosim.service.launch import node_commands
+from cosim.service.transport import free_port
 from plants.spec import open_plant
 
 DURATION = 0.25

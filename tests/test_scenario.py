@@ -22,7 +22,7 @@ from cosim.scenario import (
 from plants.lotka_volterra import LotkaVolterra
 from plants.spec import PlantSpec
 
-PAPER = (resources.files("cosim") / "scenarios" / "paper.toml").read_text(encoding="utf-8")
+PAPER = (resources.files("cosim.scenario") / "shipped" / "paper.toml").read_text(encoding="utf-8")
 
 
 def edit(old: str, new: str, text: str = PAPER) -> str:
@@ -119,7 +119,7 @@ def test_stabilisation_targets_the_lotka_volterra_equilibrium_inside_the_box():
 @pytest.mark.parametrize("name", shipped_scenarios())
 def test_each_shipped_scenario_loads_and_round_trips(name):
     s = load_scenario(name)
-    file = resources.files("cosim") / "scenarios" / f"{name}.toml"
+    file = resources.files("cosim.scenario") / "shipped" / f"{name}.toml"
     assert s.source_text == file.read_text(encoding="utf-8")
     resolved = s.resolved()
     json.dumps(resolved, allow_nan=False)  # JSON-able as is

@@ -20,10 +20,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cosim.errors import ConfigError
-from cosim.expressions import compile_expression, state_variables
 from cosim.scenario import Scenario, parse_scenario, scenario_from_mapping
+from cosim.scenario.expressions import compile_expression, state_variables
 
-PAPER = (resources.files("cosim") / "scenarios" / "paper.toml").read_text(encoding="utf-8")
+PAPER = (resources.files("cosim.scenario") / "shipped" / "paper.toml").read_text(encoding="utf-8")
 PAPER_DOC = tomllib.loads(PAPER)
 # A folder with nothing in it: relative model/FMU/certificate paths never resolve to a file.
 EMPTY = Path(__file__).resolve().parent / "no-such-folder-for-scenario-tests"

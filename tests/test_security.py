@@ -20,10 +20,10 @@ import numpy as np
 import psutil
 import pytest
 
-from cosim.log import read_log
-from cosim.run import node_commands
+from cosim.log.reader import read_log
 from cosim.scenario import AuthConfig, TLSConfig, TransportConfig
-from cosim.transport import NodeSession, free_port
+from cosim.service.launch import node_commands
+from cosim.service.transport import NodeSession, free_port
 
 x509 = pytest.importorskip("cryptography.x509", reason="the cryptography package generates the test certificates")
 from cryptography.hazmat.primitives import hashes, serialization  # noqa: E402
@@ -201,7 +201,7 @@ def _alive_within(session: NodeSession, nodes: set[str], timeout_s: float) -> fr
 def _scenario(tmp_path: Path, creds: Credentials, mtls: bool) -> Path:
     from importlib import resources
 
-    text = resources.files("cosim").joinpath("scenarios", "paper.toml").read_text()
+    text = resources.files("cosim.scenario").joinpath("shipped", "paper.toml").read_text()
     head, tail = text.split("[transport]\n", 1)
     transport = f'''[transport]
 timeout_s = 10.0

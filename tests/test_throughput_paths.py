@@ -8,12 +8,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cosim import messages, samples
-from cosim.log import read_log
-from cosim.run import node_cpus
-from cosim.scenario import load_scenario
 from controller import make_controller
 from controller.closed_loop import simulate
+from cosim import messages
+from cosim.log.reader import read_log
+from cosim.log.writer import write_closed_loop
+from cosim.scenario import load_scenario
+from cosim.service.launch import node_cpus
 from plants.spec import open_plant
 
 DURATION = 0.05
@@ -31,14 +32,14 @@ def test_control_and_horizon_bytes_decode_to_the_result_exactly(loop):
     scenario, result = loop
     k = 17
     step = result.results[k]
-    control = messages.decode("Control", samples.control("r1", k, scenario.Ts, step).SerializeToString(), run_id="r1")
+    control = messages.decode("Control", messages.control("r1", k, scenario.Ts, step).SerializeToString(), run_id="r1")
     assert (control.k, control.t_ns) == (k, 17_000_000)  # integer ns from k, not k * 0.001
     assert list(control.u) == step.u.tolist() and list(control.x_ref) == step.x_ref.tolist()
     assert list(control.constraint) == step.constraint.tolist()
     assert (control.solve_time_ns, control.iterations, control.status, control.fallback, control.candidate) == (
         step.solve_time_ns, step.iterations, step.status, step.fallback, step.candidate)
     assert (control.residual, control.cost) == (step.residual, step.cost)
-    horizon = messages.decode("HorizonSolution", samples.horizon("r1", k, scenario.Ts, step).SerializeToString())
+    horizon = messages.decode("HorizonSolution", messages.horizon("r1", k, scenario.Ts, step).SerializeToString())
     n1, nx = step.x.shape
     assert (horizon.nx, horizon.nu) == (nx, step.u_hat.shape[1])
     np.testing.assert_array_equal(np.reshape(horizon.x, (n1, nx)), step.x)  # time-major
@@ -50,7 +51,7 @@ def test_control_and_horizon_bytes_decode_to_the_result_exactly(loop):
 def test_in_process_log_has_the_rows_of_a_zenoh_log(tmp_path, loop):
     scenario, result = loop
     path = tmp_path / "loop.mcap"
-    samples.log_closed_loop(path, "inproc", scenario.Ts, result)
+    write_closed_loop(path, "inproc", scenario.Ts, result)
     log = read_log(path)
     K = len(result.u)
     topics = {t.split("/", 2)[2]: n for t, n in log.counts.items()}

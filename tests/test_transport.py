@@ -14,7 +14,7 @@ import pytest
 from cosim import messages
 from cosim.errors import PeerLostError, TransportError
 from cosim.scenario import AuthConfig, TLSConfig, TransportConfig
-from cosim.transport import NodeSession, free_port, session_config
+from cosim.service.transport import NodeSession, free_port, session_config
 
 
 def _get(config, key):

@@ -18,7 +18,7 @@ import pytest
 
 from controller import make_controller
 from controller.closed_loop import simulate
-from cosim.log import read_log
+from cosim.log.reader import read_log
 from cosim.scenario import load_scenario
 from plants.spec import open_plant
 

@@ -18,11 +18,11 @@ from hypothesis import strategies as st
 
 from cosim import messages
 from cosim.errors import MessageError
-from cosim.nodes import controller as controller_node
-from cosim.nodes import plant as plant_node
-from cosim.nodes.common import NodeConfig
 from cosim.scenario import load_scenario
-from cosim.transport import NodeSession, free_port
+from cosim.service.nodes import controller as controller_node
+from cosim.service.nodes import plant as plant_node
+from cosim.service.nodes.common import NodeConfig
+from cosim.service.transport import NodeSession, free_port
 from plants.spec import open_plant
 
 TYPES = list(messages.SCHEMA)

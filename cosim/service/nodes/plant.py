@@ -14,9 +14,9 @@ import numpy as np
 
 from cosim import messages
 from cosim.errors import CosimError, MessageError, PeerLostError, TransportError
+from cosim.service.nodes import common
+from cosim.service.nodes.common import NodeConfig, NodeResult
 from plants.errors import PlantError
-from cosim.nodes import common
-from cosim.nodes.common import NodeConfig, NodeResult
 
 NAME = "plant"
 #: Longest a wait for a control goes without looking for a stop request [s].

@@ -25,7 +25,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from cosim.errors import CosimError
-from cosim.log import RunLog, disks, read_log
+from cosim.log.reader import RunLog, read_log
+from cosim.log.regions import disks
 
 TIMELINE = "time"
 #: One colour per run, in the order the logs are given.
@@ -68,7 +69,7 @@ def _send_run(rec: rr.RecordingStream, run: RunLog, label: str, color: np.ndarra
         rr.TimeColumn(TIMELINE, duration=run.t_ns.astype("timedelta64[ns]")),
         rr.TimeColumn("sample", sequence=run.k),
     ]
-    nx, nu = run.x.shape[1], run.u.shape[1]
+    nx = run.x.shape[1]
     names_x, names_u = list(run.state_names), list(run.input_names)
 
     def series(path: str, values: np.ndarray, names: list[str], width: float = 1.5) -> None:
@@ -227,7 +228,7 @@ def main(args: argparse.Namespace) -> int:
     """Run ``cosim replay``."""
     runs = [read_log(path) for path in args.logs]
     if args.png:
-        from cosim.plot import write_figures
+        from cosim.log.plot import write_figures
 
         for path in write_figures(runs, args.png):
             print(path)

@@ -1,241 +1,28 @@
-"""The MCAP log of a run: :class:`LogWriter` writes it, :func:`read_log` reads it back.
+"""Reading a run's MCAP log back: :func:`read_log` into a :class:`RunLog` of time-major arrays.
 
-One MCAP file per run. Each message type of :mod:`cosim.messages` has one channel whose
-topic is its zenoh key, with the protobuf ``FileDescriptorSet`` as schema, so Rerun and
-Foxglove decode the log natively. The writer stores the very bytes that travelled on
-zenoh. Log times are integer ns from ``k * Ts`` (simulated time, not wall clock).
-
-Crash safety: chunks are closed every ``chunk_duration_ns`` of simulated time (0.1 s
-by default, i.e. <= 100 samples of each channel at Ts = 1 ms) and pushed to the OS, so a
-writer killed with ``-9`` loses at most the chunk in progress; :func:`cosim.recover.recover`
-turns the rest into a valid file.
-
-Metadata records written at open (``name: keys``):
-
-- ``cosim.run``: ``run_id``, ``start_time_ns`` and ``start_time`` (wall clock, UTC ISO
-  8601), ``host``, ``platform``, ``python``, plus the caller's ``metadata`` items;
-- ``cosim.scenario``: ``toml`` (the scenario as given) and ``resolved`` (as resolved, JSON);
-- ``cosim.versions``: the versions of the packages that shaped the run.
+Cosim channels are decoded by the mcap protobuf decoder factory (the schema each channel
+carries), foreign channels are skipped. A file whose writer was killed is refused with
+:class:`~cosim.errors.TruncatedLogError`, which names ``cosim recover``.
 """
 from __future__ import annotations
 
-import datetime as _dt
 import io
 import json
 import math
 import os
-import platform
-import re
-import socket
-import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator
 from dataclasses import dataclass
-from importlib import metadata as _importlib_metadata
-from types import TracebackType
-from typing import Any, BinaryIO
+from typing import Any
 
 import numpy as np
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Channel, Schema
 from mcap.records import Message as McapMessage
-from mcap.writer import CompressionType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 
 from cosim import messages
 from cosim.errors import LogError, TruncatedLogError
-
-#: The 8 bytes every MCAP file starts and ends with.
-MAGIC = b"\x89MCAP0\r\n"
-#: Metadata record names.
-RUN_RECORD = "cosim.run"
-SCENARIO_RECORD = "cosim.scenario"
-VERSIONS_RECORD = "cosim.versions"
-#: Distributions whose versions are logged (``cosim.versions``).
-PACKAGES = (
-    "cosim-pmp", "numpy", "scipy", "casadi", "fmpy", "mcap", "mcap-protobuf-support",
-    "protobuf", "rerun-sdk", "eclipse-zenoh", "matplotlib",
-)
-_RESERVED_RUN_KEYS = ("run_id", "start_time_ns", "start_time", "host", "platform", "python")
-
-
-def package_versions() -> dict[str, str]:
-    """Installed version of each of :data:`PACKAGES` (``"not installed"`` if absent)."""
-    versions = {"python": platform.python_version()}
-    for name in PACKAGES:
-        try:
-            versions[name] = _importlib_metadata.version(name)
-        except _importlib_metadata.PackageNotFoundError:
-            versions[name] = "not installed"
-    return versions
-
-
-class LogWriter:
-    """Write one run's MCAP log; a context manager whose :meth:`finish` is idempotent.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The ``.mcap`` file to create (its parent directory is created).
-    run_id : str
-        The run id; channel topics are ``cosim/<run_id>/...``.
-    metadata : mapping of str to str, optional
-        Extra items for the ``cosim.run`` record (e.g. ``mode``, ``plant``).
-    scenario_toml : str
-        The scenario as given (TOML text).
-    scenario_resolved : str or mapping
-        The scenario as resolved; a mapping is serialized to JSON, a str must be JSON.
-    chunk_duration_ns : int
-        Simulated time covered by one chunk [ns]; a killed writer loses at most this much.
-    chunk_bytes : int
-        Upper bound on the uncompressed size of a chunk [bytes].
-
-    Notes
-    -----
-    The recorder should install SIGINT/SIGTERM handlers that call :meth:`finish`; after a
-    ``kill -9`` use ``cosim recover``.
-    """
-
-    def __init__(
-        self,
-        path: str | os.PathLike[str],
-        run_id: str,
-        metadata: Mapping[str, str] | None = None,
-        *,
-        scenario_toml: str = "",
-        scenario_resolved: str | Mapping[str, Any] = "",
-        chunk_duration_ns: int = 100_000_000,
-        chunk_bytes: int = 1 << 20,
-    ) -> None:
-        self.run_id = messages.check_run_id(run_id)
-        self.path = os.fspath(path)
-        if int(chunk_duration_ns) <= 0 or int(chunk_bytes) <= 0:
-            raise LogError("chunk_duration_ns and chunk_bytes must be positive")
-        self._chunk_duration_ns = int(chunk_duration_ns)
-        run_record = _run_record(self.run_id, metadata)
-        scenario_record = {"toml": str(scenario_toml), "resolved": _resolved_json(scenario_resolved)}
-
-        parent = os.path.dirname(self.path)
-        try:
-            if parent:
-                os.makedirs(parent, exist_ok=True)
-            self._file: BinaryIO | None = open(self.path, "wb")
-        except OSError as exc:
-            raise LogError(f"cannot create log {self.path!r}: {exc.strerror}") from exc
-        self._writer = Writer(self._file, chunk_size=int(chunk_bytes), compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library=f"cosim/{package_versions()['cosim-pmp']}")
-        schema_data = messages.file_descriptor_set()
-        self._channels: dict[str, int] = {}
-        self._sequence: dict[str, int] = {}
-        for message_type in messages.SCHEMA:
-            schema_id = self._writer.register_schema(
-                name=messages.full_name(message_type), encoding="protobuf", data=schema_data
-            )
-            self._channels[message_type] = self._writer.register_channel(
-                topic=messages.key(self.run_id, message_type), message_encoding="protobuf", schema_id=schema_id
-            )
-            self._sequence[message_type] = 0
-        self._writer.add_metadata(RUN_RECORD, run_record)
-        self._writer.add_metadata(SCENARIO_RECORD, scenario_record)
-        self._writer.add_metadata(VERSIONS_RECORD, package_versions())
-        self._writer.flush()
-        self._bucket: int | None = None
-        self.counts: dict[str, int] = dict.fromkeys(messages.SCHEMA, 0)
-
-    def write(
-        self, message_type: str, log_time_ns: int, payload: bytes, publish_time_ns: int | None = None
-    ) -> None:
-        """Append one message: the serialized ``payload`` exactly as it travelled on zenoh.
-
-        Parameters
-        ----------
-        message_type : str
-            A key of :data:`cosim.messages.SCHEMA`, e.g. ``"Control"``.
-        log_time_ns : int
-            ``k * Ts`` of the sample [ns], >= 0.
-        payload : bytes
-            The protobuf bytes (not re-encoded here).
-        publish_time_ns : int, optional
-            Defaults to ``log_time_ns``.
-        """
-        if self._file is None:
-            raise LogError(f"log {self.path!r} is finished; no more writes")
-        channel_id = self._channels.get(message_type)
-        if channel_id is None:
-            raise LogError(f"unknown message type {message_type!r}; known: {', '.join(self._channels)}")
-        log_time = int(log_time_ns)
-        publish_time = log_time if publish_time_ns is None else int(publish_time_ns)
-        if log_time < 0 or publish_time < 0:
-            raise LogError(f"log and publish times must be >= 0 ns, got {log_time}, {publish_time}")
-        # Close the chunk when simulated time enters a new bucket, so a crash loses at
-        # most one bucket; a late message of an older bucket joins the current chunk.
-        bucket = log_time // self._chunk_duration_ns
-        if self._bucket is None:
-            self._bucket = bucket
-        elif bucket > self._bucket:
-            self._writer.flush()
-            self._bucket = bucket
-        self._sequence[message_type] += 1
-        self._writer.add_message(
-            channel_id, log_time=log_time, data=bytes(payload), publish_time=publish_time,
-            sequence=self._sequence[message_type] & 0xFFFFFFFF,
-        )
-        self.counts[message_type] += 1
-
-    def finish(self) -> None:
-        """Write the summary and footer and close the file; later calls do nothing."""
-        if self._file is None:
-            return
-        file, self._file = self._file, None
-        try:
-            self._writer.finish()
-            file.flush()
-            os.fsync(file.fileno())
-        finally:
-            file.close()
-
-    def __enter__(self) -> LogWriter:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.finish()
-
-
-def _run_record(run_id: str, metadata: Mapping[str, str] | None) -> dict[str, str]:
-    now_ns = time.time_ns()
-    record = {
-        "run_id": run_id,
-        "start_time_ns": str(now_ns),
-        "start_time": _dt.datetime.fromtimestamp(now_ns / 1e9, tz=_dt.UTC).isoformat(),
-        "host": socket.gethostname(),
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-    }
-    for key, value in (metadata or {}).items():
-        if not isinstance(key, str) or not isinstance(value, str):
-            raise LogError(f"metadata must map str to str, got {key!r}: {value!r}")
-        if key in _RESERVED_RUN_KEYS:
-            raise LogError(f"metadata key {key!r} is set by the writer; choose another name")
-        record[key] = value
-    return record
-
-
-def _resolved_json(resolved: str | Mapping[str, Any]) -> str:
-    if isinstance(resolved, Mapping):
-        try:
-            return json.dumps(resolved, sort_keys=True, allow_nan=False)
-        except (TypeError, ValueError) as exc:
-            raise LogError(f"resolved scenario is not JSON-serializable: {exc}") from exc
-    if resolved:
-        try:
-            json.loads(resolved)
-        except json.JSONDecodeError as exc:
-            raise LogError(f"resolved scenario must be JSON text: {exc}") from exc
-    return str(resolved)
-
-
-# --------------------------------------------------------------------------- reading
+from cosim.log.writer import MAGIC, RUN_RECORD, SCENARIO_RECORD
 
 
 @dataclass(frozen=True)
@@ -547,50 +334,3 @@ def _names(metadata: dict[str, dict[str, str]], nx: int, nu: int) -> tuple[tuple
         else:
             result.append(tuple(f"{stem}{i + 1}" for i in range(n)))
     return result[0], result[1]
-
-
-_NUMBER = r"([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)"
-_SQUARE = rf"\(\s*(\w+)\s*-\s*{_NUMBER}\s*\)\s*(?:\^|\*\*)\s*2"
-#: ``r - sqrt((xi - a)^2 + (xj - b)^2)``, the scenario text of a disk constraint.
-_DISK = re.compile(rf"^\s*{_NUMBER}\s*-\s*sqrt\(\s*{_SQUARE}\s*\+\s*{_SQUARE}\s*\)\s*$")
-
-
-def _disk_from_text(text: str, state_names: tuple[str, ...]) -> tuple[np.ndarray, float] | None:
-    match = _DISK.match(text)
-    if match is None:
-        return None
-    radius, first, a, second, b = match.groups()
-    index = {name: i for i, name in enumerate(state_names)} | {f"x{i + 1}": i for i in range(len(state_names))}
-    if index.get(first) != 0 or index.get(second) != 1 or float(radius) <= 0:
-        return None  # a disk in other coordinates than the phase plane's (x1, x2)
-    return np.array([float(a), float(b)]), float(radius)
-
-
-def disks(run: RunLog) -> list[tuple[np.ndarray, float]]:
-    """Disk-shaped forbidden regions ``C(x) = r - ||x - c|| > 0`` of the resolved scenario.
-
-    Recognises constraint texts ``"r - sqrt((x1 - a)^2 + (x2 - b)^2)"`` (state names or
-    ``x1, x2``) and objects with a ``center`` and a positive ``radius``, anywhere in the
-    resolved scenario. Returns ``[(center (2,) or (nx,), radius)]``, possibly empty: other
-    constraint shapes are not drawn.
-    """
-    found: list[tuple[np.ndarray, float]] = []
-    queue: list[Any] = [run.scenario_resolved]
-    while queue:
-        node = queue.pop(0)
-        if isinstance(node, dict):
-            center, radius = node.get("center"), node.get("radius")
-            if (
-                isinstance(center, list) and all(isinstance(c, int | float) for c in center) and center
-                and isinstance(radius, int | float) and radius > 0
-            ):
-                found.append((np.asarray(center, dtype=float), float(radius)))
-            text = node.get("constraint")
-            if isinstance(text, str):
-                disk = _disk_from_text(text, run.state_names)
-                if disk is not None:
-                    found.append(disk)
-            queue.extend(node.values())
-        elif isinstance(node, list):
-            queue.extend(node)
-    return found

@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cosim.bench_common import LoadWatch, Machine
+from cosim.bench.common import LoadWatch, Machine
 from cosim.scenario import load_scenario
 from plants.spec import open_plant
 

@@ -15,11 +15,11 @@ from collections.abc import Callable
 import numpy as np
 from scipy.optimize import Bounds, OptimizeResult, minimize
 
-from controller.direct_casadi import Transcription
+from controller.direct.transcription import Transcription
+from controller.errors import ProblemError
 from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
 from controller.result import ControlResult
-from controller.errors import ProblemError
 
 #: Paper abbreviation -> scipy.optimize.minimize method.
 SCIPY_METHODS = {"SQP": "SLSQP", "IP": "trust-constr", "NM": "Nelder-Mead"}

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from cosim.bench_common import BASELINE, PMP_METHODS, LoadWatch, Machine, MethodRow, fmt, run_method
+from cosim.bench.common import BASELINE, PMP_METHODS, LoadWatch, Machine, MethodRow, fmt, run_method
 from cosim.errors import ConfigError
 from cosim.scenario import load_scenario
 from plants.spec import open_plant
@@ -117,7 +117,7 @@ def run_table3(out: str | os.PathLike[str], figures: str | os.PathLike[str] | No
     scenarios : sequence of str, optional
         Subset of :data:`VARIANTS`' scenario names.
     """
-    from cosim.samples import log_closed_loop
+    from cosim.log.writer import write_closed_loop
 
     known = dict(VARIANTS)
     chosen_scenarios = list(scenarios or known)
@@ -148,7 +148,7 @@ def run_table3(out: str | os.PathLike[str], figures: str | os.PathLike[str] | No
             if method == BASELINE:
                 base = timed.result.solve_stats.mean
             path = folder / f"{method}.mcap"
-            log_closed_loop(path, method, scenario.Ts, timed.result,
+            write_closed_loop(path, method, scenario.Ts, timed.result,
                             metadata={"bench": "table3", "scenario": name, "method": method},
                             scenario_toml=scenario.source_text, scenario_resolved=scenario.resolved())
             column = paper_column(method)
@@ -166,8 +166,8 @@ def draw_figures(tables: Sequence[VariantTable], folder: str | os.PathLike[str])
     """
     import matplotlib.pyplot as plt
 
-    from cosim.log import read_log
-    from cosim.plot import phase_plane, write_figures
+    from cosim.log.plot import phase_plane, write_figures
+    from cosim.log.reader import read_log
 
     table = next((t for t in tables if t.scenario == "paper"), tables[0])
     logs = {row.ours.method: row.log for row in table.rows}

@@ -22,7 +22,7 @@ import numpy as np
 
 from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
-from cosim.bench_common import BASELINE, LoadWatch, Machine, MethodRow, fmt, run_method
+from cosim.bench.common import BASELINE, LoadWatch, Machine, MethodRow, fmt, run_method
 from cosim.scenario import Scenario, load_scenario
 from plants.chained_lv import ChainedLotkaVolterra
 from plants.spec import PlantSpec, open_plant

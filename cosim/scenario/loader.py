@@ -37,12 +37,12 @@ from typing import Any
 
 import numpy as np
 
+from controller.errors import ProblemError
 from controller.options import OPTION_NAMES, SolverOptions
 from controller.problem import GaussianPenalty, OptimalControlProblem, QuadraticPenalty
-from controller.errors import ProblemError
 from cosim.errors import ConfigError
+from cosim.scenario.expressions import StateExpression, TimeVector, state_expression, time_vector
 from plants.errors import ModelError, PlantConfigError
-from cosim.expressions import StateExpression, TimeVector, state_expression, time_vector
 
 #: The scenario ``load_scenario(None)`` loads: the paper's example.
 DEFAULT_SCENARIO = "paper"
@@ -318,7 +318,7 @@ class Scenario:
 
 def shipped_scenarios() -> tuple[str, ...]:
     """Names of the scenarios shipped with the package (``cosim/scenarios/*.toml``)."""
-    folder = resources.files("cosim") / "scenarios"
+    folder = resources.files("cosim.scenario") / "shipped"
     return tuple(sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml")))
 
 
@@ -343,7 +343,7 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         raise ConfigError(f"a scenario is a TOML file path or a shipped name, got {path!r}")
     file = Path(path)
     if not file.exists() and isinstance(path, str) and _MODULE.match(path) and path in shipped_scenarios():
-        file = Path(str(resources.files("cosim") / "scenarios" / f"{path}.toml"))
+        file = Path(str(resources.files("cosim.scenario") / "shipped" / f"{path}.toml"))
     if not file.is_file():
         shipped = ", ".join(shipped_scenarios())
         raise ConfigError(f"scenario file {str(path)!r} does not exist; give a TOML file or one of: {shipped}")

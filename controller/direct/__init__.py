@@ -18,12 +18,12 @@ import difflib
 import re
 from dataclasses import dataclass
 
-from controller.direct_casadi import NLP_SOLVERS, MultipleShootingController
-from controller.direct_scipy import SCIPY_METHODS, ScipyDirectController
+from controller.direct.multiple_shooting import NLP_SOLVERS, MultipleShootingController
+from controller.direct.single_shooting import SCIPY_METHODS, ScipyDirectController
+from controller.errors import ProblemError
 from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
 from controller.result import Controller
-from controller.errors import ProblemError
 
 #: The baselines of the paper's example (n = 10), in Table 3's order, then CasADi's.
 DIRECT_METHODS = (

@@ -18,9 +18,9 @@ import numpy as np
 
 from cosim import messages
 from cosim.errors import CosimError, LogError, MessageError, PeerLostError
-from cosim.log import LogWriter
-from cosim.nodes import common
-from cosim.nodes.common import NodeConfig, NodeResult
+from cosim.log.writer import LogWriter
+from cosim.service.nodes import common
+from cosim.service.nodes.common import NodeConfig, NodeResult
 
 NAME = "recorder"
 #: Prefix of a progress line on stdout (JSON follows).

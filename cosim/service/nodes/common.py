@@ -12,7 +12,7 @@ from pathlib import Path
 from types import FrameType
 
 from cosim.scenario import Scenario, load_scenario
-from cosim.transport import NodeSession
+from cosim.service.transport import NodeSession
 
 #: Prefix of the one line of JSON a node prints on stdout when it ends (read by ``cosim run``).
 RESULT_PREFIX = "cosim-node-result "

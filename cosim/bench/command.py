@@ -1,24 +1,12 @@
-"""``cosim bench``: the benchmarks, each printing a table with the machine in its header.
-
-- ``cosim bench solver``: our PMP solver vs solve_bvp and CasADi SQP, scaling in nx and N,
-  and the constraint-respecting mode from many initial states (:mod:`cosim.bench_solver`);
-- ``cosim bench table3``: the paper's Table 3 side by side, every run logged, Figures 2-6
-  (:mod:`cosim.bench_table3`);
-- ``cosim bench stability``: Section 5's terminal-weight sweep (:mod:`cosim.bench_stability`).
-"""
+"""``cosim bench solver | table3 | stability``: the command line of the benchmarks, each printing a table."""
 from __future__ import annotations
 
+import argparse
+import math
 import os
+from pathlib import Path
 
-# One BLAS thread, set before numpy loads OpenBLAS: its worker threads made SLSQP 7x slower
-# on these tiny problems on a busy 2-core machine (spinning workers).
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
-import argparse  # noqa: E402
-import math  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-from cosim.bench_common import positive_duration, to_json  # noqa: E402
+from cosim.bench.common import positive_duration, to_json
 
 
 def _write_json(path: str | None, text: str) -> None:
@@ -95,7 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     """Run ``cosim bench``."""
     if args.bench == "solver":
-        from cosim.bench_solver import format_solver, ring_starts, run_solver
+        from cosim.bench.solver import format_solver, ring_starts, run_solver
 
         starts = ring_starts(args.starts_rings or (10.0, 20.0, 40.0), max(args.starts_angles, 1))
         report = run_solver(duration=args.duration, slow_duration=args.slow_duration, methods=args.methods,
@@ -103,14 +91,14 @@ def main(args: argparse.Namespace) -> int:
                             starts=starts, starts_duration=args.starts_duration, fresh_cache=not args.keep_cache)
         text = format_solver(report)
     elif args.bench == "table3":
-        from cosim.bench_table3 import format_table3, run_table3
+        from cosim.bench.table3 import format_table3, run_table3
 
         figures = args.figures or os.path.join(args.out, "figures")
         report = run_table3(args.out, figures, duration=args.duration, slow_duration=args.slow_duration,
                             methods=args.methods, scenarios=args.scenarios)
         text = format_table3(report)
     else:
-        from cosim.bench_stability import format_stability, run_stability
+        from cosim.bench.stability import format_stability, run_stability
 
         report = run_stability(args.p, duration=args.duration, plot=args.plot)
         text = format_stability(report)

@@ -154,7 +154,7 @@ class Machine:
         1-minute load average at the start, at the end, and the highest seen between runs.
     python : str
     packages : dict of str to str
-        Installed versions (``cosim.log.package_versions``).
+        Installed versions (``cosim.log.writer.package_versions``).
     openblas_threads : str
         ``OPENBLAS_NUM_THREADS`` (1: threaded BLAS made SLSQP 7x slower on 2 cores).
     commit : str
@@ -194,7 +194,7 @@ class LoadWatch:
 
     def machine(self) -> Machine:
         """The machine record, with the load at the end."""
-        from cosim.log import package_versions
+        from cosim.log.writer import package_versions
 
         end = os.getloadavg()[0]
         versions = package_versions()

@@ -11,10 +11,10 @@ import time
 
 import numpy as np
 
-from cosim import messages, samples
+from cosim import messages
 from cosim.errors import CosimError, MessageError, PeerLostError, TransportError
-from cosim.nodes import common
-from cosim.nodes.common import NodeConfig, NodeResult
+from cosim.service.nodes import common
+from cosim.service.nodes.common import NodeConfig, NodeResult
 
 NAME = "controller"
 
@@ -79,8 +79,8 @@ def run(config: NodeConfig) -> NodeResult:
                     continue  # the final state: logged, not controlled
                 # The same call as controller.closed_loop.simulate, so the run is bit for bit the same.
                 result = controller.step(0.0 + k * Ts, x)
-                control_pub.put(samples.control(run_id, k, Ts, result).SerializeToString())
-                solution_pub.put(samples.horizon(run_id, k, Ts, result).SerializeToString())
+                control_pub.put(messages.control(run_id, k, Ts, result).SerializeToString())
+                solution_pub.put(messages.horizon(run_id, k, Ts, result).SerializeToString())
                 sent += 1
         except PeerLostError as exc:
             reason, mine = str(exc).removeprefix(f"{NAME}: "), True
@@ -90,7 +90,7 @@ def run(config: NodeConfig) -> NodeResult:
             reason, mine = "interrupted", True
         try:
             if mine:
-                end_pub.put(samples.end_of_run(run_id, sent, False, reason, NAME).SerializeToString())
+                end_pub.put(messages.end_of_run(run_id, sent, False, reason, NAME).SerializeToString())
             session.wait_gone(("recorder",), common.LINGER_S if ok else 1.0)
         except CosimError:
             pass  # the peers are gone already

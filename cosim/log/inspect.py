@@ -8,7 +8,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from cosim.log import RUN_RECORD, SCENARIO_RECORD, RunLog, read_log
+from cosim.log.reader import RunLog, read_log
+from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,8 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
 from cosim.errors import LogError  # noqa: E402
-from cosim.log import RunLog, disks, read_log  # noqa: E402
+from cosim.log.reader import RunLog, read_log  # noqa: E402
+from cosim.log.regions import disks  # noqa: E402
 
 COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b")
 _STYLE = {

@@ -4,7 +4,7 @@ A writer killed with ``-9`` leaves a file without summary and footer, which the 
 seeking reader refuses. A stream reader still reads every complete record from the
 start; this module copies the schemas, channels, metadata and the messages of every
 complete chunk into a new, finished file. The chunk in progress at the kill is lost
-(<= 0.1 s of simulated samples with :class:`cosim.log.LogWriter`'s defaults).
+(<= 0.1 s of simulated samples with :class:`cosim.log.writer.LogWriter`'s defaults).
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from cosim.errors import LogError
-from cosim.log import MAGIC
+from cosim.log.writer import MAGIC
 
 
 @dataclass(frozen=True)

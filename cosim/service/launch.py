@@ -30,10 +30,10 @@ from types import FrameType
 import numpy as np
 
 from cosim.errors import LogError
-from cosim.nodes.common import RESULT_PREFIX, NodeResult
-from cosim.nodes.recorder import PROGRESS_PREFIX
 from cosim.scenario import Scenario, load_scenario
-from cosim.transport import free_port
+from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
+from cosim.service.nodes.recorder import PROGRESS_PREFIX
+from cosim.service.transport import free_port
 
 #: The nodes in start order.
 VERBS = ("record", "controller", "plant")
@@ -371,7 +371,7 @@ def _terminate(children: list[_Child]) -> None:
 def _summarize(
     scenario: Scenario, run_id: str, log_path: Path, children: list[_Child], total_s: float, interrupted: bool
 ) -> RunSummary:
-    from cosim.log import read_log
+    from cosim.log.reader import read_log
 
     results = {c.node: c.result for c in children}
     codes = {c.node: c.process.returncode for c in children}
