@@ -4,7 +4,8 @@ Stages, each the median of a few runs: ``read_log`` (mcap reader + protobuf deco
 arrays), ``send`` (``rr.send_columns`` into a file sink), the whole ``cosim.log.replay.save``,
 and ``cosim replay LOG --save OUT`` as a fresh process (imports included). Baseline in the
 same run: the same per-sample entities logged row by row with ``rr.log`` (measured on
-2,000 samples and scaled to 20,000). The log is synthetic (tests/test_log_synth.py).
+2,000 samples and scaled to 20,000). The log is that of a real closed loop: the paper's
+scenario for 20 s, in process (the same messages a zenoh run logs).
 Target: <= 2 s for the replay. Run: ``python benchmarks/replay.py``.
 """
 from __future__ import annotations
@@ -12,20 +13,20 @@ from __future__ import annotations
 import os
 import platform
 import subprocess
-import sys
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 import rerun as rr
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_log_synth import payloads, synth, write_run  # noqa: E402
-
-from cosim.log.reader import read_log  # noqa: E402
-from cosim.log.replay import recording, save, send  # noqa: E402
-from cosim.log.writer import LogWriter  # noqa: E402
+from controller import make_controller
+from controller.closed_loop import ClosedLoopResult, simulate
+from cosim import messages
+from cosim.log.reader import read_log
+from cosim.log.replay import recording, save, send
+from cosim.log.writer import LogWriter, write_closed_loop
+from cosim.scenario import load_scenario
+from plants.spec import open_plant
 
 SAMPLES, REPEATS, BASELINE_SAMPLES = 20_000, 5, 2_000
 
@@ -63,22 +64,35 @@ def per_sample_log(run, out: str) -> None:
     rec.disconnect()
 
 
-def write_cost(data, path: str) -> float:
-    """Median cost of LogWriter.write for one sample's three messages [s]."""
-    prepared = [payloads(data, "bench", k) for k in range(SAMPLES)]
+def closed_loop() -> ClosedLoopResult:
+    """The paper's scenario, in process, for SAMPLES samples."""
+    scenario = load_scenario("paper")
+    controller = make_controller(scenario.problem, scenario.solver)
+    with open_plant(scenario.plant, scenario.base_dir) as plant:
+        return simulate(controller, plant, scenario.x0, SAMPLES * scenario.Ts, scenario.Ts)
+
+
+def write_cost(result: ClosedLoopResult, Ts: float, path: str) -> float:
+    """Cost of LogWriter.write for one sample's three messages (encoded beforehand) [s]."""
+    prepared = []
+    for k, step in enumerate(result.results):
+        t_ns = messages.sample_time_ns(k, Ts)
+        prepared += [("PlantState", t_ns, messages.plant_state("bench", k, Ts, result.x[k]).SerializeToString()),
+                     ("Control", t_ns, messages.control("bench", k, Ts, step).SerializeToString()),
+                     ("HorizonSolution", t_ns, messages.horizon("bench", k, Ts, step).SerializeToString())]
     start = time.perf_counter()
     with LogWriter(path, "bench") as log:
-        for sample in prepared:
-            for message_type, t_ns, payload in sample:
-                log.write(message_type, t_ns, payload)
+        for message_type, t_ns, payload in prepared:
+            log.write(message_type, t_ns, payload)
     return (time.perf_counter() - start) / SAMPLES
 
 
 def main() -> None:
     tmp = tempfile.mkdtemp(prefix="cosim-bench-replay-")
     log_path, rrd_path = os.path.join(tmp, "run.mcap"), os.path.join(tmp, "run.rrd")
-    data = synth(SAMPLES)
-    write_run(log_path, data)
+    result = closed_loop()
+    Ts = float(result.t[1] - result.t[0])
+    write_closed_loop(log_path, "bench", Ts, result)
     run = read_log(log_path)
 
     def send_only() -> None:
@@ -95,7 +109,7 @@ def main() -> None:
                                          capture_output=True), repeats=3)
     t_base = timed(lambda: per_sample_log(run, os.path.join(tmp, "baseline.rrd")), repeats=1)
     t_base *= SAMPLES / BASELINE_SAMPLES
-    t_write = float(np.median([write_cost(data, os.path.join(tmp, "write.mcap")) for _ in range(3)]))
+    t_write = float(np.median([write_cost(result, Ts, os.path.join(tmp, "write.mcap")) for _ in range(3)]))
 
     print(f"replay of a {SAMPLES}-sample log ({os.path.getsize(log_path) / 1e6:.1f} MB MCAP, "
           f"{os.path.getsize(rrd_path) / 1e6:.1f} MB .rrd); {platform.machine()}, {os.cpu_count()} cores, "

@@ -10,6 +10,7 @@ from typing import Protocol
 
 import numpy as np
 
+from controller.metrics import RunMetrics
 from controller.result import Controller, ControlResult
 
 
@@ -19,25 +20,6 @@ class SteppablePlant(Protocol):
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> np.ndarray: ...
 
     def step(self, u: np.ndarray, dt: float) -> np.ndarray: ...
-
-
-@dataclass(frozen=True)
-class SolveTimeStats:
-    """Solve-time statistics [s] over a run."""
-
-    mean: float
-    median: float
-    p99: float
-    max: float
-    sd: float
-
-    @classmethod
-    def of(cls, seconds: np.ndarray) -> "SolveTimeStats":
-        """Statistics of the solve times ``seconds`` (K,)."""
-        s = np.asarray(seconds, dtype=float)
-        if s.size == 0:
-            return cls(*(np.nan,) * 5)
-        return cls(float(s.mean()), float(np.median(s)), float(np.percentile(s, 99)), float(s.max()), float(s.std()))
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,33 +61,14 @@ class ClosedLoopResult:
     results: list[ControlResult]
 
     @property
-    def tracking_error(self) -> float:
-        """Mean Euclidean distance ``||x_k - x_ref(t_k)||`` over the samples (Table 3)."""
-        return float(np.mean(np.linalg.norm(self.x[:-1] - self.x_ref, axis=1)))
+    def lam(self) -> np.ndarray:
+        """Co-state at the start of each horizon, shape (K, nx) (no columns for direct methods)."""
+        return np.array([r.lam[0] for r in self.results], dtype=float).reshape(len(self.results), -1)
 
     @property
-    def constraint_margin(self) -> float:
-        """``min_k -max_i C_i(x_k)``; negative means the state entered a forbidden region."""
-        if self.constraint.shape[1] == 0:
-            return float("inf")
-        return float(np.min(-self.constraint.max(axis=1)))
-
-    @property
-    def time_violating(self) -> float:
-        """Time spent with some ``C_i(x_k) > 0`` [s] (sample count times Ts)."""
-        if self.constraint.shape[1] == 0 or len(self.t) < 2:
-            return 0.0
-        return float(np.count_nonzero(self.constraint.max(axis=1) > 0) * (self.t[1] - self.t[0]))
-
-    @property
-    def fallbacks(self) -> int:
-        """Samples whose control came from the shifted previous solution."""
-        return int(np.count_nonzero(self.fallback))
-
-    @property
-    def solve_stats(self) -> SolveTimeStats:
-        """Solve-time statistics [s]."""
-        return SolveTimeStats.of(self.solve_time)
+    def metrics(self) -> RunMetrics:
+        """Tracking error, constraint margin, solve-time statistics and counts of the run."""
+        return RunMetrics.of(self.x[:-1], self.x_ref, self.constraint, self.solve_time, self.fallback, self.status)
 
 
 def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, duration: float,

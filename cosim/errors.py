@@ -32,6 +32,10 @@ class PeerLostError(TransportError):
     """A node of the run vanished (liveliness lost) or stopped answering."""
 
 
+class WaitTimeout(TransportError):
+    """A wait on the wire (start barrier, a sample, a control) gave up after its timeout."""
+
+
 class LogError(CosimError, ValueError):
     """An MCAP log is not ours, not an MCAP file, or damaged."""
 

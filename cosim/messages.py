@@ -85,8 +85,9 @@ SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
         ("run_id", "string", False),
         ("samples", "uint64", False),
         ("ok", "bool", False),
-        ("reason", "string", False),
-        ("node", "string", False),
+        ("reason", "string", False),       # why, in words
+        ("node", "string", False),         # the node that ended the run
+        ("code", "string", False),         # why, as a code of cosim.service.nodes.common.END_CODES
     ],
 }
 
@@ -209,6 +210,6 @@ def horizon(run_id: str, k: int, Ts: float, result: ControlResult):
     )
 
 
-def end_of_run(run_id: str, samples: int, ok: bool, reason: str, node: str):
-    """The EndOfRun message."""
-    return EndOfRun(run_id=run_id, samples=samples, ok=ok, reason=reason, node=node)
+def end_of_run(run_id: str, samples: int, ok: bool, code: str, reason: str, node: str):
+    """The EndOfRun message: ``node`` ended the run after ``samples`` samples, ``code`` says why."""
+    return EndOfRun(run_id=run_id, samples=samples, ok=ok, code=code, reason=reason, node=node)

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
-from test_log_synth import CENTER, RADIUS, RESOLVED, TOML, payloads, synth, write_run
+from synthetic_log import CENTER, RADIUS, RESOLVED, TOML, payloads, synth, write_run
 
 from cosim import messages
 from cosim.cli import main as cli
@@ -24,7 +24,7 @@ from cosim.log.recover import recover
 from cosim.log.regions import disks
 from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD, VERSIONS_RECORD, LogWriter
 
-SYNTH = Path(__file__).with_name("test_log_synth.py")
+SYNTH = Path(__file__).with_name("synthetic_log.py")
 
 
 @pytest.fixture(scope="module")
@@ -99,13 +99,14 @@ def test_chunks_hold_at_most_100_ms_of_samples(log300):
 
 def test_inspect_numbers_match_an_independent_computation(log300, run300, capsys):
     s = summarize(read_log(log300))
-    assert s.samples == 300 and s.duration == pytest.approx(0.299)
-    assert s.tracking_error == pytest.approx(np.mean(np.hypot(*(run300.x - run300.x_ref).T)), rel=1e-12)
-    assert s.constraint_margin == pytest.approx(-run300.constraint.max(), rel=1e-12)
-    assert s.solve_time_p99 == pytest.approx(np.percentile(run300.solve_time_ns, 99) * 1e-9, rel=1e-12)
-    assert s.solve_time_max == pytest.approx(run300.solve_time_ns.max() * 1e-9)
-    assert s.fallbacks == sum(st != "converged" for st in run300.status)
-    assert s.deadline_misses == int(np.sum(np.arange(300) % 97 == 5))
+    m = s.metrics
+    assert s.samples == 300 and s.duration == pytest.approx(0.299) and m.samples == 300
+    assert m.tracking_error == pytest.approx(np.mean(np.hypot(*(run300.x - run300.x_ref).T)), rel=1e-12)
+    assert m.constraint_margin == pytest.approx(-run300.constraint.max(), rel=1e-12)
+    assert m.solve_time.p99 == pytest.approx(np.percentile(run300.solve_time_ns, 99) * 1e-9, rel=1e-12)
+    assert m.solve_time.max == pytest.approx(run300.solve_time_ns.max() * 1e-9)
+    assert m.fallbacks == sum(st != "converged" for st in run300.status)
+    assert m.deadline_misses == int(np.sum(np.arange(300) % 97 == 5))
     assert cli(["inspect", str(log300), "--json"]) == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed["samples"] == 300 and printed["channels"][messages.key("synth", "HorizonSolution")] == 300

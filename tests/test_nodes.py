@@ -95,7 +95,8 @@ def test_lockstep_times_out_on_a_controller_that_never_answers():
     thread.join(10.0)
     result = box["result"]
     assert not result.ok and not end.ok
-    assert "no control for sample 0" in result.reason and "does not answer" in end.reason
+    assert result.code == end.code == "timeout"
+    assert "no control for sample 0" in result.message and "does not answer" in end.reason
     assert [s.k for s in states] == [0] and result.samples == 0
 
 

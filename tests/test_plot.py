@@ -5,7 +5,7 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 from matplotlib.patches import Circle
-from test_log_synth import CENTER, RADIUS, synth, write_run
+from synthetic_log import CENTER, RADIUS, synth, write_run
 
 from cosim.errors import LogError
 from cosim.log.plot import FIGURES, controls, phase_plane, solve_time_histogram, states, write_figures

@@ -232,4 +232,4 @@ def test_feasible_mode_keeps_out_of_the_disk_from_the_papers_initial_state():
     feasible = _closed_loop(problem, SolverOptions(mode="feasible"), duration=0.1)
     assert np.linalg.norm(fast.x - CENTRE, axis=1).min() < 5.0  # the cheapest root tunnels
     assert np.linalg.norm(feasible.x - CENTRE, axis=1).min() >= 5.0  # feasible-first goes around
-    assert feasible.fallbacks == 0
+    assert feasible.metrics.fallbacks == 0

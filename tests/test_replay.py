@@ -8,7 +8,7 @@ import numpy as np
 import pyarrow as pa
 import pytest
 import rerun.chunk as rrc
-from test_log_synth import CENTER, RADIUS, synth, write_run
+from synthetic_log import CENTER, RADIUS, synth, write_run
 
 from cosim.cli import main as cli
 from cosim.log.reader import read_log

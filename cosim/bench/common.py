@@ -130,14 +130,13 @@ class MethodRow:
     @classmethod
     def of(cls, run: TimedRun, baseline_mean_s: float) -> MethodRow:
         """The row of ``run``; ratios against ``baseline_mean_s`` [s]."""
-        r, s = run.result, run.result.solve_stats
-        samples = len(r.solve_time)
+        r, m = run.result, run.result.metrics
+        s, samples = m.solve_time, m.samples
         return cls(
             method=run.method, duration_s=samples * float(r.t[1] - r.t[0]) if samples else 0.0, samples=samples,
             mean_ms=s.mean * 1e3, median_ms=s.median * 1e3, p99_ms=s.p99 * 1e3, max_ms=s.max * 1e3, sd_ms=s.sd * 1e3,
-            median_iterations=float(np.median(r.iterations)) if samples else math.nan, fallbacks=r.fallbacks,
-            not_converged=int(np.count_nonzero(r.status != "converged")), tracking_error=r.tracking_error,
-            constraint_margin=r.constraint_margin, all_finite=bool(np.all(np.isfinite(r.u))), build_s=run.build_s,
+            median_iterations=float(np.median(r.iterations)) if samples else math.nan, fallbacks=m.fallbacks,
+            not_converged=m.not_converged, tracking_error=m.tracking_error, constraint_margin=m.constraint_margin, all_finite=bool(np.all(np.isfinite(r.u))), build_s=run.build_s,
             mean_ratio=s.mean / baseline_mean_s if baseline_mean_s > 0 else math.nan,
         )
 

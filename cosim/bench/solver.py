@@ -171,10 +171,11 @@ def scaling_row(nx: int, steps: int, duration: float) -> ScalingRow:
 
     with open_plant(spec) as plant:
         result = simulate(controller, plant, chain_x0(nx), duration, problem.Ts)
-    s = result.solve_stats
+    m = result.metrics
+    s = m.solve_time
     derive_s = derived - start
     return ScalingRow(nx, steps, len(result.solve_time), s.median * 1e6, s.p99 * 1e6, s.max * 1e6,
-                      float(np.median(result.iterations)), result.fallbacks, derive_s,
+                      float(np.median(result.iterations)), m.fallbacks, derive_s,
                       max(built - derived - derive_s, 0.0))
 
 
@@ -208,7 +209,7 @@ def start_runs(scenario: Scenario, starts: Sequence[tuple[float, float]],
                 result = simulate(controller, plant, np.array(x0), duration, scenario.Ts)
             distance = float(np.min(np.linalg.norm(result.x - DISK_CENTRE, axis=1)))
             runs.append(StartRun(mode, tuple(x0), distance, float(np.median(result.solve_time)) * 1e6,
-                                 float(np.max(result.solve_time)) * 1e6, result.fallbacks))
+                                 float(np.max(result.solve_time)) * 1e6, result.metrics.fallbacks))
             chunks.append(result.solve_time * 1e6)
         times[mode] = np.concatenate(chunks)
     return runs, times
@@ -271,7 +272,7 @@ def run_solver(scenario_name: str = "paper", duration: float = 20.0, slow_durati
         timed.append(run_method(name, scenario.problem, scenario.solver,
                                 lambda: open_plant(scenario.plant, scenario.base_dir), scenario.x0, length))
         watch.sample()
-    base = next(t for t in timed if t.method == BASELINE).result.solve_stats.mean
+    base = next(t for t in timed if t.method == BASELINE).result.metrics.solve_time.mean
     rows = [MethodRow.of(t, base) for t in timed]
     scaling = []
     for nx in nx_values:

@@ -105,7 +105,7 @@ def run_stability(p_values: Sequence[float] = P_VALUES, starts: Sequence[tuple[f
             inside = np.flatnonzero(error < SETTLE_RADIUS)
             rows.append(StabilityRow(
                 tuple(x0), float(p), float(tail.max()), float(error[-1]), float(error.mean()),
-                float(result.t[inside[0]]) if inside.size else math.nan, result.fallbacks,
+                float(result.t[inside[0]]) if inside.size else math.nan, result.metrics.fallbacks,
                 float(np.median(result.solve_time)) * 1e6,
             ))
             errors[(tuple(x0), float(p))] = (result.t[:-1], error)

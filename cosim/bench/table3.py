@@ -146,7 +146,7 @@ def run_table3(out: str | os.PathLike[str], figures: str | os.PathLike[str] | No
                                lambda: open_plant(scenario.plant, scenario.base_dir), scenario.x0, length)
             watch.sample()
             if method == BASELINE:
-                base = timed.result.solve_stats.mean
+                base = timed.result.metrics.solve_time.mean
             path = folder / f"{method}.mcap"
             write_closed_loop(path, method, scenario.Ts, timed.result,
                             metadata={"bench": "table3", "scenario": name, "method": method},

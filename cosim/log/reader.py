@@ -20,6 +20,7 @@ from mcap.records import Channel, Schema
 from mcap.records import Message as McapMessage
 from mcap_protobuf.decoder import DecoderFactory
 
+from controller.metrics import RunMetrics
 from cosim import messages
 from cosim.errors import LogError, TruncatedLogError
 from cosim.log.writer import MAGIC, RUN_RECORD, SCENARIO_RECORD
@@ -105,6 +106,18 @@ class RunLog:
     def samples(self) -> int:
         """Number of rows K."""
         return int(self.k.size)
+
+    @property
+    def controlled(self) -> np.ndarray:
+        """Rows that carry a control, shape (K,) of bool (the final state row carries none)."""
+        return self.status != ""
+
+    @property
+    def metrics(self) -> RunMetrics:
+        """The run's metrics over its controlled rows (:class:`controller.metrics.RunMetrics`)."""
+        rows = self.controlled
+        return RunMetrics.of(self.x[rows], self.x_ref[rows], self.constraint[rows], self.solve_time[rows],
+                             self.fallback[rows], self.status[rows], self.deadline_miss)
 
     @property
     def Ts(self) -> float:

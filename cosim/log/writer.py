@@ -245,4 +245,4 @@ def write_closed_loop(path, run_id: str, Ts: float, result, *, metadata=None, sc
                 log.write("Control", t_ns, messages.control(run_id, k, Ts, step).SerializeToString())
                 log.write("HorizonSolution", t_ns, messages.horizon(run_id, k, Ts, step).SerializeToString())
         log.write("EndOfRun", messages.sample_time_ns(samples, Ts),
-                  messages.end_of_run(run_id, samples, True, "completed", "closed_loop").SerializeToString())
+                  messages.end_of_run(run_id, samples, True, "completed", f"completed {samples} samples", "closed_loop").SerializeToString())

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import dataclasses
 import json
 import os
 import secrets
@@ -23,12 +24,12 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 
-import numpy as np
-
+from controller.metrics import RunMetrics
+from cosim import jsonable
 from cosim.errors import LogError
 from cosim.scenario import Scenario, load_scenario
 from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
@@ -52,76 +53,64 @@ class RunSummary:
     ----------
     ok : bool
     run_id : str
-    log_path : str
+    log : str
+        The MCAP log's path.
     replay : str
         The command that replays the log in Rerun.
-    samples : int
-        Controls logged (``K`` when the run completed).
     wall_s : float
         Wall time of the sample loop [s] (the plant's, start barrier to end).
     total_s : float
         Wall time of the whole command, process starts included [s].
     samples_per_s : float
-    tracking_error : float
-        Mean ``||x_k - x_ref(t_k)||`` over the controlled samples.
-    constraint_margin : float
-        ``min_k -max_i C_i(x_k)``; negative means a forbidden region was entered.
-    solve_mean_us, solve_median_us, solve_p99_us, solve_max_us : float
-        Solve-time statistics [us].
-    fallbacks : int
-    deadline_misses : int
+        Controlled samples per second of ``wall_s``.
+    metrics : RunMetrics
+        Tracking error, constraint margin, solve times [s], fallbacks, misses, from the log.
     rejected : int
         Messages rejected by all nodes (another run, an unexpected k, undecodable).
     reason : str
-        How it ended, in words (the failing node's reason if any).
+        How it ended, in words: each failing node's own cause once, or the plant's "completed".
     """
 
     ok: bool
     run_id: str
-    log_path: str
+    log: str
     replay: str
-    samples: int
     wall_s: float
     total_s: float
     samples_per_s: float
-    tracking_error: float
-    constraint_margin: float
-    solve_mean_us: float
-    solve_median_us: float
-    solve_p99_us: float
-    solve_max_us: float
-    fallbacks: int
-    deadline_misses: int
+    metrics: RunMetrics
     rejected: int
     reason: str
 
+    @property
+    def samples(self) -> int:
+        """Controlled samples logged (``K`` when the run completed)."""
+        return self.metrics.samples
+
     def to_json(self) -> str:
-        """The summary as JSON (NaN and infinities as strings)."""
-        return json.dumps({k: _jsonable(v) for k, v in asdict(self).items()}, indent=2)
+        """The summary as strict JSON, the metrics' fields at the top level (times in s)."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "metrics"}
+        return jsonable.dumps({**fields, **dataclasses.asdict(self.metrics)}, indent=2)
 
     def to_text(self) -> str:
         """The summary as a few lines for a terminal."""
+        m, us = self.metrics, 1e6
+        s = m.solve_time
         lines = [
             f"run {self.run_id}: {'completed' if self.ok else 'FAILED'} - {self.reason}",
-            f"  samples          {self.samples} in {self.wall_s:.3f} s ({self.samples_per_s:.0f} samples/s; "
+            f"  samples          {m.samples} in {self.wall_s:.3f} s ({self.samples_per_s:.0f} samples/s; "
             f"{self.total_s:.2f} s with process start)",
-            f"  tracking error   {self.tracking_error:.6g}",
-            f"  constraint margin {self.constraint_margin:.6g}",
-            f"  solve time [us]  mean {self.solve_mean_us:.1f}, median {self.solve_median_us:.1f}, "
-            f"p99 {self.solve_p99_us:.1f}, max {self.solve_max_us:.1f}",
-            f"  fallbacks        {self.fallbacks}",
-            f"  deadline misses  {self.deadline_misses}",
+            f"  tracking error   {m.tracking_error:.6g}",
+            f"  constraint margin {m.constraint_margin:.6g}",
+            f"  solve time [us]  mean {s.mean * us:.1f}, median {s.median * us:.1f}, "
+            f"p99 {s.p99 * us:.1f}, max {s.max * us:.1f}",
+            f"  fallbacks        {m.fallbacks}",
+            f"  deadline misses  {m.deadline_misses}",
             f"  rejected messages {self.rejected}",
-            f"  log              {self.log_path}",
+            f"  log              {self.log}",
             f"  replay with      {self.replay}",
         ]
         return "\n".join(lines)
-
-
-def _jsonable(value: object) -> object:
-    if isinstance(value, float) and not np.isfinite(value):
-        return str(value)
-    return value
 
 
 def new_run_id() -> str:
@@ -374,54 +363,27 @@ def _summarize(
     from cosim.log.reader import read_log
 
     results = {c.node: c.result for c in children}
-    codes = {c.node: c.process.returncode for c in children}
-    reasons = []
-    failed = {c.node: c.result.reason for c in children if c.result is not None and not c.result.ok}
+    reasons = ["interrupted"] if interrupted else []
     for child in children:
-        result = child.result
-        if result is not None and not result.ok:
-            if not _relayed(result.reason, failed):
-                reasons.append(f"{child.node}: {result.reason}")
-        elif result is None and codes[child.node] != 0:
+        result, code = child.result, child.process.returncode
+        if result is not None and not result.ok and result.code != "ended_by_peer":
+            reasons.append(f"{child.node}: {result.message}")  # the cause, once: relays are not repeated
+        elif result is None and code != 0:
             last = child.stderr[-1] if child.stderr else "no output"
-            reasons.append(f"{child.node} exited with status {codes[child.node]}: {last}")
-    if interrupted:
-        reasons.insert(0, "interrupted")
-    nan = float("nan")
-    stats = {"tracking_error": nan, "constraint_margin": nan, "solve": np.array([]), "fallbacks": 0, "misses": 0, "samples": 0}
+            reasons.append(f"{child.node} exited with status {code}: {last}")
+    metrics = RunMetrics.empty()
     try:
-        log = read_log(log_path)
-        controlled = ~np.isnan(log.u).any(axis=1) if log.u.size else np.zeros(log.samples, dtype=bool)
-        rows = controlled & ~np.isnan(log.x).any(axis=1)
-        stats["samples"] = int(np.count_nonzero(controlled))
-        if rows.any():
-            stats["tracking_error"] = float(np.mean(np.linalg.norm(log.x[rows] - log.x_ref[rows], axis=1)))
-            if log.constraint.shape[1]:
-                stats["constraint_margin"] = float(np.min(-log.constraint[rows].max(axis=1)))
-            else:
-                stats["constraint_margin"] = float("inf")
-        stats["solve"] = log.solve_time[controlled] * 1e6
-        stats["fallbacks"] = int(np.count_nonzero(log.fallback[controlled]))
-        stats["misses"] = int(np.count_nonzero(log.deadline_miss))
+        metrics = read_log(log_path).metrics
     except LogError as exc:
-        reasons.append(f"log: {exc}; try `cosim recover {log_path}`")
-    solve = stats["solve"]
+        reasons.append(f"log: {exc}; try `cosim recover {log_path} FIXED.mcap`")
     plant = results.get("plant")
     wall = plant.wall_s if plant is not None else total_s
-    ok = not reasons and all(code == 0 for code in codes.values())
-    reason = "; ".join(reasons) if reasons else (plant.reason if plant is not None else "")
+    ok = not reasons and all(c.process.returncode == 0 for c in children)
+    reason = "; ".join(reasons) if reasons else (plant.message if plant is not None else "")
     return RunSummary(
-        ok=ok, run_id=run_id, log_path=str(log_path), replay=f"cosim replay {log_path}",
-        samples=stats["samples"], wall_s=wall, total_s=total_s,
-        samples_per_s=stats["samples"] / wall if wall > 0 else 0.0,
-        tracking_error=stats["tracking_error"], constraint_margin=stats["constraint_margin"],
-        solve_mean_us=float(solve.mean()) if solve.size else nan,
-        solve_median_us=float(np.median(solve)) if solve.size else nan,
-        solve_p99_us=float(np.percentile(solve, 99)) if solve.size else nan,
-        solve_max_us=float(solve.max()) if solve.size else nan,
-        fallbacks=stats["fallbacks"], deadline_misses=stats["misses"],
-        rejected=sum(r.rejected for r in results.values() if r is not None),
-        reason=reason,
+        ok=ok, run_id=run_id, log=str(log_path), replay=f"cosim replay {log_path}", wall_s=wall, total_s=total_s,
+        samples_per_s=metrics.samples / wall if wall > 0 else 0.0, metrics=metrics,
+        rejected=sum(r.rejected for r in results.values() if r is not None), reason=reason,
     )
 
 
@@ -437,12 +399,6 @@ def check_plant(scenario: Scenario) -> None:
     from plants.spec import open_plant
 
     open_plant(scenario.plant, scenario.base_dir).close()
-
-
-def _relayed(reason: str, failed: dict[str, str]) -> bool:
-    """True if ``reason`` only repeats another failed node's end-of-run (the cause is said once)."""
-    reason = reason.split("; log ", 1)[0]  # the recorder appends its log path
-    return any(reason == f"the {node} node ended the run: {theirs}" for node, theirs in failed.items())
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -27,7 +27,7 @@ from types import TracebackType
 import zenoh
 
 from cosim import messages
-from cosim.errors import ConfigError, PeerLostError, TransportError
+from cosim.errors import ConfigError, PeerLostError, TransportError, WaitTimeout
 from cosim.scenario import TransportConfig
 
 #: Loopback endpoint with an OS-picked port: where a node listens if told nothing.
@@ -48,10 +48,6 @@ CHANNEL_CAPACITY = 1 << 16
 LEASE_MS = 2000
 #: Timeout of a link handshake (TCP, TLS and authentication included) [ms].
 OPEN_TIMEOUT_MS = 1000
-#: zenoh's low-latency transport (no batching, no QoS lanes): about 30 % less round-trip
-#: time on loopback. Every peer of a run must use the same setting; messages must fit
-#: in one 64 KiB batch (a horizon solution of nx = 16, N = 100 is ~30 KiB).
-LOW_LATENCY = True
 
 
 def node_key(run_id: str, name: str) -> str:
@@ -105,10 +101,12 @@ def session_config(
         # and closing the session waits for it: zenoh's 10 s default held a finished node.
         "transport/unicast/open_timeout": OPEN_TIMEOUT_MS,
         "transport/unicast/accept_timeout": OPEN_TIMEOUT_MS,
+        # zenoh's low-latency transport (no batching, no QoS lanes): about 30 % less round-trip
+        # time on loopback. Every peer of a run must use it; a message must fit in one 64 KiB
+        # batch (a horizon solution of nx = 16, N = 100 is ~30 KiB).
+        "transport/unicast/lowlatency": True,
+        "transport/unicast/qos/enabled": False,
     }
-    if LOW_LATENCY:
-        items["transport/unicast/lowlatency"] = True
-        items["transport/unicast/qos/enabled"] = False
     items.update(_security_items(transport))
     for key, value in items.items():
         try:
@@ -329,11 +327,11 @@ class NodeSession:
                 return time.monotonic() - start
             if time.monotonic() >= deadline:
                 if missing:
-                    raise TransportError(
+                    raise WaitTimeout(
                         f"{self.name}: no {', '.join(missing)} node of run {self.run_id} appeared within "
                         f"{timeout_s:g} s; start it with the same --run-id and check --listen/--connect"
                     )
-                raise TransportError(
+                raise WaitTimeout(
                     f"{self.name}: nobody subscribes to {', '.join(unmatched)} of run {self.run_id} "
                     f"after {timeout_s:g} s"
                 )

@@ -7,10 +7,12 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 
+from cosim import jsonable
+from cosim.errors import PeerLostError, TransportError, WaitTimeout
 from cosim.scenario import Scenario, load_scenario
 from cosim.service.transport import NodeSession
 
@@ -59,6 +61,28 @@ class NodeConfig:
         return 3.0 * self.scenario.transport.timeout_s
 
 
+#: Why a node's part of a run ended: code -> meaning. Codes travel in ``EndOfRun.code`` and
+#: :attr:`NodeResult.code`, so ``cosim run`` reports each cause once without reading prose.
+END_CODES: dict[str, str] = {
+    "completed": "every sample of the run was handled",
+    "interrupted": "stopped by Ctrl-C or SIGTERM",
+    "peer_lost": "a node of the run vanished (its liveliness was lost)",
+    "ended_by_peer": "another node ended the run first; its end-of-run names the cause",
+    "plant_failed": "the plant could not step (integrator, FMU call, non-finite state)",
+    "timeout": "a wait on the wire gave up",
+    "transport_failed": "a zenoh session or publication failed",
+    "log_incomplete": "the run ended but samples are missing from the log",
+    "log_failed": "the log could not be written or finished",
+}
+
+
+def transport_code(exc: TransportError) -> str:
+    """The end code of a transport failure."""
+    if isinstance(exc, PeerLostError):
+        return "peer_lost"
+    return "timeout" if isinstance(exc, WaitTimeout) else "transport_failed"
+
+
 @dataclass(frozen=True)
 class NodeResult:
     """How a node's part of the run ended.
@@ -68,10 +92,16 @@ class NodeResult:
     node : str
     ok : bool
         True if the run completed.
+    code : str
+        Why it ended: a key of :data:`END_CODES`.
+    message : str
+        Why it ended, in words.
     samples : int
         Samples this node handled (states published, controls sent, samples logged).
-    reason : str
-        Why it ended, in words.
+    origin : str
+        With code ``"ended_by_peer"``: the node whose end-of-run ended this one.
+    log : str
+        The recorder's MCAP file ("" for the other nodes).
     rejected : int
         Messages rejected: another run, an unexpected k, or undecodable.
     late : int
@@ -86,17 +116,24 @@ class NodeResult:
 
     node: str
     ok: bool
+    code: str
+    message: str
     samples: int
-    reason: str
+    origin: str = ""
+    log: str = ""
     rejected: int = 0
     late: int = 0
     deadline_misses: int = 0
     wall_s: float = 0.0
     extra: dict[str, float] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        if self.code not in END_CODES:
+            raise ValueError(f"unknown end code {self.code!r}; known: {', '.join(END_CODES)}")
+
     def to_json(self) -> str:
         """One line of JSON."""
-        return json.dumps(asdict(self), sort_keys=True)
+        return jsonable.dumps(self, sort_keys=True)
 
     @classmethod
     def from_json(cls, text: str) -> NodeResult:
@@ -141,7 +178,7 @@ def report(result: NodeResult) -> int:
     """Print the result line on stdout (and the reason on stderr if it failed); the exit status."""
     print(RESULT_PREFIX + result.to_json(), flush=True)
     if not result.ok:
-        print(f"cosim {result.node}: {result.reason}", file=sys.stderr, flush=True)
+        print(f"cosim {result.node}: {result.message}", file=sys.stderr, flush=True)
     return 0 if result.ok else 1
 
 

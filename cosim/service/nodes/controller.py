@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from cosim import messages
-from cosim.errors import CosimError, MessageError, PeerLostError, TransportError
+from cosim.errors import CosimError, MessageError, TransportError, WaitTimeout
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeConfig, NodeResult
 
@@ -45,20 +45,22 @@ def run(config: NodeConfig) -> NodeResult:
         run_id, Ts, timeout = config.run_id, scenario.Ts, scenario.transport.timeout_s
         realtime = scenario.mode == "realtime"
         expected, sent, rejected = 0, 0, 0
-        ok, reason, mine = False, "", False
+        code, reason, origin = "", "", ""
         try:
             while True:
                 received = session.receive(timeout)
                 if received is None:
-                    raise TransportError(f"no plant state for sample {expected} within {timeout:g} s")
+                    raise WaitTimeout(f"no plant state for sample {expected} within {timeout:g} s")
                 if received.message_type == "EndOfRun":
                     try:
                         end = messages.decode("EndOfRun", received.payload, run_id=run_id)
                     except MessageError:
                         rejected += 1
                         continue
-                    ok = end.ok and end.node == "plant"
-                    reason = f"the {end.node or 'unknown'} node ended the run: {end.reason}"
+                    if end.ok and end.node == "plant":
+                        code, reason = "completed", f"completed {sent} samples"
+                    else:
+                        code, reason, origin = "ended_by_peer", end.reason, end.node or "unknown"
                     break
                 if received.message_type != "PlantState":
                     rejected += 1
@@ -82,19 +84,19 @@ def run(config: NodeConfig) -> NodeResult:
                 control_pub.put(messages.control(run_id, k, Ts, result).SerializeToString())
                 solution_pub.put(messages.horizon(run_id, k, Ts, result).SerializeToString())
                 sent += 1
-        except PeerLostError as exc:
-            reason, mine = str(exc).removeprefix(f"{NAME}: "), True
         except TransportError as exc:
-            reason, mine = str(exc), True
+            code, reason = common.transport_code(exc), str(exc).removeprefix(f"{NAME}: ")
         except KeyboardInterrupt:
-            reason, mine = "interrupted", True
+            code, reason = "interrupted", "interrupted"
+        ok = code == "completed"
         try:
-            if mine:
-                end_pub.put(messages.end_of_run(run_id, sent, False, reason, NAME).SerializeToString())
+            if code not in ("completed", "ended_by_peer"):
+                end_pub.put(messages.end_of_run(run_id, sent, False, code, reason, NAME).SerializeToString())
             session.wait_gone(("recorder",), common.LINGER_S if ok else 1.0)
         except CosimError:
             pass  # the peers are gone already
-        return NodeResult(NAME, ok, sent, reason, rejected=rejected, wall_s=time.monotonic() - start)
+        return NodeResult(NAME, ok, code, reason, sent, origin=origin, rejected=rejected,
+                          wall_s=time.monotonic() - start)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

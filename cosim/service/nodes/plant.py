@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from cosim import messages
-from cosim.errors import CosimError, MessageError, PeerLostError, TransportError
+from cosim.errors import CosimError, MessageError, TransportError, WaitTimeout
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeConfig, NodeResult
 from plants.errors import PlantError
@@ -46,17 +46,12 @@ class _Plant:
         self.end_pub = session.publisher("EndOfRun", required=False)
 
     def publish_state(self, k: int, x: np.ndarray, held: np.ndarray | None, miss: bool) -> None:
-        message = messages.PlantState(
-            run_id=self.config.run_id, k=k, t_ns=k * self.config.Ts_ns, wall_time_ns=time.time_ns(),
-            deadline_miss=miss, status="ok",
-        )
-        message.x.extend(x.tolist())
-        if held is not None:
-            message.held_control.extend(held.tolist())
+        message = messages.plant_state(self.config.run_id, k, self.config.scenario.Ts, x, held_control=held,
+                                       deadline_miss=miss)
         self.state_pub.put(message.SerializeToString())
 
-    def publish_end(self, samples: int, ok: bool, reason: str) -> None:
-        end = messages.EndOfRun(run_id=self.config.run_id, samples=samples, ok=ok, reason=reason, node=NAME)
+    def publish_end(self, samples: int, ok: bool, code: str, reason: str) -> None:
+        end = messages.end_of_run(self.config.run_id, samples, ok, code, reason, NAME)
         self.end_pub.put(end.SerializeToString())
 
     def wait_control(self, k: int, deadline: float) -> np.ndarray | None:
@@ -119,31 +114,30 @@ def run(config: NodeConfig) -> NodeResult:
             loop = _Plant(config, session, len(scenario.input_names))
             session.start_barrier(config.start_timeout_s)
             start = time.monotonic()
-            ok, reason = False, ""
+            origin = ""
             try:
                 (_lockstep if scenario.mode == "lockstep" else _realtime)(loop, plant, start)
-                ok, reason = True, f"completed {loop.applied} samples"
+                code, reason = "completed", f"completed {loop.applied} samples"
             except _EndedElsewhere as exc:
-                reason = str(exc)
-            except PeerLostError as exc:
-                reason = str(exc).removeprefix(f"{NAME}: ")
+                code, reason, origin = "ended_by_peer", exc.end.reason, exc.end.node
             except PlantError as exc:
                 # The FMU call and its status (or the integrator's complaint) are in exc.
                 k = loop.applied
-                reason = f"the plant failed stepping sample {k} (t = {k * scenario.Ts:.9g} s): {exc}"
+                code, reason = "plant_failed", f"the plant failed stepping sample {k} (t = {k * scenario.Ts:.9g} s): {exc}"
             except TransportError as exc:
-                reason = str(exc)
+                code, reason = common.transport_code(exc), str(exc).removeprefix(f"{NAME}: ")
             except KeyboardInterrupt:
-                reason = "interrupted"
-            applied = loop.applied
+                code, reason = "interrupted", "interrupted"
+            applied, ok = loop.applied, code == "completed"
             try:
-                loop.publish_end(applied, ok, reason)
+                if code != "ended_by_peer":
+                    loop.publish_end(applied, ok, code, reason)
                 # Stay until the recorder has the end-of-run (its token goes when the file is done).
                 session.wait_gone(("recorder", "controller"), common.LINGER_S if ok else 1.0)
             except CosimError:
                 pass  # the peers are gone already; nothing left to tell them
             return NodeResult(
-                NAME, ok, applied, reason, rejected=loop.rejected, late=loop.late,
+                NAME, ok, code, reason, applied, origin=origin, rejected=loop.rejected, late=loop.late,
                 deadline_misses=loop.misses, wall_s=time.monotonic() - start,
             )
     finally:
@@ -163,7 +157,7 @@ def _lockstep(loop: _Plant, plant, start: float) -> None:
             break
         u = loop.wait_control(k, time.monotonic() + timeout)
         if u is None:
-            raise TransportError(
+            raise WaitTimeout(
                 f"no control for sample {k} within {timeout:g} s: the controller is connected but does not answer"
             )
         x = plant.step(u, scenario.Ts)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim import messages
-from cosim.errors import CosimError, LogError, MessageError, PeerLostError
+from cosim.errors import CosimError, LogError, MessageError, PeerLostError, TransportError
 from cosim.log.writer import LogWriter
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeConfig, NodeResult
@@ -78,8 +78,8 @@ def run(config: NodeConfig, progress: bool = False) -> NodeResult:
     Returns
     -------
     NodeResult
-        ``samples`` is the number of ``PlantState`` messages logged; ``extra`` holds the
-        count per message type and ``"path"`` is in ``reason`` when the run completed.
+        ``samples`` is the number of ``PlantState`` messages logged, ``log`` the file;
+        ``extra`` holds the count per message type and the recorder's CPU time.
     """
     scenario = config.scenario
     path = log_path(config)
@@ -90,32 +90,34 @@ def run(config: NodeConfig, progress: bool = False) -> NodeResult:
         **_chunking(config),
     )
     stats = _Stats()
-    ok, reason = False, ""
+    code, reason, origin = "", "", ""
     start = time.monotonic()
     try:
         with common.open_session(config, NAME, ["**"]) as session:
             session.start_barrier(config.start_timeout_s)
             start = time.monotonic()
             cpu0, main0 = time.process_time(), time.thread_time()
-            ok, reason = _record(config, session, writer, stats, progress, start)
+            code, reason, origin = _record(config, session, writer, stats, progress, start)
             stats.cpu = (time.process_time() - cpu0, time.thread_time() - main0)
             # The file is complete before the token goes: the others wait for that.
             writer.finish()
     except KeyboardInterrupt:
-        reason = "interrupted"
+        code, reason = "interrupted", "interrupted"
+    except TransportError as exc:
+        code, reason = common.transport_code(exc), str(exc).removeprefix(f"{NAME}: ")
     except (CosimError, OSError) as exc:
-        reason = str(exc)
+        code, reason = "log_failed", str(exc)
     finally:
         try:
             writer.finish()
         except LogError as exc:
-            ok, reason = False, f"{reason}; the log could not be finished: {exc}"
+            code, reason = "log_failed", f"{reason}; the log could not be finished: {exc}"
     if progress:
         _print_progress(stats, scenario.Ts, time.monotonic() - start)
     extra = {f"messages_{name}": float(n) for name, n in stats.counts.items()}
     extra |= {"cpu_s": stats.cpu[0], "main_thread_cpu_s": stats.cpu[1]}
     return NodeResult(
-        NAME, ok, stats.counts["PlantState"], f"{reason}; log {path}" if reason else f"log {path}",
+        NAME, code == "completed", code, reason, stats.counts["PlantState"], origin=origin, log=str(path),
         rejected=stats.rejected, deadline_misses=stats.misses, wall_s=time.monotonic() - start, extra=extra,
     )
 
@@ -128,8 +130,9 @@ def _chunking(config: NodeConfig) -> dict[str, int]:
     return {"chunk_duration_ns": max(1, int(round(log.chunk_duration * 1e9)))}
 
 
-def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progress: bool, start: float) -> tuple[bool, str]:
-    """Log messages until the end; (ok, reason)."""
+def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progress: bool,
+            start: float) -> tuple[str, str, str]:
+    """Log messages until the end; (end code, reason, origin node)."""
     # Twice the nodes' own wait: a node that gives up after timeout_s still gets its end-of-run logged.
     run_id, Ts, timeout = config.run_id, config.scenario.Ts, 2.0 * config.scenario.transport.timeout_s
     last_t_ns = 0
@@ -155,7 +158,7 @@ def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progr
             if wait_until is not None and (lost or (end is not None and not end.ok)):
                 break  # quiet after a failure: everything in flight is in
             if wait_until is None:
-                return False, f"no message of run {run_id} for {timeout:g} s"
+                return "timeout", f"no message of run {run_id} for {timeout:g} s", ""
             continue
         message_type = received.message_type
         try:
@@ -181,11 +184,11 @@ def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progr
             wait_until = time.monotonic() + END_GRACE_S
     if end is not None and end.ok and end.node == "plant":
         if not _complete(stats, end):
-            return False, f"the run ended but samples are missing from the log: {stats.counts}"
-        return True, f"completed {end.samples} samples"
+            return "log_incomplete", f"the run ended but samples are missing from the log: {stats.counts}", ""
+        return "completed", f"completed {end.samples} samples", ""
     if end is not None:
-        return False, f"the {end.node or 'unknown'} node ended the run: {end.reason}"
-    return False, lost
+        return "ended_by_peer", end.reason, end.node or "unknown"
+    return "peer_lost", lost, ""
 
 
 def _complete(stats: _Stats, end) -> bool:

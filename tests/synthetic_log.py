@@ -1,9 +1,9 @@
-"""A synthetic closed-loop run for the log, replay and plot tests (and the replay benchmark).
+"""A synthetic closed-loop run for the log, replay and plot tests.
 
 The real controller and plant live elsewhere; these tests only need realistic messages:
 a Lotka-Volterra trajectory integrated with RK4 under a proportional feedback towards the
 paper's reference (eq. 28), with a fake horizon prediction. Run as a script it writes one
-log: ``python tests/test_log_synth.py OUT.mcap SAMPLES [--hold]``.
+log: ``python tests/synthetic_log.py OUT.mcap SAMPLES [--hold]``.
 """
 from __future__ import annotations
 

@@ -1,0 +1,147 @@
+"""The numbers that judge a closed loop, computed in one place.
+
+Every report of a run - the in-process loop, the summary of ``cosim run``, ``cosim inspect``
+and the benchmark tables - takes its tracking error, constraint margin, violations,
+solve-time statistics and fallback counts from :meth:`RunMetrics.of`, so the same run gives
+the same numbers whichever way it was made or read.
+
+Conventions: times in seconds; a margin is ``min_k -max_i C_i(x_k)`` (negative: a forbidden
+region was entered) and is ``inf`` when the problem has no constraint; a statistic over no
+samples is NaN. The arrays are those of the controlled samples ``k = 0 .. K-1`` (the final
+state ``x_K`` has no control and no reference of its own).
+"""
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SolveTimeStats:
+    """Solve-time statistics over a run [s]; NaN over no samples.
+
+    Attributes
+    ----------
+    mean, median, p99, max, sd : float
+        Mean, median, 99th percentile, maximum and standard deviation [s].
+    """
+
+    mean: float
+    median: float
+    p99: float
+    max: float
+    sd: float
+
+    @classmethod
+    def of(cls, seconds: np.ndarray) -> SolveTimeStats:
+        """Statistics of the finite entries of ``seconds`` (K,) [s]."""
+        s = np.asarray(seconds, dtype=float)
+        s = s[np.isfinite(s)]
+        if s.size == 0:
+            return cls(*(np.nan,) * 5)
+        return cls(float(s.mean()), float(np.median(s)), float(np.percentile(s, 99)), float(s.max()), float(s.std()))
+
+
+def tracking_errors(x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
+    """``||x_k - x_ref(t_k)||`` per sample, shape (K,), from ``x`` and ``x_ref`` (K, nx)."""
+    x, x_ref = np.asarray(x, dtype=float), np.asarray(x_ref, dtype=float)
+    if x.shape[1] == 0:
+        return np.full(x.shape[0], np.nan)
+    return np.linalg.norm(x - x_ref, axis=1)
+
+
+def constraint_margins(constraint: np.ndarray) -> np.ndarray:
+    """``-max_i C_i(x_k)`` per sample, shape (K,), from ``constraint`` (K, nc); ``inf`` if ``nc = 0``."""
+    c = np.asarray(constraint, dtype=float)
+    if c.shape[1] == 0:
+        return np.full(c.shape[0], np.inf)
+    return -c.max(axis=1)
+
+
+@dataclass(frozen=True)
+class RunMetrics:
+    """How well a closed loop tracked, kept its constraints and solved in time.
+
+    Attributes
+    ----------
+    samples : int
+        Controlled samples K.
+    tracking_error : float
+        Mean over the samples of ``||x_k - x_ref(t_k)||`` (the paper's "Mean Ref. Tr. Er."),
+        over the samples where both are finite.
+    constraint_margin : float
+        ``min_k -max_i C_i(x_k)``: > 0 stayed admissible, < 0 entered a forbidden region;
+        ``inf`` without constraints.
+    violations : int
+        Samples with some ``C_i(x_k) > 0``.
+    solve_time : SolveTimeStats
+        [s].
+    fallbacks : int
+        Samples whose control came from the shifted previous solution.
+    not_converged : int
+        Samples whose solver status is not ``"converged"``.
+    deadline_misses : int
+        Real-time mode: samples over which the previous control was held.
+    statuses : dict of str to int
+        Samples per solver status.
+    """
+
+    samples: int
+    tracking_error: float
+    constraint_margin: float
+    violations: int
+    solve_time: SolveTimeStats
+    fallbacks: int
+    not_converged: int
+    deadline_misses: int = 0
+    statuses: dict[str, int] = field(default_factory=dict)
+
+    @classmethod
+    def empty(cls) -> RunMetrics:
+        """The metrics of a run that logged no sample (all statistics NaN)."""
+        nan = float("nan")
+        return cls(0, nan, nan, 0, SolveTimeStats.of(np.zeros(0)), 0, 0)
+
+    @classmethod
+    def of(
+        cls,
+        x: np.ndarray,
+        x_ref: np.ndarray,
+        constraint: np.ndarray,
+        solve_time: np.ndarray,
+        fallback: np.ndarray,
+        status: np.ndarray,
+        deadline_miss: np.ndarray | None = None,
+    ) -> RunMetrics:
+        """The metrics of K controlled samples.
+
+        Parameters
+        ----------
+        x, x_ref : ndarray, shape (K, nx)
+            State and reference at the samples.
+        constraint : ndarray, shape (K, nc)
+            ``C_i(x_k)``.
+        solve_time : ndarray, shape (K,)
+            [s].
+        fallback : ndarray of bool, shape (K,)
+        status : ndarray of str, shape (K,)
+        deadline_miss : ndarray of bool, shape (K,), optional
+        """
+        errors = tracking_errors(x, x_ref)
+        errors = errors[np.isfinite(errors)]
+        margins = constraint_margins(constraint)
+        status = np.asarray(status, dtype=str)
+        samples = int(status.shape[0])
+        return cls(
+            samples=samples,
+            tracking_error=float(errors.mean()) if errors.size else float("nan"),
+            constraint_margin=float(margins.min()) if samples else float("nan"),
+            violations=int(np.count_nonzero(margins < 0)),
+            solve_time=SolveTimeStats.of(solve_time),
+            fallbacks=int(np.count_nonzero(fallback)),
+            not_converged=int(np.count_nonzero(status != "converged")),
+            deadline_misses=0 if deadline_miss is None else int(np.count_nonzero(deadline_miss)),
+            statuses=dict(sorted(Counter(status.tolist()).items())),
+        )
