@@ -1,10 +1,12 @@
 """Automatic derivation of the PMP equations (paper eqs. 8, 18-20) with CasADi.
 
-From a :class:`~controller.problem.OptimalControlProblem` this module builds, symbolically:
+From a :class:`~controller.problem.OptimalControlProblem` this module builds, symbolically
+(written out, with the paper's errata, in docs/derivation.md):
 
 - the augmented integrand ``L = ||x - x_ref||_Q^2 + ||u - u_ref||_R^2 + kappa(x)`` (eqs. 6, 19),
 - the Hamiltonian ``H = L + lam^T (f + g u)`` (eq. 8),
-- the control law ``u* = sat(u_ref - 1/2 R^-1 g^T lam)`` (eqs. 16/18, sign as in NOTES.md),
+- the control law ``u* = sat(u_ref - 1/2 R^-1 g^T lam)`` (eqs. 16/18 with the sign of ``u_ref``
+  corrected: docs/derivation.md, section "Errata of the paper", erratum 2),
 - the canonical field ``z' = F(t, z)`` with ``z = (x, lam)``: ``x' = f + g u*``,
   ``lam' = -dH/dx (u = u*)`` including ``-dkappa/dx`` (eq. 20),
 - the terminal residual ``lam(T) - dphi/dx`` with ``phi = ||x - x_ref||_P^2`` (eq. 15).
@@ -14,7 +16,8 @@ differentiation of the user's ``f`` and ``g``. Two continuation parameters
 ``par = (theta, sigma)`` enter the penalty: ``theta`` blends each Gaussian penalty with a
 monotone one and ``sigma`` scales all penalties,
 ``kappa = sigma (theta kappa_gauss + (1 - theta) w max(0, C + margin)^2 + kappa_quadratic)``;
-``par = (1, 1)`` is the problem as posed (a scalar 1 broadcasts to it).
+``par = (1, 1)`` is the problem as posed (a scalar 1 broadcasts to it); docs/derivation.md,
+section "Penalty kinds", says why the Gaussian penalty needs them.
 """
 from __future__ import annotations
 
@@ -219,7 +222,8 @@ def derive(problem: OptimalControlProblem, options: SolverOptions | None = None)
     integrand = tracking + kappa
     hamiltonian = integrand + lam.T @ (f + g @ u)
 
-    # Minimiser of H over u: H is quadratic in u with Hessian 2R (eq. 16, sign per NOTES.md).
+    # Minimiser of H over u: H is quadratic in u with Hessian 2R (eq. 16 with the sign of u_ref
+    # corrected, docs/derivation.md, section "Control law").
     u_free = u_ref - 0.5 * ca.solve(R, g.T @ lam)
     u_star = ca.fmin(ca.fmax(u_free, ca.DM(problem.u_min)), ca.DM(problem.u_max)) if problem.input_bounded else u_free
 

@@ -1,7 +1,8 @@
 """The receding-horizon optimal control problem (paper eqs. 1-7, 19, 24), as frozen data.
 
 A problem is described once, validated once here, and then handed to
-:func:`controller.derivation.derive` and the solvers.
+:func:`controller.derivation.derive` and the solvers. The problem and the equations derived
+from it are written out in docs/derivation.md.
 """
 from __future__ import annotations
 
@@ -41,7 +42,8 @@ class ControlAffineModel(Protocol):
 class GaussianPenalty:
     """Exterior Gaussian penalty ``kappa(x) = a exp(-b C(x)^2)`` for ``C(x) <= 0`` (eq. 24).
 
-    Tall and narrow: it peaks on the boundary ``C = 0`` and decays on both sides.
+    Tall and narrow: it peaks on the boundary ``C = 0`` and decays on both sides, a ridge
+    rather than a wall (docs/derivation.md, section "Gaussian penalty (eq. 24)").
 
     Parameters
     ----------
@@ -114,7 +116,8 @@ class OptimalControlProblem:
         State reference ``x_ref(t)`` returning ``nx`` expressions of ``t`` [s], or a constant.
     u_ref : callable, array_like, "feedforward" or None
         Input reference. ``None`` is zero; ``"feedforward"`` is the input that holds the
-        model on ``x_ref``: ``u_ref = g(x_ref)^+ (x_ref' - f(x_ref))`` (Remark 1).
+        model on ``x_ref``: ``u_ref = g(x_ref)^+ (x_ref' - f(x_ref))`` (Remark 1;
+        docs/derivation.md, section "The input reference").
     u_min, u_max : array_like, shape (nu,)
         Input box (Assumption 3.2); ``-inf`` / ``inf`` for unbounded.
     penalties : sequence of GaussianPenalty or QuadraticPenalty
