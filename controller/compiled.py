@@ -4,7 +4,10 @@ The CasADi functions of :class:`~controller.derivation.PMPEquations` are generat
 compiled by the machine's ``gcc`` together with ``csrc/pmp_driver.c`` into one shared
 library, cached by a hash of everything that goes into it, and called through ctypes
 once per sample on one preallocated float64 buffer (inputs, outputs, warm starts and
-scratch all live in it; its address is looked up once).
+scratch all live in it; its address is looked up once). The codes in that buffer
+(statuses, modes, candidates, columns of the candidate report) are positions in the
+tables below: the generated header turns each into a C enum and Python decodes with the
+same table, so no code number is written by hand in either language.
 """
 from __future__ import annotations
 
@@ -14,7 +17,7 @@ import os
 import shutil
 import subprocess
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
 
@@ -23,6 +26,8 @@ import numpy as np
 
 from controller.derivation import PMPEquations
 from controller.errors import BuildError
+from controller.options import MODES
+from controller.result import STATUSES
 
 #: Scalar slots at the start of the buffer (index -> meaning), shared with the C driver.
 SCALARS = (
@@ -31,8 +36,63 @@ SCALARS = (
     "B_STATUS", "B_ITER", "B_RESIDUAL", "B_COST", "B_CANDIDATE", "B_FALLBACK", "B_SOLVE_NS",
     "B_MARGIN", "B_WARM_VALID", "B_HOM_VALID", "B_NEAR", "B_ALT_VALID",
 )
-CANDIDATE_REPORT_LEN = 16  # 4 candidates x (status, cost, margin, iterations)
-CFLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-std=c99", "-D_POSIX_C_SOURCE=199309L")  # never -ffast-math
+
+# The codes the buffer carries, each a position in one table here; the header turns every
+# table into a C enum, so C and Python cannot drift apart.
+#: Status codes (B_STATUS): positions in :data:`controller.result.STATUSES`.
+STATUS_CODES: tuple[str, ...] = tuple(STATUSES)
+#: Solver mode codes (B_MODE): positions in :data:`controller.options.MODES`.
+MODE_CODES: tuple[str, ...] = MODES
+#: The starts the driver tries each sample, in the order it reports them.
+CANDIDATES = ("warm", "alternative", "homotopy", "cold")
+#: Candidate code (B_CANDIDATE) when no candidate was usable: the shifted previous solution is held.
+HOLD = "hold"
+#: Candidate codes (B_CANDIDATE): the candidates, then :data:`HOLD`.
+CANDIDATE_CODES: tuple[str, ...] = (*CANDIDATES, HOLD)
+
+
+@dataclass(frozen=True)
+class CandidateReport:
+    """What the last solve did with one candidate: a row of the report at B_CAND_REPORT.
+
+    The fields, in this order, are the row's columns (:data:`REPORT_FIELDS`).
+
+    Attributes
+    ----------
+    tried : bool
+        The candidate was run this sample.
+    usable : bool
+        It ended on a root of the problem as posed (converged, or out of budget close to
+        one) that another candidate had not already found.
+    status : str
+        How its last Newton solve ended (a key of :data:`controller.result.STATUSES`);
+        ``"converged"`` when not tried.
+    cost : float
+        Augmented cost of its solution (on the fine grid when roots competed).
+    margin : float
+        Constraint margin of its predicted path; ``>= 0`` is feasible.
+    iterations : int
+        Newton iterations it spent.
+    """
+
+    tried: bool
+    usable: bool
+    status: str
+    cost: float
+    margin: float
+    iterations: int
+
+    @classmethod
+    def decode(cls, row: np.ndarray) -> "CandidateReport":
+        """The report of the row ``row`` (len(REPORT_FIELDS),) as the driver wrote it."""
+        tried, usable, status, cost, margin, iterations = row
+        return cls(bool(tried), bool(usable), STATUS_CODES[int(status)], float(cost), float(margin), int(iterations))
+
+
+#: Columns of the candidate report, one row per candidate of :data:`CANDIDATES`.
+REPORT_FIELDS = tuple(field.name for field in fields(CandidateReport))
+
+CFLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-std=c99")  # never -ffast-math
 _DRIVER = "pmp_driver.c"
 
 
@@ -51,13 +111,13 @@ class Layout:
     def of(cls, nx: int, nu: int, nc: int, steps: int) -> "Layout":
         offsets = {name: i for i, name in enumerate(SCALARS)}
         offsets["B_CAND_REPORT"] = len(SCALARS)
-        position = len(SCALARS) + CANDIDATE_REPORT_LEN
+        position = len(SCALARS) + len(CANDIDATES) * len(REPORT_FIELDS)
         nodes, nz = steps + 1, 2 * nx
         arrays = [
             ("O_XK", nx), ("O_U0", nu), ("O_XREF", nx), ("O_CK", max(nc, 1)),
             ("O_S", nodes * nz), ("O_U", nodes * nu), ("O_UPREV", nodes * nu),
             ("O_SWARM", nodes * nz), ("O_SALT", nodes * nz), ("O_SHOM", nodes * nz),
-            ("O_SHOMTRY", nodes * nz), ("O_SCAND", 4 * nodes * nz), ("O_STRIAL", nodes * nz), ("O_DS", nodes * nz),
+            ("O_SHOMTRY", nodes * nz), ("O_SCAND", len(CANDIDATES) * nodes * nz), ("O_STRIAL", nodes * nz), ("O_DS", nodes * nz),
             ("O_AB", nodes * nz * (nx + 1)),
         ]
         for name, length in arrays:
@@ -74,10 +134,23 @@ def _header(equations: PMPEquations, layout: Layout) -> str:
         "PMP_SZ_IW": max(f.sz_iw() for f in functions),
         "PMP_SZ_W": max(f.sz_w() for f in functions),
     }
-    lines = ["/* Generated by controller.compiled: sizes and buffer layout. */", "#pragma once"]
+    lines = ["/* Generated by controller.compiled: sizes, codes and buffer layout. */", "#pragma once"]
     dims = {"NX": layout.nx, "NU": layout.nu, "NC": layout.nc, "NSTEPS": layout.steps}
     lines += [f"#define {k} {v}" for k, v in {**dims, **sizes, **layout.offsets}.items()]
+    lines += [
+        _enum("ST_", STATUS_CODES),
+        _enum("MODE_", MODE_CODES),
+        _enum("CAND_", CANDIDATE_CODES, {"NCAND": len(CANDIDATES)}),
+        _enum("REPORT_", REPORT_FIELDS, {"REPORT_FIELDS": len(REPORT_FIELDS)}),
+    ]
     return "\n".join(lines) + "\n"
+
+
+def _enum(prefix: str, names: tuple[str, ...], counts: dict[str, int] | None = None) -> str:
+    """A C enum naming each position of ``names`` ``PREFIX_NAME``, then the ``counts``."""
+    items = [f"{prefix}{name.upper()} = {code}" for code, name in enumerate(names)]
+    items += [f"{name} = {value}" for name, value in (counts or {}).items()]
+    return "enum { " + ", ".join(items) + " };"
 
 
 def _generate(equations: PMPEquations, folder: Path) -> None:
@@ -156,3 +229,16 @@ class CompiledSolver:
     def solve(self) -> None:
         """One call of the compiled solver on the buffer as it is."""
         self._solve(self._address)
+
+    def status(self) -> str:
+        """How the last solve ended: a key of :data:`controller.result.STATUSES`."""
+        return STATUS_CODES[int(self.buffer[self.layout.offsets["B_STATUS"]])]
+
+    def candidate(self) -> str:
+        """Which candidate the last solve returned: one of :data:`CANDIDATES`, or :data:`HOLD`."""
+        return CANDIDATE_CODES[int(self.buffer[self.layout.offsets["B_CANDIDATE"]])]
+
+    def candidate_report(self) -> dict[str, CandidateReport]:
+        """What the last solve did with each candidate, by name, in the order of :data:`CANDIDATES`."""
+        rows = self.view("B_CAND_REPORT", len(CANDIDATES) * len(REPORT_FIELDS)).reshape(len(CANDIDATES), -1)
+        return {name: CandidateReport.decode(row) for name, row in zip(CANDIDATES, rows)}

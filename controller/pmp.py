@@ -3,16 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.compiled import CompiledSolver
+from controller.compiled import HOLD, MODE_CODES, CandidateReport, CompiledSolver
 from controller.derivation import PMPEquations, derive
 from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
 from controller.result import ControlResult
-
-#: Driver status codes, in the order of the C enum.
-STATUS_NAMES = ("converged", "max_iterations", "time_budget", "fallback", "non_finite", "failed")
-#: Candidate codes of the C driver.
-CANDIDATE_NAMES = ("warm", "alternative", "homotopy", "cold", "hold")
 
 
 class PMPController:
@@ -41,7 +36,7 @@ class PMPController:
         buffer[o["B_MAX_ITER"]] = self.options.max_iterations
         buffer[o["B_MAX_HALV"]] = self.options.max_halvings
         buffer[o["B_TIME_BUDGET"]] = self.options.time_budget
-        buffer[o["B_MODE"]] = 1.0 if self.options.mode == "feasible" else 0.0
+        buffer[o["B_MODE"]] = MODE_CODES.index(self.options.mode)
         buffer[o["B_HOM_STEPS"]] = self.options.homotopy_steps
         buffer[o["B_NEAR"]] = self.options.candidate_margin
         buffer[o["B_RESET"]] = 1.0
@@ -52,7 +47,6 @@ class PMPController:
         self._u_nodes = self._solver.view("O_U", (n + 1) * nu).reshape(n + 1, nu)
         self._x_ref = self._solver.view("O_XREF", nx)
         self._constraint = self._solver.view("O_CK", nc)
-        self._candidates = self._solver.buffer[o["B_CAND_REPORT"]:o["B_CAND_REPORT"] + 16].reshape(4, 4)
         self._grid = problem.Ts * np.arange(n + 1)
         self.last: ControlResult | None = None
 
@@ -68,8 +62,7 @@ class PMPController:
         self._x_k[:] = x
         self._solver.solve()
         nx = self.problem.nx
-        status = STATUS_NAMES[int(buffer[o["B_STATUS"]])]
-        candidate = CANDIDATE_NAMES[int(buffer[o["B_CANDIDATE"]])]
+        status, candidate = self._solver.status(), self._solver.candidate()
         result = ControlResult(
             u=self._u0.copy(),
             status=status,
@@ -90,17 +83,21 @@ class PMPController:
         self.last = result
         return result
 
+    def candidate_report(self) -> dict[str, CandidateReport]:
+        """What the last :meth:`step` did with each candidate start, by name."""
+        return self._solver.candidate_report()
+
     def _message(self, status: str, candidate: str) -> str:
-        if candidate == "hold":
+        if candidate == HOLD:
             return f"no usable root ({status}); holding the shifted previous solution"
         if self.options.mode != "feasible":
             return f"{candidate} start {status}"
+        report = self.candidate_report()
         parts = []
-        for name, (code, cost, margin, iterations) in zip(CANDIDATE_NAMES, self._candidates):
-            if code >= 0:
-                parts.append(f"{name}: cost {cost:.6g}, margin {margin:.3g}, {int(iterations)} it")
-            elif code > -100:
-                parts.append(f"{name}: {STATUS_NAMES[int(-code - 1)]} or same root")
-        chosen = self._candidates[CANDIDATE_NAMES.index(candidate)]
-        why = "cheapest feasible" if chosen[2] >= 0 else "no feasible root; least violation"
+        for name, row in report.items():
+            if row.usable:
+                parts.append(f"{name}: cost {row.cost:.6g}, margin {row.margin:.3g}, {row.iterations} it")
+            elif row.tried:
+                parts.append(f"{name}: {row.status} or same root")
+        why = "cheapest feasible" if report[candidate].margin >= 0 else "no feasible root; least violation"
         return f"{candidate} won ({why}); " + "; ".join(parts)

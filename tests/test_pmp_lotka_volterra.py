@@ -175,6 +175,14 @@ def test_feasible_mode_picks_a_feasible_root_where_the_fast_mode_cuts_through():
     assert "cheapest feasible" in result.message
     # Its predicted path keeps out of the disk (checked here on the nodes, independently).
     assert min(-disk(xi) for xi in result.x) >= 0
+    # The candidate report, decoded from the driver's columns, agrees with the result the
+    # driver wrote through other slots: the winner's status and cost, the iterations of all.
+    report = feasible.candidate_report()
+    winner = report[result.candidate]
+    assert winner.tried and winner.usable and winner.margin >= 0
+    assert winner.status == result.status and winner.cost == result.cost
+    assert sum(row.iterations for row in report.values()) == result.iterations
+    assert all(row.tried for row in report.values() if row.usable)
 
 
 def test_non_finite_state_gets_a_finite_control_and_a_status():
@@ -182,7 +190,10 @@ def test_non_finite_state_gets_a_finite_control_and_a_status():
     good = controller.step(0.0, np.array([40.0, 40.0]))
     assert good.status == "converged"
     bad = controller.step(0.001, np.array([np.nan, 40.0]))
-    assert bad.fallback and bad.status in ("non_finite", "fallback")
+    assert bad.fallback and bad.status in ("non_finite", "fallback") and bad.candidate == "hold"
+    report = controller.candidate_report()
+    assert report["warm"].tried and report["warm"].status == "non_finite"
+    assert not any(row.usable for row in report.values())
     assert np.all(np.isfinite(bad.u))
     np.testing.assert_allclose(bad.u, good.u_hat[1])  # the shifted previous solution
 

@@ -3,9 +3,13 @@
  *
  * Compiled together with the CasADi-generated model code (functions pmpm_*) and a
  * generated header pmp_config.h that fixes the sizes (NX, NU, NC, NSTEPS), the CasADi
- * work sizes and the layout of the one float64 buffer shared with Python. Every input,
- * output, warm start and scratch array lives in that buffer: one call per sample, no
- * allocation, reentrant.
+ * work sizes, the layout of the one float64 buffer shared with Python and the codes
+ * written into it (ST_* statuses, MODE_* solver modes, CAND_* candidates, REPORT_*
+ * columns of the candidate report): controller.compiled generates them all from the
+ * tables Python decodes with, so no code number is written here. Every input, output,
+ * warm start and scratch array lives in that buffer: one call per sample, no
+ * allocation, reentrant. One file, read top down: model calls, integration, Newton,
+ * the candidate starts, then the steps of one sample and the entry point pmp_solve.
  *
  * Unknowns: nodes s_i = (x_i, lam_i), i = 0..N, with x_0 = x_k fixed. Interval maps
  * Phi_i are RK4 with `substeps` steps; their exact derivative is propagated along the
@@ -16,6 +20,9 @@
  * This is exactly the full multiple-shooting Newton step (no approximation), solved in
  * O(N nx^3). Backtracking on the squared residual keeps it from diverging.
  */
+/* clock_gettime and CLOCK_MONOTONIC are POSIX, hidden by a strict -std=c99. */
+#define _POSIX_C_SOURCE 199309L
+
 #include <math.h>
 #include <string.h>
 #include <time.h>
@@ -39,8 +46,8 @@ int pmpm_reference(const double** arg, double** res, casadi_int* iw, double* w, 
 static const double RK4_C[4] = {0.0, 0.5, 0.5, 1.0};
 static const double RK4_W[4] = {1.0, 2.0, 2.0, 1.0};
 
-enum { ST_CONVERGED = 0, ST_MAX_ITER = 1, ST_TIME = 2, ST_FALLBACK = 3, ST_NONFINITE = 4, ST_FAILED = 5 };
-enum { CAND_WARM = 0, CAND_ALT = 1, CAND_HOMOTOPY = 2, CAND_COLD = 3, NCAND = 4, CAND_HOLD = 4 };
+/* Continuation level (theta, sigma) of the problem as posed: full penalty, full Gaussian. */
+static const double AS_POSED[2] = {1.0, 1.0};
 
 typedef struct {
     double* b;                 /* the shared buffer */
@@ -51,10 +58,15 @@ typedef struct {
     const double* arg[PMP_SZ_ARG + 1];
     double* res[PMP_SZ_RES + 1];
     struct timespec start;
-    double budget;             /* s; <= 0: none */
+    double time_budget;        /* s; <= 0: none */
     int out_of_time;
     int max_halvings;
-    int budget_left;           /* forward passes left this sample, all candidates together */
+    int pass_budget;           /* forward passes allowed this sample, all candidates together */
+    int budget_left;           /* of those, the ones left */
+    int feasible_mode;         /* compete for a feasible root near constraints */
+    int hom_steps;             /* continuation steps of homotopy and cold search */
+    int eval_substeps;         /* RK4 steps per interval when competing roots are compared */
+    double near;               /* warm margin below which feasible mode competes */
 } Ctx;
 
 /* ---------------------------------------------------------------- model calls */
@@ -272,14 +284,14 @@ static int newton(Ctx* c, double* S, const double* par, int cap, int* iters, Pas
     *iters = 0;
     if (!forward(c, S, par, AB, final)) {
         final->resmax = INFINITY;
-        return ST_NONFINITE;
+        return ST_NON_FINITE;
     }
     for (;;) {
         if (converged(c, S, final)) return ST_CONVERGED;
-        if (spent >= cap || c->budget_left <= 0) return ST_MAX_ITER;
-        if (c->budget > 0.0 && elapsed(c) > c->budget) {
+        if (spent >= cap || c->budget_left <= 0) return ST_MAX_ITERATIONS;
+        if (c->time_budget > 0.0 && elapsed(c) > c->time_budget) {
             c->out_of_time = 1;
-            return ST_TIME;
+            return ST_TIME_BUDGET;
         }
         ++*iters;
         /* Condensed system (E A_N) dlam0 = -(r + E b_N). */
@@ -316,15 +328,15 @@ static int newton(Ctx* c, double* S, const double* par, int cap, int* iters, Pas
                 break;
             }
         }
-        if (!accepted) return spent >= cap || c->budget_left <= 0 ? ST_MAX_ITER : ST_FAILED;
+        if (!accepted) return spent >= cap || c->budget_left <= 0 ? ST_MAX_ITERATIONS : ST_FAILED;
         memcpy(S, St, sizeof(double) * SLEN);
         *final = trial;
         if (converged(c, S, final)) return ST_CONVERGED;
         /* Derivatives at the accepted point, for the next iteration. */
-        if (spent >= cap || c->budget_left <= 0) return ST_MAX_ITER;
+        if (spent >= cap || c->budget_left <= 0) return ST_MAX_ITERATIONS;
         ++spent;
         --c->budget_left;
-        if (!forward(c, S, par, AB, final)) return ST_NONFINITE;
+        if (!forward(c, S, par, AB, final)) return ST_NON_FINITE;
     }
 }
 
@@ -372,10 +384,11 @@ static void evaluate(Ctx* c, const double* S, const double* par, int nsub, doubl
 /* Acceptable iterate: converged, or out of budget with a small residual. */
 static int usable(const Ctx* c, int status, const double* S, double res) {
     if (status == ST_CONVERGED) return 1;
-    if (status != ST_MAX_ITER && status != ST_TIME) return 0;
+    if (status != ST_MAX_ITERATIONS && status != ST_TIME_BUDGET) return 0;
     return isfinite(res) && res <= sqrt(c->tol) * (1.0 + max_abs(S, SLEN));
 }
 
+/* One start's run this sample; ok: usable() and not a root another candidate found. */
 typedef struct {
     int status, iters, ok, tried;
     double res, cost, margin, par[2];
@@ -448,7 +461,7 @@ static int feasible_so_far(const Candidate* cand, int upto) {
 }
 
 /* Homotopy: monotone penalty (no "through" root) continued to the Gaussian. */
-static void homotopy_candidate(Ctx* c, Candidate* cand, double** cand_S, int hom_steps) {
+static void homotopy_candidate(Ctx* c, Candidate* cand, double** cand_S) {
     static const double MONOTONE[2] = {0.0, 1.0};
     double* S = cand_S[CAND_HOMOTOPY];
     double* Sh = c->b + O_SHOM;
@@ -457,177 +470,268 @@ static void homotopy_candidate(Ctx* c, Candidate* cand, double** cand_S, int hom
     run_candidate(c, hc, S, 0.0, 1.0, c->budget_left);
     c->b[B_HOM_VALID] = hc->ok ? 1.0 : 0.0;
     if (hc->ok) memcpy(Sh, S, sizeof(double) * SLEN);
-    continuation(c, hc, S, 0, hom_steps);
+    continuation(c, hc, S, 0, c->hom_steps);
     for (int i = 0; i < NCAND && hc->ok; ++i)
         if (i != CAND_HOMOTOPY && cand[i].ok && same_root(c, S, cand_S[i])) hc->ok = 0;
 }
 
 /* Cold start, continued from no penalty to the full one. */
-static void cold_candidate(Ctx* c, Candidate* cand, double** cand_S, int hom_steps) {
+static void cold_candidate(Ctx* c, Candidate* cand, double** cand_S) {
     Candidate* k = &cand[CAND_COLD];
     double* S = cand_S[CAND_COLD];
     cold_start(c, S);
     run_candidate(c, k, S, 1.0, NC > 0 ? 0.0 : 1.0, c->budget_left);
-    if (NC > 0) continuation(c, k, S, 1, hom_steps);
+    if (NC > 0) continuation(c, k, S, 1, c->hom_steps);
     for (int i = 0; i < NCAND && k->ok; ++i)
         if (i != CAND_COLD && cand[i].ok && same_root(c, S, cand_S[i])) k->ok = 0;
 }
 
-/* ---------------------------------------------------------------- entry point */
+/* ---------------------------------------------------------------- one sample, step by step */
 
 /*
- * Solve one sample. Reads B_T, O_XK and the options from the buffer; writes the status,
- * counters, control, nodes and predicted inputs; keeps the warm starts in the buffer.
+ * Start the clock and read this sample's time and options from the buffer into the
+ * context: the steps below take everything from there, and the time budget counts the
+ * whole call.
  */
-void pmp_solve(double* b) {
-    Ctx c;
-    clock_gettime(CLOCK_MONOTONIC, &c.start);
-    memset(c.arg, 0, sizeof c.arg);
-    memset(c.res, 0, sizeof c.res);
-    c.b = b;
-    c.t0 = b[B_T];
-    c.ts = b[B_TS];
-    c.tol = b[B_TOL];
-    c.substeps = (int)b[B_SUBSTEPS];
-    c.budget = b[B_TIME_BUDGET];
-    c.out_of_time = 0;
-    c.max_halvings = (int)b[B_MAX_HALV];
-    c.budget_left = (int)b[B_MAX_ITER];
-    const int budget = c.budget_left;
-    const int feasible_mode = (int)b[B_MODE] == 1;
-    const int hom_steps = (int)b[B_HOM_STEPS];
-    const int eval_sub = (int)b[B_EVAL_SUBSTEPS];
-    const double near = b[B_NEAR];
-    if (b[B_RESET] != 0.0) {
-        b[B_WARM_VALID] = 0.0;
-        b[B_ALT_VALID] = 0.0;
-        b[B_HOM_VALID] = 0.0;
-        b[B_RESET] = 0.0;
-    }
-    double* cand_S[NCAND];
-    for (int i = 0; i < NCAND; ++i) cand_S[i] = b + O_SCAND + i * SLEN;
-    Candidate cand[NCAND];
-    memset(cand, 0, sizeof cand);
-    static const double ONE[2] = {1.0, 1.0};
+static void start_sample(Ctx* c, double* b) {
+    clock_gettime(CLOCK_MONOTONIC, &c->start);
+    memset(c->arg, 0, sizeof c->arg);
+    memset(c->res, 0, sizeof c->res);
+    c->b = b;
+    c->t0 = b[B_T];
+    c->ts = b[B_TS];
+    c->tol = b[B_TOL];
+    c->substeps = (int)b[B_SUBSTEPS];
+    c->time_budget = b[B_TIME_BUDGET];
+    c->out_of_time = 0;
+    c->max_halvings = (int)b[B_MAX_HALV];
+    c->pass_budget = (int)b[B_MAX_ITER];
+    c->budget_left = c->pass_budget;
+    c->feasible_mode = (int)b[B_MODE] == MODE_FEASIBLE;
+    c->hom_steps = (int)b[B_HOM_STEPS];
+    c->eval_substeps = (int)b[B_EVAL_SUBSTEPS];
+    c->near = b[B_NEAR];
+}
 
-    /* Warm start: the previous solution shifted by Ts; it may not take the whole budget. */
-    if (b[B_WARM_VALID] != 0.0) {
-        shift(&c, b + O_SWARM, cand_S[CAND_WARM], ONE);
-        run_candidate(&c, &cand[CAND_WARM], cand_S[CAND_WARM], 1.0, 1.0, (2 * budget + 2) / 3);
-    }
-    /*
-     * Feasible mode competes only when the warm path comes near a constraint. It tracks a
-     * second branch (the runner-up root of the last sample, warm started), and searches
-     * for new roots - homotopy from the monotone penalty, then cold - only while no
-     * candidate so far keeps every constraint on the solver grid.
-     */
-    const int compete = feasible_mode && !(cand[CAND_WARM].ok && cand[CAND_WARM].margin > near);
-    if (compete && b[B_ALT_VALID] != 0.0 && !c.out_of_time && c.budget_left > 0) {
-        Candidate* k = &cand[CAND_ALT];
-        shift(&c, b + O_SALT, cand_S[CAND_ALT], ONE);
-        run_candidate(&c, k, cand_S[CAND_ALT], 1.0, 1.0, c.budget_left);
-        if (k->ok && cand[CAND_WARM].ok && same_root(&c, cand_S[CAND_ALT], cand_S[CAND_WARM])) k->ok = 0;
-    }
+/* Python asks for a reset at a new run: no warm start may carry over from the last one. */
+static void reset_warm_starts(double* b) {
+    if (b[B_RESET] == 0.0) return;
+    b[B_WARM_VALID] = 0.0;
+    b[B_ALT_VALID] = 0.0;
+    b[B_HOM_VALID] = 0.0;
+    b[B_RESET] = 0.0;
+}
+
+/*
+ * Warm start: the previous solution shifted by Ts. It may not take the whole budget, so
+ * that feasible mode keeps some for competing roots when the warm one is poor.
+ */
+static void warm_candidate(Ctx* c, Candidate* cand, double** cand_S) {
+    if (c->b[B_WARM_VALID] == 0.0) return;
+    shift(c, c->b + O_SWARM, cand_S[CAND_WARM], AS_POSED);
+    run_candidate(c, &cand[CAND_WARM], cand_S[CAND_WARM], 1.0, 1.0, (2 * c->pass_budget + 2) / 3);
+}
+
+/*
+ * Feasible mode competes only when the warm path comes near a constraint: elsewhere the
+ * roots coincide, and fast and feasible mode cost the same.
+ */
+static int competing(const Ctx* c, const Candidate* cand) {
+    return c->feasible_mode && !(cand[CAND_WARM].ok && cand[CAND_WARM].margin > c->near);
+}
+
+/*
+ * The second branch: the runner-up root of the last sample, warm started, so that a
+ * cheaper or feasible root found once is tracked rather than searched for again. It
+ * counts only if it is not the warm root.
+ */
+static void alternative_candidate(Ctx* c, Candidate* cand, double** cand_S) {
+    Candidate* k = &cand[CAND_ALTERNATIVE];
+    if (c->b[B_ALT_VALID] == 0.0 || c->out_of_time || c->budget_left <= 0) return;
+    shift(c, c->b + O_SALT, cand_S[CAND_ALTERNATIVE], AS_POSED);
+    run_candidate(c, k, cand_S[CAND_ALTERNATIVE], 1.0, 1.0, c->budget_left);
+    if (k->ok && cand[CAND_WARM].ok && same_root(c, cand_S[CAND_ALTERNATIVE], cand_S[CAND_WARM])) k->ok = 0;
+}
+
+/*
+ * New roots, homotopy from the monotone penalty and cold: whenever no candidate is
+ * usable yet, and when competing, while no candidate so far keeps every constraint on
+ * the solver grid. Homotopy goes first when a warm start existed (its root is then
+ * likely near), else the cold start; the first search gets half of what is left of the
+ * budget, so that the second still runs if the first does not find a root.
+ */
+static void search_new_roots(Ctx* c, Candidate* cand, double** cand_S, int compete) {
     const int search = compete && !feasible_so_far(cand, CAND_HOMOTOPY);
-
-    /* New roots: homotopy first when a warm start existed, else the cold start first; the
-     * first search gets half of what is left of the budget. */
     const int cold_first = !cand[CAND_WARM].tried;
     for (int pass = 0; pass < 2; ++pass) {
         const int cold_turn = (pass == 0) == cold_first;
         int any_ok = 0;
         for (int i = 0; i < NCAND; ++i) any_ok |= cand[i].ok;
         const int wanted = !any_ok || (search && !feasible_so_far(cand, NCAND));
-        if (!wanted || c.out_of_time || c.budget_left <= 0) continue;
-        const int reserve = pass == 0 ? c.budget_left / 2 : 0;
-        c.budget_left -= reserve;
-        if (cold_turn) cold_candidate(&c, cand, cand_S, hom_steps);
-        else homotopy_candidate(&c, cand, cand_S, hom_steps);
-        c.budget_left += reserve;
+        if (!wanted || c->out_of_time || c->budget_left <= 0) continue;
+        const int reserve = pass == 0 ? c->budget_left / 2 : 0;
+        c->budget_left -= reserve;
+        if (cold_turn) cold_candidate(c, cand, cand_S);
+        else homotopy_candidate(c, cand, cand_S);
+        c->budget_left += reserve;
     }
+}
 
-    /* Choose: warm, else the first root; when competing, the cheapest root whose fine path is feasible. */
+/*
+ * The candidate to apply, or -1 if none is usable: warm, else the first root; when
+ * several roots compete, each is first evaluated on the fine grid (its cost and margin
+ * replaced), since the solver grid can miss a constraint between its stage points, and
+ * the cheapest feasible (or least violating) one wins.
+ */
+static int choose_root(Ctx* c, Candidate* cand, double** cand_S, int compete) {
     int chosen = -1, n_ok = 0;
     for (int i = 0; i < NCAND; ++i) n_ok += cand[i].ok;
     for (int i = 0; i < NCAND; ++i) {
         if (!cand[i].ok) continue;
         if (compete && n_ok > 1)
-            evaluate(&c, cand_S[i], cand[i].par, eval_sub, &cand[i].cost, &cand[i].margin);
+            evaluate(c, cand_S[i], cand[i].par, c->eval_substeps, &cand[i].cost, &cand[i].margin);
         if (chosen < 0) { chosen = i; continue; }
         if (better(&cand[i], &cand[chosen])) chosen = i;
     }
-    /* Keep the best other root as the branch to track next sample. */
+    return chosen;
+}
+
+/* Keep the best other root as the branch to track next sample (the alternative candidate). */
+static void keep_runner_up(Ctx* c, const Candidate* cand, double** cand_S, int chosen) {
     int runner_up = -1;
     for (int i = 0; i < NCAND; ++i)
         if (cand[i].ok && i != chosen && (runner_up < 0 || better(&cand[i], &cand[runner_up]))) runner_up = i;
-    if (runner_up >= 0) memcpy(b + O_SALT, cand_S[runner_up], sizeof(double) * SLEN);
-    b[B_ALT_VALID] = runner_up >= 0 ? 1.0 : 0.0;
-    int total_iters = 0;
-    for (int i = 0; i < NCAND; ++i) {
-        total_iters += cand[i].iters;
-        b[B_CAND_REPORT + 4 * i + 0] = !cand[i].tried ? -100.0 : cand[i].ok ? (double)cand[i].status : -1.0 - cand[i].status;
-        b[B_CAND_REPORT + 4 * i + 1] = cand[i].cost;
-        b[B_CAND_REPORT + 4 * i + 2] = cand[i].margin;
-        b[B_CAND_REPORT + 4 * i + 3] = (double)cand[i].iters;
-    }
+    if (runner_up >= 0) memcpy(c->b + O_SALT, cand_S[runner_up], sizeof(double) * SLEN);
+    c->b[B_ALT_VALID] = runner_up >= 0 ? 1.0 : 0.0;
+}
 
+/* One report row per candidate, for the message that says why a root won. */
+static void write_candidate_report(double* b, const Candidate* cand) {
+    for (int i = 0; i < NCAND; ++i) {
+        double* row = b + B_CAND_REPORT + REPORT_FIELDS * i;
+        row[REPORT_TRIED] = cand[i].tried ? 1.0 : 0.0;
+        row[REPORT_USABLE] = cand[i].ok ? 1.0 : 0.0;
+        row[REPORT_STATUS] = (double)cand[i].status;
+        row[REPORT_COST] = cand[i].cost;
+        row[REPORT_MARGIN] = cand[i].margin;
+        row[REPORT_ITERATIONS] = (double)cand[i].iters;
+    }
+}
+
+/* Newton iterations of the sample, all candidates together. */
+static int total_iterations(const Candidate* cand) {
+    int total = 0;
+    for (int i = 0; i < NCAND; ++i) total += cand[i].iters;
+    return total;
+}
+
+/* What the sample reports besides the horizon solution and its inputs. */
+typedef struct {
+    int status, candidate;
+    double cost, margin;
+} Outcome;
+
+/*
+ * Apply candidate `which`: its nodes become the solution and the next warm start, and
+ * the predicted inputs follow from the control law at the nodes.
+ */
+static Outcome apply_root(Ctx* c, const Candidate* k, const double* Sk, int which) {
+    double* b = c->b;
     double* S = b + O_S;
     double* U = b + O_U;
-    double cost = NAN, margin = NAN;
-    int status;
-    if (chosen >= 0) {
-        memcpy(S, cand_S[chosen], sizeof(double) * SLEN);
-        memcpy(b + O_SWARM, S, sizeof(double) * SLEN);
-        b[B_WARM_VALID] = 1.0;
-        status = cand[chosen].status;
-        b[B_RESIDUAL] = cand[chosen].res;
-        b[B_FALLBACK] = 0.0;
-        cost = cand[chosen].cost;
-        margin = cand[chosen].margin;
-        for (int i = 0; i < NODES; ++i) control(&c, node_time(&c, i), S + i * NZ, U + i * NU);
+    memcpy(S, Sk, sizeof(double) * SLEN);
+    memcpy(b + O_SWARM, S, sizeof(double) * SLEN);
+    b[B_WARM_VALID] = 1.0;
+    b[B_RESIDUAL] = k->res;
+    b[B_FALLBACK] = 0.0;
+    for (int i = 0; i < NODES; ++i) control(c, node_time(c, i), S + i * NZ, U + i * NU);
+    const Outcome out = {k->status, which, k->cost, k->margin};
+    return out;
+}
+
+/*
+ * No usable root: hold the shifted previous solution and inputs (or, at the first
+ * sample, the cold guess), so that the plant still gets a finite input. The status
+ * says why: a non-finite warm or cold iterate, the time budget, else plain fallback.
+ */
+static Outcome hold(Ctx* c, const Candidate* cand) {
+    double* b = c->b;
+    double* S = b + O_S;
+    double* U = b + O_U;
+    Outcome out = {ST_FALLBACK, CAND_HOLD, NAN, NAN};
+    if ((cand[CAND_WARM].tried && cand[CAND_WARM].status == ST_NON_FINITE) ||
+        (cand[CAND_COLD].tried && cand[CAND_COLD].status == ST_NON_FINITE)) out.status = ST_NON_FINITE;
+    if (c->out_of_time) out.status = ST_TIME_BUDGET;
+    b[B_FALLBACK] = 1.0;
+    b[B_RESIDUAL] = NAN;
+    if (b[B_WARM_VALID] != 0.0) {
+        shift(c, b + O_SWARM, S, AS_POSED);
+        double* Up = b + O_UPREV;
+        memmove(U, Up + NU, sizeof(double) * NSTEPS * NU);
+        memcpy(U + NSTEPS * NU, Up + NSTEPS * NU, sizeof(double) * NU);
     } else {
-        /* Hold: the shifted previous solution (or, at the first sample, the cold guess). */
-        chosen = CAND_HOLD;
-        status = ST_FALLBACK;
-        if ((cand[CAND_WARM].tried && cand[CAND_WARM].status == ST_NONFINITE) ||
-            (cand[CAND_COLD].tried && cand[CAND_COLD].status == ST_NONFINITE)) status = ST_NONFINITE;
-        if (c.out_of_time) status = ST_TIME;
-        b[B_FALLBACK] = 1.0;
-        b[B_RESIDUAL] = NAN;
-        if (b[B_WARM_VALID] != 0.0) {
-            shift(&c, b + O_SWARM, S, ONE);
-            double* Up = b + O_UPREV;
-            memmove(U, Up + NU, sizeof(double) * NSTEPS * NU);
-            memcpy(U + NSTEPS * NU, Up + NSTEPS * NU, sizeof(double) * NU);
-        } else {
-            cold_start(&c, S);
-            for (int i = 0; i < NODES; ++i) control(&c, node_time(&c, i), S + i * NZ, U + i * NU);
-        }
-        if (!all_finite(U, NODES * NU)) {
-            /* Last resort: the input reference, which is finite by construction. */
-            double xr[NX], ur[NU];
-            reference(&c, c.t0, xr, ur);
-            for (int i = 0; i < NODES; ++i) memcpy(U + i * NU, ur, sizeof ur);
-        }
-        memcpy(b + O_SWARM, S, sizeof(double) * SLEN);
-        b[B_WARM_VALID] = all_finite(S, SLEN) ? 1.0 : 0.0;
+        cold_start(c, S);
+        for (int i = 0; i < NODES; ++i) control(c, node_time(c, i), S + i * NZ, U + i * NU);
     }
+    if (!all_finite(U, NODES * NU)) {
+        /* Last resort: the input reference, which is finite by construction. */
+        double xr[NX], ur[NU];
+        reference(c, c->t0, xr, ur);
+        for (int i = 0; i < NODES; ++i) memcpy(U + i * NU, ur, sizeof ur);
+    }
+    memcpy(b + O_SWARM, S, sizeof(double) * SLEN);
+    b[B_WARM_VALID] = all_finite(S, SLEN) ? 1.0 : 0.0;
+    return out;
+}
+
+/*
+ * The sample's outputs: the control to hold (and the inputs kept for a later hold), the
+ * reference and constraint values at the measurement for the log, the outcome and the
+ * counters; the solve time last, so that it covers the whole call.
+ */
+static void write_sample_outputs(Ctx* c, const Outcome* out, int iterations) {
+    double* b = c->b;
+    double* U = b + O_U;
     memcpy(b + O_UPREV, U, sizeof(double) * NODES * NU);
     memcpy(b + O_U0, U, sizeof(double) * NU);
-    {
-        double ur[NU], L;
-        reference(&c, c.t0, b + O_XREF, ur);
-        double z[NZ];
-        memcpy(z, b + O_XK, sizeof(double) * NX);
-        memset(z + NX, 0, sizeof(double) * NX);
-        double Ck[NC + 1];
-        running(&c, c.t0, z, &L, Ck);
-        memcpy(b + O_CK, Ck, sizeof(double) * NC);
-    }
-    b[B_STATUS] = (double)status;
-    b[B_ITER] = (double)total_iters;
-    b[B_COST] = cost;
-    b[B_MARGIN] = margin;
-    b[B_CANDIDATE] = (double)chosen;
-    b[B_SOLVE_NS] = 1e9 * elapsed(&c);
+    double ur[NU], L, z[NZ], Ck[NC + 1];
+    reference(c, c->t0, b + O_XREF, ur);
+    memcpy(z, b + O_XK, sizeof(double) * NX);
+    memset(z + NX, 0, sizeof(double) * NX);
+    running(c, c->t0, z, &L, Ck);
+    memcpy(b + O_CK, Ck, sizeof(double) * NC);
+    b[B_STATUS] = (double)out->status;
+    b[B_ITER] = (double)iterations;
+    b[B_COST] = out->cost;
+    b[B_MARGIN] = out->margin;
+    b[B_CANDIDATE] = (double)out->candidate;
+    b[B_SOLVE_NS] = 1e9 * elapsed(c);
+}
+
+/* ---------------------------------------------------------------- entry point */
+
+/*
+ * Solve one sample. Reads B_T, O_XK and the options from the buffer; writes the status,
+ * counters, control, nodes, predicted inputs and the candidate report; keeps the warm
+ * starts in the buffer.
+ */
+void pmp_solve(double* b) {
+    Ctx c;
+    start_sample(&c, b);
+    reset_warm_starts(b);
+    double* cand_S[NCAND];
+    for (int i = 0; i < NCAND; ++i) cand_S[i] = b + O_SCAND + i * SLEN;
+    Candidate cand[NCAND];
+    memset(cand, 0, sizeof cand);
+
+    warm_candidate(&c, cand, cand_S);
+    const int compete = competing(&c, cand);
+    if (compete) alternative_candidate(&c, cand, cand_S);
+    search_new_roots(&c, cand, cand_S, compete);
+
+    const int chosen = choose_root(&c, cand, cand_S, compete);
+    keep_runner_up(&c, cand, cand_S, chosen);
+    write_candidate_report(b, cand);
+    const Outcome out = chosen >= 0 ? apply_root(&c, &cand[chosen], cand_S[chosen], chosen) : hold(&c, cand);
+    write_sample_outputs(&c, &out, total_iterations(cand));
 }
