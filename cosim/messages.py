@@ -213,3 +213,12 @@ def horizon(run_id: str, k: int, Ts: float, result: ControlResult):
 def end_of_run(run_id: str, samples: int, ok: bool, code: str, reason: str, node: str):
     """The EndOfRun message: ``node`` ended the run after ``samples`` samples, ``code`` says why."""
     return EndOfRun(run_id=run_id, samples=samples, ok=ok, code=code, reason=reason, node=node)
+
+
+def end_precedence(end: Message) -> int:
+    """Which of a run's EndOfRun messages names its end: the highest wins.
+
+    Every node publishes one when its part ends; a failure's own cause (2) outranks the
+    other nodes' relays of it (code ``"ended_by_peer"``, 1), which outrank a success (0).
+    """
+    return 0 if end.ok else 1 if end.code == "ended_by_peer" else 2

@@ -80,7 +80,7 @@ def _reap(procs: dict[str, subprocess.Popen]) -> None:
 def _check_prefix(run, n_controls: int) -> None:
     """Rows 0..n are consecutive samples and equal the in-process loop bit for bit."""
     assert np.array_equal(run.k, np.arange(run.samples))
-    assert not np.isnan(run.x).any() and not np.isnan(run.u[:n_controls]).any()
+    assert not np.isnan(run.x[:n_controls]).any() and not np.isnan(run.u[:n_controls]).any()
     ref = _reference(n_controls)
     assert np.array_equal(run.x[:n_controls], ref.x[:n_controls])
     assert np.array_equal(run.u[:n_controls], ref.u[:n_controls])
@@ -119,8 +119,13 @@ def test_kill_9_of_a_node_stops_the_others_and_keeps_the_log(tmp_path, victim):
     else:
         run = read_log(log)
         n = run.counts[f"cosim/{run_id}/controller/control"]
-        assert n > kill_at - CHUNK_SAMPLES and run.samples in (n, n + 1)
-        _check_prefix(run, n)
+        states = run.counts[f"cosim/{run_id}/plant/state"]
+        # A node killed between its two sends (to its peer, then to the recorder) takes its last
+        # message to the recorder with it: the log may lack the plant's last state (which the
+        # controller answered) or the controller's last control (which the plant applied).
+        assert n > kill_at - CHUNK_SAMPLES and states in (n - 1, n, n + 1, n + 2)
+        assert run.samples == max(n, states)
+        _check_prefix(run, min(n, states))
         assert run.end is not None and not run.end.ok and f"{victim} node" in run.end.reason
 
 

@@ -113,8 +113,9 @@ def test_kill_9_of_the_controller_stops_the_others(tmp_path):
     run = read_log(log)
     n = run.counts[f"cosim/{run_id}/controller/control"]
     assert n > 300
-    # Every sample before the kill: states 0..n (the plant applied n controls), controls 0..n-1.
-    assert np.array_equal(run.k, np.arange(run.samples)) and run.samples in (n, n + 1)
+    # Every sample before the kill: states 0..n (the plant applied n controls), controls 0..n-1;
+    # the controller's last control may have reached the plant but not the recorder (state n + 1).
+    assert np.array_equal(run.k, np.arange(run.samples)) and run.samples in (n, n + 1, n + 2)
     assert not np.isnan(run.x).any() and not np.isnan(run.u[:n]).any()
     assert run.end is not None and not run.end.ok and "controller" in run.end.reason
     # The prefix is the in-process trajectory.

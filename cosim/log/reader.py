@@ -34,6 +34,7 @@ class RunEnd:
     ok: bool
     reason: str
     node: str
+    code: str
 
 
 @dataclass(frozen=True, eq=False)
@@ -237,7 +238,7 @@ def read_log(path: str | os.PathLike[str]) -> RunLog:
         target = targets.get(kind)
         if target is not None:
             target[decoded.k] = decoded
-        elif kind == "EndOfRun":
+        elif kind == "EndOfRun" and (cols.end is None or messages.end_precedence(decoded) > messages.end_precedence(cols.end)):
             cols.end = decoded
         cols.run_ids.add(decoded.run_id)
     if not cols.counts:
@@ -289,7 +290,7 @@ def _assemble(cols: _Columns, run_id: str, metadata: dict[str, dict[str, str]]) 
     state_names, input_names = _names(metadata, nx, nu)
     end = None
     if cols.end is not None:
-        end = RunEnd(int(cols.end.samples), bool(cols.end.ok), cols.end.reason, cols.end.node)
+        end = RunEnd(int(cols.end.samples), bool(cols.end.ok), cols.end.reason, cols.end.node, cols.end.code)
     return RunLog(
         k=ks,
         t_ns=t_ns,

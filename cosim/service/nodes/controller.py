@@ -90,7 +90,7 @@ def run(config: NodeConfig) -> NodeResult:
             code, reason = "interrupted", "interrupted"
         ok = code == "completed"
         try:
-            if code not in ("completed", "ended_by_peer"):
+            if code != "completed":  # relays too: the recorder then knows this stream is over
                 end_pub.put(messages.end_of_run(run_id, sent, False, code, reason, NAME).SerializeToString())
             session.wait_gone(("recorder",), common.LINGER_S if ok else 1.0)
         except CosimError:

@@ -130,8 +130,7 @@ def run(config: NodeConfig) -> NodeResult:
                 code, reason = "interrupted", "interrupted"
             applied, ok = loop.applied, code == "completed"
             try:
-                if code != "ended_by_peer":
-                    loop.publish_end(applied, ok, code, reason)
+                loop.publish_end(applied, ok, code, reason)  # relays too: the recorder then knows we are done
                 # Stay until the recorder has the end-of-run (its token goes when the file is done).
                 session.wait_gone(("recorder", "controller"), common.LINGER_S if ok else 1.0)
             except CosimError:

@@ -1,9 +1,8 @@
 """The recorder node: writes every message of the run to the MCAP log, bytes as received.
 
-It subscribes to ``cosim/<run>/**``, so it logs whatever the run publishes. At the plant's
-end-of-run it waits (briefly) until every announced sample is in, finishes the file and
-leaves; when a node vanishes it drains what is still in flight, finishes the file and
-reports the node. Optional progress lines on stdout feed ``cosim run``'s progress bar.
+It subscribes to ``cosim/<run>/**``, so it logs whatever the run publishes. After the run's
+end (an end-of-run, or a node that vanished) it logs until every other node's stream is over,
+finishes the file and leaves, so every sample sent before the end is in the log. Optional progress lines on stdout feed ``cosim run``'s progress bar.
 """
 from __future__ import annotations
 
@@ -25,13 +24,9 @@ from cosim.service.nodes.common import NodeConfig, NodeResult
 NAME = "recorder"
 #: Prefix of a progress line on stdout (JSON follows).
 PROGRESS_PREFIX = "cosim-progress "
-#: After an end-of-run, how long to wait for the last messages in flight [s].
-END_GRACE_S = 1.0
 #: The recorder is off the critical path: it sleeps this long when nothing is pending [s],
 #: then drains everything that came meanwhile.
 POLL_S = 0.001
-#: After a failure, the stream is drained until it is quiet this long [s].
-QUIET_S = 0.1
 
 
 def log_path(config: NodeConfig) -> Path:
@@ -132,32 +127,44 @@ def _chunking(config: NodeConfig) -> dict[str, int]:
 
 def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progress: bool,
             start: float) -> tuple[str, str, str]:
-    """Log messages until the end; (end code, reason, origin node)."""
+    """Log messages until the end; (end code, reason, origin node).
+
+    After an end-of-run or a lost peer the recorder keeps logging until every other node's
+    stream is over - it published an end-of-run or its liveliness is gone, and zenoh keeps
+    each link in order, so nothing it sent is still in flight - or, on a completed run,
+    until every announced sample is in.
+    """
     # Twice the nodes' own wait: a node that gives up after timeout_s still gets its end-of-run logged.
     run_id, Ts, timeout = config.run_id, config.scenario.Ts, 2.0 * config.scenario.transport.timeout_s
+    others = {p for p in config.peers if p != NAME}
+    ended: set[str] = set()  # nodes that published an end-of-run
     last_t_ns = 0
     next_progress = start
     end = None
     lost = ""
-    wait_until = None
+    give_up = None  # once the run is over: the latest moment to stop waiting for stragglers
+
+    def over() -> bool:
+        if end is not None and end.ok and _complete(stats, end):
+            return True
+        return not (others - ended) & session.alive()
+
     while True:
-        if wait_until is not None and (time.monotonic() >= wait_until or (end is not None and _complete(stats, end))):
+        if give_up is not None and (over() or time.monotonic() >= give_up):
             break
         try:
             received = session.receive(
-                QUIET_S if wait_until is not None else timeout, check_peers=not lost, spin_s=0.0, sleep_s=POLL_S
+                POLL_S if give_up is not None else timeout, check_peers=not lost, spin_s=0.0, sleep_s=POLL_S
             )
         except PeerLostError as exc:
             lost = str(exc).removeprefix(f"{NAME}: ")
-            wait_until = time.monotonic() + END_GRACE_S
+            give_up = give_up or time.monotonic() + timeout
             continue
         if progress and time.monotonic() >= next_progress:
             _print_progress(stats, Ts, time.monotonic() - start)
             next_progress = time.monotonic() + 0.25
         if received is None:
-            if wait_until is not None and (lost or (end is not None and not end.ok)):
-                break  # quiet after a failure: everything in flight is in
-            if wait_until is None:
+            if give_up is None:
                 return "timeout", f"no message of run {run_id} for {timeout:g} s", ""
             continue
         message_type = received.message_type
@@ -179,9 +186,11 @@ def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progr
             stats.solve_ns.append(message.solve_time_ns)
             stats.solve_max_ns = max(stats.solve_max_ns, message.solve_time_ns)
             stats.fallbacks += bool(message.fallback)
-        elif message_type == "EndOfRun" and (end is None or (end.ok and not message.ok)):
-            end = message
-            wait_until = time.monotonic() + END_GRACE_S
+        elif message_type == "EndOfRun":
+            ended.add(message.node)
+            if end is None or messages.end_precedence(message) > messages.end_precedence(end):
+                end = message
+            give_up = give_up or time.monotonic() + timeout
     if end is not None and end.ok and end.node == "plant":
         if not _complete(stats, end):
             return "log_incomplete", f"the run ended but samples are missing from the log: {stats.counts}", ""
