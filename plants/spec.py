@@ -188,12 +188,10 @@ def open_plant(spec: PlantSpec, base_dir: str | Path | None = None) -> Plant:
         model = instantiate(spec.model, spec.params, base_dir)
         return PythonModelPlant(model, rtol=spec.rtol, atol=spec.atol, method=spec.method)
 
-    from plants.fmu import FMUPlant, default_mapping
+    from plants.fmu import build_fmu, default_mapping, open_fmu
 
     states, inputs = spec.states, spec.inputs
     if spec.path.startswith(BUILTIN_PREFIX):
-        from plants.fmu_build import build_fmu
-
         name = spec.path[len(BUILTIN_PREFIX):]
         path = build_fmu(name, spec.fmi_version)
         default_states, default_inputs = BUILTIN_MAPPINGS[name]
@@ -205,7 +203,7 @@ def open_plant(spec: PlantSpec, base_dir: str | Path | None = None) -> Plant:
         if not states or not inputs:
             default_states, default_inputs = default_mapping(path, spec.interface)
             states, inputs = states or default_states, inputs or default_inputs
-    return FMUPlant(
+    return open_fmu(
         path, states, inputs, spec.parameters, spec.start_values,
         interface=spec.interface, rtol=spec.rtol, atol=spec.atol, method=spec.method,
     )

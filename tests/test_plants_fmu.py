@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from plants.base import Plant
 from plants.errors import FMICallError, FMUError
-from plants.fmu import FMUPlant
-from plants.fmu_build import build_fmu
+from plants.fmu import FMI2CoSimulationPlant, FMI2ModelExchangePlant, FMI3CoSimulationPlant, build_fmu, open_fmu
 from plants.spec import PlantSpec, open_plant
 
 STATES = {"prey": "x1", "predator": "x2"}
@@ -64,65 +64,75 @@ def test_builtin_fmu_passes_fmpy_validate(version: str, cache: Path):
     assert run.returncode == 0 and "No problems found" in run.stdout, run.stdout + run.stderr
 
 
+@pytest.mark.parametrize("version, interface, flavour", [
+    ("2.0", "cs", FMI2CoSimulationPlant), ("2.0", "me", FMI2ModelExchangePlant), ("3.0", "cs", FMI3CoSimulationPlant),
+])
+def test_open_fmu_picks_the_flavour_of_the_fmi_version_and_interface(version, interface, flavour, cache: Path):
+    with open_fmu(build_fmu("lotka_volterra", version), STATES, INPUTS, interface=interface) as plant:
+        assert type(plant) is flavour and isinstance(plant, Plant)
+        assert (plant.fmi_version, plant.interface) == (version, interface)
+        assert plant.reset([2.0, 1.5]).tolist() == [2.0, 1.5]
+
+
 def test_missing_file(tmp_path: Path):
     with pytest.raises(FMUError, match="does not exist"):
-        FMUPlant(tmp_path / "nope.fmu", STATES, INPUTS)
+        open_fmu(tmp_path / "nope.fmu", STATES, INPUTS)
 
 
 def test_not_a_zip(tmp_path: Path):
     path = tmp_path / "model.fmu"
     path.write_text("not an archive")
     with pytest.raises(FMUError, match="not a zip archive"):
-        FMUPlant(path, STATES, INPUTS)
+        open_fmu(path, STATES, INPUTS)
 
 
 def test_zip_without_model_description(tmp_path: Path, lv2: Path):
     path = rewrite(lv2, tmp_path / "bare.fmu", drop="modelDescription.xml")
     with pytest.raises(FMUError, match="without modelDescription.xml"):
-        FMUPlant(path, STATES, INPUTS)
+        open_fmu(path, STATES, INPUTS)
 
 
 def test_no_binary_for_this_platform(tmp_path: Path, lv2: Path):
     path = rewrite(lv2, tmp_path / "nobin.fmu", drop="binaries/")
     with pytest.raises(FMUError, match="no binary for this platform"):
-        FMUPlant(path, STATES, INPUTS)
+        open_fmu(path, STATES, INPUTS)
 
 
 def test_unsupported_fmi_version(tmp_path: Path, lv2: Path):
     path = rewrite(lv2, tmp_path / "v1.fmu", replace=('fmiVersion="2.0"', 'fmiVersion="1.0"'))
     with pytest.raises(FMUError, match=r"FMI 1\.0 FMU; supported are"):
-        FMUPlant(path, STATES, INPUTS)
+        open_fmu(path, STATES, INPUTS)
 
 
 def test_unsupported_kind(lv3: Path):
     with pytest.raises(FMUError, match="does not offer Model Exchange"):
-        FMUPlant(lv3, STATES, INPUTS, interface="me")
+        open_fmu(lv3, STATES, INPUTS, interface="me")
 
 
 def test_mapped_variable_not_in_fmu_suggests_close_name(lv2: Path):
     with pytest.raises(FMUError, match=r"state 'prey' maps to 'x_1', which is not a variable.*did you mean 'x1'"):
-        FMUPlant(lv2, {"prey": "x_1", "predator": "x2"}, INPUTS)
+        open_fmu(lv2, {"prey": "x_1", "predator": "x2"}, INPUTS)
 
 
 def test_input_mapped_to_parameter_is_wrong_causality(lv2: Path):
     with pytest.raises(FMUError, match=r"input 'u_prey' maps to 'alpha' whose causality is 'parameter'.*u1, u2"):
-        FMUPlant(lv2, STATES, {"u_prey": "alpha", "u_predator": "u2"})
+        open_fmu(lv2, STATES, {"u_prey": "alpha", "u_predator": "u2"})
 
 
 def test_parameter_that_is_an_input_is_wrong_causality(lv2: Path):
     with pytest.raises(FMUError, match=r"parameter 'u1' has causality 'input'"):
-        FMUPlant(lv2, STATES, INPUTS, parameters={"u1": 1.0})
+        open_fmu(lv2, STATES, INPUTS, parameters={"u1": 1.0})
 
 
 @pytest.mark.parametrize("fixture, call, status", [("lv2", "fmi2SetReal", "fmi2Error"), ("lv3", "fmi3SetFloat64", "fmi3Error")])
 def test_fmu_call_error_at_load_names_call_and_status(fixture, call, status, request):
     with pytest.raises(FMICallError, match=f"{call} returned {status}.*not finite") as info:
-        FMUPlant(request.getfixturevalue(fixture), STATES, INPUTS, parameters={"alpha": float("nan")})
+        open_fmu(request.getfixturevalue(fixture), STATES, INPUTS, parameters={"alpha": float("nan")})
     assert (info.value.function, info.value.status) == (call, status)
 
 
 def test_fmu_call_error_during_step_names_call_and_status(lv2: Path):
-    with FMUPlant(lv2, STATES, INPUTS, parameters={"max_steps": 1}) as plant:
+    with open_fmu(lv2, STATES, INPUTS, parameters={"max_steps": 1}) as plant:
         plant.reset([2.0, 1.5])
         plant.step(np.zeros(2), 1e-3)
         with pytest.raises(FMICallError, match="fmi2DoStep returned fmi2Error.*max_steps") as info:
@@ -131,7 +141,7 @@ def test_fmu_call_error_during_step_names_call_and_status(lv2: Path):
 
 
 def test_close_is_idempotent_and_cleans_up(lv2: Path):
-    plant = FMUPlant(lv2, STATES, INPUTS)
+    plant = open_fmu(lv2, STATES, INPUTS)
     unzipped = Path(plant._unzipped)
     assert unzipped.is_dir()
     plant.close()

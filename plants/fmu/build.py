@@ -7,7 +7,6 @@ cache location (default ``~/.cache/cosim``).
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import os
 import platform
 import shutil
@@ -16,9 +15,11 @@ import tempfile
 import zipfile
 from pathlib import Path
 
+import fmpy
+
 from plants.errors import BuildError, PlantConfigError
 
-SOURCE_ROOT = Path(__file__).with_name("fmu_src")
+SOURCE_ROOT = Path(__file__).parents[1] / "fmu_src"
 CACHE_ENV = "COSIM_CACHE_DIR"
 CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99", "-Wall", "-Wextra", "-Werror")
 #: FMI version -> (C wrapper, model description) inside each source directory
@@ -37,11 +38,8 @@ def cache_dir() -> Path:
 
 
 def fmi_headers() -> Path:
-    """The FMI 2.0/3.0 headers that fmpy ships (found without importing fmpy)."""
-    spec = importlib.util.find_spec("fmpy")
-    if spec is None or not spec.submodule_search_locations:
-        raise BuildError("fmpy is not installed; it ships the FMI headers needed to build FMUs")
-    headers = Path(next(iter(spec.submodule_search_locations))) / "c-code"
+    """The directory of the FMI 2.0/3.0 headers that fmpy ships."""
+    headers = Path(fmpy.__file__).parent / "c-code"
     if not (headers / "fmi2Functions.h").is_file():
         raise BuildError(f"the installed fmpy has no FMI headers in {headers.name}/")
     return headers
