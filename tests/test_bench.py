@@ -61,7 +61,7 @@ def test_table3_rows_logs_and_metrics_agree(table3):
             assert row.ours.mean_ratio == pytest.approx(row.ours.mean_ms / pmp.mean_ms)
 
 
-def test_table3_paper_columns_are_notes_table3(table3):
+def test_table3_paper_columns_are_the_papers_table3(table3):
     report, _ = table3
     rows = {row.ours.method: row for row in report.tables[0].rows}
     assert (rows["SQP-1"].paper_mean_ms, rows["SQP-1"].paper_max_ms, rows["SQP-1"].paper_sd_ms,

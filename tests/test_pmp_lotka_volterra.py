@@ -38,7 +38,7 @@ def paper_problem(u_ref="feedforward", penalty=True, **changes) -> OptimalContro
 
 
 def erratum_field(z, t):
-    """Eq. (26) with the sign of NOTES.md erratum 1, u_ref = 0, written by hand."""
+    """Eq. (26) corrected as docs/derivation.md, erratum 1, says; u_ref = 0; written by hand."""
     x1, x2, l1, l2 = z
     u1, u2 = -l1 * x1 / 1000, -l2 * x2 / 1000
     xr1, xr2 = reference(t)
