@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from plants.errors import ModelError, PlantConfigError
-from plants.loading import instantiate, load_class
+from plants.loading import construct, instantiate, load_class
 from plants.lotka_volterra import LotkaVolterra
 from plants.spec import PlantSpec, open_plant
 
@@ -31,6 +31,12 @@ class Decay:
 class Helper:
     state_names = ("x",)
     input_names = ("u",)
+
+
+class Strict:
+    def __init__(self, k=0.5):
+        if not isinstance(k, float):
+            raise TypeError("k must be a number")
 '''
 
 
@@ -63,15 +69,25 @@ def test_missing_module():
 
 
 def test_missing_class_lists_the_classes(user_file: Path):
-    with pytest.raises(ModelError, match=r"no class 'Pendulum'; classes defined there: Decay, Helper"):
+    with pytest.raises(ModelError, match=r"no class 'Pendulum'; classes defined there: Decay, Helper, Strict"):
         load_class(f"{user_file}:Pendulum")
 
 
-def test_wrong_params_list_accepted_ones(user_file: Path):
-    with pytest.raises(ModelError, match=r"does not accept parameter\(s\) 'kk'; it accepts: k"):
+def test_wrong_params_are_named_with_the_right_one(user_file: Path):
+    with pytest.raises(ModelError, match=r"Decay takes no parameter 'kk'; did you mean 'k'\? \(it accepts: k\)"):
         instantiate(f"{user_file}:Decay", {"kk": 1.0})
-    with pytest.raises(ModelError, match="it accepts: alpha, beta, gamma, delta"):
-        instantiate("plants.lotka_volterra:LotkaVolterra", {"alfa": 0.3})
+    with pytest.raises(ModelError, match=r"takes no parameters 'alfa', 'zeta'; did you mean 'alpha'\? "
+                                         r"\(it accepts: alpha, beta, gamma, delta\)"):
+        instantiate("plants.lotka_volterra:LotkaVolterra", {"alfa": 0.3, "zeta": 1.0})
+    with pytest.raises(ModelError, match=r"Strict\(k='fast'\) failed: TypeError: k must be a number \(it accepts: k\)"):
+        construct(load_class(f"{user_file}:Strict"), {"k": "fast"})
+
+
+def test_a_module_that_fails_to_import_is_a_model_error(tmp_path: Path, monkeypatch):
+    (tmp_path / "raises_on_import.py").write_text("raise RuntimeError('no licence server')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(ModelError, match="importing module 'raises_on_import' failed: RuntimeError: no licence server"):
+        load_class("raises_on_import:Model")
 
 
 def test_model_without_dynamics_is_refused(user_file: Path):
