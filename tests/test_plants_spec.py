@@ -1,4 +1,7 @@
-"""The [plant] spec, the CLI shorthand, and Python models loaded from user files."""
+"""The plant spec (the library's checks), and Python models loaded from user files.
+
+Reading a [plant] table from TOML (keys, types, the CLI shorthand) is the scenario's: tests/test_scenario.py.
+"""
 from __future__ import annotations
 
 from pathlib import Path
@@ -48,7 +51,7 @@ def user_file(tmp_path: Path) -> Path:
 
 
 def test_user_model_from_file_outside_the_package(user_file: Path):
-    spec = PlantSpec.from_mapping({"kind": "python", "model": "my_models.py:Decay", "params": {"k": 2.0}})
+    spec = PlantSpec(kind="python", model="my_models.py:Decay", params={"k": 2.0})
     with open_plant(spec, base_dir=user_file.parent) as plant:
         assert (plant.state_names, plant.input_names) == (("x",), ("u",))
         plant.reset([3.0])
@@ -92,13 +95,12 @@ def test_a_module_that_fails_to_import_is_a_model_error(tmp_path: Path, monkeypa
 
 def test_model_without_dynamics_is_refused(user_file: Path):
     with pytest.raises(ModelError, match=r"neither rhs\(t, x, u\) nor both f\(x\) and g\(x\)"):
-        open_plant(PlantSpec.from_mapping({"kind": "python", "model": f"{user_file}:Helper"}))
+        open_plant(PlantSpec(kind="python", model=f"{user_file}:Helper"))
 
 
 def test_control_affine_plant_matches_f_plus_g_u():
     lv = LotkaVolterra()
-    with open_plant(PlantSpec.from_mapping({"kind": "python", "model": "plants.lotka_volterra:LotkaVolterra",
-                                            "rtol": 1e-12, "atol": 1e-14})) as plant:
+    with open_plant(PlantSpec(kind="python", model="plants.lotka_volterra:LotkaVolterra", rtol=1e-12, atol=1e-14)) as plant:
         x0, u, dt = np.array([2.0, 1.5]), np.array([0.1, -0.2]), 1e-6
         x1 = plant.step(u, dt) if plant.reset(x0) is not None else None
     fx, gx = np.array(lv.f(x0)), np.array(lv.g(x0))
@@ -106,35 +108,22 @@ def test_control_affine_plant_matches_f_plus_g_u():
     np.testing.assert_allclose((x1 - x0) / dt, fx + gx @ u, rtol=1e-5)
 
 
-def test_unknown_key_suggests_the_closest():
-    with pytest.raises(PlantConfigError, match=r"unknown key 'rtoll' for kind 'python'; did you mean 'rtol'"):
-        PlantSpec.from_mapping({"kind": "python", "model": "a:B", "rtoll": 1e-9})
-    with pytest.raises(PlantConfigError, match=r"unknown key 'start_value'.*did you mean 'start_values'"):
-        PlantSpec.from_mapping({"kind": "fmu", "path": "x.fmu", "start_value": {}})
-
-
-def test_bad_values_are_named():
-    with pytest.raises(PlantConfigError, match="kind = 'matlab' is not known"):
-        PlantSpec.from_mapping({"kind": "matlab"})
-    with pytest.raises(PlantConfigError, match="rtol must be a positive number"):
-        PlantSpec.from_mapping({"kind": "python", "model": "a:B", "rtol": -1})
-    with pytest.raises(PlantConfigError, match=r"method 'dop85' is not known; did you mean 'dop853'"):
-        PlantSpec.from_mapping({"kind": "python", "model": "a:B", "method": "dop85"})
-    with pytest.raises(PlantConfigError, match="interface 'cosim' is not known"):
-        PlantSpec.from_mapping({"kind": "fmu", "path": "x.fmu", "interface": "cosim"})
-    with pytest.raises(PlantConfigError, match="no such built-in FMU"):
-        PlantSpec.from_mapping({"kind": "fmu", "path": "builtin:pendulum"})
-    with pytest.raises(PlantConfigError, match="needs model"):
-        PlantSpec.from_mapping({"kind": "python"})
-
-
-def test_shorthand_swaps_the_plant_and_keeps_the_scenario_settings():
-    base = PlantSpec.from_mapping({"kind": "python", "model": "plants.lotka_volterra:LotkaVolterra", "rtol": 1e-9})
-    fmu = PlantSpec.from_string("fmu:builtin:lotka_volterra", base)
-    assert (fmu.kind, fmu.path, fmu.rtol) == ("fmu", "builtin:lotka_volterra", 1e-9)
-    mapped = PlantSpec.from_mapping({"kind": "fmu", "path": "a.fmu", "states": {"prey": "x1"}, "interface": "me"})
-    other = PlantSpec.from_string("fmu:b.fmu", mapped)
-    assert (other.path, other.states, other.interface) == ("b.fmu", {"prey": "x1"}, "me")
-    assert PlantSpec.from_string("python:my.py:Decay").model == "my.py:Decay"
-    with pytest.raises(PlantConfigError, match="must be 'python:<module:Class>' or 'fmu:<path.fmu>'"):
-        PlantSpec.from_string("simulink:model.slx")
+@pytest.mark.parametrize(
+    "fields, words",
+    [
+        ({"kind": "matlab"}, "kind 'matlab' is not known; use one of 'python', 'fmu'"),
+        ({"kind": "python", "model": "a:B", "rtol": -1}, "rtol must be a positive finite number, got -1"),
+        ({"kind": "python", "model": "a:B", "atol": float("inf")}, "atol must be a positive finite number, got inf"),
+        ({"kind": "python", "model": "a:B", "method": "dop85"}, "method 'dop85' is not known; did you mean 'dop853'?"),
+        ({"kind": "fmu", "path": "x.fmu", "interface": "cosim"}, "interface 'cosim' is not known; use 'cs' or 'me'"),
+        ({"kind": "fmu", "path": "x.fmu", "fmi_version": "1.0"}, "fmi_version '1.0' is not known"),
+        ({"kind": "fmu", "path": "builtin:pendulum"}, "path 'builtin:pendulum': no such built-in FMU; built-in: builtin:lotka_volterra"),
+        ({"kind": "fmu", "path": "x.fmu", "method": "Radau"}, "method 'Radau' cannot integrate an FMU"),
+        ({"kind": "python"}, "kind 'python' needs model"),
+        ({"kind": "fmu"}, "kind 'fmu' needs path"),
+    ],
+)
+def test_a_spec_checks_what_the_plants_library_knows(fields, words):
+    with pytest.raises(PlantConfigError) as info:
+        PlantSpec(**fields)
+    assert words in str(info.value)

@@ -14,7 +14,9 @@ from controller.problem import GaussianPenalty, QuadraticPenalty
 from cosim.errors import ConfigError
 from cosim.scenario import (
     Scenario,
+    format_override,
     load_scenario,
+    parse_override,
     parse_scenario,
     scenario_from_mapping,
     shipped_scenarios,
@@ -32,6 +34,12 @@ def edit(old: str, new: str, text: str = PAPER) -> str:
 
 def parse(text: str, base_dir: Path | None = None) -> Scenario:
     return parse_scenario(text, base_dir=base_dir or Path("."), name="test")
+
+
+def parse_error(text: str, overrides: dict) -> ConfigError:
+    with pytest.raises(ConfigError) as info:
+        parse_scenario(text, base_dir=Path("."), name="test", overrides=overrides)
+    return info.value
 
 
 def error(text: str, base_dir: Path | None = None) -> str:
@@ -146,31 +154,214 @@ def test_load_by_path_and_missing_file(tmp_path):
 def test_with_overrides(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     s = load_scenario()
-    o = s.with_overrides(duration=20.0, mode="realtime", log_path="run.mcap", plant="fmu:models/lv.fmu")
+    o = s.with_overrides({"run.duration": 20.0, "run.mode": "realtime", "log.path": "run.mcap", "plant": "fmu:models/lv.fmu"})
     assert (o.duration, o.mode, o.log.path) == (20.0, "realtime", Path("run.mcap"))
     assert o.plant.kind == "fmu" and o.plant.path == str(tmp_path / "models" / "lv.fmu")  # from the cwd
     assert o.plant.rtol == s.plant.rtol  # kept from the scenario's plant
     assert o.resolved()["run"] == {"x0": [40.0, 40.0], "duration": 20.0, "mode": "realtime"}
     assert s.duration == 2 * math.pi and s.mode == "lockstep"  # the original is unchanged
-    assert s.with_overrides().resolved() == s.resolved()
-    python = s.with_overrides(plant="python:plants.lotka_volterra:LotkaVolterra")
+    assert s.with_overrides({}).resolved() == s.resolved()
+    python = s.with_overrides({"plant": "python:plants.lotka_volterra:LotkaVolterra"})
     assert python.plant.model == "plants.lotka_volterra:LotkaVolterra"
 
 
 @pytest.mark.parametrize(
     "override, words",
     [
-        ({"duration": 0.0}, "--duration must be a positive number"),
-        ({"mode": "real-time"}, "did you mean 'realtime'?"),
+        ({"run.duration": 0.0}, "[run] duration must be a positive number"),
+        ({"run.mode": "real-time"}, "did you mean 'realtime'?"),
         ({"plant": "fmux:a.fmu"}, "must be like 'fmu:"),
         ({"plant": {"kind": "python", "modle": "x:Y"}}, "did you mean 'model'?"),
-        ({"log_path": ""}, "--log must be a file path"),
+        ({"log.path": ""}, "[log] path must be a non-empty path string"),
+        ({"run.duraton": 1.0}, "unknown key 'duraton' in [run]; did you mean 'duration'?"),
+        ({"controller.penalty.0.a": -1.0}, "[[controller.penalty]] number 1 a must be a positive number"),
+        ({"controller.penalty.3.a": 1.0}, "override 'controller.penalty.3.a': controller.penalty has 1 entries"),
+        ({"run.duration.x": 1.0}, "override 'run.duration.x': run.duration is float 6.28"),
+        ({"run..duration": 1.0}, "has an empty part"),
     ],
 )
 def test_bad_overrides(override, words):
     with pytest.raises(ConfigError) as info:
-        load_scenario().with_overrides(**override)
+        load_scenario().with_overrides(override)
     assert words in str(info.value)
+    with pytest.raises(ConfigError) as again:
+        load_scenario(None, override)
+    assert str(again.value) == str(info.value)
+
+
+def test_dotted_overrides_reach_every_kind_of_place():
+    s = load_scenario(None, {
+        "run.x0": [30, 45], "controller.P": [100, 350], "controller.penalty.0.a": 1e4, "plant.params.alpha": 0.26,
+        "controller.solver.substeps": 4, "transport.timeout_s": 3.0,
+    })  # fmt: skip
+    np.testing.assert_array_equal(s.x0, [30.0, 45.0])
+    np.testing.assert_array_equal(s.problem.P, np.diag([100.0, 350.0]))
+    assert s.problem.penalties[0].a == 1e4
+    assert s.plant.params["alpha"] == 0.26 and s.problem.model.alpha == 0.25  # the plant's, not the controller's
+    assert s.solver.substeps == 4 and s.transport.timeout_s == 3.0
+    appended = s.with_overrides({"controller.penalty.1": {"kind": "quadratic", "constraint": "x1 - 200", "weight": 1.0}})
+    assert [p.name for p in appended.problem.penalties] == ["disk", "C2"]
+    created = load_scenario(None, {"log.chunk_size": 4096})  # the paper's [log] has no chunking: the default goes
+    assert created.log.chunk_size == 4096 and created.log.chunk_duration is None
+
+
+def test_overrides_are_recorded_and_rebuild_the_same_scenario(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    s = load_scenario("paper", {"run.duration": 1.0, "plant": "fmu:lv.fmu"})
+    assert s.source == "paper"
+    assert s.overrides == (
+        ("run.duration", 1.0),
+        ("plant", {"kind": "fmu", "rtol": 1e-10, "atol": 1e-10, "path": str(tmp_path / "lv.fmu")}),  # as applied
+    )
+    again = load_scenario(s.source, dict(s.overrides))
+    assert again.resolved() == s.resolved()
+    # overrides on top of overrides: an override at a key makes the earlier ones at or below it moot
+    t = s.with_overrides({"controller.Q": [[1.0, 0.0], [0.0, 2.0]]})
+    t = t.with_overrides({"controller.Q.1.1": 5.0}).with_overrides({"controller.Q": [3.0, 4.0]})
+    assert dict(t.overrides) == {"run.duration": 1.0, "plant": s.overrides[1][1], "controller.Q": [3.0, 4.0]}
+    assert load_scenario(t.source, dict(t.overrides)).resolved() == t.resolved()
+    (tmp_path / "mine.toml").write_text(PAPER)
+    mine = load_scenario(Path("mine.toml"), {"controller.Ts": 0.002})
+    assert mine.source == str(tmp_path / "mine.toml")  # absolute: the rebuild works from any folder
+    monkeypatch.chdir("/")
+    assert load_scenario(mine.source, dict(mine.overrides)).resolved() == mine.resolved()
+
+
+def test_plant_shorthand_keeps_the_scenarios_settings():
+    fmu = load_scenario(None, {"plant": {"kind": "fmu", "path": "builtin:lotka_volterra", "states": {"prey": "x1"},
+                                         "interface": "me", "rtol": 1e-9}})
+    other = fmu.with_overrides({"plant": "fmu:builtin:lotka_volterra"})
+    assert (other.plant.states, other.plant.interface, other.plant.rtol) == ({"prey": "x1"}, "me", 1e-9)
+    python = fmu.with_overrides({"plant": "python:plants.lotka_volterra:LotkaVolterra"})
+    assert (python.plant.kind, python.plant.rtol, python.plant.states) == ("python", 1e-9, {})
+    no_plant = parse(_controller_first()).with_overrides({"plant": "fmu:builtin:lotka_volterra"})
+    assert (no_plant.plant.rtol, no_plant.plant.atol) == (1e-10, 1e-10)  # the default plant's tolerances
+
+
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        ("run.duration=1.0", ("run.duration", 1.0)),
+        ("run.x0=[30, 45]", ("run.x0", [30, 45])),
+        ('description="text"', ("description", "text")),
+        ("plant.params={ alpha = 0.2 }", ("plant.params", {"alpha": 0.2})),
+        ("transport.tls.mtls=true", ("transport.tls.mtls", True)),
+        ("plant=fmu:lv.fmu", ("plant", "fmu:lv.fmu")),  # not TOML: the text itself
+        ("run.mode=realtime", ("run.mode", "realtime")),
+        (" run.mode = realtime ", ("run.mode", "realtime")),
+        ("controller.u_min=[-inf, 1]", ("controller.u_min", [-math.inf, 1])),
+        ("description=1\nother = 2", ("description", "1\nother = 2")),  # two TOML keys: not one value
+    ],
+)
+def test_parse_override(text, expected):
+    assert parse_override(text) == expected
+
+
+@pytest.mark.parametrize("text, words", [("run.duration", "has no '='"), ("=1.0", "has an empty key"),
+                                         ("run.=1", "has an empty part")])
+def test_parse_override_refuses_what_is_not_key_value(text, words):
+    with pytest.raises(ConfigError, match=words):
+        parse_override(text)
+
+
+def test_format_override_writes_toml_inline_values():
+    assert format_override("run.x0", (30, 45.5)) == "run.x0=[30, 45.5]"
+    assert format_override("plant.params", {"alpha": 0.2, "odd key": "a\"b"}) == 'plant.params={ alpha = 0.2, "odd key" = "a\\"b" }'
+    assert format_override("controller.u_max", [math.inf, -math.inf]) == "controller.u_max=[inf, -inf]"
+    assert format_override("log.path", Path("run.mcap")) == 'log.path="run.mcap"'
+
+
+def test_files_in_overrides_resolve_against_the_working_directory(tmp_path, monkeypatch):
+    (tmp_path / "ca.pem").write_text("x")
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "pendulum.py").write_text(MODEL_FILE)
+    monkeypatch.chdir(tmp_path)
+    s = load_scenario(None, {"transport.listen": ["tls/127.0.0.1:7447"], "transport.tls.root_ca": "ca.pem"})
+    assert s.transport.tls.root_ca == tmp_path / "ca.pem"
+    assert s.overrides[1] == ("transport.tls.root_ca", str(tmp_path / "ca.pem"))
+    folder = tmp_path / "elsewhere"
+    folder.mkdir()
+    (folder / "pendulum.toml").write_text(PENDULUM.replace("models/pendulum.py", "builtin_absent.py"))
+    p = load_scenario(folder / "pendulum.toml", {"controller.model": "models/pendulum.py:Pendulum"})
+    assert p.controller_model.ref == f"{tmp_path / 'models' / 'pendulum.py'}:Pendulum"  # the cwd's, not the file's folder
+
+
+# --- every structural problem at once ------------------------------------------------------
+
+
+def test_two_problems_in_one_file_give_two_lines():
+    text = edit("x0 = [40.0, 40.0]", "x0 = [40.0, inf]", edit("Ts = 0.001", "Ts = -1.0"))
+    assert error(text).splitlines() == [
+        "[controller] Ts must be a positive number of seconds, e.g. Ts = 0.001; got float -1.0",
+        "[run] x0[1] must be a finite number, got float inf",
+    ]
+
+
+def test_unknown_keys_come_first_and_a_misspelt_required_key_is_told_once():
+    text = edit("[run]", "[runn]", edit("Ts = 0.001", 'Ts = "fast"'))
+    assert error(text).splitlines() == [
+        "unknown key 'runn' in the top level; did you mean 'run'?",  # not also "missing the [run] table"
+        "[controller] Ts must be a positive number of seconds, e.g. Ts = 0.001; got str 'fast'",
+    ]
+    assert error("").splitlines() == ["the scenario is missing the [controller] table", "the scenario is missing the [run] table"]
+    # an override has made a [run] table: still one problem, the misspelt table
+    assert str(parse_error(edit("[run]", "[runn]"), {"run.duration": 1.0})) == "unknown key 'runn' in the top level; did you mean 'run'?"
+
+
+def test_the_location_names_the_right_table():
+    both = edit("alpha = 0.25", "alpha = inf").replace("beta = 0.25, gamma = 0.008, delta = 0.008 }\nTs", "beta = nan, gamma = 0.008, delta = 0.008 }\nTs")
+    assert error(both).splitlines() == [
+        "[plant] params alpha must be a finite number, got inf",
+        "[controller] params beta must be a finite number, got nan",
+    ]
+    second = PAPER.replace("[controller.solver]", '[[controller.penalty]]\nkind = "quadratic"\nconstraint = "x1"\nweight = 0\n\n[controller.solver]')
+    assert error(second) == "[[controller.penalty]] number 2 weight must be a positive number of cost units, e.g. weight = 1e5; got int 0"
+    nested = edit("timeout_s = 10.0", 'timeout_s = 10.0\n[transport.auth]\nuser = ""\npassword_file = 3')
+    assert error(nested).splitlines() == [
+        "[transport.auth] user must be a non-empty string, got str ''",
+        "[transport.auth] password_file must be a file path, got int 3",
+    ]
+    assert error(edit('dir = "logs"', "dir = 3")) == "[log] dir must be a non-empty path string, got int 3"
+    assert error(edit("Q = [10.0, 35.0]", "Q = [[10.0, 0.0], [0.0, inf]]")) == "[controller] Q[1][1] must be a finite number, got float inf"
+
+
+def test_checks_that_need_the_model_run_only_on_a_valid_structure():
+    text = edit("Q = [10.0, 35.0]", "Q = [10.0, 35.0, 1.0]", edit("Ts = 0.001", "Ts = 0"))
+    assert error(text).splitlines() == ["[controller] Ts must be a positive number of seconds, e.g. Ts = 0.001; got int 0"]
+    assert error(edit("Ts = 0", "Ts = 0.002", text)).startswith("[controller] Q must have shape (2,)")
+
+
+def with_plant(table: str) -> str:
+    start, end = PAPER.index("[plant]\n"), PAPER.index("[controller]")
+    return PAPER[:start] + "[plant]\n" + table + "\n\n" + PAPER[end:]
+
+
+@pytest.mark.parametrize(
+    "table, words",
+    [
+        ('kind = "python"\nmodel = "a:B"\nrtoll = 1e-9', "[plant] has unknown key 'rtoll' for kind 'python'; did you mean 'rtol'?"),
+        ('kind = "fmu"\npath = "x.fmu"\nstart_value = {}', "[plant] has unknown key 'start_value' for kind 'fmu'; did you mean 'start_values'?"),
+        ('kind = "fmu"\npath = "x.fmu"\nmodel = "a:B"', "[plant] has unknown key 'model' for kind 'fmu'; 'model' belongs to a plant of another kind"),
+        ('kind = "matlab"', "[plant] kind = 'matlab' is not known; use one of 'python', 'fmu'"),
+        ('model = "a:B"', "[plant] is missing the key 'kind'"),
+        ('kind = "python"', "[plant] is missing the key 'model'"),
+        ('kind = "python"\nmodel = "a:B"\nrtol = -1', "[plant] rtol must be a positive number, got -1"),
+        ('kind = "python"\nmodel = "a:B"\nmethod = "dop85"', "[plant] method 'dop85' is not known; did you mean 'dop853'?"),
+        ('kind = "fmu"\npath = "x.fmu"\ninterface = "cosim"', "[plant] interface 'cosim' is not known"),
+        ('kind = "fmu"\npath = "builtin:pendulum"', "[plant] path 'builtin:pendulum': no such built-in FMU"),
+        ('kind = "fmu"\npath = "x.fmu"\nstates = { prey = 1 }', "[plant] states must map controller names to FMU variable names"),
+    ],
+)
+def test_plant_tables_are_checked_with_the_plants_words(table, words):
+    assert words in error(with_plant(table))
+
+
+def test_plant_files_resolve_against_the_scenario_folder(tmp_path):
+    s = parse(with_plant('kind = "fmu"\npath = "models/lv.fmu"\nstates = { prey = "x1", predator = "x2" }'), tmp_path)
+    assert (s.plant.path, s.plant.states, s.plant.atol) == (str(tmp_path / "models" / "lv.fmu"), {"prey": "x1", "predator": "x2"}, 1e-12)
+    builtin = parse(with_plant('kind = "fmu"\npath = "builtin:lotka_volterra"'), tmp_path)
+    assert builtin.plant.path == "builtin:lotka_volterra"
+    assert parse(with_plant('kind = "python"\nmodel = "m.py:M"'), tmp_path).plant.model == f"{tmp_path / 'm.py'}:M"
 
 
 # --- validation, one rule per test ---------------------------------------------------------
@@ -394,6 +585,37 @@ def test_user_model_file_resolves_against_the_scenario_folder(tmp_path, monkeypa
     assert s.transport.timeout_s == 10.0 and s.mode == "lockstep"
     missing = error(PENDULUM, base_dir=tmp_path)
     assert "[controller] model = " in missing and "does not exist" in missing
+
+
+INCOMPLETE_MODELS = '''
+class NoG:
+    state_names = ("angle", "rate")
+    input_names = ("torque",)
+
+    def f(self, x):
+        return [x[1], 0.0]
+
+
+class BadNames:
+    state_names = "angle"
+    input_names = ("torque",)
+
+    def f(self, x):
+        return [x[1], 0.0]
+
+    def g(self, x):
+        return [[0.0], [1.0]]
+'''
+
+
+def test_a_controller_model_needs_names_f_and_g(tmp_path):
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "incomplete.py").write_text(INCOMPLETE_MODELS)
+    text = PENDULUM.replace("params = { length = 2.0 }\n", "")
+    no_g = error(text.replace("pendulum.py:Pendulum", "incomplete.py:NoG"), tmp_path)
+    assert no_g.startswith("[controller] model = '") and "a controller model needs state_names, input_names, f(x) and g(x); g is missing" in no_g
+    names = error(text.replace("pendulum.py:Pendulum", "incomplete.py:BadNames"), tmp_path)
+    assert "needs state_names as a non-empty tuple of str, got 'angle'" in names
 
 
 @pytest.mark.parametrize(

@@ -1,9 +1,10 @@
 """Property tests: malformed scenarios and expressions raise ConfigError, never anything else.
 
 Documents are generated as TOML text (random tables, random characters, and the paper's
-scenario with one value replaced, removed or added) and handed to ``parse_scenario``. A
-document that happens to be valid must give a scenario whose resolved form is strict JSON
-and reads back as the same scenario.
+scenario with one value replaced, removed or added) and handed to ``parse_scenario``; so
+are random dotted overrides of the paper's scenario. A document that happens to be valid
+must give a scenario whose resolved form is strict JSON and reads back as the same
+scenario. ``--set KEY=VALUE`` text written by ``format_override`` reads back as the value.
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cosim.errors import ConfigError
-from cosim.scenario import Scenario, parse_scenario, scenario_from_mapping
+from cosim.scenario import Scenario, format_override, parse_override, parse_scenario, scenario_from_mapping
 from cosim.scenario.expressions import compile_expression, state_variables
 
 PAPER = (resources.files("cosim.scenario") / "shipped" / "paper.toml").read_text(encoding="utf-8")
@@ -164,6 +165,53 @@ def test_random_characters_spliced_into_the_paper_text(junk):
     scenario = outcome(PAPER[:position] + junk + PAPER[position:])
     if scenario is not None:
         check_valid(scenario)
+
+
+dotted_keys = st.lists(st.sampled_from(KEYS + ["0", "1"]) | st.from_regex(r"[a-z0-9_]{1,6}", fullmatch=True),
+                       min_size=1, max_size=4).map(".".join)
+
+
+# Keys of the paper's document (run.x0.1, controller.penalty.0.a, ...) or made up; values of
+# the right type now and then (a number), else random.
+override_keys = st.sampled_from([".".join(map(str, p)) for p in PATHS]) | dotted_keys
+
+
+@guard(300)
+@given(st.dictionaries(override_keys, st.floats(0.5, 50.0) | values, max_size=3))
+def test_random_overrides_load_or_raise_config_error(overrides):
+    try:
+        scenario = parse_scenario(PAPER, base_dir=EMPTY, name="fuzz", overrides=overrides)
+    except ConfigError as exc:
+        assert str(exc)
+        return
+    check_valid(scenario)
+
+
+toml_scalars = st.one_of(
+    st.floats(allow_nan=False), st.integers(-(2**63), 2**63 - 1), st.booleans(), st.text(max_size=12)
+)
+toml_values = st.recursive(
+    toml_scalars,
+    lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=6), children, max_size=4),
+    max_leaves=12,
+)
+
+
+def same(a: Any, b: Any) -> bool:
+    """Equal and of the same types all the way down (``True`` is not ``1``, ``1`` is not ``1.0``)."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    if isinstance(a, dict):
+        return list(a) == list(b) and all(same(a[k], b[k]) for k in a)
+    return a == b
+
+
+@guard(300)
+@given(dotted_keys, toml_values)
+def test_format_override_is_the_inverse_of_parse_override(key, value):
+    assert same(parse_override(format_override(key, value)), (key, value))
 
 
 EXPRESSION_ALPHABET = st.sampled_from(

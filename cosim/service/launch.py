@@ -457,9 +457,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """``cosim run``: exit status 0 if every node completed and the log is whole."""
-    scenario = load_scenario(args.scenario).with_overrides(
-        duration=args.duration, plant=args.plant, mode=args.mode, log_path=args.log
-    )
+    flags = {"run.duration": args.duration, "plant": args.plant, "run.mode": args.mode, "log.path": args.log}
+    scenario = load_scenario(args.scenario, {key: value for key, value in flags.items() if value is not None})
     check_plant(scenario)
     overrides = []
     if args.duration is not None:

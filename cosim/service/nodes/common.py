@@ -130,9 +130,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace, log_path: str | Path | None = None) -> NodeConfig:
     """Load the scenario named on the command line and apply the overrides."""
-    scenario = load_scenario(args.scenario).with_overrides(
-        duration=args.duration, plant=args.plant, mode=args.mode, log_path=log_path
-    )
+    flags = {"run.duration": args.duration, "plant": args.plant, "run.mode": args.mode, "log.path": log_path}
+    scenario = load_scenario(args.scenario, {key: value for key, value in flags.items() if value is not None})
     peers = tuple(p for p in ("plant", "controller", "recorder") if p not in args.without)
     return NodeConfig(scenario, args.run_id, tuple(args.listen), tuple(args.connect), peers)
 

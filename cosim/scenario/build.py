@@ -1,0 +1,270 @@
+"""From a structurally valid document to a :class:`Scenario`: the checks that need the model.
+
+Here, in one place, and only once :mod:`.schema` has found the structure valid: the
+controller's model is loaded (through :mod:`plants.loading`, the one model loader) and
+checked; every dimensioned value is checked against its state and input names; the
+expressions are compiled against them and evaluated once at ``x0`` and ``t = 0``; the
+weights, bounds and penalties go through
+:class:`controller.problem.OptimalControlProblem`; files are found against the scenario's
+folder; the plant's spec is checked by :class:`plants.spec.PlantSpec`. The first problem
+raises a :class:`~cosim.errors.ConfigError` naming its key, as a file would be fixed.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controller.errors import ProblemError
+from controller.problem import GaussianPenalty, OptimalControlProblem, QuadraticPenalty
+from cosim.errors import ConfigError
+from cosim.scenario import schema
+from cosim.scenario.expressions import StateExpression, TimeVector, state_expression, time_vector
+from cosim.scenario.paths import FILE_KEYS, absolute, resolve
+from cosim.scenario.problems import kind
+from cosim.scenario.scenario import AuthConfig, LogConfig, ModelRef, Scenario, TLSConfig, TransportConfig
+from plants.errors import ModelError, PlantConfigError
+from plants.loading import construct, load_class
+from plants.python_model import model_names
+from plants.spec import PlantSpec
+
+#: What the controller needs of its model (controller.problem.ControlAffineModel).
+CONTROLLER_MODEL_ATTRIBUTES = ("state_names", "input_names", "f", "g")
+
+
+def build_scenario(
+    doc: schema.Document,
+    *,
+    base_dir: Path,
+    name: str,
+    source: str,
+    source_text: str,
+    overrides: tuple[tuple[str, Any], ...],
+    document: Mapping[str, Any],
+) -> Scenario:
+    """The scenario ``doc`` describes.
+
+    Parameters
+    ----------
+    doc : schema.Document
+        The validated structure.
+    base_dir : Path
+        Folder that relative files resolve against.
+    name, source, source_text, overrides, document
+        Where the scenario came from, stored as given (see :class:`Scenario`).
+    """
+    c = doc.controller
+    ref = absolute(FILE_KEYS[("controller", "model")], c.model, base_dir)
+    model = _controller_model(ref, c.params)
+    problem = _problem(c, model)
+    names = problem.model.state_names
+    x0 = _vector(doc.run.x0, len(names), "x0", "[run]", names)
+    _evaluate_model(model, x0, ref)
+    for expression in _expressions(problem):
+        _trial(expression, x0)
+    model_ref = ModelRef(ref, dict(c.params))
+    return Scenario(
+        description=doc.description,
+        controller_model=model_ref,
+        problem=problem,
+        solver=c.solver.options,
+        plant=_plant(doc.plant, model_ref, base_dir),
+        x0=x0,
+        duration=doc.run.duration,
+        mode=doc.run.mode,
+        transport=_transport(doc.transport, base_dir),
+        log=_log(doc.log),
+        name=name,
+        source_text=source_text,
+        base_dir=base_dir,
+        source=source,
+        overrides=overrides,
+        document=document,
+    )
+
+
+# --- the controller's model ----------------------------------------------------------------
+
+
+def _controller_model(ref: str, params: Mapping[str, Any]) -> Any:
+    """Load and build the controller's model (``ref`` already absolute), checked for what the controller needs."""
+    try:
+        cls = load_class(ref)
+    except ModelError as exc:
+        raise ConfigError(f"[controller] model = {ref!r}: {exc}") from exc
+    try:
+        model = construct(cls, params)
+    except ModelError as exc:
+        raise ConfigError(f"[controller] params: {exc}") from exc
+    missing = [a for a in CONTROLLER_MODEL_ATTRIBUTES if not hasattr(model, a)]
+    if missing:
+        raise ConfigError(
+            f"[controller] model = {ref!r}: a controller model needs state_names, input_names, f(x) and g(x); "
+            f"{', '.join(missing)} {'is' if len(missing) == 1 else 'are'} missing"
+        )
+    try:
+        model_names(model)
+    except ModelError as exc:
+        raise ConfigError(f"[controller] model = {ref!r}: {exc}") from exc
+    return model
+
+
+def _evaluate_model(model: Any, x0: np.ndarray, ref: str) -> None:
+    """Evaluate f and g once at x0: wrong shapes or params fail here, not in a run."""
+    nx, nu = len(model.state_names), len(model.input_names)
+    try:
+        with np.errstate(all="raise"):
+            f = np.asarray(model.f(x0), dtype=float)
+            g = np.asarray(model.g(x0), dtype=float)
+    except Exception as exc:  # any failure of the user's model code is a config problem
+        raise ConfigError(f"[controller] model = {ref!r} cannot be evaluated at x0 = {x0.tolist()}: {exc}") from exc
+    if f.shape != (nx,) or g.shape != (nx, nu):
+        raise ConfigError(
+            f"[controller] model = {ref!r}: f(x) must have shape ({nx},) and g(x) ({nx}, {nu}), "
+            f"got {f.shape} and {g.shape}"
+        )
+    if not (np.all(np.isfinite(f)) and np.all(np.isfinite(g))):
+        raise ConfigError(f"[controller] model = {ref!r}: f(x0) or g(x0) is not finite at x0 = {x0.tolist()}; check params")
+
+
+# --- the problem: dimensions, expressions, weights ----------------------------------------
+
+
+def _problem(c: schema.ControllerTable, model: Any) -> OptimalControlProblem:
+    names, inputs = tuple(model.state_names), tuple(model.input_names)
+    nx, nu = len(names), len(inputs)
+    weights = {key: _weight(getattr(c, key), n, key, labels) for key, n, labels in
+               (("Q", nx, names), ("R", nu, inputs), ("P", nx, names))}  # fmt: skip
+    x_ref = _reference(c.x_ref, nx, "x_ref", names)
+    u_ref: Any = None if c.u_ref == "zero" else c.u_ref if isinstance(c.u_ref, str) else _reference(c.u_ref, nu, "u_ref", inputs)
+    bounds = {key: None if getattr(c, key) is None else _vector(getattr(c, key), nu, key, "[controller]", inputs)
+              for key in ("u_min", "u_max")}  # fmt: skip
+    penalties = tuple(_penalty(p, i, names) for i, p in enumerate(c.penalty))
+    try:
+        return OptimalControlProblem(
+            model=model, Ts=c.Ts, horizon_steps=c.horizon_steps, x_ref=x_ref, u_ref=u_ref, penalties=penalties,
+            **weights, **bounds,
+        )  # fmt: skip
+    except ProblemError as exc:
+        raise ConfigError(f"[controller] {exc}") from exc
+    except (ValueError, TypeError, np.linalg.LinAlgError) as exc:
+        raise ConfigError(f"[controller] cannot build the problem: {exc}") from exc
+
+
+def _weight(value: Any, n: int, key: str, labels: Sequence[str]) -> np.ndarray:
+    expected = f"({n},) (the diagonal, one per {', '.join(labels)}) or ({n}, {n})"
+    if not isinstance(value, list):
+        raise ConfigError(f"[controller] {key} must be a list of shape {expected}, got {kind(value)}")
+    if value and all(isinstance(row, list) for row in value):
+        if len(value) != n or any(len(row) != n for row in value):
+            shape = (len(value), len(value[0])) if len({len(row) for row in value}) == 1 else "ragged rows"
+            raise ConfigError(f"[controller] {key} must have shape {expected}, got {shape}")
+    elif len(value) != n:
+        raise ConfigError(f"[controller] {key} must have shape {expected}, got ({len(value)},)")
+    return np.array(value, dtype=float)
+
+
+def _vector(value: Any, n: int, key: str, where: str, labels: Sequence[str]) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != n:
+        got = f"{len(value)} entries" if isinstance(value, list) else kind(value)
+        raise ConfigError(
+            f"{where} {key} must be a list of {n} numbers (one per {', '.join(labels)}), shape ({n},); got {got}"
+        )
+    return np.array(value, dtype=float)
+
+
+def _reference(value: Any, n: int, key: str, labels: Sequence[str]) -> TimeVector | np.ndarray:
+    """A reference as expressions of t; constants become an array (nothing to differentiate)."""
+    if not isinstance(value, list) or len(value) != n:
+        got = f"{len(value)} entries" if isinstance(value, list) else kind(value)
+        raise ConfigError(
+            f"[controller] {key} must be a list of {n} expressions of t (one per {', '.join(labels)}), got {got}"
+        )
+    texts = [item if isinstance(item, str) else repr(float(item)) for item in value]
+    vector = time_vector(texts, context=f"[controller] {key}")
+    if all(not e.names_used for e in vector.expressions):
+        array = np.array([float(v) for v in vector(0.0)], dtype=float)
+        if not np.all(np.isfinite(array)):
+            raise ConfigError(f"[controller] {key} must be finite, got {array.tolist()}")
+        return array
+    return vector
+
+
+def _penalty(
+    table: schema.GaussianPenaltyTable | schema.QuadraticPenaltyTable, index: int, names: Sequence[str]
+) -> GaussianPenalty | QuadraticPenalty:
+    where = f"[[controller.penalty]] number {index + 1}"
+    constraint = state_expression(table.constraint, names, context=f"{where} constraint")
+    name = table.name or f"C{index + 1}"
+    if isinstance(table, schema.GaussianPenaltyTable):
+        return GaussianPenalty(constraint, table.a, table.b, name)
+    return QuadraticPenalty(constraint, table.weight, table.margin, name)
+
+
+def _expressions(problem: OptimalControlProblem) -> list[TimeVector | StateExpression]:
+    found: list[Any] = [r for r in (problem.x_ref, problem.u_ref) if isinstance(r, TimeVector)]
+    found += [p.constraint for p in problem.penalties if isinstance(p.constraint, StateExpression)]
+    return found
+
+
+def _trial(expr: TimeVector | StateExpression, x0: np.ndarray) -> None:
+    """Evaluate once, so that e.g. log(t) at t = 0 is reported now and not mid-run."""
+    at = "t = 0" if isinstance(expr, TimeVector) else f"x0 = {x0.tolist()}"
+    try:
+        with np.errstate(all="raise"):
+            values = np.asarray(expr(0.0) if isinstance(expr, TimeVector) else expr(x0), dtype=float)
+    except (ArithmeticError, ValueError, TypeError) as exc:
+        raise ConfigError(f"{_describe(expr)} cannot be evaluated at {at}: {exc}") from exc
+    if not np.all(np.isfinite(values)):
+        raise ConfigError(f"{_describe(expr)} is not finite at {at}: {values.tolist()}")
+
+
+def _describe(expr: TimeVector | StateExpression) -> str:
+    if isinstance(expr, TimeVector):
+        return f"{expr.expressions[0].context.rsplit('[', 1)[0]} = {list(expr.texts)}"
+    return f"{expr.expression.context} {expr.text!r}"
+
+
+# --- plant, transport, log -----------------------------------------------------------------
+
+
+def _plant(table: schema.PythonPlant | schema.FMUPlant | None, model: ModelRef, base_dir: Path) -> PlantSpec:
+    """The plant's spec, files absolute; the controller's model as a Python plant if none is given."""
+    if table is None:
+        given = schema.default_plant(model.ref, model.params)
+    else:
+        given = {key: getattr(table, key) for key in table.model_fields_set}
+        for key in ("model", "path"):
+            if key in given:
+                given[key] = absolute(FILE_KEYS[("plant", key)], given[key], base_dir)
+    try:
+        return PlantSpec(**given)
+    except PlantConfigError as exc:
+        raise ConfigError(f"[plant] {exc}") from exc
+
+
+def _existing_file(text: str, base_dir: Path, where: str) -> Path:
+    path = resolve(text, base_dir)
+    if not path.is_file():
+        raise ConfigError(f"{where} = {text!r}: file {str(path)!r} does not exist (relative paths start at the scenario's folder)")
+    return path
+
+
+def _files(table: schema.TLSTable | schema.AuthTable, section: str, base_dir: Path) -> dict[str, Path]:
+    return {
+        key: _existing_file(getattr(table, key), base_dir, f"[transport.{section}] {key}")
+        for key in type(table).model_fields
+        if ("transport", section, key) in FILE_KEYS and getattr(table, key) is not None
+    }
+
+
+def _transport(t: schema.TransportTable, base_dir: Path) -> TransportConfig:
+    tls = None if t.tls is None else TLSConfig(mtls=t.tls.mtls, **_files(t.tls, "tls", base_dir))
+    auth = None if t.auth is None else AuthConfig(user=t.auth.user, **_files(t.auth, "auth", base_dir))
+    return TransportConfig(tuple(t.listen), tuple(t.connect), t.timeout_s, tls, auth)
+
+
+def _log(log: schema.LogTable) -> LogConfig:
+    return LogConfig(Path(log.dir), None if log.path is None else Path(log.path), log.chunk_size, log.chunk_duration)
