@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import difflib
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -77,11 +76,6 @@ class PlantSpec:
     rtol: float = 1e-10
     atol: float = 1e-12
     method: str = "dop853"
-
-    @classmethod
-    def from_mapping(cls, fields: Mapping[str, Any]) -> PlantSpec:
-        """Transitional, for the callers not yet moved to the constructor: ``PlantSpec(**fields)``."""
-        return cls(**fields)
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:

@@ -23,9 +23,6 @@ from cosim.scenario.expressions import StateExpression, TimeVector
 from cosim.scenario.schema import PLANT_KEYS
 from plants.spec import PlantSpec
 
-#: Transitional: the old keywords of :meth:`Scenario.with_overrides` -> their dotted keys.
-_FLAG_KEYS = {"duration": "run.duration", "plant": "plant", "mode": "run.mode", "log_path": "log.path"}
-
 
 @dataclass(frozen=True)
 class ModelRef:
@@ -203,7 +200,7 @@ class Scenario:
         """Prediction horizon [s]."""
         return self.problem.Tp
 
-    def with_overrides(self, overrides: Mapping[str, Any] | None = None, **flags: Any) -> Scenario:
+    def with_overrides(self, overrides: Mapping[str, Any]) -> Scenario:
         """A new scenario: this one's document with ``overrides`` applied after its own, re-validated.
 
         Parameters
@@ -212,10 +209,6 @@ class Scenario:
             Dotted keys into the TOML document, e.g. ``{"run.duration": 1.0,
             "controller.penalty.0.a": 1e4, "plant": "fmu:lv.fmu"}`` (see
             :mod:`cosim.scenario.overrides`). This scenario is unchanged.
-        **flags
-            Transitional, for the callers not yet moved to dotted keys: the old keywords
-            ``duration``, ``plant``, ``mode``, ``log_path`` (``None``: unchanged), applied
-            as ``run.duration``, ``plant``, ``run.mode``, ``log.path`` after ``overrides``.
 
         Raises
         ------
@@ -225,13 +218,9 @@ class Scenario:
         from cosim.scenario.load import scenario_from_document  # load builds Scenario objects
         from cosim.scenario.overrides import override_items
 
-        unknown = sorted(set(flags) - set(_FLAG_KEYS))
-        if unknown:
-            raise TypeError(f"with_overrides() got unexpected keyword arguments {unknown}; pass dotted keys in a mapping")
-        dotted = {_FLAG_KEYS[name]: value for name, value in flags.items() if value is not None}
         return scenario_from_document(
-            self.document, base_dir=self.base_dir, name=self.name, source=self.source, source_text=self.source_text,
-            overrides=self.overrides + override_items(overrides) + override_items(dotted),
+            self.document, base_dir=self.base_dir, name=self.name, source=self.source,
+            source_text=self.source_text, overrides=self.overrides + override_items(overrides),
         )  # fmt: skip
 
     def resolved(self) -> dict[str, Any]:
