@@ -30,7 +30,7 @@ def measure(spec: dict) -> np.ndarray:
     t = np.arange(STEPS) * TS
     u = np.column_stack([0.05 * np.sin(2 * np.pi * t / 5.0), -0.03 * np.cos(2 * np.pi * t / 3.0)])
     times = np.empty(STEPS)
-    with open_plant(PlantSpec.from_mapping(spec)) as plant:
+    with open_plant(PlantSpec(**spec)) as plant:
         plant.reset(np.array([2.0, 1.5]))
         for k in range(STEPS):
             start = time.perf_counter()

@@ -41,7 +41,7 @@ CHUNK_SAMPLES = 100
 
 def _reference(samples: int):
     """The in-process closed loop of the paper's scenario over ``samples`` samples."""
-    scenario = load_scenario(None).with_overrides(duration=samples * 1e-3)
+    scenario = load_scenario(None).with_overrides({"run.duration": samples * 1e-3})
     plant = open_plant(scenario.plant, scenario.base_dir)
     return simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration, scenario.Ts)
 

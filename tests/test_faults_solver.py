@@ -69,7 +69,7 @@ def _cosim_run(scenario: Path, log: Path, duration: float) -> tuple[int, dict, s
 
 
 def _reference(scenario_path: Path, duration: float, plant=None):
-    scenario = load_scenario(scenario_path).with_overrides(duration=duration)
+    scenario = load_scenario(scenario_path).with_overrides({"run.duration": duration})
     plant = plant or open_plant(scenario.plant, scenario.base_dir)
     return simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration, scenario.Ts)
 

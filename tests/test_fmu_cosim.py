@@ -29,7 +29,7 @@ RTOL_U = 1e-7
 
 
 def _loop(plant_spec: PlantSpec | None = None):
-    scenario = load_scenario(SCENARIO).with_overrides(duration=DURATION)
+    scenario = load_scenario(SCENARIO).with_overrides({"run.duration": DURATION})
     spec = plant_spec or scenario.plant
     plant = open_plant(spec, scenario.base_dir)
     try:
@@ -47,8 +47,8 @@ def python_loop():
 
 def _fmu_spec(fmi_version: str, interface: str) -> PlantSpec:
     base = load_scenario(SCENARIO).plant
-    return PlantSpec.from_mapping({"kind": "fmu", "path": "builtin:lotka_volterra", "fmi_version": fmi_version,
-                                   "interface": interface, "rtol": base.rtol, "atol": base.atol})
+    return PlantSpec(kind="fmu", path="builtin:lotka_volterra", fmi_version=fmi_version, interface=interface,
+                     rtol=base.rtol, atol=base.atol)
 
 
 def test_cosim_run_on_the_fmu_plant_matches_the_python_plant(tmp_path, python_loop):

@@ -23,7 +23,7 @@ PEERS = ("plant", "controller")
 
 
 def _scenario(duration: float, mode: str = "lockstep", timeout_s: float = 10.0):
-    scenario = load_scenario(None).with_overrides(duration=duration, mode=mode)
+    scenario = load_scenario(None).with_overrides({"run.duration": duration, "run.mode": mode})
     return dataclasses.replace(scenario, transport=dataclasses.replace(scenario.transport, timeout_s=timeout_s))
 
 

@@ -30,7 +30,7 @@ def inputs() -> np.ndarray:
 def run(spec: dict) -> np.ndarray:
     """States (N+1, 2) of the plant described by ``spec`` under :func:`inputs`."""
     u = inputs()
-    with open_plant(PlantSpec.from_mapping(spec)) as plant:
+    with open_plant(PlantSpec(**spec)) as plant:
         x = [plant.reset(X0)]
         x += [plant.step(u[k], TS) for k in range(N)]
         assert plant.t == pytest.approx(T_END, abs=1e-9)
@@ -96,14 +96,14 @@ def test_plants_are_deterministic():
         u = inputs()[:500]
         runs = []
         for _ in range(2):
-            with open_plant(PlantSpec.from_mapping(spec)) as plant:
+            with open_plant(PlantSpec(**spec)) as plant:
                 plant.reset(X0)
                 runs.append(np.array([plant.step(uk, TS) for uk in u]))
         assert runs[0].tobytes() == runs[1].tobytes()
 
 
 def test_reset_restarts_the_fmu():
-    with open_plant(PlantSpec.from_mapping({"kind": "fmu", "path": "builtin:lotka_volterra"})) as plant:
+    with open_plant(PlantSpec(kind="fmu", path="builtin:lotka_volterra")) as plant:
         plant.reset(X0)
         first = [plant.step(np.array([0.1, 0.0]), TS) for _ in range(100)]
         assert plant.reset(X0).tolist() == X0.tolist()

@@ -185,9 +185,7 @@ def test_fmu_built_by_pythonfmu_runs_through_the_spec(tmp_path: Path):
         capture_output=True, text=True, timeout=120,
     )
     assert build.returncode == 0, build.stderr
-    spec = PlantSpec.from_mapping(
-        {"kind": "fmu", "path": "Decay.fmu", "states": {"y": "x"}, "inputs": {"v": "u"}, "parameters": {"k": 2.0}}
-    )
+    spec = PlantSpec(kind="fmu", path="Decay.fmu", states={"y": "x"}, inputs={"v": "u"}, parameters={"k": 2.0})
     with open_plant(spec, base_dir=tmp_path) as plant:
         assert (plant.state_names, plant.input_names) == (("y",), ("v",))
         x0, u, dt, k = 3.0, 0.7, 0.01, 2.0
@@ -197,5 +195,5 @@ def test_fmu_built_by_pythonfmu_runs_through_the_spec(tmp_path: Path):
     t = 100 * dt
     assert x == pytest.approx(x0 * np.exp(-k * t) + u / k * (1 - np.exp(-k * t)), rel=1e-12)
     with pytest.raises(FMUError, match="does not offer Model Exchange"):
-        open_plant(PlantSpec.from_mapping({"kind": "fmu", "path": str(tmp_path / "Decay.fmu"), "interface": "me"}))
+        open_plant(PlantSpec(kind="fmu", path=str(tmp_path / "Decay.fmu"), interface="me"))
     shutil.rmtree(tmp_path, ignore_errors=True)

@@ -25,7 +25,7 @@ DURATION = 0.25
 @pytest.fixture(scope="module")
 def reference():
     """The in-process closed loop of the paper's scenario over DURATION."""
-    scenario = load_scenario(None).with_overrides(duration=DURATION)
+    scenario = load_scenario(None).with_overrides({"run.duration": DURATION})
     plant = open_plant(scenario.plant, scenario.base_dir)
     return simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration, scenario.Ts)
 
@@ -119,7 +119,7 @@ def test_kill_9_of_the_controller_stops_the_others(tmp_path):
     assert not np.isnan(run.x).any() and not np.isnan(run.u[:n]).any()
     assert run.end is not None and not run.end.ok and "controller" in run.end.reason
     # The prefix is the in-process trajectory.
-    scenario = load_scenario(None).with_overrides(duration=n * 1e-3)
+    scenario = load_scenario(None).with_overrides({"run.duration": n * 1e-3})
     ref = simulate(make_controller(scenario.problem, scenario.solver), open_plant(scenario.plant, scenario.base_dir),
                    scenario.x0, scenario.duration, scenario.Ts)
     assert np.array_equal(run.x[: n], ref.x[: n]) and np.array_equal(run.u[:n], ref.u[:n])

@@ -248,7 +248,7 @@ def test_a_run_over_tls_with_authentication_works_end_to_end(tmp_path, creds):
                 p.kill()
                 p.wait()
     assert all(p.returncode == 0 for p in procs.values()), {n: o[1][-500:] for n, o in outs.items()}
-    loaded = load_scenario(scenario).with_overrides(duration=0.1)
+    loaded = load_scenario(scenario).with_overrides({"run.duration": 0.1})
     ref = simulate(make_controller(loaded.problem, loaded.solver), open_plant(loaded.plant, loaded.base_dir),
                    loaded.x0, loaded.duration, loaded.Ts)
     run = read_log(log)

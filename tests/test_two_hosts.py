@@ -87,7 +87,7 @@ def test_plant_and_controller_on_two_hosts_log_the_single_host_trajectory(tmp_pa
                 proc.kill()
                 proc.wait()
     assert all(p.returncode == 0 for p in procs.values()), {n: o[1][-800:] for n, o in outs.items()}
-    scenario = load_scenario(None).with_overrides(duration=DURATION)
+    scenario = load_scenario(None).with_overrides({"run.duration": DURATION})
     ref = simulate(make_controller(scenario.problem, scenario.solver), open_plant(scenario.plant, scenario.base_dir),
                    scenario.x0, scenario.duration, scenario.Ts)
     run = read_log(log)

@@ -91,7 +91,7 @@ def test_unknown_message_types_are_refused(name):
 
 
 def _scenario(duration: float):
-    scenario = load_scenario(None).with_overrides(duration=duration)
+    scenario = load_scenario(None).with_overrides({"run.duration": duration})
     return dataclasses.replace(scenario, transport=dataclasses.replace(scenario.transport, timeout_s=10.0))
 
 
