@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.scenario import load_scenario
 from cosim.service.launch import new_run_id, node_commands, node_cpus
 from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
 from cosim.service.transport import free_port
@@ -43,10 +44,11 @@ def run_once(duration: float, folder: Path, logging: bool) -> tuple[float, float
     ports: dict[str, int] = {}
     while len(set(ports.values())) < 3:
         ports = {node: free_port() for node in ("plant", "controller", "recorder")}
-    overrides = ["--duration", repr(duration)] + ([] if logging else ["--without", "recorder"])
-    commands = node_commands(None, run_id, folder / f"{run_id}.mcap", overrides, ports)
+    commands = node_commands(load_scenario(None, {"run.duration": duration}), run_id, folder / f"{run_id}.mcap", ports)
     if not logging:
         del commands["recorder"]
+        for command in commands.values():
+            command += ["--without", "recorder"]
         recorder_endpoint = f"tcp/127.0.0.1:{ports['recorder']}"
         for command in commands.values():
             i = command.index(recorder_endpoint)

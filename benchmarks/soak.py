@@ -58,7 +58,7 @@ def soak(samples: int, keep: Path | None) -> str:
     run_id = "soak" + os.urandom(3).hex()
     folder = keep or Path(tempfile.mkdtemp(prefix="cosim-soak-"))
     log = folder / f"{run_id}.mcap"
-    commands = node_commands("stabilisation", run_id, log, ["--duration", repr(duration)], ports)
+    commands = node_commands(load_scenario("stabilisation", {"run.duration": duration}), run_id, log, ports)
     load_start = os.getloadavg()
     started = time.monotonic()
     procs = {n: subprocess.Popen(c, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True) for n, c in commands.items()}

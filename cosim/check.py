@@ -18,8 +18,9 @@ THRESHOLD = 1e-5
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """``cosim check [SCENARIO] [--json]``."""
-    parser.add_argument("scenario", nargs="?", default=None,
-                        help="scenario TOML file or shipped name (default: the paper's example)")
+    from cosim.scenario.arguments import add_scenario_arguments
+
+    add_scenario_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
@@ -27,9 +28,9 @@ def main(args: argparse.Namespace) -> int:
     """Load, derive and check; exit 0 if both checks pass, 1 otherwise."""
     from controller.check import check_costate, check_field
     from controller.derivation import derive
-    from cosim.scenario import load_scenario
+    from cosim.scenario.arguments import scenario_from_args
 
-    scenario = load_scenario(args.scenario)
+    scenario = scenario_from_args(args)
     problem = scenario.problem
     costate = check_costate(problem, 0.0, scenario.x0, scenario.solver)
     field = check_field(derive(problem, scenario.solver), 0.0, scenario.x0, costate.lam0)

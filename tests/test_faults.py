@@ -46,13 +46,14 @@ def _reference(samples: int):
     return simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration, scenario.Ts)
 
 
-def _start_nodes(tmp_path: Path, scenario_arg: str | None = None, overrides: tuple[str, ...] = ("--duration", "60")):
+def _start_nodes(tmp_path: Path, scenario_arg: str | None = None, overrides: dict | None = None):
     ports: dict[str, int] = {}
     while len(set(ports.values())) < 3:
         ports = {node: free_port() for node in NODES}
     run_id = "fault" + os.urandom(3).hex()
     log = tmp_path / "run.mcap"
-    commands = node_commands(scenario_arg, run_id, log, list(overrides), ports)
+    scenario = load_scenario(scenario_arg, {"run.duration": 60} if overrides is None else overrides)
+    commands = node_commands(scenario, run_id, log, ports)
     procs = {
         node: subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for node, cmd in commands.items()
@@ -218,7 +219,7 @@ def test_frozen_controller_in_lockstep_ends_the_run_with_a_clear_message(tmp_pat
 def test_frozen_controller_in_real_time_is_ridden_out_on_held_controls(tmp_path):
     # The stabilisation scenario at Ts = 10 ms leaves real-time slack on a busy machine.
     scenario = _scenario_file(tmp_path, "stabilisation", duration="3.0", mode='"realtime"')
-    run_id, log, procs = _start_nodes(tmp_path, str(scenario), overrides=())
+    run_id, log, procs = _start_nodes(tmp_path, str(scenario), overrides={})
     freeze_s = 0.4  # below the 2 s link lease: the controller counts as alive throughout
     try:
         _progress_until(procs["recorder"], 50)

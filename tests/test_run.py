@@ -89,7 +89,7 @@ def test_kill_9_of_the_controller_stops_the_others(tmp_path):
     ports = {node: free_port() for node in ("plant", "controller", "recorder")}
     run_id = "kill" + os.urandom(3).hex()
     log = tmp_path / "killed.mcap"
-    commands = node_commands(None, run_id, log, ["--duration", "60"], ports)
+    commands = node_commands(load_scenario(None, {"run.duration": 60}), run_id, log, ports)
     procs = {
         node: subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for node, cmd in commands.items()

@@ -21,7 +21,7 @@ import psutil
 import pytest
 
 from cosim.log.reader import read_log
-from cosim.scenario import AuthConfig, TLSConfig, TransportConfig
+from cosim.scenario import AuthConfig, TLSConfig, TransportConfig, load_scenario
 from cosim.service.launch import node_commands
 from cosim.service.transport import NodeSession, free_port
 
@@ -226,7 +226,6 @@ dictionary_file = "{creds.dictionary}"
 def test_a_run_over_tls_with_authentication_works_end_to_end(tmp_path, creds):
     from controller import make_controller
     from controller.closed_loop import simulate
-    from cosim.scenario import load_scenario
     from plants.spec import open_plant
 
     scenario = _scenario(tmp_path, creds, mtls=True)
@@ -235,7 +234,7 @@ def test_a_run_over_tls_with_authentication_works_end_to_end(tmp_path, creds):
         ports = {node: free_port() for node in ("plant", "controller", "recorder")}
     run_id = "sec" + os.urandom(3).hex()
     log = tmp_path / "secure.mcap"
-    commands = node_commands(str(scenario), run_id, log, ["--duration", "0.1"], ports)
+    commands = node_commands(load_scenario(scenario, {"run.duration": 0.1}), run_id, log, ports)
     commands = {n: [a.replace("tcp/127.0.0.1", "tls/127.0.0.1") for a in c] for n, c in commands.items()}
     assert all(any(a.startswith("tls/") for a in c) for c in commands.values())
     procs = {n: subprocess.Popen(c, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -26,12 +26,14 @@ Where things are:
 - :mod:`.problems` - how problems are worded and located (``[controller] Ts``);
 - :mod:`.build` - the checks that need the controller's model, and the :class:`Scenario`;
 - :mod:`.scenario` - the frozen result, :meth:`Scenario.resolved`, :meth:`Scenario.with_overrides`;
-- :mod:`.overrides` - dotted keys, ``--set KEY=VALUE``; :mod:`.paths` - which values are files;
+- :mod:`.overrides` - dotted keys, ``--set KEY=VALUE``; :mod:`.arguments` - the scenario on a command
+  line; :mod:`.paths` - which values are files;
 - :mod:`.expressions` - the safe expressions of references and constraints.
 """
 from cosim.scenario.load import (
     DEFAULT_SCENARIO,
     load_scenario,
+    load_source,
     parse_scenario,
     scenario_from_mapping,
     shipped_scenarios,
@@ -41,6 +43,6 @@ from cosim.scenario.scenario import AuthConfig, LogConfig, ModelRef, Scenario, T
 
 __all__ = [
     "DEFAULT_SCENARIO", "AuthConfig", "LogConfig", "ModelRef", "Scenario", "TLSConfig", "TransportConfig",
-    "format_override", "load_scenario", "parse_override", "parse_scenario", "scenario_from_mapping",
+    "format_override", "load_scenario", "load_source", "parse_override", "parse_scenario", "scenario_from_mapping",
     "shipped_scenarios",
 ]

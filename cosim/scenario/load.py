@@ -34,6 +34,16 @@ def shipped_scenarios() -> tuple[str, ...]:
     return tuple(sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml")))
 
 
+def load_source(source: str | Path) -> Path | None:
+    """The TOML file ``source`` names: an existing file, else a shipped scenario's; None if neither."""
+    file = Path(source)
+    if file.is_file():
+        return file
+    if isinstance(source, str) and source in shipped_scenarios():
+        return Path(str(resources.files("cosim.scenario") / "shipped" / f"{source}.toml"))
+    return None
+
+
 def load_scenario(source: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> Scenario:
     """Read and validate a scenario file.
 
@@ -57,13 +67,11 @@ def load_scenario(source: str | Path | None = None, overrides: Mapping[str, Any]
         source = DEFAULT_SCENARIO
     if not isinstance(source, (str, Path)):
         raise ConfigError(f"a scenario is a TOML file path or a shipped name, got {source!r}")
-    file = Path(source)
-    shipped = not file.exists() and isinstance(source, str) and source in shipped_scenarios()
-    if shipped:
-        file = Path(str(resources.files("cosim.scenario") / "shipped" / f"{source}.toml"))
-    if not file.is_file():
+    file = load_source(source)
+    if file is None:
         names = ", ".join(shipped_scenarios())
         raise ConfigError(f"scenario file {str(source)!r} does not exist; give a TOML file or one of: {names}")
+    shipped = not Path(source).is_file()
     try:
         text = file.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import dataclasses
 import json
 import os
 import secrets
@@ -24,16 +23,15 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 
-from controller.metrics import RunMetrics
-from cosim import jsonable
-from cosim.errors import LogError
-from cosim.scenario import Scenario, load_scenario
+from cosim.errors import ConfigError
+from cosim.scenario import Scenario, format_override, load_source
+from cosim.service.nodes import common
 from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
 from cosim.service.nodes.recorder import PROGRESS_PREFIX
+from cosim.service.summary import RunSummary, summarize
 from cosim.service.transport import free_port
 
 #: The nodes in start order.
@@ -45,94 +43,23 @@ STOP_GRACE_S = 3.0
 KILL_GRACE_S = 3.0
 
 
-@dataclass(frozen=True)
-class RunSummary:
-    """What a run did, from the nodes' results and the log.
-
-    Attributes
-    ----------
-    ok : bool
-    run_id : str
-    log : str
-        The MCAP log's path.
-    replay : str
-        The command that replays the log in Rerun.
-    wall_s : float
-        Wall time of the sample loop [s] (the plant's, start barrier to end).
-    total_s : float
-        Wall time of the whole command, process starts included [s].
-    samples_per_s : float
-        Controlled samples per second of ``wall_s``.
-    metrics : RunMetrics
-        Tracking error, constraint margin, solve times [s], fallbacks, misses, from the log.
-    rejected : int
-        Messages rejected by all nodes (another run, an unexpected k, undecodable).
-    reason : str
-        How it ended, in words: each failing node's own cause once, or the plant's "completed".
-    """
-
-    ok: bool
-    run_id: str
-    log: str
-    replay: str
-    wall_s: float
-    total_s: float
-    samples_per_s: float
-    metrics: RunMetrics
-    rejected: int
-    reason: str
-
-    @property
-    def samples(self) -> int:
-        """Controlled samples logged (``K`` when the run completed)."""
-        return self.metrics.samples
-
-    def to_json(self) -> str:
-        """The summary as strict JSON, the metrics' fields at the top level (times in s)."""
-        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "metrics"}
-        return jsonable.dumps({**fields, **dataclasses.asdict(self.metrics)}, indent=2)
-
-    def to_text(self) -> str:
-        """The summary as a few lines for a terminal."""
-        m, us = self.metrics, 1e6
-        s = m.solve_time
-        lines = [
-            f"run {self.run_id}: {'completed' if self.ok else 'FAILED'} - {self.reason}",
-            f"  samples          {m.samples} in {self.wall_s:.3f} s ({self.samples_per_s:.0f} samples/s; "
-            f"{self.total_s:.2f} s with process start)",
-            f"  tracking error   {m.tracking_error:.6g}",
-            f"  constraint margin {m.constraint_margin:.6g}",
-            f"  solve time [us]  mean {s.mean * us:.1f}, median {s.median * us:.1f}, "
-            f"p99 {s.p99 * us:.1f}, max {s.max * us:.1f}",
-            f"  fallbacks        {m.fallbacks}",
-            f"  deadline misses  {m.deadline_misses}",
-            f"  rejected messages {self.rejected}",
-            f"  log              {self.log}",
-            f"  replay with      {self.replay}",
-        ]
-        return "\n".join(lines)
-
-
 def new_run_id() -> str:
     """A fresh run id: UTC date and time plus 6 random hex digits."""
     return time.strftime("%Y%m%d-%H%M%S", time.gmtime()) + "-" + secrets.token_hex(3)
 
 
-def node_commands(
-    scenario_arg: str | None, run_id: str, log_path: Path, overrides: list[str], ports: dict[str, int]
-) -> dict[str, list[str]]:
-    """The command line of each node: each listens on its own port and connects to the others."""
+def node_commands(scenario: Scenario, run_id: str, log_path: Path, ports: dict[str, int]) -> dict[str, list[str]]:
+    """The command line of each node: the scenario's source and its overrides (``--set``), its
+    own listening port and a connection to each other node's."""
     commands = {}
+    settings = [arg for key, value in scenario.overrides for arg in ("--set", format_override(key, value))]
     for verb in VERBS:
         node = _NODE[verb]
-        command = [sys.executable, "-m", "cosim.cli", verb]
-        if scenario_arg is not None:
-            command.append(scenario_arg)
+        command = [sys.executable, "-m", "cosim.cli", verb, scenario.source, *settings]
         command += ["--run-id", run_id, "--listen", f"tcp/127.0.0.1:{ports[node]}"]
         for other, port in ports.items():
             if other != node:
                 command += ["--connect", f"tcp/127.0.0.1:{port}"]
-        command += overrides
         if verb == "record":
             command += ["--log", str(log_path), "--progress"]
         commands[node] = command
@@ -264,30 +191,42 @@ class _Console:
             self._shown = False
 
 
-def run_scenario(
-    scenario: Scenario, scenario_arg: str | None, overrides: list[str], log_path: Path | None = None,
-    progress: bool = True,
-) -> RunSummary:
-    """Run ``scenario`` as three processes and return the summary.
+def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = True) -> RunSummary:
+    """Run ``scenario`` as three zenoh processes on this host and return the summary.
+
+    The nodes are started as ``cosim plant | controller | record`` processes, each loading
+    the scenario from its source with its overrides, so they run exactly what ``scenario`` is.
 
     Parameters
     ----------
     scenario : Scenario
-        Validated, overrides applied (used for the log path and the summary).
-    scenario_arg : str or None
-        How the children name the scenario (the command line's argument).
-    overrides : list of str
-        Command-line overrides the children get (``--duration``, ``--plant``, ``--mode``).
-    log_path : Path, optional
-        Default: ``[log] path`` or ``<[log] dir>/<run-id>.mcap``.
+        From :func:`cosim.load_scenario` (a file or a shipped name, with any overrides).
+    log : str or Path, optional
+        The MCAP file; default ``[log] path``, else ``<[log] dir>/<run-id>.mcap``.
     progress : bool
         Show the progress bar on stderr.
+
+    Raises
+    ------
+    ConfigError
+        The scenario was parsed from text, so the node processes cannot load it.
+    plants.errors.PlantError
+        The plant cannot be built as the scenario says (checked before any process starts).
     """
+    if load_source(scenario.source) is None:
+        raise ConfigError(
+            f"scenario {scenario.name!r} was parsed from text, so the node processes cannot load it; "
+            "save it to a .toml file and load that with cosim.load_scenario(path)"
+        )
+    check_plant(scenario)
     start = time.monotonic()
     run_id = new_run_id()
-    if log_path is None:
-        log = scenario.log
-        log_path = Path(log.path) if log.path is not None else Path(log.dir) / f"{run_id}.mcap"
+    if log is not None:
+        log_path = Path(log)
+    elif scenario.log.path is not None:
+        log_path = Path(scenario.log.path)
+    else:
+        log_path = Path(scenario.log.dir) / f"{run_id}.mcap"
     ports: dict[str, int] = {}
     while len(set(ports.values())) < 3:
         ports = {node: free_port() for node in ("plant", "controller", "recorder")}
@@ -302,7 +241,7 @@ def run_scenario(
     children: list[_Child] = []
     interrupted = False
     try:
-        for node, command in node_commands(scenario_arg, run_id, log_path, overrides, ports).items():
+        for node, command in node_commands(scenario, run_id, log_path, ports).items():
             children.append(_Child(node, command, console))
         failed_at: float | None = None
         while any(c.running for c in children):
@@ -324,7 +263,10 @@ def run_scenario(
         for s, handler in previous.items():
             signal.signal(s, handler)
         console.done()
-    return _summarize(scenario, run_id, log_path, children, time.monotonic() - start, interrupted)
+    return summarize(
+        run_id, log_path, {c.node: c.result for c in children}, {c.node: c.process.returncode for c in children},
+        {c.node: c.stderr[-1] if c.stderr else "" for c in children}, time.monotonic() - start, interrupted,
+    )
 
 
 def _interrupt(children: list[_Child]) -> None:
@@ -357,36 +299,6 @@ def _terminate(children: list[_Child]) -> None:
             child.process.wait()
 
 
-def _summarize(
-    scenario: Scenario, run_id: str, log_path: Path, children: list[_Child], total_s: float, interrupted: bool
-) -> RunSummary:
-    from cosim.log.reader import read_log
-
-    results = {c.node: c.result for c in children}
-    reasons = ["interrupted"] if interrupted else []
-    for child in children:
-        result, code = child.result, child.process.returncode
-        if result is not None and not result.ok and result.code != "ended_by_peer":
-            reasons.append(f"{child.node}: {result.message}")  # the cause, once: relays are not repeated
-        elif result is None and code != 0:
-            last = child.stderr[-1] if child.stderr else "no output"
-            reasons.append(f"{child.node} exited with status {code}: {last}")
-    metrics = RunMetrics.empty()
-    try:
-        metrics = read_log(log_path).metrics
-    except LogError as exc:
-        reasons.append(f"log: {exc}; try `cosim recover {log_path} FIXED.mcap`")
-    plant = results.get("plant")
-    wall = plant.wall_s if plant is not None else total_s
-    ok = not reasons and all(c.process.returncode == 0 for c in children)
-    reason = "; ".join(reasons) if reasons else (plant.message if plant is not None else "")
-    return RunSummary(
-        ok=ok, run_id=run_id, log=str(log_path), replay=f"cosim replay {log_path}", wall_s=wall, total_s=total_s,
-        samples_per_s=metrics.samples / wall if wall > 0 else 0.0, metrics=metrics,
-        rejected=sum(r.rejected for r in results.values() if r is not None), reason=reason,
-    )
-
-
 def check_plant(scenario: Scenario) -> None:
     """Open and close the scenario's plant once, so a missing model file or FMU, or an FMU
     variable that does not exist, is refused before any process starts.
@@ -403,26 +315,13 @@ def check_plant(scenario: Scenario) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``cosim run``."""
-    parser.add_argument("scenario", nargs="?", default=None, help="scenario TOML file or shipped name (default: the paper's)")
-    parser.add_argument("--duration", type=float, default=None, metavar="S", help="simulated time [s]")
-    parser.add_argument("--plant", default=None, help="'fmu:<path>' or 'python:<module:Class>'")
+    common.add_scenario_arguments(parser)
     parser.add_argument("--log", default=None, metavar="PATH", help="MCAP file to write (default: logs/<run-id>.mcap)")
-    parser.add_argument("--mode", choices=("lockstep", "realtime"), default=None)
-    parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout (times in s)")
 
 
 def main(args: argparse.Namespace) -> int:
     """``cosim run``: exit status 0 if every node completed and the log is whole."""
-    flags = {"run.duration": args.duration, "plant": args.plant, "run.mode": args.mode, "log.path": args.log}
-    scenario = load_scenario(args.scenario, {key: value for key, value in flags.items() if value is not None})
-    check_plant(scenario)
-    overrides = []
-    if args.duration is not None:
-        overrides += ["--duration", repr(float(args.duration))]
-    if args.plant is not None:
-        overrides += ["--plant", args.plant]
-    if args.mode is not None:
-        overrides += ["--mode", args.mode]
-    summary = run_scenario(scenario, args.scenario, overrides, Path(args.log) if args.log else None)
+    summary = run(common.scenario_from_args(args, log_path=args.log), log=args.log)
     print(summary.to_json() if args.json else summary.to_text(), flush=True)
     return 0 if summary.ok else 1

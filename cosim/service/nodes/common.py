@@ -13,7 +13,8 @@ from types import FrameType
 
 from cosim import jsonable
 from cosim.errors import PeerLostError, TransportError, WaitTimeout
-from cosim.scenario import Scenario, load_scenario
+from cosim.scenario import Scenario
+from cosim.scenario.arguments import add_scenario_arguments, scenario_from_args
 from cosim.service.transport import NodeSession
 
 #: Prefix of the one line of JSON a node prints on stdout when it ends (read by ``cosim run``).
@@ -149,27 +150,24 @@ def open_session(config: NodeConfig, name: str, subscribe: Sequence[str]) -> Nod
     )
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The arguments every node verb takes."""
-    parser.add_argument("scenario", nargs="?", default=None, help="scenario TOML file or shipped name (default: the paper's)")
+def add_arguments(parser: argparse.ArgumentParser, *, optional_recorder: bool = True) -> None:
+    """The arguments of a node verb: the scenario, the run id and the zenoh endpoints."""
+    add_scenario_arguments(parser)
     parser.add_argument("--run-id", required=True, help="the run's id (same for every node of the run)")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                         help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; default: the "
                              "scenario's, else loopback with a free port)")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="zenoh endpoint of a peer, e.g. tcp/10.0.0.2:7447 (repeatable)")
-    parser.add_argument("--duration", type=float, default=None, help="simulated time [s] (overrides the scenario)")
-    parser.add_argument("--plant", default=None, help="'fmu:<path>' or 'python:<module:Class>' (overrides the scenario)")
-    parser.add_argument("--mode", choices=("lockstep", "realtime"), default=None, help="overrides the scenario")
-    parser.add_argument("--without", action="append", default=[], choices=("recorder",),
-                        help="run without this node (no log)")
+    if optional_recorder:
+        parser.add_argument("--without", action="append", default=[], choices=("recorder",),
+                            help="run without this node (no log)")
 
 
 def config_from_args(args: argparse.Namespace, log_path: str | Path | None = None) -> NodeConfig:
-    """Load the scenario named on the command line and apply the overrides."""
-    flags = {"run.duration": args.duration, "plant": args.plant, "run.mode": args.mode, "log.path": log_path}
-    scenario = load_scenario(args.scenario, {key: value for key, value in flags.items() if value is not None})
-    peers = tuple(p for p in ("plant", "controller", "recorder") if p not in args.without)
+    """The node's configuration from its command line."""
+    scenario = scenario_from_args(args, log_path)
+    peers = tuple(p for p in ("plant", "controller", "recorder") if p not in getattr(args, "without", ()))
     return NodeConfig(scenario, args.run_id, tuple(args.listen), tuple(args.connect), peers)
 
 

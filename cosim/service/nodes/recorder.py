@@ -212,7 +212,7 @@ def _print_progress(stats: _Stats, Ts: float, wall_s: float) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``cosim record``."""
-    common.add_arguments(parser)
+    common.add_arguments(parser, optional_recorder=False)
     parser.add_argument("--log", default=None, metavar="PATH", help="MCAP file to write (default: logs/<run-id>.mcap)")
     parser.add_argument("--progress", action="store_true", help="print progress lines (JSON) on stdout")
 

@@ -1,0 +1,124 @@
+"""The summary of a ``cosim run``: how each node ended, and the run's metrics from its log."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+from controller.metrics import RunMetrics
+from cosim import jsonable
+from cosim.errors import LogError
+from cosim.service.nodes.common import NodeResult
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What a run did, from the nodes' results and the log.
+
+    Attributes
+    ----------
+    ok : bool
+    run_id : str
+    log : str
+        The MCAP log's path.
+    replay : str
+        The command that replays the log in Rerun.
+    wall_s : float
+        Wall time of the sample loop [s] (the plant's, start barrier to end).
+    total_s : float
+        Wall time of the whole command, process starts included [s].
+    samples_per_s : float
+        Controlled samples per second of ``wall_s``.
+    metrics : RunMetrics
+        Tracking error, constraint margin, solve times [s], fallbacks, misses, from the log.
+    rejected : int
+        Messages rejected by all nodes (another run, an unexpected k, undecodable).
+    reason : str
+        How it ended, in words: each failing node's own cause once, or the plant's "completed".
+    """
+
+    ok: bool
+    run_id: str
+    log: str
+    replay: str
+    wall_s: float
+    total_s: float
+    samples_per_s: float
+    metrics: RunMetrics
+    rejected: int
+    reason: str
+
+    @property
+    def samples(self) -> int:
+        """Controlled samples logged (``K`` when the run completed)."""
+        return self.metrics.samples
+
+    def to_json(self) -> str:
+        """The summary as strict JSON, the metrics' fields at the top level (times in s)."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "metrics"}
+        return jsonable.dumps({**fields, **dataclasses.asdict(self.metrics)}, indent=2)
+
+    def to_text(self) -> str:
+        """The summary as a few lines for a terminal."""
+        m, us = self.metrics, 1e6
+        s = m.solve_time
+        lines = [
+            f"run {self.run_id}: {'completed' if self.ok else 'FAILED'} - {self.reason}",
+            f"  samples          {m.samples} in {self.wall_s:.3f} s ({self.samples_per_s:.0f} samples/s; "
+            f"{self.total_s:.2f} s with process start)",
+            f"  tracking error   {m.tracking_error:.6g}",
+            f"  constraint margin {m.constraint_margin:.6g}",
+            f"  solve time [us]  mean {s.mean * us:.1f}, median {s.median * us:.1f}, "
+            f"p99 {s.p99 * us:.1f}, max {s.max * us:.1f}",
+            f"  fallbacks        {m.fallbacks}",
+            f"  deadline misses  {m.deadline_misses}",
+            f"  rejected messages {self.rejected}",
+            f"  log              {self.log}",
+            f"  replay with      {self.replay}",
+        ]
+        return "\n".join(lines)
+
+
+def summarize(run_id: str, log_path: Path, results: dict[str, NodeResult | None], exit_codes: dict[str, int],
+              stderr_tails: dict[str, str], total_s: float, interrupted: bool) -> RunSummary:
+    """The summary of a finished run.
+
+    Parameters
+    ----------
+    run_id : str
+    log_path : Path
+        The recorder's MCAP file; the metrics are read from it.
+    results : dict of str to NodeResult or None
+        Each node's result (None: it printed none, e.g. it crashed or was killed).
+    exit_codes : dict of str to int
+        Each node process's exit status.
+    stderr_tails : dict of str to str
+        Each node's last line on stderr (for a node without a result).
+    total_s : float
+        Wall time of the whole command [s].
+    interrupted : bool
+        The user stopped the run (Ctrl-C, SIGTERM).
+    """
+    from cosim.log.reader import read_log
+
+    reasons = ["interrupted"] if interrupted else []
+    for node, result in results.items():
+        code = exit_codes[node]
+        if result is not None and not result.ok and result.code != "ended_by_peer":
+            reasons.append(f"{node}: {result.message}")  # the cause, once: relays are not repeated
+        elif result is None and code != 0:
+            reasons.append(f"{node} exited with status {code}: {stderr_tails.get(node) or 'no output'}")
+    metrics = RunMetrics.empty()
+    try:
+        metrics = read_log(log_path).metrics
+    except LogError as exc:
+        reasons.append(f"log: {exc}; try `cosim recover {log_path} FIXED.mcap`")
+    plant = results.get("plant")
+    wall = plant.wall_s if plant is not None else total_s
+    ok = not reasons and all(code == 0 for code in exit_codes.values())
+    reason = "; ".join(reasons) if reasons else (plant.message if plant is not None else "")
+    return RunSummary(
+        ok=ok, run_id=run_id, log=str(log_path), replay=f"cosim replay {log_path}", wall_s=wall, total_s=total_s,
+        samples_per_s=metrics.samples / wall if wall > 0 else 0.0, metrics=metrics,
+        rejected=sum(r.rejected for r in results.values() if r is not None), reason=reason,
+    )
