@@ -1,7 +1,7 @@
 """Options of the TPBVP solvers, as frozen data validated once."""
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 from controller.errors import ProblemError
 
@@ -86,6 +86,3 @@ class SolverOptions:
             if not (isinstance(value, (int, float)) and value >= 0):
                 raise ProblemError(f"solver option {name} must be a number >= 0, got {value!r}")
 
-
-#: Names of the options, for scenario validation and "did you mean" suggestions.
-OPTION_NAMES = tuple(f.name for f in fields(SolverOptions))

@@ -8,9 +8,10 @@ the scenario's initial state.
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
+
+from cosim import jsonable
 
 #: A derivation passes when both relative errors stay below this.
 THRESHOLD = 1e-5
@@ -46,7 +47,7 @@ def main(args: argparse.Namespace) -> int:
         "ok": ok,
     }
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(jsonable.dumps(report, indent=2))
     else:
         np.set_printoptions(precision=8)
         print(f"scenario          {scenario.name} (valid)")

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from controller.direct import DIRECT_METHODS, DirectOptions, direct_method_names, make_direct_controller
+from controller.direct import DirectOptions, direct_method_names, make_direct_controller
 from controller.direct.transcription import Transcription
 from controller.errors import ProblemError, StateError
 from controller.options import SolverOptions
@@ -272,7 +272,9 @@ def test_shift_moves_each_piece_one_interval_later() -> None:
 
 def test_names() -> None:
     problem = linear_problem("stable")
-    assert direct_method_names(10) == DIRECT_METHODS
+    assert direct_method_names(10) == (
+        "SQP-1", "IP-1", "NM-1", "SQP-10", "IP-10", "NM-10", "casadi-ipopt-ms10", "casadi-sqp-ms10",
+    )
     U = make_direct_controller("SQP-5", problem, direct=TIGHT).step(0.0, X0).u_hat[:-1, 0]
     assert U[0::2] == pytest.approx(U[1::2])  # five pieces, each held two intervals
     assert abs(U[0] - U[2]) > 1e-3

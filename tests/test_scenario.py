@@ -64,7 +64,7 @@ def test_default_scenario_is_the_papers_example():
     np.testing.assert_array_equal(p.P, np.diag([10.0, 35.0]))
     np.testing.assert_array_equal(p.u_min, [-np.inf, -np.inf])  # U_C = R^2
     np.testing.assert_array_equal(p.u_max, [np.inf, np.inf])
-    assert p.u_ref == "feedforward"  # the reading that reproduces Table 3 (NOTES.md)
+    assert p.u_ref == "feedforward"  # the reading that reproduces Table 3 (docs/derivation.md)
     assert s.duration == 2 * math.pi
     assert s.mode == "lockstep"
     assert s.state_names == ("prey", "predator") and s.input_names == ("u_prey", "u_predator")

@@ -155,7 +155,7 @@ def test_the_controller_node_rejects_wrong_runs_sequence_numbers_and_shapes_and_
     thread.start()
 
     def state(k, x, run=run_id):
-        return messages.PlantState(run_id=run, k=k, t_ns=k * config.Ts_ns, x=list(x)).SerializeToString()
+        return messages.PlantState(run_id=run, k=k, t_ns=messages.sample_time_ns(k, config.scenario.Ts), x=list(x)).SerializeToString()
 
     xs = [[40.0, 40.0], [40.5, 39.8], [41.0, 39.5], [float("nan"), 39.0], [42.0, 39.0]]
     bad = [

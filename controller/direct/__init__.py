@@ -25,11 +25,6 @@ from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
 from controller.result import Controller
 
-#: The baselines of the paper's example (n = 10), in Table 3's order, then CasADi's.
-DIRECT_METHODS = (
-    "SQP-1", "IP-1", "NM-1", "SQP-10", "IP-10", "NM-10", "casadi-ipopt-ms10", "casadi-sqp-ms10",
-)
-
 
 @dataclass(frozen=True)
 class DirectOptions:
@@ -56,7 +51,7 @@ class DirectOptions:
 
 
 def direct_method_names(horizon_steps: int) -> tuple[str, ...]:
-    """The names of :data:`DIRECT_METHODS` for a horizon of ``horizon_steps`` intervals."""
+    """The direct baselines for a horizon of ``horizon_steps`` intervals, in Table 3's order, then CasADi's."""
     n = horizon_steps
     return (
         "SQP-1", "IP-1", "NM-1", f"SQP-{n}", f"IP-{n}", f"NM-{n}", f"casadi-ipopt-ms{n}", f"casadi-sqp-ms{n}",

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import os
 import platform
@@ -27,6 +26,7 @@ from controller.closed_loop import ClosedLoopResult, simulate
 from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
 from controller.result import Controller
+from cosim import jsonable
 
 #: PMP methods by bench name -> (SolverOptions.method, SolverOptions.mode).
 PMP_METHODS = {"pmp": ("pmp", "fast"), "pmp-feasible": ("pmp", "feasible"), "solve_bvp": ("solve_bvp", "fast")}
@@ -227,21 +227,8 @@ def cpu_name() -> str:
 
 
 def to_json(report: Any) -> str:
-    """A report dataclass as strict JSON (inf as ``"inf"``, NaN as null)."""
-    return json.dumps(_plain(dataclasses.asdict(report)), indent=1)
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, (float, np.floating)):
-        v = float(value)
-        return v if math.isfinite(v) else (None if math.isnan(v) else ("inf" if v > 0 else "-inf"))
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
+    """A report dataclass as strict JSON (:mod:`cosim.jsonable`: inf as ``"inf"``, NaN as null)."""
+    return jsonable.dumps(report, indent=1)
 
 
 def positive_duration(text: str) -> float:

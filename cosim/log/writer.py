@@ -32,7 +32,7 @@ from typing import Any, BinaryIO
 
 from mcap.writer import CompressionType, Writer
 
-from cosim import messages
+from cosim import jsonable, messages
 from cosim.errors import LogError
 
 #: The 8 bytes every MCAP file starts and ends with.
@@ -215,7 +215,7 @@ def _run_record(run_id: str, metadata: Mapping[str, str] | None) -> dict[str, st
 def _resolved_json(resolved: str | Mapping[str, Any]) -> str:
     if isinstance(resolved, Mapping):
         try:
-            return json.dumps(resolved, sort_keys=True, allow_nan=False)
+            return jsonable.dumps(resolved, sort_keys=True)
         except (TypeError, ValueError) as exc:
             raise LogError(f"resolved scenario is not JSON-serializable: {exc}") from exc
     if resolved:

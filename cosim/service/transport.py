@@ -12,6 +12,9 @@ zenoh thread, and those threads never wait for the GIL). :meth:`NodeSession.rece
 polls the channels: it spins (yielding the CPU) for a short while, which keeps the
 lockstep round trip near the loopback latency, then sleeps in short steps; every wait has a
 deadline.
+
+One concept, kept whole (a little over 400 lines): the session's configuration, its
+declarations, the barrier and the waits depend on each other's ordering guarantees.
 """
 from __future__ import annotations
 

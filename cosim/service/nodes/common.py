@@ -15,7 +15,7 @@ from cosim import jsonable
 from cosim.errors import PeerLostError, TransportError, WaitTimeout
 from cosim.scenario import Scenario
 from cosim.scenario.arguments import add_scenario_arguments, scenario_from_args
-from cosim.service.transport import NodeSession
+from cosim.service.transport import NODES, NodeSession
 
 #: Prefix of the one line of JSON a node prints on stdout when it ends (read by ``cosim run``).
 RESULT_PREFIX = "cosim-node-result "
@@ -44,17 +44,12 @@ class NodeConfig:
     run_id: str
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
-    peers: tuple[str, ...] = ("plant", "controller", "recorder")
+    peers: tuple[str, ...] = NODES
 
     @property
     def samples(self) -> int:
         """K, the number of controls of the run (states 0..K)."""
         return int(round(self.scenario.duration / self.scenario.Ts))
-
-    @property
-    def Ts_ns(self) -> int:
-        """Sampling period [ns]."""
-        return int(round(self.scenario.Ts * 1e9))
 
     @property
     def start_timeout_s(self) -> float:
@@ -167,7 +162,7 @@ def add_arguments(parser: argparse.ArgumentParser, *, optional_recorder: bool = 
 def config_from_args(args: argparse.Namespace, log_path: str | Path | None = None) -> NodeConfig:
     """The node's configuration from its command line."""
     scenario = scenario_from_args(args, log_path)
-    peers = tuple(p for p in ("plant", "controller", "recorder") if p not in getattr(args, "without", ()))
+    peers = tuple(p for p in NODES if p not in getattr(args, "without", ()))
     return NodeConfig(scenario, args.run_id, tuple(args.listen), tuple(args.connect), peers)
 
 

@@ -7,7 +7,6 @@ finishes the file and leaves, so every sample sent before the end is in the log.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections import deque
@@ -15,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim import messages
+from cosim import jsonable, messages
 from cosim.errors import CosimError, LogError, MessageError, PeerLostError, TransportError
 from cosim.log.writer import LogWriter
 from cosim.service.nodes import common
@@ -207,7 +206,7 @@ def _complete(stats: _Stats, end) -> bool:
 
 
 def _print_progress(stats: _Stats, Ts: float, wall_s: float) -> None:
-    print(PROGRESS_PREFIX + json.dumps(stats.progress(Ts, wall_s)), file=sys.stdout, flush=True)
+    print(PROGRESS_PREFIX + jsonable.dumps(stats.progress(Ts, wall_s)), file=sys.stdout, flush=True)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
