@@ -1,7 +1,8 @@
 """``cosim check``: validate a scenario and check its derived PMP equations.
 
 Runs before any process starts and on any user model: the scenario is loaded (every key
-checked), the PMP equations are derived, the field is compared with finite differences
+checked), its plant is opened once (an FMU's mapping checked against the controller's states
+and inputs: ``cosim check --plant fmu:X.fmu`` checks a plant swap), the PMP equations are derived, the field is compared with finite differences
 of the Hamiltonian and the co-state with finite differences of the optimal cost, both at
 the scenario's initial state.
 """
@@ -30,14 +31,17 @@ def main(args: argparse.Namespace) -> int:
     from controller.check import check_costate, check_field
     from controller.derivation import derive
     from cosim.scenario.arguments import scenario_from_args
+    from cosim.scenario.build import check_plant
 
     scenario = scenario_from_args(args)
+    plant = check_plant(scenario)
     problem = scenario.problem
     costate = check_costate(problem, 0.0, scenario.x0, scenario.solver)
     field = check_field(derive(problem, scenario.solver), 0.0, scenario.x0, costate.lam0)
     ok = costate.relative_error < THRESHOLD and field.relative_error < THRESHOLD
     report = {
         "scenario": scenario.name,
+        "plant": plant,
         "x0": scenario.x0.tolist(),
         "field_vs_dH": field.relative_error,
         "costate_vs_dJ": costate.relative_error,
@@ -51,6 +55,7 @@ def main(args: argparse.Namespace) -> int:
     else:
         np.set_printoptions(precision=8)
         print(f"scenario          {scenario.name} (valid)")
+        print(f"plant             {plant} (opened; states and inputs match the controller's)")
         print(f"x0                {scenario.x0}")
         print(f"field vs dH       {field.relative_error:.2e} relative (derived x', lam' vs differences of H)")
         print(f"co-state vs dJ*   {costate.relative_error:.2e} relative (lam(t0) {costate.lam0} "

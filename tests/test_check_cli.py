@@ -2,11 +2,14 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 import textwrap
 
 from user_models import PENDULUM_SOURCE
+
+from plants.fmu import build_fmu
 
 
 def run_check(*args: str) -> tuple[int, dict]:
@@ -44,3 +47,16 @@ def test_check_runs_on_a_users_model_file(tmp_path):
     code, report = run_check(str(tmp_path / "pendulum.toml"))
     assert code == 0, report
     assert report["costate_vs_dJ"] < 1e-5
+
+
+def test_check_opens_the_plant_and_checks_a_plant_swap(tmp_path):
+    code, report = run_check("--plant", "fmu:builtin:lotka_volterra")
+    assert code == 0 and report["plant"].startswith("FMU builtin:lotka_volterra (FMI 2.0 CS)")
+    assert "prey <- x1" in report["plant"] and "u_predator <- u2" in report["plant"]
+    fmu = tmp_path / "lv.fmu"
+    shutil.copy(build_fmu("lotka_volterra"), fmu)
+    done = subprocess.run([sys.executable, "-m", "cosim.cli", "check", "--plant", f"fmu:{fmu}"],
+                          capture_output=True, text=True, timeout=120)
+    # The FMU's variables are x1, x2, u1, u2: nothing is bound by position; the message says what to write.
+    assert done.returncode == 2 and "no variable named 'prey'" in done.stderr
+    assert 'states = { prey = "x1", predator = "x2" }' in done.stderr

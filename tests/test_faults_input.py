@@ -34,6 +34,9 @@ CASES: dict[str, tuple[str, str, tuple[str, ...]]] = {
     "unknown state in a constraint": ("(x2 - 51.5)", "(x3 - 51.5)", ("x3",)),
     "unknown FMU variable": ('[plant]\nkind = "python"', FMU_PLANT + 'states = { prey = "x9", predator = "x2" }\n[unused]\nkind = "python"',
                              ("x9",)),
+    "FMU mapping of the wrong size": ('[plant]\nkind = "python"',
+                                      FMU_PLANT + 'states = { prey = "x1", predator = "x2", third = "x1" }\n[unused]\nkind = "python"',
+                                      ("controller's 2 states", "'third'")),
 }
 
 _CHILD = r'''

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from importlib import resources
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from cosim.scenario import (
     scenario_from_mapping,
     shipped_scenarios,
 )
+from plants.fmu import build_fmu
 from plants.lotka_volterra import LotkaVolterra
 from plants.spec import PlantSpec
 
@@ -152,9 +154,13 @@ def test_load_by_path_and_missing_file(tmp_path):
 
 
 def test_with_overrides(tmp_path, monkeypatch):
+    (tmp_path / "models").mkdir()
+    shutil.copy(build_fmu("lotka_volterra"), tmp_path / "models" / "lv.fmu")
     monkeypatch.chdir(tmp_path)
     s = load_scenario()
-    o = s.with_overrides({"run.duration": 20.0, "run.mode": "realtime", "log.path": "run.mcap", "plant": "fmu:models/lv.fmu"})
+    mapping = {"plant.states": {"prey": "x1", "predator": "x2"}, "plant.inputs": {"u_prey": "u1", "u_predator": "u2"}}
+    o = s.with_overrides({"run.duration": 20.0, "run.mode": "realtime", "log.path": "run.mcap",
+                          "plant": "fmu:models/lv.fmu", **mapping})
     assert (o.duration, o.mode, o.log.path) == (20.0, "realtime", Path("run.mcap"))
     assert o.plant.kind == "fmu" and o.plant.path == str(tmp_path / "models" / "lv.fmu")  # from the cwd
     assert o.plant.rtol == s.plant.rtol  # kept from the scenario's plant
@@ -207,9 +213,11 @@ def test_dotted_overrides_reach_every_kind_of_place():
 
 def test_overrides_are_recorded_and_rebuild_the_same_scenario(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    s = load_scenario("paper", {"run.duration": 1.0, "plant": "fmu:lv.fmu"})
+    shutil.copy(build_fmu("lotka_volterra"), tmp_path / "lv.fmu")
+    mapping = {"plant.states": {"prey": "x1", "predator": "x2"}, "plant.inputs": {"u_prey": "u1", "u_predator": "u2"}}
+    s = load_scenario("paper", {"run.duration": 1.0, "plant": "fmu:lv.fmu", **mapping})
     assert s.source == "paper"
-    assert s.overrides == (
+    assert s.overrides[:2] == (
         ("run.duration", 1.0),
         ("plant", {"kind": "fmu", "rtol": 1e-10, "atol": 1e-10, "path": str(tmp_path / "lv.fmu")}),  # as applied
     )
@@ -218,7 +226,7 @@ def test_overrides_are_recorded_and_rebuild_the_same_scenario(tmp_path, monkeypa
     # overrides on top of overrides: an override at a key makes the earlier ones at or below it moot
     t = s.with_overrides({"controller.Q": [[1.0, 0.0], [0.0, 2.0]]})
     t = t.with_overrides({"controller.Q.1.1": 5.0}).with_overrides({"controller.Q": [3.0, 4.0]})
-    assert dict(t.overrides) == {"run.duration": 1.0, "plant": s.overrides[1][1], "controller.Q": [3.0, 4.0]}
+    assert dict(t.overrides) == {"run.duration": 1.0, "plant": s.overrides[1][1], **mapping, "controller.Q": [3.0, 4.0]}
     assert load_scenario(t.source, dict(t.overrides)).resolved() == t.resolved()
     (tmp_path / "mine.toml").write_text(PAPER)
     mine = load_scenario(Path("mine.toml"), {"controller.Ts": 0.002})
@@ -228,10 +236,11 @@ def test_overrides_are_recorded_and_rebuild_the_same_scenario(tmp_path, monkeypa
 
 
 def test_plant_shorthand_keeps_the_scenarios_settings():
-    fmu = load_scenario(None, {"plant": {"kind": "fmu", "path": "builtin:lotka_volterra", "states": {"prey": "x1"},
+    fmu = load_scenario(None, {"plant": {"kind": "fmu", "path": "builtin:lotka_volterra", "states": {"predator": "x2", "prey": "x1"},
                                          "interface": "me", "rtol": 1e-9}})
     other = fmu.with_overrides({"plant": "fmu:builtin:lotka_volterra"})
-    assert (other.plant.states, other.plant.interface, other.plant.rtol) == ({"prey": "x1"}, "me", 1e-9)
+    assert (other.plant.states, other.plant.interface, other.plant.rtol) == ({"prey": "x1", "predator": "x2"}, "me", 1e-9)
+    assert list(other.plant.states) == ["prey", "predator"]  # in the controller's order, whatever the table's
     python = fmu.with_overrides({"plant": "python:plants.lotka_volterra:LotkaVolterra"})
     assert (python.plant.kind, python.plant.rtol, python.plant.states) == ("python", 1e-9, {})
     no_plant = parse(_controller_first()).with_overrides({"plant": "fmu:builtin:lotka_volterra"})
@@ -357,7 +366,8 @@ def test_plant_tables_are_checked_with_the_plants_words(table, words):
 
 
 def test_plant_files_resolve_against_the_scenario_folder(tmp_path):
-    s = parse(with_plant('kind = "fmu"\npath = "models/lv.fmu"\nstates = { prey = "x1", predator = "x2" }'), tmp_path)
+    mapping = 'states = { prey = "x1", predator = "x2" }\ninputs = { u_prey = "u1", u_predator = "u2" }'
+    s = parse(with_plant(f'kind = "fmu"\npath = "models/lv.fmu"\n{mapping}'), tmp_path)  # a mapping: no need to read it
     assert (s.plant.path, s.plant.states, s.plant.atol) == (str(tmp_path / "models" / "lv.fmu"), {"prey": "x1", "predator": "x2"}, 1e-12)
     builtin = parse(with_plant('kind = "fmu"\npath = "builtin:lotka_volterra"'), tmp_path)
     assert builtin.plant.path == "builtin:lotka_volterra"
@@ -687,3 +697,39 @@ def test_missing_tables_and_keys_are_named():
 def test_toml_syntax_errors_give_the_line():
     message = error(edit("Ts = 0.001", "Ts = = 0.001"))
     assert message.startswith("scenario 'test' is not valid TOML") and "line" in message
+
+
+# --- an FMU's mapping: by name, never by position -------------------------------------------
+
+
+def _fmu_copy(tmp_path: Path) -> Path:
+    path = tmp_path / "lv.fmu"
+    shutil.copy(build_fmu("lotka_volterra"), path)
+    return path
+
+
+def test_an_fmu_without_a_mapping_is_bound_by_name(tmp_path):
+    fmu = _fmu_copy(tmp_path)
+    text = _controller_first().replace("x0 = [40.0, 40.0]", "x0 = [40.0, 40.0]")
+    renamed = text.replace('model = "plants.lotka_volterra:LotkaVolterra"', 'model = "plants.chained_lv:ChainedLotkaVolterra"')
+    renamed = renamed.replace("params = { alpha = 0.25, beta = 0.25, gamma = 0.008, delta = 0.008 }", "params = { n = 2 }")
+    s = parse(renamed).with_overrides({"plant": f"fmu:{fmu}"})  # states x1, x2 and inputs u1, u2: the FMU's names
+    assert (s.plant.states, s.plant.inputs) == ({"x1": "x1", "x2": "x2"}, {"u1": "u1", "u2": "u2"})
+
+
+def test_an_fmu_whose_names_differ_is_refused_with_its_variables_and_a_mapping_to_fill_in(tmp_path):
+    fmu = _fmu_copy(tmp_path)
+    with pytest.raises(ConfigError) as info:
+        load_scenario(None, {"plant": f"fmu:{fmu}"})  # the paper's states are prey, predator
+    message = str(info.value)
+    assert message.startswith("[plant] lv.fmu has no variable named 'prey'")
+    assert "Its outputs and locals: x1, x2" in message and "its inputs: u1, u2" in message
+    assert 'states = { prey = "x1", predator = "x2" }' in message and "[plant]" in message
+
+
+def test_an_fmu_mapping_of_the_wrong_size_is_refused_at_load(tmp_path):
+    fmu = _fmu_copy(tmp_path)
+    three = {"plant": f"fmu:{fmu}", "plant.states": {"prey": "x1", "predator": "x2", "third": "x1"},
+             "plant.inputs": {"u_prey": "u1", "u_predator": "u2"}}
+    with pytest.raises(ConfigError, match=r"states must map each of the controller's 2 states .* 'third' is not one"):
+        load_scenario(None, three)

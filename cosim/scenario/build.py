@@ -11,6 +11,7 @@ raises a :class:`~cosim.errors.ConfigError` naming its key, as a file would be f
 """
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -25,10 +26,11 @@ from cosim.scenario.expressions import StateExpression, TimeVector, state_expres
 from cosim.scenario.paths import FILE_KEYS, absolute, resolve
 from cosim.scenario.problems import kind
 from cosim.scenario.scenario import AuthConfig, LogConfig, ModelRef, Scenario, TLSConfig, TransportConfig
-from plants.errors import ModelError, PlantConfigError
+from plants.errors import FMUError, ModelError, PlantConfigError
+from plants.fmu import map_by_name
 from plants.loading import construct, load_class
 from plants.python_model import model_names
-from plants.spec import PlantSpec
+from plants.spec import BUILTIN_MAPPINGS, BUILTIN_PREFIX, PlantSpec
 
 #: What the controller needs of its model (controller.problem.ControlAffineModel).
 CONTROLLER_MODEL_ATTRIBUTES = ("state_names", "input_names", "f", "g")
@@ -70,7 +72,7 @@ def build_scenario(
         controller_model=model_ref,
         problem=problem,
         solver=c.solver.options,
-        plant=_plant(doc.plant, model_ref, base_dir),
+        plant=_plant(doc.plant, model_ref, base_dir, tuple(names), tuple(problem.model.input_names)),
         x0=x0,
         duration=doc.run.duration,
         mode=doc.run.mode,
@@ -230,8 +232,12 @@ def _describe(expr: TimeVector | StateExpression) -> str:
 # --- plant, transport, log -----------------------------------------------------------------
 
 
-def _plant(table: schema.PythonPlant | schema.FMUPlant | None, model: ModelRef, base_dir: Path) -> PlantSpec:
-    """The plant's spec, files absolute; the controller's model as a Python plant if none is given."""
+def _plant(
+    table: schema.PythonPlant | schema.FMUPlant | None, model: ModelRef, base_dir: Path,
+    state_names: tuple[str, ...], input_names: tuple[str, ...],
+) -> PlantSpec:
+    """The plant's spec, files absolute, an FMU's mapping resolved by name; the controller's
+    model as a Python plant if none is given."""
     if table is None:
         given = schema.default_plant(model.ref, model.params)
     else:
@@ -240,9 +246,33 @@ def _plant(table: schema.PythonPlant | schema.FMUPlant | None, model: ModelRef, 
             if key in given:
                 given[key] = absolute(FILE_KEYS[("plant", key)], given[key], base_dir)
     try:
-        return PlantSpec(**given)
-    except PlantConfigError as exc:
+        spec = PlantSpec(**given)
+        return _mapped(spec, state_names, input_names) if spec.kind == "fmu" else spec
+    except (PlantConfigError, FMUError) as exc:
         raise ConfigError(f"[plant] {exc}") from exc
+
+
+def _mapped(spec: PlantSpec, state_names: tuple[str, ...], input_names: tuple[str, ...]) -> PlantSpec:
+    """An FMU spec whose mapping names exactly the controller's states and inputs, in their order.
+
+    A missing mapping is taken by name (the built-in FMUs' defaults, else the FMU's own variable
+    names), never by position; one that names other states or inputs is refused.
+    """
+    states, inputs = spec.states, spec.inputs
+    if not states or not inputs:
+        if spec.path.startswith(BUILTIN_PREFIX):
+            default_states, default_inputs = BUILTIN_MAPPINGS[spec.path[len(BUILTIN_PREFIX):]]
+        else:
+            default_states, default_inputs = map_by_name(spec.path, spec.interface, state_names, input_names)
+        states, inputs = states or default_states, inputs or default_inputs
+    for key, mapping, names, what in (("states", states, state_names, "state"), ("inputs", inputs, input_names, "input")):
+        if set(mapping) != set(names) or len(mapping) != len(names):
+            missing = "".join(f"; missing: {n}" for n in names if n not in mapping)
+            extra = "".join(f"; {n!r} is not one of them" for n in mapping if n not in names)
+            raise PlantConfigError(
+                f"{key} must map each of the controller's {len(names)} {what}s {names} to an FMU variable{missing}{extra}"
+            )
+    return dataclasses.replace(spec, states={n: states[n] for n in state_names}, inputs={n: inputs[n] for n in input_names})
 
 
 def _existing_file(text: str, base_dir: Path, where: str) -> Path:
@@ -268,3 +298,33 @@ def _transport(t: schema.TransportTable, base_dir: Path) -> TransportConfig:
 
 def _log(log: schema.LogTable) -> LogConfig:
     return LogConfig(Path(log.dir), None if log.path is None else Path(log.path), log.chunk_size, log.chunk_duration)
+
+
+def check_plant(scenario: Scenario) -> str:
+    """Open and close the scenario's plant once; a one-line description of it.
+
+    So a missing model file or FMU, an FMU variable that does not exist, or a plant whose
+    states or inputs are not the controller's is refused before any process starts.
+
+    Raises
+    ------
+    ConfigError
+        The plant's states or inputs are not the controller's, by name and order.
+    plants.errors.PlantError
+        The plant cannot be built as the scenario says.
+    """
+    from plants.spec import open_plant
+
+    spec = scenario.plant
+    with open_plant(spec, scenario.base_dir) as plant:
+        names = (tuple(plant.state_names), tuple(plant.input_names))
+    if names != (scenario.state_names, scenario.input_names):
+        raise ConfigError(
+            f"[plant] the plant's states {names[0]} and inputs {names[1]} are not the controller's "
+            f"{scenario.state_names} and {scenario.input_names}; name them alike (a Python plant) or map them "
+            "(an FMU's [plant] states and inputs)"
+        )
+    if spec.kind == "python":
+        return f"Python model {spec.model}"
+    mapping = ", ".join(f"{k} <- {v}" for k, v in {**spec.states, **spec.inputs}.items())
+    return f"FMU {spec.path} (FMI {spec.fmi_version} {spec.interface.upper()}): {mapping}"

@@ -28,6 +28,7 @@ from types import FrameType
 
 from cosim.errors import ConfigError
 from cosim.scenario import Scenario, format_override, load_source
+from cosim.scenario.build import check_plant
 from cosim.service.nodes import common
 from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
 from cosim.service.nodes.recorder import PROGRESS_PREFIX
@@ -297,20 +298,6 @@ def _terminate(children: list[_Child]) -> None:
         except subprocess.TimeoutExpired:
             child.process.kill()
             child.process.wait()
-
-
-def check_plant(scenario: Scenario) -> None:
-    """Open and close the scenario's plant once, so a missing model file or FMU, or an FMU
-    variable that does not exist, is refused before any process starts.
-
-    Raises
-    ------
-    plants.errors.PlantError
-        The plant cannot be built as the scenario says.
-    """
-    from plants.spec import open_plant
-
-    open_plant(scenario.plant, scenario.base_dir).close()
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,7 +1,8 @@
 """What an FMU is and whether a scenario's mapping fits it: every check made before loading a binary.
 
 :func:`read_fmu` checks the archive, its ``modelDescription.xml``, the FMI version and
-interface and the platform binaries; :func:`fit_mapping` checks the states, inputs,
+interface and the platform binaries; :func:`map_by_name` maps a controller's names onto the
+FMU's own (never by position); :func:`fit_mapping` checks the states, inputs,
 parameters and start values a scenario names against the variables the FMU declares.
 Each refusal is an :class:`plants.errors.FMUError` naming the problem and the fix.
 """
@@ -9,7 +10,7 @@ from __future__ import annotations
 
 import difflib
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -98,6 +99,53 @@ def default_mapping(path: str | Path, interface: str) -> tuple[dict[str, str], d
     outputs = {v.name: v.name for v in md.modelVariables if v.causality == "output" and v.type in REAL_TYPES}
     inputs = {v.name: v.name for v in md.modelVariables if v.causality == "input" and v.type in REAL_TYPES}
     return outputs, inputs
+
+
+def map_by_name(
+    path: str | Path, interface: str, state_names: Sequence[str], input_names: Sequence[str]
+) -> tuple[dict[str, str], dict[str, str]]:
+    """Map a controller's states and inputs onto the FMU variables of the same names.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.fmu`` file.
+    interface : {"cs", "me"}
+    state_names, input_names : sequence of str
+        The controller's names, in vector order.
+
+    Returns
+    -------
+    states, inputs : dict of str to str
+        Identity maps in the controller's order.
+
+    Raises
+    ------
+    FMUError
+        Some name is not a readable (state) or input variable of the FMU: the message lists the
+        FMU's variables and suggests a ``[plant]`` mapping to fill in. Nothing is bound by position.
+    """
+    path = Path(path)
+    md = read_fmu(path, interface)
+    readable = [v.name for v in md.modelVariables if v.causality in READABLE and v.type in REAL_TYPES]
+    settable = [v.name for v in md.modelVariables if v.causality == "input" and v.type in REAL_TYPES]
+    missing = [n for n in state_names if n not in readable] + [n for n in input_names if n not in settable]
+    if not missing:
+        return {n: n for n in state_names}, {n: n for n in input_names}
+
+    def table(names: Sequence[str], candidates: list[str]) -> str:
+        # A template in the FMU's own order, to be checked: the pairing is the user's to decide.
+        picks = [candidates[i] if i < len(candidates) else "?" for i in range(len(names))]
+        return "{ " + ", ".join(f'{n} = "{v}"' for n, v in zip(names, picks)) + " }"
+
+    raise FMUError(
+        f"{path.name} has no variable named {missing[0]!r}"
+        f"{' (nor ' + ', '.join(map(repr, missing[1:])) + ')' if missing[1:] else ''}, so the controller's "
+        f"states {tuple(state_names)} and inputs {tuple(input_names)} cannot be mapped by name. Its outputs and "
+        f"locals: {', '.join(readable) or 'none'}; its inputs: {', '.join(settable) or 'none'}. Map them in the "
+        f"scenario, e.g.\n[plant]\nkind = \"fmu\"\npath = \"{path}\"\nstates = {table(state_names, readable)}"
+        f"\ninputs = {table(input_names, settable)}"
+    )
 
 
 @dataclass(frozen=True)
