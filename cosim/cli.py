@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from importlib import metadata
 
 from cosim.errors import LIBRARY_ERRORS
 
@@ -21,7 +22,8 @@ VERBS: dict[str, tuple[str, str]] = {
     "plot": ("cosim.log.plot", "write the paper's figures as PNG from MCAP logs"),
     "inspect": ("cosim.log.inspect", "print what an MCAP log holds"),
     "recover": ("cosim.log.recover", "salvage an MCAP log whose writer was killed"),
-    "check": ("cosim.check", "check a scenario and its derived co-state against finite differences"),
+    "check": ("cosim.check", "check a scenario, its plant and its derived co-state against finite differences"),
+    "scenarios": ("cosim.scenario.catalogue", "list the shipped scenarios (or print one with --show NAME)"),
     "bench": ("cosim.bench.command", "run the benchmarks (solver, table3, ...)"),
 }
 
@@ -30,6 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``cosim`` console script; returns the exit status."""
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(prog="cosim", description="co-simulation for PMP-based NMPC")
+    parser.add_argument("--version", action="version", version=f"cosim {metadata.version('cosim-pmp')}")
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
     chosen = argv[0] if argv else None
     for verb, (module, help_) in VERBS.items():

@@ -61,9 +61,9 @@ SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
         ("iterations", "uint32", False),
         ("status", "string", False),       # solver status name, e.g. "converged"
         ("message", "string", False),      # why, in words
-        ("residual", "double", False),     # max-norm of the TPBVP residual
+        ("residual", "double", False),     # max-norm of the TPBVP residual; NaN when fallback (no root accepted)
         ("fallback", "bool", False),       # u comes from the shifted previous solution
-        ("cost", "double", False),         # J~ of the predicted solution (eq. 19)
+        ("cost", "double", False),         # J~ of the predicted solution (eq. 19); NaN when fallback
         ("x_ref", "double", True),         # (nx,) x_ref(t_k)
         ("constraint", "double", True),    # (nc,) C_i(x_k); <= 0 is admissible
         ("candidate", "string", False),    # which root won (constraint-respecting mode)

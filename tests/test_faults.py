@@ -254,3 +254,40 @@ def test_frozen_controller_in_real_time_is_ridden_out_on_held_controls(tmp_path)
     assert longest.size >= 0.6 * freeze_s / 0.01 - 1
     held = [states[int(k)] for k in [longest[0] - 1, *longest]]
     assert held[1:] == held[:-1]
+
+
+def _cosim_run_killing(tmp_path: Path, victim: str) -> tuple[dict, Path]:
+    """`cosim run` with one node killed (-9) once the run is under way; its JSON summary and log."""
+    log = tmp_path / "run.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "run", "--duration", "60", "--log", str(log), "--json"],
+        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        children = _run_children(psutil.Process(proc.pid))
+        _wait_for_chunks(log)
+        verb = {"recorder": "record", "plant": "plant", "controller": "controller"}[victim]
+        (target,) = [c for c in children if c.cmdline()[3:4] == [verb]]  # python -m cosim.cli VERB ...
+        target.send_signal(signal.SIGKILL)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return json.loads(out), log
+
+
+def test_a_killed_recorder_gives_a_summary_of_what_the_log_holds_and_the_recover_command(tmp_path):
+    summary, log = _cosim_run_killing(tmp_path, "recorder")
+    salvaged = read_log(log, salvage=True)
+    assert not summary["ok"] and salvaged.truncated
+    assert summary["samples"] == salvaged.metrics.samples >= 100  # not 0: the complete chunks are counted
+    assert summary["tracking_error"] == salvaged.metrics.tracking_error
+    assert f"cosim recover {log} FIXED.mcap" in summary["reason"]
+
+
+def test_a_killed_plant_gives_the_sample_loops_wall_time_from_the_log(tmp_path):
+    summary, log = _cosim_run_killing(tmp_path, "plant")
+    run = read_log(log)
+    assert not summary["ok"] and summary["wall_s"] == run.wall_s < summary["total_s"]
+    assert summary["samples_per_s"] == summary["samples"] / run.wall_s

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -18,11 +19,13 @@ from synthetic_log import CENTER, RADIUS, RESOLVED, TOML, payloads, synth, write
 from cosim import messages
 from cosim.cli import main as cli
 from cosim.errors import LogError, TruncatedLogError
+from cosim.inprocess import simulate
 from cosim.log.inspect import summarize
 from cosim.log.reader import read_log
 from cosim.log.recover import recover
 from cosim.log.regions import disks
 from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD, VERSIONS_RECORD, LogWriter
+from cosim.scenario import load_scenario, scenario_from_mapping
 
 SYNTH = Path(__file__).with_name("synthetic_log.py")
 
@@ -193,6 +196,32 @@ def test_kill9_then_recover_loses_at_most_the_last_chunk(tmp_path):
     assert set(report.metadata) == {RUN_RECORD, SCENARIO_RECORD, VERSIONS_RECORD}
 
 
+def test_salvage_reads_what_a_killed_writer_left_and_equals_the_recovered_file(tmp_path):
+    path, _ = _kill_writer(tmp_path, 350, hold=True)
+    salvaged = read_log(path, salvage=True)
+    assert salvaged.truncated and salvaged.samples == 300  # three complete 0.1 s chunks
+    recover(path, tmp_path / "fixed.mcap")
+    fixed = read_log(tmp_path / "fixed.mcap")
+    assert not fixed.truncated and fixed.metadata == salvaged.metadata
+    np.testing.assert_array_equal(salvaged.x, fixed.x)
+    np.testing.assert_array_equal(salvaged.u, fixed.u)
+
+
+def test_a_damaged_chunk_names_cosim_recover_and_salvage_keeps_the_chunks_before_it(tmp_path, log300):
+    data = bytearray(log300.read_bytes())
+    # Flip a byte in the middle of the file: some chunk's CRC (or compression) no longer holds.
+    middle = len(data) // 2
+    data[middle] ^= 0xFF
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(LogError, match=r"damaged.*cosim recover .* FIXED\.mcap"):
+        read_log(bad)
+    salvaged = read_log(bad, salvage=True)
+    assert salvaged.truncated and 0 < salvaged.samples < 300
+    good = read_log(log300)
+    np.testing.assert_array_equal(salvaged.x, good.x[: salvaged.samples])
+
+
 def test_kill9_while_writing_keeps_every_complete_chunk(tmp_path):
     path, last = _kill_writer(tmp_path, 3000, hold=False, stop_at=450)
     report = recover(path, tmp_path / "fixed.mcap")
@@ -294,3 +323,17 @@ def test_names_and_disk_come_from_the_shipped_scenario(tmp_path, run300):
     [(center, radius)] = disks(run)
     np.testing.assert_array_equal(center, [100.0, 51.5])
     assert radius == 5.0
+
+
+def test_inspect_shows_the_scenario_as_run_which_loads_back_as_that_scenario(tmp_path, capsys):
+    scenario = load_scenario("paper", {"plant": "fmu:builtin:lotka_volterra", "run.mode": "realtime",
+                                       "run.duration": 0.005})
+    path = simulate(scenario).save(tmp_path / "swapped.mcap")
+    summary = summarize(read_log(path))
+    assert 'kind = "fmu"' in summary.scenario and 'mode = "realtime"' in summary.scenario
+    assert 'kind = "python"' in summary.scenario_given and 'mode = "lockstep"' in summary.scenario_given
+    again = scenario_from_mapping(tomllib.loads(summary.scenario), base_dir=tmp_path, name="paper")
+    assert again.resolved() == scenario.resolved()
+    assert cli(["inspect", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "scenario (as run: resolved)" in out and 'path = "builtin:lotka_volterra"' in out

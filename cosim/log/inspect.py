@@ -8,6 +8,8 @@ from controller.metrics import RunMetrics
 from cosim import jsonable
 from cosim.log.reader import RunLog, read_log
 from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD
+from cosim.scenario.render import to_toml
+from cosim.scenario.schema import READER_KEYS
 
 
 @dataclass(frozen=True)
@@ -30,7 +32,9 @@ class LogSummary:
     start_time, host : str
         Wall clock and host of the run (from the metadata).
     scenario : str
-        The scenario as given (TOML text).
+        The scenario as run: the resolved scenario (overrides, plant swaps and defaults in), as TOML.
+    scenario_given : str
+        The scenario as given (its TOML text, before overrides).
     ended : str
         How the run ended (its EndOfRun), or ``"no end-of-run message"``.
     """
@@ -44,12 +48,14 @@ class LogSummary:
     start_time: str
     host: str
     scenario: str
+    scenario_given: str
     ended: str
 
 
 def summarize(run: RunLog) -> LogSummary:
     """Summary of one run."""
     meta = run.metadata.get(RUN_RECORD, {})
+    resolved = run.scenario_resolved
     ended = "no end-of-run message"
     if run.end is not None:
         ended = f"{'ok' if run.end.ok else 'failed'} after {run.end.samples} samples ({run.end.node}: {run.end.reason})"
@@ -62,12 +68,13 @@ def summarize(run: RunLog) -> LogSummary:
         metrics=run.metrics,
         start_time=meta.get("start_time", ""),
         host=meta.get("host", ""),
-        scenario=run.metadata.get(SCENARIO_RECORD, {}).get("toml", ""),
+        scenario=to_toml({k: v for k, v in resolved.items() if k not in READER_KEYS}) if resolved else "",
+        scenario_given=run.metadata.get(SCENARIO_RECORD, {}).get("toml", ""),
         ended=ended,
     )
 
 
-def format_summary(summary: LogSummary) -> str:
+def format_summary(summary: LogSummary, given: bool = False) -> str:
     """The text ``cosim inspect`` prints."""
     ms, m = 1e3, summary.metrics
     s = m.solve_time
@@ -87,8 +94,9 @@ def format_summary(summary: LogSummary) -> str:
         f"fallbacks         {m.fallbacks}",
         f"deadline misses   {m.deadline_misses}",
     ]
-    if summary.scenario:
-        lines += ["scenario (as given)", *(f"  {line}" for line in summary.scenario.splitlines())]
+    text, title = (summary.scenario_given, "as given") if given else (summary.scenario, "as run: resolved")
+    if text:
+        lines += [f"scenario ({title})", *(f"  {line}" for line in text.splitlines())]
     return "\n".join(lines)
 
 
@@ -96,10 +104,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``cosim inspect``."""
     parser.add_argument("log", metavar="LOG.mcap", help="a cosim MCAP log")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON (times in s)")
+    parser.add_argument("--given", action="store_true", help="show the scenario as given instead of as run")
 
 
 def main(args: argparse.Namespace) -> int:
     """Run ``cosim inspect``."""
     summary = summarize(read_log(args.log))
-    print(jsonable.dumps(summary, indent=2) if args.json else format_summary(summary))
+    print(jsonable.dumps(summary, indent=2) if args.json else format_summary(summary, args.given))
     return 0

@@ -6,6 +6,7 @@ carries), foreign channels are skipped. A file whose writer was killed is refuse
 """
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import math
@@ -62,6 +63,8 @@ class RunLog:
     iterations : ndarray of int64, shape (K,)
     status, candidate : ndarray of str, shape (K,)
     residual, cost : ndarray, shape (K,)
+        Of the solution behind the control; NaN where the control is a fallback (the shifted
+        previous plan: no root was accepted that sample, so it has no residual or cost of its own).
     fallback, deadline_miss : ndarray of bool, shape (K,)
     horizon_t : ndarray, shape (K, N+1)
         Horizon grid [s].
@@ -75,6 +78,10 @@ class RunLog:
     counts : dict of str to int
         Messages per topic.
     end : RunEnd or None
+    wall_time_ns : ndarray of int64, shape (K,)
+        Wall clock [ns] at which the plant published each state (0 where none was logged).
+    truncated : bool
+        Read with ``salvage`` from a file whose end is missing or damaged.
     """
 
     k: np.ndarray
@@ -102,6 +109,8 @@ class RunLog:
     input_names: tuple[str, ...]
     counts: dict[str, int]
     end: RunEnd | None
+    wall_time_ns: np.ndarray
+    truncated: bool = False
 
     @property
     def samples(self) -> int:
@@ -121,6 +130,12 @@ class RunLog:
                              self.fallback[rows], self.status[rows], self.deadline_miss)
 
     @property
+    def wall_s(self) -> float:
+        """Wall time from the first to the last state the plant published [s] (NaN if < 2)."""
+        published = self.wall_time_ns[self.wall_time_ns > 0]
+        return float(published.max() - published.min()) * 1e-9 if published.size >= 2 else math.nan
+
+    @property
     def Ts(self) -> float:
         """Sampling period [s]: the median spacing of the sample times (NaN if < 2 rows)."""
         if self.k.size < 2:
@@ -138,8 +153,8 @@ class RunLog:
         return value if isinstance(value, dict) else {}
 
 
-def _open_checked(path: str | os.PathLike[str]) -> bytes:
-    """The bytes of an MCAP file that has both magics; our errors otherwise."""
+def _open_checked(path: str | os.PathLike[str], salvage: bool = False) -> bytes:
+    """The bytes of an MCAP file that has both magics (with ``salvage``, only the first); our errors otherwise."""
     name = os.fspath(path)
     try:
         with open(name, "rb") as file:
@@ -150,7 +165,7 @@ def _open_checked(path: str | os.PathLike[str]) -> bytes:
         raise LogError(f"cannot read log {name!r}: {exc.strerror}") from exc
     if not data.startswith(MAGIC):
         raise LogError(f"{name!r} is not an MCAP file (it does not start with the MCAP magic bytes)")
-    if len(data) < 2 * len(MAGIC) or not data.endswith(MAGIC):
+    if not salvage and (len(data) < 2 * len(MAGIC) or not data.endswith(MAGIC)):
         raise TruncatedLogError(
             f"{name!r} ends before its MCAP footer (was its writer killed?); "
             f"salvage it with `cosim recover {name} FIXED.mcap`"
@@ -158,16 +173,19 @@ def _open_checked(path: str | os.PathLike[str]) -> bytes:
     return data
 
 
-def iter_decoded(path: str | os.PathLike[str]) -> Iterator[tuple[Schema | None, Channel, McapMessage, Any]]:
+def iter_decoded(
+    path: str | os.PathLike[str], salvage: bool = False
+) -> Iterator[tuple[Schema | None, Channel, McapMessage, Any]]:
     """Messages of a finished log, cosim ones decoded by the mcap protobuf decoder factory.
 
     Yields ``(schema, channel, message, decoded)`` in file order; ``decoded`` is None for
     channels that are not cosim protobuf channels (foreign channels are skipped, not
     errors). Any damage (bad records, bad compression, payloads that are not their
-    schema) raises :class:`LogError`.
+    schema) raises :class:`LogError` - or, with ``salvage``, ends the messages: those of every
+    complete chunk before the damage (or the end of a file whose writer was killed) are yielded.
     """
     name = os.fspath(path)
-    data = _open_checked(name)
+    data = _open_checked(name, salvage)
     factory = DecoderFactory()
     decoders: dict[int, Any] = {}
     prefix = messages.PACKAGE + "."
@@ -186,18 +204,27 @@ def iter_decoded(path: str | os.PathLike[str]) -> Iterator[tuple[Schema | None, 
     # exception types on damaged input (McapError, struct.error, ZstdError, DecodeError,
     # KeyError, ...); every one of them means "damaged log".
     except Exception as exc:
-        raise LogError(f"{name!r} is damaged or not a cosim log: {type(exc).__name__}: {exc}") from exc
+        if salvage:
+            return
+        raise LogError(
+            f"{name!r} is damaged or not a cosim log: {type(exc).__name__}: {exc}; `cosim recover {name} FIXED.mcap` "
+            "salvages every complete chunk before the damage"
+        ) from exc
 
 
-def read_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, str]]:
-    """The metadata records of a finished log, by record name."""
+def read_metadata(path: str | os.PathLike[str], salvage: bool = False) -> dict[str, dict[str, str]]:
+    """The metadata records of a finished log (with ``salvage``, of what is readable), by record name."""
     name = os.fspath(path)
-    data = _open_checked(name)
+    data = _open_checked(name, salvage)
+    records: dict[str, dict[str, str]] = {}
     try:
-        reader = make_reader(io.BytesIO(data))
-        return {record.name: dict(record.metadata) for record in reader.iter_metadata()}
+        reader = NonSeekingReader(io.BytesIO(data)) if salvage else make_reader(io.BytesIO(data))
+        for record in reader.iter_metadata():
+            records[record.name] = dict(record.metadata)
     except Exception as exc:  # untrusted bytes, see iter_decoded
-        raise LogError(f"{name!r} has damaged metadata: {type(exc).__name__}: {exc}") from exc
+        if not salvage:
+            raise LogError(f"{name!r} has damaged metadata: {type(exc).__name__}: {exc}") from exc
+    return records
 
 
 class _Columns:
@@ -212,23 +239,39 @@ class _Columns:
         self.run_ids: set[str] = set()
 
 
-def read_log(path: str | os.PathLike[str]) -> RunLog:
+def read_log(path: str | os.PathLike[str], *, salvage: bool = False) -> RunLog:
     """Read a finished cosim MCAP log into a :class:`RunLog`.
+
+    Parameters
+    ----------
+    path : str or PathLike
+    salvage : bool
+        Read what a truncated or damaged file still holds (every complete chunk before the
+        end or the damage) instead of refusing it; the result then says ``truncated``.
 
     Raises
     ------
     LogError
         Missing file, not an MCAP file, damaged, or no cosim channels in it.
     TruncatedLogError
-        The file ends before its footer (writer killed): run ``cosim recover``.
+        The file ends before its footer (writer killed): run ``cosim recover`` (or pass ``salvage``).
     """
+    try:
+        return _read(path, salvage=False)
+    except LogError:
+        if not salvage:
+            raise
+        return dataclasses.replace(_read(path, salvage=True), truncated=True)
+
+
+def _read(path: str | os.PathLike[str], salvage: bool) -> RunLog:
     name = os.fspath(path)
-    metadata = read_metadata(name)
+    metadata = read_metadata(name, salvage)
     cols = _Columns()
     prefix = messages.PACKAGE + "."
     kinds: dict[int, str] = {}  # channel id -> message type
     targets = {"PlantState": cols.state, "Control": cols.control, "HorizonSolution": cols.horizon}
-    for schema, channel, _message, decoded in iter_decoded(name):
+    for schema, channel, _message, decoded in iter_decoded(name, salvage):
         if decoded is None:
             continue
         kind = kinds.get(channel.id)
@@ -307,6 +350,7 @@ def _assemble(cols: _Columns, run_id: str, metadata: dict[str, dict[str, str]]) 
         fallback=scalar(controls, "fallback", False, bool),
         cost=scalar(controls, "cost", np.nan, float),
         deadline_miss=scalar(states, "deadline_miss", False, bool),
+        wall_time_ns=scalar(states, "wall_time_ns", 0, np.int64),
         horizon_t=horizon_t,
         x_hat=x_hat,
         lam=lam,

@@ -180,10 +180,11 @@ def _toml_or_text(text: str) -> Any:
 def format_override(key: str, value: Any) -> str:
     """``"KEY=VALUE"`` with VALUE written as a TOML inline value: the inverse of :func:`parse_override`."""
     _segments(key)
-    return f"{key}={_toml(_plain(value))}"
+    return f"{key}={toml_value(_plain(value))}"
 
 
-def _toml(value: Any) -> str:
+def toml_value(value: Any) -> str:
+    """``value`` (numbers, booleans, strings, lists, tables) as a TOML inline value."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, int):
@@ -195,12 +196,12 @@ def _toml(value: Any) -> str:
     if isinstance(value, str):
         return _toml_string(value)
     if isinstance(value, list):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
     if isinstance(value, dict):
         if not value:
             return "{}"
         keys = (k if _BARE_KEY.match(k) else _toml_string(k) for k in map(str, value))
-        return "{ " + ", ".join(f"{k} = {_toml(v)}" for k, v in zip(keys, value.values())) + " }"
+        return "{ " + ", ".join(f"{k} = {toml_value(v)}" for k, v in zip(keys, value.values())) + " }"
     raise ConfigError(f"override value {kind(value)} has no TOML form; use numbers, booleans, strings, lists and tables")
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +25,7 @@ class RunSummary:
     replay : str
         The command that replays the log in Rerun.
     wall_s : float
-        Wall time of the sample loop [s] (the plant's, start barrier to end).
+        Wall time of the sample loop [s]: from the plant's first to its last published state.
     total_s : float
         Wall time of the whole command, process starts included [s].
     samples_per_s : float
@@ -63,7 +64,7 @@ class RunSummary:
         m, us = self.metrics, 1e6
         s = m.solve_time
         lines = [
-            f"run {self.run_id}: {'completed' if self.ok else 'FAILED'} - {self.reason}",
+            f"run {self.run_id} completed" if self.ok else f"run {self.run_id} FAILED: {self.reason}",
             f"  samples          {m.samples} in {self.wall_s:.3f} s ({self.samples_per_s:.0f} samples/s; "
             f"{self.total_s:.2f} s with process start)",
             f"  tracking error   {m.tracking_error:.6g}",
@@ -108,13 +109,19 @@ def summarize(run_id: str, log_path: Path, results: dict[str, NodeResult | None]
             reasons.append(f"{node}: {result.message}")  # the cause, once: relays are not repeated
         elif result is None and code != 0:
             reasons.append(f"{node} exited with status {code}: {stderr_tails.get(node) or 'no output'}")
-    metrics = RunMetrics.empty()
+    metrics, log_wall = RunMetrics.empty(), math.nan
     try:
-        metrics = read_log(log_path).metrics
+        log = read_log(log_path, salvage=True)
+        metrics, log_wall = log.metrics, log.wall_s
+        if log.truncated:
+            reasons.append(f"the log {log_path} is truncated (its writer was killed, or it is damaged): its "
+                           f"{metrics.samples} complete samples are counted here; `cosim recover {log_path} "
+                           "FIXED.mcap` writes a finished copy")
     except LogError as exc:
-        reasons.append(f"log: {exc}; try `cosim recover {log_path} FIXED.mcap`")
+        reasons.append(f"log: {exc}")
     plant = results.get("plant")
-    wall = plant.wall_s if plant is not None else total_s
+    # The sample loop's wall time: from the log's publish times, whoever died; else what the plant said.
+    wall = log_wall if math.isfinite(log_wall) else plant.wall_s if plant is not None else total_s
     ok = not reasons and all(code == 0 for code in exit_codes.values())
     reason = "; ".join(reasons) if reasons else (plant.message if plant is not None else "")
     return RunSummary(

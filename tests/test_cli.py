@@ -1,0 +1,35 @@
+"""The command line's own verbs and flags: ``--version``, ``cosim scenarios``."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import tomllib
+from importlib import metadata
+
+from cosim.scenario import load_scenario, shipped_scenarios
+
+
+def cosim(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], capture_output=True, text=True, timeout=60)
+
+
+def test_version_is_the_installed_distributions():
+    done = cosim("--version")
+    assert done.returncode == 0 and done.stdout.strip() == f"cosim {metadata.version('cosim-pmp')}"
+
+
+def test_scenarios_lists_every_shipped_scenario_with_its_description():
+    lines = cosim("scenarios").stdout.splitlines()
+    for name in shipped_scenarios():
+        description = load_scenario(name).description
+        assert description and any(line.split()[0] == name and line.endswith(description) for line in lines if line)
+
+
+def test_a_shown_scenario_copied_to_a_file_is_the_same_scenario(tmp_path):
+    text = cosim("scenarios", "--show", "stabilisation").stdout
+    (tmp_path / "mine.toml").write_text(text)
+    assert tomllib.loads(text)["description"] == load_scenario("stabilisation").description
+    mine, shipped = load_scenario(tmp_path / "mine.toml").resolved(), load_scenario("stabilisation").resolved()
+    assert {k: v for k, v in mine.items() if k != "name"} == {k: v for k, v in shipped.items() if k != "name"}
+    missing = cosim("scenarios", "--show", "nope")
+    assert missing.returncode == 2 and "no shipped scenario 'nope'; shipped: paper" in missing.stderr
