@@ -13,6 +13,7 @@ state ``x_K`` has no control and no reference of its own).
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,6 +62,36 @@ def constraint_margins(constraint: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class ConstraintMetrics:
+    """How one constraint ``C_i(x) <= 0`` fared over a run.
+
+    Attributes
+    ----------
+    name : str
+    margin : float
+        ``min_k -C_i(x_k)``: > 0 kept out, < 0 entered.
+    violations : int
+        Samples with ``C_i(x_k) > 0``.
+    """
+
+    name: str
+    margin: float
+    violations: int
+
+    @property
+    def kept(self) -> bool:
+        """True if no sample violated the constraint."""
+        return self.violations == 0
+
+    @property
+    def verdict(self) -> str:
+        """In words: kept out, or ENTERED and for how many samples."""
+        if self.kept:
+            return f"kept out: min margin {self.margin:.3g}"
+        return f"ENTERED: min margin {self.margin:.3g}, {self.violations} samples inside"
+
+
+@dataclass(frozen=True)
 class RunMetrics:
     """How well a closed loop tracked, kept its constraints and solved in time.
 
@@ -86,6 +117,8 @@ class RunMetrics:
         Real-time mode: samples over which the previous control was held.
     statuses : dict of str to int
         Samples per solver status.
+    constraints : tuple of ConstraintMetrics
+        Each constraint's margin and violations, in the problem's order.
     """
 
     samples: int
@@ -97,6 +130,7 @@ class RunMetrics:
     not_converged: int
     deadline_misses: int = 0
     statuses: dict[str, int] = field(default_factory=dict)
+    constraints: tuple[ConstraintMetrics, ...] = ()
 
     @classmethod
     def empty(cls) -> RunMetrics:
@@ -114,6 +148,7 @@ class RunMetrics:
         fallback: np.ndarray,
         status: np.ndarray,
         deadline_miss: np.ndarray | None = None,
+        constraint_names: Sequence[str] | None = None,
     ) -> RunMetrics:
         """The metrics of K controlled samples.
 
@@ -128,12 +163,20 @@ class RunMetrics:
         fallback : ndarray of bool, shape (K,)
         status : ndarray of str, shape (K,)
         deadline_miss : ndarray of bool, shape (K,), optional
+        constraint_names : sequence of str, optional
+            The nc constraints' names (default ``C1 ... Cnc``).
         """
         errors = tracking_errors(x, x_ref)
         errors = errors[np.isfinite(errors)]
         margins = constraint_margins(constraint)
         status = np.asarray(status, dtype=str)
         samples = int(status.shape[0])
+        c = np.asarray(constraint, dtype=float)
+        names = list(constraint_names or []) + [f"C{i + 1}" for i in range(len(constraint_names or []), c.shape[1])]
+        each = tuple(
+            ConstraintMetrics(names[i], float(-c[:, i].max()) if samples else float("nan"), int(np.count_nonzero(c[:, i] > 0)))
+            for i in range(c.shape[1])
+        )
         return cls(
             samples=samples,
             tracking_error=float(errors.mean()) if errors.size else float("nan"),
@@ -144,4 +187,5 @@ class RunMetrics:
             not_converged=int(np.count_nonzero(status != "converged")),
             deadline_misses=0 if deadline_miss is None else int(np.count_nonzero(deadline_miss)),
             statuses=dict(sorted(Counter(status.tolist()).items())),
+            constraints=each,
         )

@@ -17,7 +17,7 @@ from controller import make_controller
 from controller.closed_loop import ClosedLoopResult
 from controller.closed_loop import simulate as closed_loop
 from controller.metrics import RunMetrics
-from cosim.log.writer import write_closed_loop
+from cosim.log.writer import run_metadata, write_closed_loop
 from cosim.scenario import Scenario
 from plants.spec import open_plant
 
@@ -74,13 +74,15 @@ class SimulationResult:
 
     @property
     def metrics(self) -> RunMetrics:
-        """Tracking error, constraint margin, solve-time statistics, fallbacks."""
-        return self.loop.metrics
+        """Tracking error, constraint margins (by the scenario's names), solve-time statistics, fallbacks."""
+        loop = self.loop
+        return RunMetrics.of(loop.x[:-1], loop.x_ref, loop.constraint, loop.solve_time, loop.fallback, loop.status,
+                             constraint_names=self.scenario.constraint_names)
 
     def save(self, path: str | os.PathLike[str], run_id: str = "inprocess") -> Path:
         """Write the run as the MCAP log a zenoh run of the same scenario writes; return the path."""
         sc = self.scenario
-        write_closed_loop(path, run_id, sc.Ts, self.loop, metadata={"scenario": sc.name, "mode": "inprocess"},
+        write_closed_loop(path, run_id, sc.Ts, self.loop, metadata=run_metadata(sc, "inprocess"),
                           scenario_toml=sc.source_text, scenario_resolved=sc.resolved())
         return Path(path)
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import cosim
 from controller import make_controller
 from controller.closed_loop import simulate
 from cosim.log.reader import read_log
@@ -123,3 +124,22 @@ def test_kill_9_of_the_controller_stops_the_others(tmp_path):
     ref = simulate(make_controller(scenario.problem, scenario.solver), open_plant(scenario.plant, scenario.base_dir),
                    scenario.x0, scenario.duration, scenario.Ts)
     assert np.array_equal(run.x[: n], ref.x[: n]) and np.array_equal(run.u[:n], ref.u[:n])
+
+
+# The paper's Gaussian penalty in fast mode cuts through the disk from (40, 40); from the
+# reference's start (110, 50) the path never comes near it.
+@pytest.mark.parametrize("x0, enters", [([40.0, 40.0], True), ([110.0, 50.0], False)], ids=["through", "clear"])
+def test_the_summary_says_in_words_which_constraint_was_entered_and_for_how_long(tmp_path, x0, enters):
+    scenario = load_scenario("paper", {"run.duration": 0.2, "run.x0": x0, "controller.solver.mode": "fast"})
+    summary = cosim.run(scenario, log=tmp_path / "run.mcap", progress=False)
+    log = read_log(summary.log)
+    inside = int(np.count_nonzero(log.constraint[log.controlled, 0] > 0))
+    (disk,) = summary.metrics.constraints
+    assert (disk.name, disk.violations, inside > 0) == ("disk", inside, enters)
+    text = summary.to_text()
+    if inside:
+        assert f"disk              ENTERED: min margin {disk.margin:.3g}, {inside} samples inside" in text
+    else:
+        assert f"disk              kept out: min margin {disk.margin:.3g}" in text
+    assert "plant             Python model plants.lotka_volterra:LotkaVolterra" in text
+    assert json.loads(summary.to_json())["constraints"] == [{"name": "disk", "margin": disk.margin, "violations": inside}]

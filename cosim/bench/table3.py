@@ -117,7 +117,7 @@ def run_table3(out: str | os.PathLike[str], figures: str | os.PathLike[str] | No
     scenarios : sequence of str, optional
         Subset of :data:`VARIANTS`' scenario names.
     """
-    from cosim.log.writer import write_closed_loop
+    from cosim.log.writer import run_metadata, write_closed_loop
 
     known = dict(VARIANTS)
     chosen_scenarios = list(scenarios or known)
@@ -149,7 +149,7 @@ def run_table3(out: str | os.PathLike[str], figures: str | os.PathLike[str] | No
                 base = timed.result.metrics.solve_time.mean
             path = folder / f"{method}.mcap"
             write_closed_loop(path, method, scenario.Ts, timed.result,
-                            metadata={"bench": "table3", "scenario": name, "method": method},
+                            metadata=run_metadata(scenario, "inprocess", bench="table3", method=method),
                             scenario_toml=scenario.source_text, scenario_resolved=scenario.resolved())
             column = paper_column(method)
             paper = PAPER.get(column or "", (math.nan,) * 4)

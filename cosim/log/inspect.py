@@ -87,8 +87,7 @@ def format_summary(summary: LogSummary, given: bool = False) -> str:
         "channels",
         *(f"  {topic:<40} {count}" for topic, count in summary.channels.items()),
         f"tracking error    {m.tracking_error:.6g} (mean |x - x_ref|)",
-        f"constraint margin {m.constraint_margin:.6g} (min -max_i C_i; > 0 admissible), "
-        f"{m.violations} samples violating",
+        *(f"{c.name:<17} {c.verdict}" for c in m.constraints),
         f"solve time [ms]   mean {s.mean * ms:.4g}  median {s.median * ms:.4g}  p99 {s.p99 * ms:.4g}  max {s.max * ms:.4g}",
         f"solver status     {', '.join(f'{k}: {v}' for k, v in m.statuses.items())}",
         f"fallbacks         {m.fallbacks}",

@@ -127,7 +127,18 @@ class RunLog:
         """The run's metrics over its controlled rows (:class:`controller.metrics.RunMetrics`)."""
         rows = self.controlled
         return RunMetrics.of(self.x[rows], self.x_ref[rows], self.constraint[rows], self.solve_time[rows],
-                             self.fallback[rows], self.status[rows], self.deadline_miss)
+                             self.fallback[rows], self.status[rows], self.deadline_miss, self.constraint_names)
+
+    @property
+    def constraint_names(self) -> tuple[str, ...]:
+        """Names of the constraint columns (``C1 ... Cnc`` for a log that does not name them)."""
+        text = self.metadata.get(RUN_RECORD, {}).get("constraint_names", "[]")
+        try:
+            names = json.loads(text)
+        except json.JSONDecodeError:
+            names = []
+        valid = isinstance(names, list) and len(names) == self.constraint.shape[1] and all(isinstance(n, str) for n in names)
+        return tuple(names) if valid else tuple(f"C{i + 1}" for i in range(self.constraint.shape[1]))
 
     @property
     def wall_s(self) -> float:

@@ -28,12 +28,15 @@ import time
 from collections.abc import Mapping
 from importlib import metadata as _importlib_metadata
 from types import TracebackType
-from typing import Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 from mcap.writer import CompressionType, Writer
 
 from cosim import jsonable, messages
 from cosim.errors import LogError
+
+if TYPE_CHECKING:
+    from cosim.scenario import Scenario
 
 #: The 8 bytes every MCAP file starts and ends with.
 MAGIC = b"\x89MCAP0\r\n"
@@ -191,6 +194,15 @@ class LogWriter:
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         self.finish()
+
+
+def run_metadata(scenario: Scenario, mode: str, **extra: str) -> dict[str, str]:
+    """The ``cosim.run`` items every log of ``scenario`` carries (``mode``: how it ran).
+
+    ``constraint_names`` (JSON) names the columns of the logged constraint values.
+    """
+    return {"scenario": scenario.name, "mode": mode, "Ts": repr(scenario.Ts),
+            "constraint_names": jsonable.dumps(scenario.constraint_names), **extra}
 
 
 def _run_record(run_id: str, metadata: Mapping[str, str] | None) -> dict[str, str]:

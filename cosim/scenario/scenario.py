@@ -186,6 +186,11 @@ class Scenario:
         return tuple(self.problem.model.state_names)
 
     @property
+    def constraint_names(self) -> tuple[str, ...]:
+        """Names of the constraints ``C_i(x) <= 0``, in the order the controller reports their values."""
+        return tuple(penalty.name for penalty in self.problem.penalties)
+
+    @property
     def input_names(self) -> tuple[str, ...]:
         """Names of the inputs, in order."""
         return tuple(self.problem.model.input_names)

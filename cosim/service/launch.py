@@ -219,7 +219,7 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
             f"scenario {scenario.name!r} was parsed from text, so the node processes cannot load it; "
             "save it to a .toml file and load that with cosim.load_scenario(path)"
         )
-    check_plant(scenario)
+    plant = check_plant(scenario)
     start = time.monotonic()
     run_id = new_run_id()
     if log is not None:
@@ -265,7 +265,7 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
             signal.signal(s, handler)
         console.done()
     return summarize(
-        run_id, log_path, {c.node: c.result for c in children}, {c.node: c.process.returncode for c in children},
+        run_id, plant, log_path, {c.node: c.result for c in children}, {c.node: c.process.returncode for c in children},
         {c.node: c.stderr[-1] if c.stderr else "" for c in children}, time.monotonic() - start, interrupted,
     )
 

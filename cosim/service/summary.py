@@ -20,6 +20,8 @@ class RunSummary:
     ----------
     ok : bool
     run_id : str
+    plant : str
+        Which plant ran: the Python model or the FMU with its mapping.
     log : str
         The MCAP log's path.
     replay : str
@@ -40,6 +42,7 @@ class RunSummary:
 
     ok: bool
     run_id: str
+    plant: str
     log: str
     replay: str
     wall_s: float
@@ -65,28 +68,33 @@ class RunSummary:
         s = m.solve_time
         lines = [
             f"run {self.run_id} completed" if self.ok else f"run {self.run_id} FAILED: {self.reason}",
-            f"  samples          {m.samples} in {self.wall_s:.3f} s ({self.samples_per_s:.0f} samples/s; "
+            f"  plant             {self.plant}",
+            f"  samples           {m.samples} in {self.wall_s:.3f} s ({self.samples_per_s:.0f} samples/s; "
             f"{self.total_s:.2f} s with process start)",
-            f"  tracking error   {m.tracking_error:.6g}",
-            f"  constraint margin {m.constraint_margin:.6g}",
-            f"  solve time [us]  mean {s.mean * us:.1f}, median {s.median * us:.1f}, "
-            f"p99 {s.p99 * us:.1f}, max {s.max * us:.1f}",
-            f"  fallbacks        {m.fallbacks}",
-            f"  deadline misses  {m.deadline_misses}",
+            f"  tracking error    {m.tracking_error:.6g} (mean |x - x_ref|)",
+            *(f"  {c.name:<17} {c.verdict}" for c in m.constraints),
+            f"  solve time        median {s.median * us:.1f} us, p99 {s.p99 * us:.1f} us, max {s.max * us:.1f} us "
+            f"(mean {s.mean * us:.1f} us)",
+            f"  fallbacks         {m.fallbacks}",
+            f"  deadline misses   {m.deadline_misses}",
             f"  rejected messages {self.rejected}",
-            f"  log              {self.log}",
-            f"  replay with      {self.replay}",
+            f"  log               {self.log}",
+            f"  replay with       {self.replay}",
         ]
         return "\n".join(lines)
 
 
-def summarize(run_id: str, log_path: Path, results: dict[str, NodeResult | None], exit_codes: dict[str, int],
-              stderr_tails: dict[str, str], total_s: float, interrupted: bool) -> RunSummary:
+
+def summarize(run_id: str, plant: str, log_path: Path, results: dict[str, NodeResult | None],
+              exit_codes: dict[str, int], stderr_tails: dict[str, str], total_s: float,
+              interrupted: bool) -> RunSummary:
     """The summary of a finished run.
 
     Parameters
     ----------
     run_id : str
+    plant : str
+        Which plant ran, in words.
     log_path : Path
         The recorder's MCAP file; the metrics are read from it.
     results : dict of str to NodeResult or None
@@ -119,13 +127,13 @@ def summarize(run_id: str, log_path: Path, results: dict[str, NodeResult | None]
                            "FIXED.mcap` writes a finished copy")
     except LogError as exc:
         reasons.append(f"log: {exc}")
-    plant = results.get("plant")
+    node = results.get("plant")
     # The sample loop's wall time: from the log's publish times, whoever died; else what the plant said.
-    wall = log_wall if math.isfinite(log_wall) else plant.wall_s if plant is not None else total_s
+    wall = log_wall if math.isfinite(log_wall) else node.wall_s if node is not None else total_s
     ok = not reasons and all(code == 0 for code in exit_codes.values())
-    reason = "; ".join(reasons) if reasons else (plant.message if plant is not None else "")
+    reason = "; ".join(reasons) if reasons else (node.message if node is not None else "")
     return RunSummary(
-        ok=ok, run_id=run_id, log=str(log_path), replay=f"cosim replay {log_path}", wall_s=wall, total_s=total_s,
+        ok=ok, run_id=run_id, plant=plant, log=str(log_path), replay=f"cosim replay {log_path}", wall_s=wall, total_s=total_s,
         samples_per_s=metrics.samples / wall if wall > 0 else 0.0, metrics=metrics,
         rejected=sum(r.rejected for r in results.values() if r is not None), reason=reason,
     )

@@ -16,7 +16,7 @@ import numpy as np
 
 from cosim import jsonable, messages
 from cosim.errors import CosimError, LogError, MessageError, PeerLostError, TransportError
-from cosim.log.writer import LogWriter
+from cosim.log.writer import LogWriter, run_metadata
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeConfig, NodeResult
 
@@ -79,7 +79,7 @@ def run(config: NodeConfig, progress: bool = False) -> NodeResult:
     path = log_path(config)
     writer = LogWriter(
         path, config.run_id,
-        metadata={"scenario": scenario.name, "mode": scenario.mode, "Ts": repr(scenario.Ts)},
+        metadata=run_metadata(scenario, scenario.mode),
         scenario_toml=scenario.source_text, scenario_resolved=scenario.resolved(),
         **_chunking(config),
     )
