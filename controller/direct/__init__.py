@@ -1,4 +1,4 @@
-"""The direct NMPC baselines by name: the paper's scipy methods and CasADi multiple shooting.
+"""The direct NMPC baselines by name: the paper's scipy methods, CasADi multiple shooting and do-mpc.
 
 ``make_direct_controller("SQP-10", problem, options)`` returns a
 :class:`~controller.result.Controller` solving the same problem (model, cost, penalties,
@@ -11,6 +11,11 @@ Names
     input values over the horizon (Section 4.2); ``p`` divides ``n``: 1 or ``n`` in the paper.
 ``casadi-ipopt-ms<n>``, ``casadi-sqp-ms<n>``
     CasADi multiple shooting with ``N = n`` intervals, IPOPT or ``sqpmethod``.
+``do-mpc``
+    The do-mpc framework's MPC (orthogonal collocation, IPOPT) on the same problem, model,
+    horizon and references; its own grid, not the RK4 one (:mod:`controller.direct.do_mpc`).
+    A peer rather than one of the paper's baselines: :func:`peer_method_names`, not
+    :func:`direct_method_names`, lists it.
 """
 from __future__ import annotations
 
@@ -18,6 +23,7 @@ import difflib
 import re
 from dataclasses import dataclass
 
+from controller.direct import do_mpc
 from controller.direct.multiple_shooting import NLP_SOLVERS, MultipleShootingController
 from controller.direct.single_shooting import SCIPY_METHODS, ScipyDirectController
 from controller.errors import ProblemError
@@ -58,6 +64,11 @@ def direct_method_names(horizon_steps: int) -> tuple[str, ...]:
     )
 
 
+def peer_method_names() -> tuple[str, ...]:
+    """The NMPC frameworks a user might pick instead of ours, measured beside the baselines: do-mpc."""
+    return (do_mpc.NAME,)
+
+
 def make_direct_controller(
     name: str,
     problem: OptimalControlProblem,
@@ -69,7 +80,7 @@ def make_direct_controller(
     Parameters
     ----------
     name : str
-        E.g. ``"SQP-10"`` or ``"casadi-sqp-ms10"``.
+        E.g. ``"SQP-10"``, ``"casadi-sqp-ms10"`` or ``"do-mpc"``.
     problem : OptimalControlProblem
         The problem the PMP controller solves.
     options : SolverOptions, optional
@@ -103,7 +114,9 @@ def make_direct_controller(
                 f"use 'casadi-{casadi_match.group(1)}-ms{n}'"
             )
         return MultipleShootingController(problem, casadi_match.group(1), name=name, **settings)
-    known = direct_method_names(n)
+    if name == do_mpc.NAME:
+        return do_mpc.DoMPCController(problem, **settings)
+    known = direct_method_names(n) + peer_method_names()
     close = difflib.get_close_matches(name, known, n=1)
     hint = f"; did you mean {close[0]!r}?" if close else ""
     raise ProblemError(f"unknown direct method {name!r}: choose one of {', '.join(known)}{hint}")

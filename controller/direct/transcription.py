@@ -4,7 +4,8 @@
 exactly as the PMP solver's grid does (``n`` sampling intervals of ``Ts``, ``substeps`` RK4
 steps each) and compiles the pieces every direct baseline needs: one RK4 interval with its
 cost quadrature, the terminal cost, the references, the constraints, and a single-shooting
-cost with its exact gradient.
+cost with its exact gradient; and the dynamics and the integrand themselves, for a baseline
+that discretises them its own way (do-mpc's collocation).
 """
 from __future__ import annotations
 
@@ -49,6 +50,8 @@ class Transcription:
         dynamics = ca.gradient(equations.hamiltonian(t, x, u, lam, 1.0), lam)
         integrand = equations.cost_integrand(t, x, u, 1.0)
         x_ref = equations.reference(t)[0]
+        self.dynamics = ca.Function("dynamics", [x, u], [dynamics], ["x", "u"], ["x_dot"])
+        self.integrand = ca.Function("integrand", [t, x, u], [integrand], ["t", "x", "u"], ["L"])
         self.references = equations.reference
         self.constraints = equations.constraint
         self.terminal = ca.Function("terminal", [x, t], [ca.bilin(ca.DM(problem.P), x - x_ref, x - x_ref)])
