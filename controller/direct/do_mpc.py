@@ -86,8 +86,8 @@ class DoMPCController:
     keep_history : bool
         Keep do-mpc's log of every sample in ``mpc.data`` (do-mpc's default). Off by default: the
         log grows by ``np.append``, which copies it whole each sample, so ``make_step`` costs more
-        the longer the run: on the paper's scenario the kept log added a median 0.07 ms per step
-        in the first quarter of 2 pi s and 0.42 ms in the last (``benchmarks/dompc_peer.txt``),
+        the longer the run: on the paper's scenario the kept log added a median 0.10 ms per step
+        in the first quarter of 2 pi s and 0.41 ms in the last (``benchmarks/dompc_peer.txt``),
         and it grows linearly on. Off, the log is cleared before each step (outside the timed
         call) and ``make_step`` logs one sample, as in a run's first steps. The controls are the
         same either way.
