@@ -25,7 +25,7 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 from controller.closed_loop import ClosedLoopResult, simulate  # noqa: E402
-from controller.direct.do_mpc import DoMPCController, ipopt_seconds  # noqa: E402
+from controller.direct.do_mpc import DoMPCController  # noqa: E402
 from cosim.bench.common import LoadWatch, make_method  # noqa: E402
 from cosim.scenario import load_scenario  # noqa: E402
 from plants.spec import open_plant  # noqa: E402
@@ -46,7 +46,7 @@ def run(method: str, scenario, duration: float) -> tuple[ClosedLoopResult, float
 def row(name: str, result: ClosedLoopResult, build_s: float, pmp_mean: float) -> str:
     """One line of the table; times in microseconds."""
     s, m = result.solve_time * 1e6, result.metrics
-    ipopt = np.array([ipopt_seconds(r) for r in result.results]) * 1e6
+    ipopt = np.array([r.optimizer_time_ns for r in result.results]) * 1e-3
     has_ipopt = bool(np.all(np.isfinite(ipopt)))
     distance = float(np.min(np.linalg.norm(result.x - DISK_CENTRE, axis=1)))
     cells = [f"{name:14s}", f"{s.mean():9.1f}", f"{np.median(s):9.1f}", f"{np.percentile(s, 99):9.1f}",
@@ -91,7 +91,7 @@ def main() -> None:
     means = {name: float(np.mean(result.solve_time)) * 1e6 for name, (result, _) in runs.items()}
     medians = {name: float(np.median(result.solve_time)) * 1e6 for name, (result, _) in runs.items()}
     dompc = runs["do-mpc"][0]
-    ipopt = np.array([ipopt_seconds(r) for r in dompc.results]) * 1e6
+    ipopt = np.array([r.optimizer_time_ns for r in dompc.results]) * 1e-3
     print(f"do-mpc beside our PMP: scenario 'paper' closed loop from x0 = (40, 40), {args.duration:g} s, "
           f"{len(dompc.solve_time)} samples each, in one process")
     print(*machine.header(), sep="\n")

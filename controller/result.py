@@ -53,6 +53,9 @@ class ControlResult:
         The state reference at the sample time, for the log.
     constraint : ndarray, shape (nc,)
         ``C_i(x)`` of the measured state; ``<= 0`` is admissible.
+    optimizer_time_ns : int
+        Wall time of the numerical optimizer's call alone [ns], for methods that wrap one in
+        more work (do-mpc's IPOPT inside ``make_step``); -1 where the solve is the whole call.
     """
 
     u: np.ndarray
@@ -70,6 +73,7 @@ class ControlResult:
     u_hat: np.ndarray
     x_ref: np.ndarray
     constraint: np.ndarray
+    optimizer_time_ns: int = -1
 
     @property
     def success(self) -> bool:

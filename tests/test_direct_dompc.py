@@ -23,7 +23,7 @@ import scipy.optimize
 
 from controller.derivation import derive
 from controller.direct import DirectOptions, direct_method_names, make_direct_controller, peer_method_names
-from controller.direct.do_mpc import DoMPCController, ipopt_seconds
+from controller.direct.do_mpc import DoMPCController
 from controller.errors import ProblemError, StateError
 from controller.options import SolverOptions
 from controller.problem import GaussianPenalty, OptimalControlProblem
@@ -150,7 +150,7 @@ def test_objective_is_our_cost_of_its_own_prediction_penalty_included() -> None:
     assert 1.0 - without_penalty / ours > 0.2
     assert X[0] == pytest.approx(NEAR_DISK)
     assert result.lam.shape == (problem.horizon_steps + 1, 0)
-    assert 0 < ipopt_seconds(result) < result.solve_time_ns * 1e-9
+    assert 0 < result.optimizer_time_ns < result.solve_time_ns
 
 
 def test_no_warning_at_setup_nor_first_step_and_the_import_stays_lazy() -> None:

@@ -28,12 +28,10 @@ Timing
 ------
 ``ControlResult.solve_time_ns`` is the wall time of ``make_step``: what a do-mpc user waits for
 (the tvp function, do-mpc's bookkeeping and its data log included). The IPOPT call alone (CasADi's
-``nlpsol`` statistic ``t_wall_total``) is in the result's ``message`` and read back by
-:func:`ipopt_seconds`.
+``nlpsol`` statistic ``t_wall_total``) is the result's ``optimizer_time_ns``.
 """
 from __future__ import annotations
 
-import re
 import time
 import warnings
 from typing import Any
@@ -50,7 +48,6 @@ from controller.result import ControlResult
 #: The method name :func:`controller.direct.make_direct_controller` knows it by.
 NAME = "do-mpc"
 
-_IPOPT_MESSAGE = re.compile(r"IPOPT ([0-9.eE+-]+) ms")
 
 
 def _import_do_mpc() -> Any:
@@ -61,12 +58,6 @@ def _import_do_mpc() -> Any:
         )
         import do_mpc
     return do_mpc
-
-
-def ipopt_seconds(result: ControlResult) -> float:
-    """The IPOPT call alone of a :class:`DoMPCController` step [s] (NaN for other results)."""
-    found = _IPOPT_MESSAGE.search(result.message)
-    return float(found.group(1)) * 1e-3 if found else float("nan")
 
 
 class DoMPCController:
@@ -199,7 +190,6 @@ class DoMPCController:
         else:
             U, X = w[self._u_index], w[self._x_index]
         self._previous = U
-        message += f"; make_step {elapsed * 1e-6:.6f} ms, IPOPT {float(stats['t_wall_total']) * 1e3:.6f} ms"
         # IPOPT's final constraint violation and dual infeasibility (its own convergence measures).
         iterations = stats.get("iterations") or {}
         residual = max(float(iterations[k][-1]) if iterations.get(k) else np.nan for k in ("inf_pr", "inf_du"))
@@ -211,6 +201,7 @@ class DoMPCController:
             residual=residual,
             solve_time_ns=elapsed,
             cost=cost,
+            optimizer_time_ns=round(float(stats["t_wall_total"]) * 1e9),
         )
 
     def _held(self, t: float) -> np.ndarray:

@@ -148,6 +148,7 @@ class Transcription:
         residual: float,
         solve_time_ns: int,
         cost: float,
+        optimizer_time_ns: int = -1,
     ) -> ControlResult:
         """Assemble the :class:`ControlResult` for inputs ``U`` (pieces, nu) and states ``X`` (n+1, nx)."""
         n, Ts = self.problem.horizon_steps, self.problem.Ts
@@ -168,4 +169,5 @@ class Transcription:
             u_hat=np.vstack([per_interval, per_interval[-1:]]),
             x_ref=np.asarray(self.references(t)[0], dtype=float).reshape(-1),
             constraint=np.asarray(self.constraints(x), dtype=float).reshape(-1),
+            optimizer_time_ns=int(optimizer_time_ns),
         )

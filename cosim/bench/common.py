@@ -108,6 +108,8 @@ class MethodRow:
         Controller construction time [s].
     mean_ratio : float
         ``mean_ms`` over the baseline's (our PMP) ``mean_ms`` in the same run.
+    optimizer_mean_ms : float
+        Mean of the optimizer call alone [ms] for methods that wrap one (do-mpc's IPOPT); NaN otherwise.
     """
 
     method: str
@@ -126,18 +128,22 @@ class MethodRow:
     all_finite: bool
     build_s: float
     mean_ratio: float
+    optimizer_mean_ms: float = math.nan
 
     @classmethod
     def of(cls, run: TimedRun, baseline_mean_s: float) -> MethodRow:
         """The row of ``run``; ratios against ``baseline_mean_s`` [s]."""
         r, m = run.result, run.result.metrics
         s, samples = m.solve_time, m.samples
+        optimizer = np.array([c.optimizer_time_ns for c in r.results if c.optimizer_time_ns >= 0], dtype=float)
         return cls(
             method=run.method, duration_s=samples * float(r.t[1] - r.t[0]) if samples else 0.0, samples=samples,
             mean_ms=s.mean * 1e3, median_ms=s.median * 1e3, p99_ms=s.p99 * 1e3, max_ms=s.max * 1e3, sd_ms=s.sd * 1e3,
             median_iterations=float(np.median(r.iterations)) if samples else math.nan, fallbacks=m.fallbacks,
-            not_converged=m.not_converged, tracking_error=m.tracking_error, constraint_margin=m.constraint_margin, all_finite=bool(np.all(np.isfinite(r.u))), build_s=run.build_s,
+            not_converged=m.not_converged, tracking_error=m.tracking_error, constraint_margin=m.constraint_margin,
+            all_finite=bool(np.all(np.isfinite(r.u))), build_s=run.build_s,
             mean_ratio=s.mean / baseline_mean_s if baseline_mean_s > 0 else math.nan,
+            optimizer_mean_ms=float(np.mean(optimizer)) * 1e-6 if optimizer.size else math.nan,
         )
 
 
@@ -247,3 +253,8 @@ def fmt(value: float, width: int, digits: int = 3) -> str:
     if isinstance(value, float) and math.isnan(value):
         return "-".rjust(width)
     return f"{value:{width}.{digits}f}"
+
+
+def ratio(value: float, base: float, width: int = 7) -> str:
+    """``value / base`` right-aligned as ``12.3x`` in ``width``; ``-`` when there is no value."""
+    return f"{value / base:{width - 1}.1f}x" if math.isfinite(value) and base > 0 else "-".rjust(width)

@@ -22,7 +22,7 @@ import numpy as np
 
 from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
-from cosim.bench.common import BASELINE, LoadWatch, Machine, MethodRow, fmt, run_method
+from cosim.bench.common import BASELINE, LoadWatch, Machine, MethodRow, fmt, ratio, run_method
 from cosim.scenario import Scenario, load_scenario
 from plants.chained_lv import ChainedLotkaVolterra
 from plants.spec import PlantSpec, open_plant
@@ -132,8 +132,8 @@ class SolverReport:
 
 
 def solver_methods(scenario: Scenario) -> tuple[str, ...]:
-    """The solvers of table 1: ours (fast, feasible), solve_bvp, CasADi SQP multiple shooting."""
-    return ("pmp", "pmp-feasible", "solve_bvp", f"casadi-sqp-ms{scenario.problem.horizon_steps}")
+    """The solvers of table 1: ours (fast, feasible), solve_bvp, CasADi SQP multiple shooting, do-mpc."""
+    return ("pmp", "pmp-feasible", "solve_bvp", f"casadi-sqp-ms{scenario.problem.horizon_steps}", "do-mpc")
 
 
 def chain_problem(nx: int, steps: int) -> OptimalControlProblem:
@@ -329,14 +329,18 @@ def format_solver(report: SolverReport) -> str:
     lines.append(f"1. scenario {report.scenario!r} closed loop, {report.duration_s:g} s unless the duration column "
                  "says shorter; solve time per sample in us; ratio = mean / mean of pmp (same run)")
     lines.append(f"{'method':18s} {'dur s':>6s} {'samples':>7s} {'mean':>9s} {'median':>9s} {'p99':>9s} {'max':>9s} "
-                 f"{'SD':>9s} {'iter':>5s} {'fallb':>5s} {'track err':>9s} {'margin':>7s} {'build s':>7s} {'ratio':>7s}")
+                 f"{'SD':>9s} {'iter':>5s} {'fallb':>5s} {'track err':>9s} {'margin':>7s} {'build s':>7s} {'ratio':>7s} "
+                 f"{'optimizer':>9s} {'ratio':>7s}")
+    base_ms = next(r.mean_ms for r in report.rows if r.method == BASELINE)
     for r in report.rows:
         lines.append(f"{r.method:18s} {r.duration_s:6.3g} {r.samples:7d} {fmt(r.mean_ms * 1e3, 9, 1)} "
                      f"{fmt(r.median_ms * 1e3, 9, 1)} {fmt(r.p99_ms * 1e3, 9, 1)} {fmt(r.max_ms * 1e3, 9, 1)} "
                      f"{fmt(r.sd_ms * 1e3, 9, 1)} {r.median_iterations:5.0f} {r.fallbacks:5d} "
-                     f"{fmt(r.tracking_error, 9)} {fmt(r.constraint_margin, 7)} {r.build_s:7.2f} {r.mean_ratio:6.1f}x")
+                     f"{fmt(r.tracking_error, 9)} {fmt(r.constraint_margin, 7)} {r.build_s:7.2f} {r.mean_ratio:6.1f}x "
+                     f"{fmt(r.optimizer_mean_ms * 1e3, 9, 1)} {ratio(r.optimizer_mean_ms, base_ms)}")
     lines.append("margin: min over samples of -C(x) = distance to the disk centre - 5 (negative: inside the disk); "
-                 "iter: median iterations; build: controller construction (cached builds are faster)")
+                 "iter: median iterations; build: controller construction (cached builds are faster); optimizer: "
+                 "mean of the optimizer call alone (do-mpc's IPOPT inside make_step) and its ratio to pmp's mean")
     lines.append("")
     lines.append("2. scaling of our solver: chained Lotka-Volterra (plants.chained_lv), nx species = inputs, constant "
                  "reference, no penalty, Ts = 1 ms; solve time per sample in us; build = derivation + (codegen, gcc, "

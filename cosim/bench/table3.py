@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from cosim.bench.common import BASELINE, PMP_METHODS, LoadWatch, Machine, MethodRow, fmt, run_method
+from cosim.bench.common import BASELINE, PMP_METHODS, LoadWatch, Machine, MethodRow, fmt, ratio, run_method
 from cosim.errors import ConfigError
 from cosim.scenario import load_scenario
 from plants.spec import open_plant
@@ -38,14 +38,14 @@ PAPER = {
 #: Default duration caps [s] of the slowest methods (tens to hundreds of ms per sample).
 SLOW_CAPS = {"IP-10": 1.0, "NM-10": 0.2}
 #: Methods overlaid in Fig. 5 (the paper's: PMP, SQP-1, SQP-10), when they ran.
-FIG5_METHODS = ("pmp", "pmp-feasible", "solve_bvp", "SQP-1", "SQP-10", "casadi-sqp-ms10")
+FIG5_METHODS = ("pmp", "pmp-feasible", "solve_bvp", "SQP-1", "SQP-10", "casadi-sqp-ms10", "do-mpc")
 
 
 def table3_methods(horizon_steps: int = 10) -> tuple[str, ...]:
-    """Our PMP (fast, feasible), PMP by solve_bvp, then the direct methods in Table 3's order."""
-    from controller.direct import direct_method_names
+    """Our PMP (fast, feasible), PMP by solve_bvp, the direct methods in Table 3's order, then do-mpc."""
+    from controller.direct import direct_method_names, peer_method_names
 
-    return (*PMP_METHODS, *direct_method_names(horizon_steps))
+    return (*PMP_METHODS, *direct_method_names(horizon_steps), *peer_method_names())
 
 
 def paper_column(method: str) -> str | None:
@@ -193,7 +193,8 @@ def format_table3(report: Table3Report) -> str:
         lines.append(f"== {table.scenario}: {table.description}")
         lines.append(f"{'method':18s} {'dur s':>6s} {'mean':>8s} {'max':>8s} {'SD':>8s} {'track err':>9s} | "
                      f"{'paper':>6s} {'mean':>6s} {'max':>6s} {'SD':>5s} {'err':>6s} | {'median':>8s} {'p99':>8s} "
-                     f"{'fallb':>5s} {'!conv':>5s} {'margin':>7s} {'ratio':>8s}")
+                     f"{'fallb':>5s} {'!conv':>5s} {'margin':>7s} {'ratio':>8s} {'optim':>8s} {'ratio':>8s}")
+        base_ms = next(row.ours.mean_ms for row in table.rows if row.ours.method == BASELINE)
         for row in table.rows:
             r = row.ours
             lines.append(
@@ -201,7 +202,8 @@ def format_table3(report: Table3Report) -> str:
                 f"{fmt(r.tracking_error, 9)} | {row.paper_column or '-':>6s} {fmt(row.paper_mean_ms, 6, 1)} "
                 f"{fmt(row.paper_max_ms, 6, 1)} {fmt(row.paper_sd_ms, 5, 2)} {fmt(row.paper_tracking_error, 6)} | "
                 f"{fmt(r.median_ms, 8)} {fmt(r.p99_ms, 8)} {r.fallbacks:5d} {r.not_converged:5d} "
-                f"{fmt(r.constraint_margin, 7)} {r.mean_ratio:7.1f}x")
+                f"{fmt(r.constraint_margin, 7)} {r.mean_ratio:7.1f}x {fmt(r.optimizer_mean_ms, 8)} "
+                f"{ratio(r.optimizer_mean_ms, base_ms)}")
         lines.append("")
     lines.append(f"logs: {', '.join(sorted({os.path.dirname(os.path.dirname(r.log)) for t in report.tables for r in t.rows}))}"
                  "  (cosim replay / cosim plot read them)")
