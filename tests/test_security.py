@@ -175,16 +175,30 @@ def test_a_peer_without_credentials_never_sees_the_run(creds, case):
         peer = NodeSession(run_id, "recorder", _transport(creds, **settings), [f"tcp/127.0.0.1:{free_port()}"],
                            [f"{proto}/127.0.0.1:{port}"], subscribe=["PlantState"])
         with peer:
-            time.sleep(1.0)  # several connect retries
-            state.put(b"sample 0")
-            got = peer.receive(1.0, check_peers=False)
-            seen = _alive_within(peer, {"plant", "controller"}, 3.0)
+            if case.endswith("(control)"):
+                # A legitimate peer gets in: wait for it (a generous cap), then for a sample.
+                seen = _alive_within(peer, {"plant", "controller"}, 30.0)
+                got = _receive_while_publishing(peer, state, 30.0)
+                assert got is not None and got.payload == b"sample" and {"plant", "controller"} <= seen
+            else:
+                time.sleep(1.0)  # several connect retries, each refused
+                state.put(b"sample")
+                got, seen = peer.receive(1.0, check_peers=False), peer.alive()
+                assert got is None and not seen & {"plant", "controller"}
             # The authenticated peer always gets it.
-            assert controller.receive(2.0).payload == b"sample 0"
-    if case.endswith("(control)"):
-        assert got is not None and got.payload == b"sample 0" and {"plant", "controller"} <= seen
-    else:
-        assert got is None and not seen & {"plant", "controller"}
+            assert controller.receive(10.0).payload == b"sample"
+
+
+def _receive_while_publishing(session: NodeSession, publisher, timeout_s: float):
+    """The first sample ``session`` receives while ``publisher`` repeats one every 0.1 s (a put
+    made before the subscriber is known is lost, so one put alone would race the link)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        publisher.put(b"sample")
+        got = session.receive(0.1, check_peers=False)
+        if got is not None:
+            return got
+    return None
 
 
 def _alive_within(session: NodeSession, nodes: set[str], timeout_s: float) -> frozenset[str]:

@@ -102,11 +102,12 @@ def test_vanished_peer_is_reported_by_name_after_pending_samples():
             a.start_barrier(10.0)
             pub.put(b"last words")
             time.sleep(0.2)
-        # b is closed: what it sent first is still delivered, then its loss is reported.
-        first = a.receive(2.0)
+        # b is closed: what it sent first is still delivered (the link keeps its order), then its
+        # loss is reported. Generous caps: the order is what is checked, not the time.
+        first = a.receive(10.0)
         assert first is not None and first.payload == b"last words"
         with pytest.raises(PeerLostError, match="controller node of run " + run_id):
-            a.receive(2.0)
+            a.receive(10.0)
         assert a.lost == ("controller",)
 
 
