@@ -1,7 +1,8 @@
 """The paper's figures as PNG from MCAP logs (``cosim plot LOG.mcap [...] --out DIR``).
 
 - ``fig2_phase_plane.png``: the phase plane with the forbidden disk(s) and the reference
-  path (Fig. 2; with several logs it overlays them, as Fig. 5 does);
+  path (Fig. 2); with several logs ``fig5_phase_plane_overlay.png`` overlays them (Fig. 5),
+  each run labelled by its scenario and method (or run id);
 - ``fig3_states.png``: the populations against their references and the tracking errors;
 - ``fig4_controls.png``: the control components;
 - ``fig6_solve_time_histogram.png``: the solve-time histogram against Ts.
@@ -20,6 +21,7 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
 from cosim.errors import LogError  # noqa: E402
+from cosim.log.labels import run_names  # noqa: E402
 from cosim.log.reader import RunLog, read_log  # noqa: E402
 from cosim.log.regions import disks  # noqa: E402
 
@@ -31,7 +33,7 @@ _STYLE = {
 
 
 def _label(run: RunLog, runs: Sequence[RunLog]) -> str:
-    return run.run_id if len(runs) > 1 else "state"
+    return run_names(runs)[[id(r) for r in runs].index(id(run))] if len(runs) > 1 else "state"
 
 
 def phase_plane(runs: Sequence[RunLog]) -> plt.Figure:
@@ -47,7 +49,7 @@ def phase_plane(runs: Sequence[RunLog]) -> plt.Figure:
                 ax.add_patch(Circle(center[:2], radius, facecolor="#d62728", alpha=0.18, edgecolor="#d62728",
                                     lw=1.2, label="forbidden region C(x) > 0" if len(drawn) == 1 else None,
                                     zorder=1))
-        if i == 0:
+        if i == 0 and np.isfinite(run.x_ref[:, :2]).any():
             ax.plot(run.x_ref[:, 0], run.x_ref[:, 1], "--", color="0.35", lw=1.2, label="reference", zorder=2)
         ax.plot(run.x[:, 0], run.x[:, 1], color=color, lw=1.6, label=_label(run, runs), zorder=3)
         ax.plot(run.x[0, 0], run.x[0, 1], "o", color=color, ms=6, zorder=4)
@@ -70,10 +72,11 @@ def states(runs: Sequence[RunLog]) -> plt.Figure:
         top, bottom = axes[0, j], axes[1, j]
         for i, run in enumerate(runs):
             color = COLORS[i % len(COLORS)]
-            label = run.run_id if len(runs) > 1 else f"$x_{j + 1}$"
+            label = _label(run, runs) if len(runs) > 1 else f"$x_{j + 1}$"
             top.plot(run.t, run.x[:, j], color=color, lw=1.4, label=label)
             bottom.plot(run.t, run.x[:, j] - run.x_ref[:, j], color=color, lw=1.2, label=label)
-        top.plot(runs[0].t, runs[0].x_ref[:, j], "--", color="0.35", lw=1.1, label=f"$x_{{r_{j + 1}}}$")
+        if np.isfinite(runs[0].x_ref[:, j]).any():
+            top.plot(runs[0].t, runs[0].x_ref[:, j], "--", color="0.35", lw=1.1, label=f"$x_{{r_{j + 1}}}$")
         bottom.axhline(0.0, color="0.35", lw=0.8)
         top.set_title(f"{runs[0].state_names[j]}")
         top.set_ylabel(f"$x_{j + 1}$")
@@ -107,7 +110,7 @@ def controls(runs: Sequence[RunLog]) -> plt.Figure:
         ax = axes[j, 0]
         for i, run in enumerate(runs):
             ax.step(run.t, run.u[:, j], where="post", color=COLORS[i % len(COLORS)], lw=1.2,
-                    label=run.run_id if len(runs) > 1 else None)
+                    label=_label(run, runs) if len(runs) > 1 else None)
         ax.set_ylabel(f"{runs[0].input_names[j]} $u_{j + 1}$")
         if len(runs) > 1:
             ax.legend(loc="best")
@@ -127,7 +130,7 @@ def solve_time_histogram(runs: Sequence[RunLog]) -> plt.Figure:
     for i, (run, v) in enumerate(zip(runs, values, strict=True)):
         if v.size == 0:
             continue
-        label = f"{run.run_id}: mean {v.mean():.3g} ms, SD {v.std():.2g} ms, max {v.max():.3g} ms"
+        label = f"{_label(run, runs)}: mean {v.mean():.3g} ms, SD {v.std():.2g} ms, max {v.max():.3g} ms"
         clipped = np.clip(v, 0, edges[-1])
         color = COLORS[i % len(COLORS)]
         ax.hist(clipped, bins=edges, color=color, alpha=0.25, histtype="stepfilled")
@@ -136,8 +139,8 @@ def solve_time_histogram(runs: Sequence[RunLog]) -> plt.Figure:
     if np.isfinite(ts) and ts <= edges[-1] * 1.5:
         ax.axvline(ts, color="k", lw=1.2, ls="--", label=f"Ts = {ts:.3g} ms")
     elif np.isfinite(ts):
-        ax.text(0.99, 0.5, f"Ts = {ts:.3g} ms (off scale, right)", transform=ax.transAxes, ha="right",
-                fontsize=8, color="0.3")
+        # A legend entry, not a free text: the legend places it without overlapping anything.
+        ax.plot([], [], " ", label=f"Ts = {ts:.3g} ms (off scale, to the right)")
     ax.set_xlabel("solve time [ms] (values above the 99.5th percentile in the last bin)")
     ax.set_ylabel("samples")
     ax.set_title("Histogram of the computational time")
@@ -154,8 +157,13 @@ FIGURES = {
 }
 
 
+#: The phase plane's file when several runs overlay on it.
+OVERLAY = "fig5_phase_plane_overlay.png"
+
+
 def write_figures(runs: Sequence[RunLog], out: str | os.PathLike[str]) -> list[str]:
-    """Write :data:`FIGURES` for ``runs`` into directory ``out``; return the paths."""
+    """Write :data:`FIGURES` for ``runs`` into directory ``out`` (with several runs, the phase
+    plane is the overlay :data:`OVERLAY`); return the paths."""
     runs = [r for r in runs if r.samples]
     if not runs:
         raise LogError("the logs hold no samples to plot")
@@ -168,6 +176,8 @@ def write_figures(runs: Sequence[RunLog], out: str | os.PathLike[str]) -> list[s
     paths = []
     with plt.rc_context(_STYLE):
         for name, make in FIGURES.items():
+            if make is phase_plane and len(runs) > 1:
+                name = OVERLAY  # the paper's Fig. 5: several runs on one phase plane
             fig = make(runs)
             path = os.path.join(os.fspath(out), name)
             fig.savefig(path)
