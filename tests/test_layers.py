@@ -43,7 +43,7 @@ def test_the_walker_sees_imports_inside_functions(tmp_path):
 @pytest.mark.parametrize("foreign, rooms", [
     ("zenoh", ["cosim/service/transport.py"]),
     ("fmpy", ["plants/fmu/"]),
-    ("rerun", ["cosim/log/replay.py"]),
+    ("rerun", ["cosim/view/"]),
 ])
 def test_each_foreign_library_stays_in_its_room(foreign, rooms):
     users = [
