@@ -18,6 +18,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "plant": ("cosim.service.nodes.plant", "run the plant node alone"),
     "controller": ("cosim.service.nodes.controller", "run the controller node alone"),
     "record": ("cosim.service.nodes.recorder", "run the recorder node alone"),
+    "view": ("cosim.view.live", "follow a running run live in Rerun (this host or another)"),
     "replay": ("cosim.log.replay", "open MCAP logs in the Rerun viewer (or save .rrd / PNG)"),
     "plot": ("cosim.log.plot", "write the paper's figures as PNG from MCAP logs"),
     "inspect": ("cosim.log.inspect", "print what an MCAP log holds"),

@@ -250,6 +250,15 @@ class _Columns:
         self.run_ids: set[str] = set()
 
 
+def from_messages(states: dict[int, Any], controls: dict[int, Any], horizons: dict[int, Any], run_id: str,
+                  metadata: dict[str, dict[str, str]], end: Any = None) -> RunLog:
+    """A :class:`RunLog` of decoded ``PlantState``, ``Control`` and ``HorizonSolution`` messages,
+    each keyed by ``k``, assembled as :func:`read_log` assembles a file (the live view's batches)."""
+    cols = _Columns()
+    cols.state, cols.control, cols.horizon, cols.end = states, controls, horizons, end
+    return _assemble(cols, run_id, metadata)
+
+
 def read_log(path: str | os.PathLike[str], *, salvage: bool = False) -> RunLog:
     """Read a finished cosim MCAP log into a :class:`RunLog`.
 

@@ -49,9 +49,11 @@ def new_run_id() -> str:
     return time.strftime("%Y%m%d-%H%M%S", time.gmtime()) + "-" + secrets.token_hex(3)
 
 
-def node_commands(scenario: Scenario, run_id: str, log_path: Path, ports: dict[str, int]) -> dict[str, list[str]]:
+def node_commands(scenario: Scenario, run_id: str, log_path: Path, ports: dict[str, int],
+                  wait_for_viewer: bool = False) -> dict[str, list[str]]:
     """The command line of each node: the scenario's source and its overrides (``--set``), its
-    own listening port and a connection to each other node's."""
+    own listening port and a connection to each other node's (``wait_for_viewer``: the start
+    barrier also waits for a live viewer)."""
     commands = {}
     settings = [arg for key, value in scenario.overrides for arg in ("--set", format_override(key, value))]
     for verb in VERBS:
@@ -63,6 +65,8 @@ def node_commands(scenario: Scenario, run_id: str, log_path: Path, ports: dict[s
                 command += ["--connect", f"tcp/127.0.0.1:{port}"]
         if verb == "record":
             command += ["--log", str(log_path), "--progress"]
+        if wait_for_viewer:
+            command += ["--wait-for-viewer"]
         commands[node] = command
     return commands
 
@@ -78,8 +82,8 @@ def _die_with_parent() -> None:
 def node_cpus(node: str, cpus: Sequence[int]) -> set[int] | None:
     """The CPUs ``cosim run`` pins ``node`` to, given the usable ``cpus``; None: not pinned.
 
-    On exactly two CPUs the plant and the controller share the first and the recorder gets
-    the second. The lockstep pair never computes at the same time, so the waiting node's
+    On exactly two CPUs the plant and the controller share the first and the recorder (and a
+    live viewer) get the second. The lockstep pair never computes at the same time, so the waiting node's
     ``sched_yield`` hands its CPU straight to the working one, and the recorder's work no
     longer preempts either. Measured on a shared 2-core machine, interleaved 4 s runs at load
     5-10: 2.2-2.4k samples/s pinned vs 1.2-1.8k unpinned (recorder alone pinned: 1.0-1.3k).
@@ -88,7 +92,7 @@ def node_cpus(node: str, cpus: Sequence[int]) -> set[int] | None:
     ordered = sorted(cpus)
     if len(ordered) != 2:
         return None
-    return {ordered[1]} if node == "recorder" else {ordered[0]}
+    return {ordered[1]} if node in ("recorder", "viewer") else {ordered[0]}
 
 
 def _start_child(node: str) -> None:
@@ -192,7 +196,8 @@ class _Console:
             self._shown = False
 
 
-def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = True) -> RunSummary:
+def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = True,
+        viewer: Sequence[str] | None = None, from_start: bool = False) -> RunSummary:
     """Run ``scenario`` as three zenoh processes on this host and return the summary.
 
     The nodes are started as ``cosim plant | controller | record`` processes, each loading
@@ -206,6 +211,12 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
         The MCAP file; default ``[log] path``, else ``<[log] dir>/<run-id>.mcap``.
     progress : bool
         Show the progress bar on stderr.
+    viewer : sequence of str, optional
+        Also start a live viewer, ``cosim view <run-id>`` connected to every node, with these
+        arguments (e.g. ``["--to", URL]``); it is no node of the run (it may fail or be killed
+        without effect on the run) and gets until :data:`KILL_GRACE_S` after the run to finish.
+    from_start : bool
+        The nodes' start barrier also waits for the viewer, so it shows sample 0.
 
     Raises
     ------
@@ -240,9 +251,15 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     children: list[_Child] = []
+    watcher: list[_Child] = []
     interrupted = False
     try:
-        for node, command in node_commands(scenario, run_id, log_path, ports).items():
+        if viewer is not None:
+            command = [sys.executable, "-m", "cosim.cli", "view", run_id, *viewer, "--timeout",
+                       f"{3 * scenario.transport.timeout_s:g}"]
+            command += [arg for port in ports.values() for arg in ("--connect", f"tcp/127.0.0.1:{port}")]
+            watcher.append(_Child("viewer", command, console))
+        for node, command in node_commands(scenario, run_id, log_path, ports, viewer is not None and from_start).items():
             children.append(_Child(node, command, console))
         failed_at: float | None = None
         while any(c.running for c in children):
@@ -257,9 +274,14 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
                 failed_at = float("inf")
             console.refresh()
             time.sleep(0.05)
+        if watcher and watcher[0].running:
+            try:  # the viewer sends its last rows, then leaves on its own
+                watcher[0].process.wait(timeout=KILL_GRACE_S)
+            except subprocess.TimeoutExpired:
+                pass
     finally:
-        _terminate([c for c in children if c.running])
-        for child in children:
+        _terminate([c for c in children + watcher if c.running])
+        for child in children + watcher:
             child.join()
         for s, handler in previous.items():
             signal.signal(s, handler)
@@ -305,10 +327,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     common.add_scenario_arguments(parser)
     parser.add_argument("--log", default=None, metavar="PATH", help="MCAP file to write (default: logs/<run-id>.mcap)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout (times in s)")
+    parser.add_argument("--view", nargs="?", const="window", metavar="window|serve|LIVE.rrd",
+                        help="follow the run live in Rerun: a viewer window (the default), a web viewer "
+                             "(serve; its URL printed) or a recording of the live view (a .rrd path)")
+    parser.add_argument("--from-start", action="store_true",
+                        help="with --view: the nodes wait for the viewer, so it shows sample 0")
+    parser.add_argument("--bind", default="127.0.0.1", metavar="ADDRESS",
+                        help="address the --view serve web viewer listens on (default 127.0.0.1)")
 
 
 def main(args: argparse.Namespace) -> int:
     """``cosim run``: exit status 0 if every node completed and the log is whole."""
-    summary = run(common.scenario_from_args(args, log_path=args.log), log=args.log)
-    print(summary.to_json() if args.json else summary.to_text(), flush=True)
+    scenario = common.scenario_from_args(args, log_path=args.log)
+    if args.view is None:
+        summary = run(scenario, log=args.log)
+        print(summary.to_json() if args.json else summary.to_text(), flush=True)
+        return 0 if summary.ok else 1
+    from cosim.view.sinks import view_sinks
+
+    # Before any node starts: no display, no rerun, a port taken is one line and nothing to clean up.
+    with view_sinks(args.view, args.bind) as (sinks, viewer):
+        if "web" in sinks.urls:
+            print(f"cosim run: web viewer at {sinks.urls['web']}", file=sys.stderr, flush=True)
+        summary = run(scenario, log=args.log, viewer=viewer, from_start=args.from_start)
+        print(summary.to_json() if args.json else summary.to_text(), flush=True)
+        if "web" in sinks.urls and sys.stdin.isatty():
+            print(f"cosim run: still serving {sinks.urls['web']} - Ctrl-C to stop", file=sys.stderr, flush=True)
+            try:
+                while True:
+                    time.sleep(3600)
+            except KeyboardInterrupt:
+                pass
     return 0 if summary.ok else 1

@@ -160,6 +160,31 @@ class Received:
     payload: bytes
 
 
+#: Key suffix of the run's description (scenario and metadata), answered by every node.
+INFO_TOPIC = "run/info"
+
+
+class InfoRequest:
+    """A pending query for the run's description (see :meth:`NodeSession.ask_info`)."""
+
+    def __init__(self, replies: zenoh.Handler, deadline: float) -> None:
+        self._replies, self.deadline = replies, deadline
+
+    def poll(self) -> bytes | None:
+        """The first answer, if one came; never waits."""
+        while True:
+            reply = self._replies.try_recv()
+            if reply is None:
+                return None
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+
+    @property
+    def expired(self) -> bool:
+        """True once the query's timeout passed (no answer will come any more)."""
+        return time.monotonic() >= self.deadline
+
+
 class Publisher:
     """A reliable, blocking publisher of one message type of the run."""
 
@@ -197,6 +222,9 @@ class NodeSession:
     subscribe : sequence of str
         Message types to receive (keys of :data:`cosim.messages.TOPICS`), or ``["**"]``
         for every key of the run.
+    await_also : sequence of str
+        Nodes the start barrier also waits for, though losing them ends nothing (a live
+        viewer that asked to see the run from its first sample).
 
     Notes
     -----
@@ -214,10 +242,12 @@ class NodeSession:
         connect: Sequence[str] = (),
         peers: Sequence[str] = (),
         subscribe: Sequence[str] = (),
+        await_also: Sequence[str] = (),
     ) -> None:
         self.run_id = messages.check_run_id(run_id)
         self.name = name
         self.peers = tuple(p for p in peers if p != name)
+        self.await_also = tuple(p for p in await_also if p != name and p not in self.peers)
         self.timeout_s = float(transport.timeout_s)
         self._prefix = f"cosim/{self.run_id}/"
         self._types = {topic: message_type for message_type, topic in messages.TOPICS.items()}
@@ -239,6 +269,7 @@ class NodeSession:
             self.close()
             raise TransportError(f"{name}: cannot subscribe: {exc}") from exc
         self._token: zenoh.LivelinessToken | None = None
+        self._queryable: zenoh.Queryable | None = None
 
     def _declare_subscriber(self, message_type: str) -> zenoh.Subscriber:
         key = f"{self._prefix}**" if message_type == "**" else messages.key(self.run_id, message_type)
@@ -268,6 +299,28 @@ class NodeSession:
         """Declare this node's liveliness token (after its subscribers and publishers)."""
         if self._token is None:
             self._token = self._session.liveliness().declare_token(node_key(self.run_id, self.name))
+
+    # --- the run's description -------------------------------------------------------
+
+    def serve_info(self, payload: bytes) -> None:
+        """Answer queries on ``cosim/<run>/run/info`` with ``payload`` (the run's description).
+
+        The reply is made on a zenoh thread; it only hands over bytes made in advance.
+        """
+        key = f"{self._prefix}{INFO_TOPIC}"
+        try:
+            self._queryable = self._session.declare_queryable(key, lambda query: query.reply(key, payload))
+        except zenoh.ZError as exc:
+            raise TransportError(f"{self.name}: cannot declare the run's description: {exc}") from exc
+
+    def ask_info(self, timeout_s: float) -> InfoRequest:
+        """Ask the run's nodes for its description; poll the answer with :meth:`InfoRequest.poll`."""
+        try:
+            replies = self._session.get(f"{self._prefix}{INFO_TOPIC}", zenoh.handlers.FifoChannel(8),
+                                        timeout=float(timeout_s))
+        except zenoh.ZError as exc:
+            raise TransportError(f"{self.name}: cannot ask for the run's description: {exc}") from exc
+        return InfoRequest(replies, time.monotonic() + timeout_s)
 
     # --- liveliness ---------------------------------------------------------------------
 
@@ -324,7 +377,7 @@ class NodeSession:
         deadline = start + timeout_s
         while True:
             self.check_peers()
-            missing = [p for p in self.peers if p not in self._alive]
+            missing = [p for p in (*self.peers, *self.await_also) if p not in self._alive]
             unmatched = [p.message_type for p in self._publishers if not p.matched]
             if not missing and not unmatched:
                 return time.monotonic() - start

@@ -101,7 +101,7 @@ class RunSeries:
             return
         if not self._styled:
             self._style(run)
-        if np.isfinite(run.Ts):
+        if not np.isfinite(self._Ts):
             self._Ts = run.Ts
         label, rec = self.label, self.rec
         index = [

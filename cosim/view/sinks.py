@@ -18,6 +18,8 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from types import TracebackType
 
@@ -114,6 +116,8 @@ class Sinks:
         Serve a web viewer and its gRPC proxy (``rerun --serve-web``) on ``bind``.
     save : path, optional
         Also write the recording to this ``.rrd`` file.
+    to : str, optional
+        Also send it to a running viewer or server at this gRPC URL (``rerun+http://HOST:PORT/proxy``).
     bind : str
         Address the servers listen on (default loopback only).
     grpc_port, web_port : int
@@ -126,7 +130,7 @@ class Sinks:
     """
 
     def __init__(self, *, spawn: bool = False, serve: bool = False, save: str | os.PathLike[str] | None = None,
-                 bind: str = LOOPBACK, grpc_port: int = 0, web_port: int = 0) -> None:
+                 to: str | None = None, bind: str = LOOPBACK, grpc_port: int = 0, web_port: int = 0) -> None:
         if spawn and display_missing():
             raise NoDisplayError(f"cannot open the Rerun viewer: {display_missing()}")
         self._server: subprocess.Popen | None = None
@@ -134,7 +138,7 @@ class Sinks:
         self.sinks: list[rr.sinks.LogSinkLike] = []
         self.urls: dict[str, str] = {}
         host = _connect_host(bind)
-        exe = _rerun_executable()
+        exe = _rerun_executable() if spawn or serve else ""
         if serve:
             grpc_port = grpc_port or _free_port(host)
             web_port = web_port or _free_port(host)
@@ -152,6 +156,8 @@ class Sinks:
                                   [(LOOPBACK, port)], "Rerun viewer", own_session=True)
             self.urls["viewer"] = f"rerun+http://{LOOPBACK}:{port}/proxy"
             self.sinks.append(rr.GrpcSink(self.urls["viewer"]))
+        if to is not None:
+            self.sinks.append(rr.GrpcSink(to))
         if save is not None:
             self.sinks.append(rr.FileSink(os.fspath(save)))
 
@@ -173,3 +179,30 @@ class Sinks:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close()
+
+
+@contextmanager
+def view_sinks(view: str, bind: str = LOOPBACK) -> Iterator[tuple[Sinks, list[str]]]:
+    """``cosim run --view``: the sinks opened by ``cosim run`` and the arguments of its viewer.
+
+    ``view`` is ``"window"`` (a native viewer), ``"serve"`` (a web viewer on ``bind``) or an
+    ``.rrd`` path (written by the viewer). Raises :class:`NoDisplayError` (one line, nothing
+    started) for a window without a display.
+    """
+    if view == "window":
+        try:
+            sinks = Sinks(spawn=True)
+        except NoDisplayError as exc:
+            raise NoDisplayError(f"--view: {exc}; use --view serve (a web viewer on {bind}, its URL printed) "
+                                 "or --view LIVE.rrd (a recording of the live view)") from None
+        args = ["--to", sinks.urls["viewer"]]
+    elif view == "serve":
+        sinks = Sinks(serve=True, bind=bind)
+        args = ["--to", sinks.urls["grpc"]]
+    elif view.endswith(".rrd"):
+        sinks = Sinks()
+        args = ["--save", view]
+    else:
+        raise CosimError(f"--view takes window, serve or a .rrd path, not {view!r}")
+    with sinks:
+        yield sinks, args

@@ -38,6 +38,9 @@ class NodeConfig:
         zenoh endpoints replacing the scenario's ``[transport]`` ones.
     peers : tuple of str
         The nodes this one waits for at the start and whose loss ends it.
+    watchers : tuple of str
+        Nodes the start barrier also waits for, whose loss ends nothing (``("viewer",)``:
+        a live view from the first sample).
     """
 
     scenario: Scenario
@@ -45,6 +48,7 @@ class NodeConfig:
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     peers: tuple[str, ...] = NODES
+    watchers: tuple[str, ...] = ()
 
     @property
     def samples(self) -> int:
@@ -138,11 +142,31 @@ class NodeResult:
 
 
 def open_session(config: NodeConfig, name: str, subscribe: Sequence[str]) -> NodeSession:
-    """The node's zenoh session, with the run's peers and the given subscriptions."""
-    return NodeSession(
+    """The node's zenoh session, with the run's peers and the given subscriptions; it answers
+    queries for the run's description (:func:`run_info`), which a live viewer asks for."""
+    session = NodeSession(
         config.run_id, name, config.scenario.transport, config.listen, config.connect,
-        peers=config.peers, subscribe=subscribe,
+        peers=config.peers, subscribe=subscribe, await_also=config.watchers,
     )
+    try:
+        session.serve_info(run_info(config))
+    except BaseException:
+        session.close()
+        raise
+    return session
+
+
+def run_info(config: NodeConfig) -> bytes:
+    """The run's description as JSON: the MCAP metadata records a log of it carries (those the
+    scenario fixes), ``{record name: {key: str}}``."""
+    from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD, run_metadata
+
+    scenario = config.scenario
+    records = {
+        RUN_RECORD: {"run_id": config.run_id, **run_metadata(scenario, scenario.mode)},
+        SCENARIO_RECORD: {"toml": scenario.source_text, "resolved": jsonable.dumps(scenario.resolved(), sort_keys=True)},
+    }
+    return jsonable.dumps(records).encode()
 
 
 def add_arguments(parser: argparse.ArgumentParser, *, optional_recorder: bool = True) -> None:
@@ -154,6 +178,9 @@ def add_arguments(parser: argparse.ArgumentParser, *, optional_recorder: bool = 
                              "scenario's, else loopback with a free port)")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="zenoh endpoint of a peer, e.g. tcp/10.0.0.2:7447 (repeatable)")
+    parser.add_argument("--wait-for-viewer", action="store_true",
+                        help="the start barrier also waits for a live viewer (cosim view --from-start); "
+                             "its loss still ends nothing")
     if optional_recorder:
         parser.add_argument("--without", action="append", default=[], choices=("recorder",),
                             help="run without this node (no log)")
@@ -163,7 +190,8 @@ def config_from_args(args: argparse.Namespace, log_path: str | Path | None = Non
     """The node's configuration from its command line."""
     scenario = scenario_from_args(args, log_path)
     peers = tuple(p for p in NODES if p not in getattr(args, "without", ()))
-    return NodeConfig(scenario, args.run_id, tuple(args.listen), tuple(args.connect), peers)
+    watchers = ("viewer",) if args.wait_for_viewer else ()
+    return NodeConfig(scenario, args.run_id, tuple(args.listen), tuple(args.connect), peers, watchers)
 
 
 def report(result: NodeResult) -> int:

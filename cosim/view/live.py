@@ -1,0 +1,420 @@
+"""The live viewer node (``cosim view``): follows a run on the bus and streams it to Rerun.
+
+One more subscriber on ``cosim/<run>/**``: it publishes nothing, is no peer of the run's
+nodes (they never wait for it, and its loss - ``kill -9`` included - ends nothing) and
+joins or leaves at any time. Only when the run's nodes are started with
+``--wait-for-viewer`` (``cosim run --view --from-start``) does their start barrier also wait
+for its liveliness token, so it sees sample 0.
+
+Each loop drains what zenoh received (decoded by :mod:`cosim.messages` in :func:`take`),
+and every :data:`FLUSH_S` of wall time releases the samples whose messages are all in and
+sends them as one batch of columns (:class:`cosim.view.series.RunSeries`, the code
+``cosim replay`` uses). When Rerun cannot keep up - a batch takes more than half the
+interval, even at the longest interval - the viewer shows only every 2nd, 4th, ... sample
+and says so in the viewer; it never makes the
+run wait (it holds the messages, not the publishers).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from types import FrameType
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from cosim import messages
+from cosim.errors import CosimError, MessageError, TransportError
+from cosim.log.reader import RunLog, from_messages
+from cosim.log.writer import RUN_RECORD
+from cosim.scenario import TransportConfig
+from cosim.service.nodes import common
+from cosim.service.nodes.common import NodeResult
+from cosim.service.transport import NodeSession, Received
+from cosim.view.blueprint import VIEWER_NOTES, blueprint
+from cosim.view.series import PALETTE, TIMELINE, RunSeries, new_recording, rows
+from cosim.view.sinks import LOOPBACK, NoDisplayError, Sinks
+
+NAME = "viewer"
+#: What the viewer subscribes to, as message types of :data:`cosim.messages.TOPICS` under
+#: ``cosim/<run>/`` ("**": every key of the run, as the recorder).
+SUBSCRIBE = ("**",)
+#: The per-sample message types a row is made of (a row is released once each is in).
+ROW_TYPES = ("PlantState", "Control", "HorizonSolution")
+#: Wall time between two batches sent to Rerun [s] ...
+FLUSH_S = 0.04
+#: ... and the longest it grows to when Rerun is slow, before the viewer thins out [s].
+MAX_FLUSH_S = 0.16
+#: The coarsest thinning: every this many samples.
+MAX_EVERY = 64
+#: The statics that grow with the run (histogram, reference path) are re-sent this often [s].
+SUMMARY_S = 1.0
+#: How long after the first sample the viewer waits for the run's description [s].
+INFO_WAIT_S = 3.0
+
+
+@dataclass
+class ViewerResult:
+    """What the viewer showed.
+
+    Attributes
+    ----------
+    run_id : str
+    samples : int
+        Rows sent to Rerun.
+    first_k, last_k : int
+        The first and last sample sent (-1: none).
+    every : int
+        The thinning at the end (1: every sample).
+    thinned : int
+        Samples left out because Rerun could not keep up.
+    lag_median_s, lag_max_s : float
+        Wall time from the plant publishing a sample to its batch going to Rerun [s]
+        (clocks of two hosts differ by their offset).
+    ended : str
+        Why the viewer stopped: ``"run_ended"``, ``"nodes_gone"``, ``"detached"`` (Ctrl-C).
+    urls : dict of str to str
+    """
+
+    run_id: str
+    samples: int = 0
+    first_k: int = -1
+    last_k: int = -1
+    every: int = 1
+    thinned: int = 0
+    lag_median_s: float = float("nan")
+    lag_max_s: float = float("nan")
+    ended: str = ""
+    rejected: int = 0
+    urls: dict[str, str] = field(default_factory=dict)
+
+
+class _Pending:
+    """Decoded messages of the run by type and sample k, released in sample order."""
+
+    def __init__(self) -> None:
+        self.by_type: dict[str, dict[int, Any]] = {t: {} for t in ROW_TYPES}
+        self.first: dict[str, int] = {}  # the first k seen of each type
+        self.top: dict[str, int] = {}  # the newest k seen of each type (each stream is in order)
+        self.ends: list[Any] = []
+        self.rejected = 0
+        self.next_k: int | None = None
+
+    @property
+    def end(self) -> Any:
+        """The end-of-run that names the run's end, if one came."""
+        return max(self.ends, key=messages.end_precedence) if self.ends else None
+
+    def release(self, final: bool) -> tuple[dict[int, Any], dict[int, Any], dict[int, Any]]:
+        """The rows whose messages are all in (``final``: every row held), removed from here."""
+        if len(self.first) < len(ROW_TYPES) and not final:
+            return {}, {}, {}
+        if self.next_k is None:
+            # Attached mid-run: rows start where every stream is seen.
+            self.next_k = max(self.first.values(), default=0)
+        last = max(self.top.values(), default=-1) if final else min(self.top.values())
+        out = []
+        for t in ROW_TYPES:
+            held = self.by_type[t]
+            out.append({k: held.pop(k) for k in sorted(held) if self.next_k <= k <= last})
+            for k in [k for k in held if k < self.next_k]:
+                del held[k]
+        self.next_k = max(self.next_k, last + 1)
+        return out[0], out[1], out[2]
+
+
+def take(pending: _Pending, received: Received, run_id: str) -> None:
+    """The adapter from the bus: one received sample into ``pending``, decoded by :mod:`cosim.messages`.
+
+    Row messages are kept by ``k``, end-of-run messages in a list; anything else of the run
+    (or undecodable) is counted as rejected.
+    """
+    kind = received.message_type
+    if kind not in ROW_TYPES and kind != "EndOfRun":
+        pending.rejected += 1
+        return
+    try:
+        message = messages.decode(kind, received.payload, run_id=run_id)
+    except MessageError:
+        pending.rejected += 1
+        return
+    if kind == "EndOfRun":
+        pending.ends.append(message)
+        return
+    k = int(message.k)
+    pending.by_type[kind][k] = message
+    pending.first.setdefault(kind, k)
+    pending.top[kind] = max(pending.top.get(kind, -1), k)
+
+
+class _Stream:
+    """The recording and the thinning: batches of rows to Rerun, every k-th when it lags."""
+
+    def __init__(self, rec: rr.RecordingStream, run_id: str, result: ViewerResult) -> None:
+        self.rec, self.run_id, self.result = rec, run_id, result
+        self.series = RunSeries(rec, run_id, PALETTE[0])
+        self.every = 1
+        self.interval = FLUSH_S
+        self.calm_since = time.monotonic()
+        self.lags: list[np.ndarray] = []
+        self.next_summary = time.monotonic() + SUMMARY_S
+
+    def send(self, run: RunLog, final: bool) -> None:
+        if run.samples == 0:
+            return
+        keep = run.k % self.every == 0
+        if final:
+            keep[-1] = True  # the last state of the run is always shown
+        shown = rows(run, keep) if not keep.all() else run
+        self.result.thinned += int(run.samples - shown.samples)
+        start = time.monotonic()
+        self.series.send(shown)
+        now_ns = time.time_ns()
+        published = shown.wall_time_ns[shown.wall_time_ns > 0]
+        lag = (now_ns - published) * 1e-9
+        self.lags.append(lag)
+        self.result.samples += shown.samples
+        if self.result.first_k < 0:
+            self.result.first_k = int(shown.k[0])
+        self.result.last_k = int(shown.k[-1])
+        if time.monotonic() >= self.next_summary:
+            self.series.send_summary()
+            self.next_summary = time.monotonic() + SUMMARY_S
+        self._adapt(time.monotonic() - start, run)
+
+    def _adapt(self, took_s: float, run: RunLog) -> None:
+        """Keep Rerun's share of the viewer's time under a half.
+
+        A batch costs mostly per entity, not per row (``send_columns`` per entity), so a
+        batch that takes more than half the interval first doubles the interval (up to
+        :data:`MAX_FLUSH_S`), then halves the rows shown (every 2nd, 4th, ... sample, up to
+        :data:`MAX_EVERY`); after 2 s of batches under an eighth of the interval it steps back.
+        """
+        now = time.monotonic()
+        if took_s > self.interval / 2:
+            self.calm_since = now
+            if self.interval < MAX_FLUSH_S:
+                self.interval = min(MAX_FLUSH_S, 2 * self.interval)
+            elif self.every < MAX_EVERY:
+                self.every *= 2
+                self.note(run, f"Rerun cannot keep up (a batch took {took_s * 1e3:.0f} ms): "
+                               f"showing every {self.every}th sample", "WARN")
+        elif took_s < self.interval / 8 and now - self.calm_since > 2.0:
+            self.calm_since = now
+            if self.every > 1:
+                self.every //= 2
+                self.note(run, "keeping up again: showing every sample" if self.every == 1 else
+                          f"showing every {self.every}th sample", "INFO")
+            elif self.interval > FLUSH_S:
+                self.interval = max(FLUSH_S, self.interval / 2)
+        self.result.every = self.every
+
+    def note(self, run: RunLog, text: str, level: str) -> None:
+        """A line in the viewer's notes (the status panel), at the newest sample of ``run``."""
+        self.rec.set_time(TIMELINE, duration=np.timedelta64(int(run.t_ns[-1]), "ns"))
+        self.rec.set_time("sample", sequence=int(run.k[-1]))
+        self.rec.log(VIEWER_NOTES, rr.TextLog(text, level=level))
+
+    def finish(self) -> None:
+        self.series.send_summary()
+        self.series.send_Ts()
+        lags = np.concatenate(self.lags) if self.lags else np.empty(0)
+        if lags.size:
+            self.result.lag_median_s, self.result.lag_max_s = float(np.median(lags)), float(lags.max())
+        self.rec.flush()
+
+
+def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...] = (),
+           transport: TransportConfig | None = None, sinks: Sinks, from_start: bool = False,
+           timeout_s: float = 30.0, progress=None) -> ViewerResult:
+    """Follow run ``run_id`` on the bus into ``sinks`` until the run ends, its nodes go, or Ctrl-C.
+
+    Parameters
+    ----------
+    run_id : str
+    connect, listen : tuple of str
+        zenoh endpoints (one node of the run is enough: zenoh's gossip finds the others).
+    transport : TransportConfig, optional
+        Timeouts, TLS and user/password of the run's ``[transport]`` (default: plain TCP).
+    sinks : Sinks
+        Where the recording goes.
+    from_start : bool
+        Say so if the first sample seen is not 0 (the nodes must be started with
+        ``--wait-for-viewer`` for that to be guaranteed).
+    timeout_s : float
+        How long to wait for the run's first message [s].
+    progress : callable, optional
+        Called with each line the viewer has to say (default: print to stderr).
+
+    Raises
+    ------
+    TransportError
+        No message of the run came within ``timeout_s``.
+    """
+    say = progress or (lambda line: print(line, file=sys.stderr, flush=True))
+    result = ViewerResult(run_id, urls=dict(sinks.urls))
+    rec = new_recording(f"live-{run_id}-{time.time_ns()}")
+    sinks.attach(rec, blueprint([run_id]))
+    rec.send_recording_name(f"{run_id} (live)")
+    pending = _Pending()
+    stream = _Stream(rec, run_id, result)
+    metadata: dict[str, dict[str, str]] | None = None
+    transport = transport or TransportConfig()
+    with NodeSession(run_id, NAME, transport, listen, connect, peers=(), subscribe=SUBSCRIBE) as session:
+        session.announce()
+        request = session.ask_info(1.0)
+        started = time.monotonic()
+        first_sample_at: float | None = None
+        seen_nodes: set[str] = set()
+        next_flush = time.monotonic() + FLUSH_S
+        interrupted = _on_interrupt()
+        done = ""
+        while not done:
+            drain_until = time.monotonic() + stream.interval / 2
+            received = session.receive(0.001, check_peers=False, spin_s=0.0, sleep_s=0.001)
+            while received is not None:
+                take(pending, received, run_id)
+                if time.monotonic() >= drain_until:
+                    break
+                received = session.receive(0.0, check_peers=False)
+            if pending.top and first_sample_at is None:
+                first_sample_at = time.monotonic()
+            if metadata is None:
+                answer = request.poll()
+                if answer is not None:
+                    metadata = _records(answer)
+                    _describe(rec, run_id, metadata)
+                elif request.expired:
+                    request = session.ask_info(1.0)
+            alive = session.alive() & {"plant", "controller", "recorder"}
+            seen_nodes |= alive
+            done = _over(pending, alive, seen_nodes, interrupted)
+            if not done and not pending.top and not seen_nodes and time.monotonic() - started > timeout_s:
+                raise TransportError(f"viewer: no node of run {run_id} seen within {timeout_s:g} s; check the run "
+                                     "id and --connect (an endpoint of one of the run's nodes)")
+            waiting_info = metadata is None and (first_sample_at is None
+                                                 or time.monotonic() - first_sample_at < INFO_WAIT_S)
+            if (done or time.monotonic() >= next_flush) and not (waiting_info and not done):
+                final = bool(done)
+                while final and done != "detached" and (received := session.receive(0.0, check_peers=False)):
+                    take(pending, received, run_id)
+                batch = from_messages(*pending.release(final), run_id, metadata or {})
+                if from_start and result.first_k < 0 and batch.samples and batch.k[0] != 0:
+                    say(f"viewer: the run was already at sample {batch.k[0]} when the viewer joined; start the "
+                        "nodes with --wait-for-viewer to see it from sample 0")
+                stream.send(batch, final)
+                if batch.samples and result.samples == batch.samples:
+                    say(f"viewer: showing run {run_id} from sample {batch.k[0]}")
+                next_flush = time.monotonic() + stream.interval
+        stream.finish()
+    result.ended, result.rejected = done, pending.rejected
+    return result
+
+
+def _on_interrupt() -> list[bool]:
+    """Ctrl-C / SIGTERM detach the viewer at its next loop (a flag, so no zenoh call is cut short)."""
+    flag = [False]
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        flag[0] = True
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, handler)
+    return flag
+
+
+def _over(pending: _Pending, alive: set[str], seen: set[str], interrupted: list[bool]) -> str:
+    """Why the viewer stops now ("" to go on)."""
+    if interrupted[0]:
+        return "detached"
+    end = pending.end
+    if end is not None and end.ok:
+        top = pending.top
+        if top.get("PlantState", -1) >= end.samples and min(top.get("Control", -1), top.get("HorizonSolution", -1)) \
+                >= end.samples - 1:
+            return "run_ended"
+    # the streams are over once their publishers are gone (zenoh keeps each link in order)
+    if seen & {"plant", "controller"} and not alive & {"plant", "controller"}:
+        return "run_ended" if end is not None else "nodes_gone"
+    return ""
+
+
+def _records(answer: bytes) -> dict[str, dict[str, str]] | None:
+    try:
+        records = json.loads(answer)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return None
+    ok = isinstance(records, dict) and all(isinstance(v, dict) for v in records.values())
+    return records if ok else None
+
+
+def _describe(rec: rr.RecordingStream, run_id: str, metadata: dict[str, dict[str, str]] | None) -> None:
+    """The run's description as recording properties."""
+    if metadata and metadata.get(RUN_RECORD):
+        rec.send_property(run_id, rr.AnyValues(**{k: str(v) for k, v in metadata[RUN_RECORD].items()}))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``cosim view``."""
+    parser.add_argument("run_id", metavar="RUN-ID", help="the run to follow (as printed by cosim run)")
+    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                        help="zenoh endpoint of one of the run's nodes, e.g. tcp/10.0.0.2:7449 (repeatable)")
+    parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                        help="zenoh endpoint to listen on (default: loopback, a free port)")
+    parser.add_argument("--save", metavar="LIVE.rrd", help="record what the viewer shows into this file")
+    parser.add_argument("--to", metavar="URL",
+                        help="send to a running Rerun viewer or server, e.g. rerun+http://127.0.0.1:9876/proxy")
+    parser.add_argument("--serve", action="store_true",
+                        help="a web viewer instead of a native window (its URL is printed)")
+    parser.add_argument("--no-window", action="store_true", help="no viewer window (with --save: only the file)")
+    parser.add_argument("--bind", default=LOOPBACK, metavar="ADDRESS",
+                        help=f"address the web viewer listens on (default {LOOPBACK}; 0.0.0.0: every interface)")
+    parser.add_argument("--port", type=int, default=0, help="gRPC port of --serve (default: a free one)")
+    parser.add_argument("--web-port", type=int, default=0, help="web viewer port of --serve (default: a free one)")
+    parser.add_argument("--from-start", action="store_true",
+                        help="say so if the run was already going (start the nodes with --wait-for-viewer)")
+    parser.add_argument("--timeout", type=float, default=30.0, metavar="S",
+                        help="how long to wait for the run's first message (default 30 s)")
+    parser.add_argument("--stay", action="store_true",
+                        help="with --serve: keep serving after the run ended, until Ctrl-C")
+
+
+def main(args: argparse.Namespace) -> int:
+    """``cosim view``: follow a run live in Rerun; exit status 0 unless the run's nodes vanished.
+
+    Prints the viewer's :class:`~cosim.service.nodes.common.NodeResult` line (``extra``: the
+    samples shown, the thinning, the lag) on stdout and a summary on stderr.
+    """
+    messages.check_run_id(args.run_id)
+    spawn = not (args.serve or args.no_window or args.save or args.to)
+    try:
+        sinks = Sinks(spawn=spawn, serve=args.serve, save=args.save, to=args.to, bind=args.bind,
+                      grpc_port=args.port, web_port=args.web_port)
+    except NoDisplayError as exc:
+        raise CosimError(f"{exc}; use --serve (a web viewer on {args.bind}, its URL printed) or --save LIVE.rrd") \
+            from None
+    with sinks:
+        if "web" in sinks.urls:
+            print(f"web viewer: {sinks.urls['web']}", flush=True)
+        result = follow(args.run_id, connect=tuple(args.connect), listen=tuple(args.listen), sinks=sinks,
+                        from_start=args.from_start, timeout_s=args.timeout)
+        status = 0 if result.ended != "nodes_gone" else 1
+        code = {"run_ended": "completed", "detached": "interrupted", "nodes_gone": "peer_lost"}[result.ended]
+        extra = {"first_k": result.first_k, "last_k": result.last_k, "every": result.every,
+                 "thinned": result.thinned, "lag_median_s": result.lag_median_s, "lag_max_s": result.lag_max_s}
+        common.report(NodeResult(NAME, code != "peer_lost", code, f"the viewer {result.ended.replace('_', ' ')}",
+                                 result.samples, rejected=result.rejected, extra=extra))
+        print(f"viewer: {result.ended.replace('_', ' ')}; showed samples {result.first_k}..{result.last_k} "
+              f"({result.samples} rows, {result.thinned} thinned out), lag median {result.lag_median_s * 1e3:.0f} ms "
+              f"max {result.lag_max_s * 1e3:.0f} ms", file=sys.stderr, flush=True)
+        if args.serve and args.stay and result.ended != "detached":
+            print(f"the run is over; still serving {sinks.urls['web']} - Ctrl-C to stop", flush=True)
+            stop = _on_interrupt()
+            while not stop[0]:
+                time.sleep(0.2)
+    return status
