@@ -12,10 +12,11 @@ import os
 import time
 from collections.abc import Sequence
 
+from cosim.errors import CosimError
 from cosim.log.reader import RunLog, read_log
 from cosim.view.blueprint import Blueprint, blueprint, phase_bounds
 from cosim.view.series import PALETTE, RecordingStream, RunSeries, histogram_edges, new_recording
-from cosim.view.sinks import LOOPBACK, Sinks
+from cosim.view.sinks import LOOPBACK, NoDisplayError, Sinks, wait_for_interrupt
 
 
 def labels(runs: Sequence[RunLog]) -> list[str]:
@@ -94,14 +95,16 @@ def main(args: argparse.Namespace) -> int:
             rec.flush()
             print(f"serving {sinks.urls['grpc']}\n  native viewer: rerun {sinks.urls['grpc']}\n"
                   f"  web viewer:    {sinks.urls['web']}\nCtrl-C to stop", flush=True)
-            try:
-                while True:
-                    time.sleep(3600)
-            finally:
-                rec.disconnect()
+            wait_for_interrupt()
+            rec.disconnect()
     if not (args.save or args.serve or args.png):
         rec, layout_ = recording(runs)
-        with Sinks(spawn=True) as sinks:
+        try:
+            sinks = Sinks(spawn=True)
+        except NoDisplayError as exc:
+            raise CosimError(f"{exc}; use --save OUT.rrd (a file to open elsewhere) or --serve "
+                             f"(a web viewer on {args.bind}, its URL printed)") from None
+        with sinks:
             sinks.attach(rec, layout_)
             send(rec, runs)
             rec.flush()

@@ -343,7 +343,7 @@ def main(args: argparse.Namespace) -> int:
         summary = run(scenario, log=args.log)
         print(summary.to_json() if args.json else summary.to_text(), flush=True)
         return 0 if summary.ok else 1
-    from cosim.view.sinks import view_sinks
+    from cosim.view.sinks import view_sinks, wait_for_interrupt
 
     # Before any node starts: no display, no rerun, a port taken is one line and nothing to clean up.
     with view_sinks(args.view, args.bind) as (sinks, viewer):
@@ -353,9 +353,5 @@ def main(args: argparse.Namespace) -> int:
         print(summary.to_json() if args.json else summary.to_text(), flush=True)
         if "web" in sinks.urls and sys.stdin.isatty():
             print(f"cosim run: still serving {sinks.urls['web']} - Ctrl-C to stop", file=sys.stderr, flush=True)
-            try:
-                while True:
-                    time.sleep(3600)
-            except KeyboardInterrupt:
-                pass
+            wait_for_interrupt()
     return 0 if summary.ok else 1

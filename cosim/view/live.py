@@ -18,11 +18,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import time
 from dataclasses import dataclass, field
-from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -38,7 +36,7 @@ from cosim.service.nodes.common import NodeResult
 from cosim.service.transport import NodeSession, Received
 from cosim.view.blueprint import VIEWER_NOTES, blueprint
 from cosim.view.series import PALETTE, TIMELINE, RunSeries, new_recording, rows
-from cosim.view.sinks import LOOPBACK, NoDisplayError, Sinks
+from cosim.view.sinks import LOOPBACK, NoDisplayError, Sinks, interrupt_flag, wait_for_interrupt
 
 NAME = "viewer"
 #: What the viewer subscribes to, as message types of :data:`cosim.messages.TOPICS` under
@@ -155,8 +153,8 @@ def take(pending: _Pending, received: Received, run_id: str) -> None:
 class _Stream:
     """The recording and the thinning: batches of rows to Rerun, every k-th when it lags."""
 
-    def __init__(self, rec: rr.RecordingStream, run_id: str, result: ViewerResult) -> None:
-        self.rec, self.run_id, self.result = rec, run_id, result
+    def __init__(self, rec: rr.RecordingStream, run_id: str, result: ViewerResult, thin: bool) -> None:
+        self.rec, self.run_id, self.result, self.thin = rec, run_id, result, thin
         self.series = RunSeries(rec, run_id, PALETTE[0])
         self.every = 1
         self.interval = FLUSH_S
@@ -193,14 +191,14 @@ class _Stream:
         A batch costs mostly per entity, not per row (``send_columns`` per entity), so a
         batch that takes more than half the interval first doubles the interval (up to
         :data:`MAX_FLUSH_S`), then halves the rows shown (every 2nd, 4th, ... sample, up to
-        :data:`MAX_EVERY`); after 2 s of batches under an eighth of the interval it steps back.
+        :data:`MAX_EVERY`) - unless only a file is written, which gets every sample; after 2 s of batches under an eighth of the interval it steps back.
         """
         now = time.monotonic()
         if took_s > self.interval / 2:
             self.calm_since = now
             if self.interval < MAX_FLUSH_S:
                 self.interval = min(MAX_FLUSH_S, 2 * self.interval)
-            elif self.every < MAX_EVERY:
+            elif self.thin and self.every < MAX_EVERY:
                 self.every *= 2
                 self.note(run, f"Rerun cannot keep up (a batch took {took_s * 1e3:.0f} ms): "
                                f"showing every {self.every}th sample", "WARN")
@@ -262,7 +260,7 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
     sinks.attach(rec, blueprint([run_id]))
     rec.send_recording_name(f"{run_id} (live)")
     pending = _Pending()
-    stream = _Stream(rec, run_id, result)
+    stream = _Stream(rec, run_id, result, thin=sinks.watched)
     metadata: dict[str, dict[str, str]] | None = None
     transport = transport or TransportConfig()
     with NodeSession(run_id, NAME, transport, listen, connect, peers=(), subscribe=SUBSCRIBE) as session:
@@ -272,7 +270,7 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
         first_sample_at: float | None = None
         seen_nodes: set[str] = set()
         next_flush = time.monotonic() + FLUSH_S
-        interrupted = _on_interrupt()
+        interrupted = interrupt_flag()
         done = ""
         while not done:
             drain_until = time.monotonic() + stream.interval / 2
@@ -314,18 +312,6 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
         stream.finish()
     result.ended, result.rejected = done, pending.rejected
     return result
-
-
-def _on_interrupt() -> list[bool]:
-    """Ctrl-C / SIGTERM detach the viewer at its next loop (a flag, so no zenoh call is cut short)."""
-    flag = [False]
-
-    def handler(signum: int, frame: FrameType | None) -> None:
-        flag[0] = True
-
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, handler)
-    return flag
 
 
 def _over(pending: _Pending, alive: set[str], seen: set[str], interrupted: list[bool]) -> str:
@@ -414,7 +400,5 @@ def main(args: argparse.Namespace) -> int:
               f"max {result.lag_max_s * 1e3:.0f} ms", file=sys.stderr, flush=True)
         if args.serve and args.stay and result.ended != "detached":
             print(f"the run is over; still serving {sinks.urls['web']} - Ctrl-C to stop", flush=True)
-            stop = _on_interrupt()
-            while not stop[0]:
-                time.sleep(0.2)
+            wait_for_interrupt()
     return status

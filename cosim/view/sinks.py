@@ -12,7 +12,7 @@ lives as long as its :class:`Sinks`.
 from __future__ import annotations
 
 import os
-import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -21,7 +21,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from types import TracebackType
+from types import FrameType, TracebackType
 
 import rerun as rr
 import rerun.blueprint as rrb
@@ -32,6 +32,30 @@ from cosim.errors import CosimError
 LOOPBACK = "127.0.0.1"
 #: How long a started ``rerun`` process gets to accept connections [s].
 START_TIMEOUT_S = 30.0
+
+
+def interrupt_flag() -> list[bool]:
+    """A flag that Ctrl-C and SIGTERM set (handlers installed now).
+
+    Rerun's SDK installs its own SIGINT handler once a sink is set, which swallows Ctrl-C;
+    installed after it, these handlers take it back, and a loop that polls the flag stops
+    between calls instead of inside one.
+    """
+    flag = [False]
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        flag[0] = True
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, handler)
+    return flag
+
+
+def wait_for_interrupt() -> None:
+    """Sleep until Ctrl-C or SIGTERM."""
+    flag = interrupt_flag()
+    while not flag[0]:
+        time.sleep(0.1)
 
 
 class NoDisplayError(CosimError):
@@ -46,9 +70,14 @@ def display_missing() -> str:
 
 
 def _rerun_executable() -> str:
-    path = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    """The Rerun binary itself: the ``rerun`` on PATH is a Python wrapper whose child would
+    outlive a terminated wrapper."""
+    import rerun_cli
+
+    path = os.environ.get("RERUN_CLI_PATH") or str(Path(rerun_cli.__file__).parent / "rerun")
+    path += ".exe" if sys.platform.startswith("win") and not path.endswith(".exe") else ""
     if not Path(path).exists():
-        raise CosimError("the `rerun` command of rerun-sdk is not on PATH; reinstall rerun-sdk")
+        raise CosimError(f"the Rerun binary of rerun-sdk is missing ({path}); reinstall rerun-sdk")
     return path
 
 
@@ -160,6 +189,11 @@ class Sinks:
             self.sinks.append(rr.GrpcSink(to))
         if save is not None:
             self.sinks.append(rr.FileSink(os.fspath(save)))
+
+    @property
+    def watched(self) -> bool:
+        """True if a viewer watches live (a window, a web viewer, a gRPC URL), not only a file."""
+        return bool(self.urls) or any(isinstance(s, rr.GrpcSink) for s in self.sinks)
 
     def attach(self, rec: rr.RecordingStream, layout: rrb.Blueprint) -> None:
         """Send ``rec`` to every sink, with ``layout`` as its default blueprint."""

@@ -1,0 +1,267 @@
+"""The live view: what it records equals the replay of the log, and the run never notices it.
+
+Real node processes on loopback, a real viewer process (``cosim view``), real ``.rrd``
+files read back with Rerun's own reader.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from urllib.parse import urlsplit
+
+import numpy as np
+import psutil
+import pyarrow as pa
+import pytest
+import rerun.chunk as rrc
+from synthetic_log import synth, write_run
+
+from controller import make_controller
+from controller.closed_loop import simulate
+from cosim.cli import main as cli
+from cosim.log.reader import read_log
+from cosim.scenario import load_scenario
+from cosim.service.launch import node_commands
+from cosim.service.transport import free_port
+from cosim.view.sinks import Sinks
+from plants.spec import open_plant
+
+#: Every temporal entity of a run the viewer and the replay both write (``Ts``: two rows).
+PER_SAMPLE = ("state", "reference", "error", "control", "costate", "solve_time", "iterations", "status",
+              "phase/trajectory", "phase/state", "phase/reference_point", "phase/horizon")
+#: Generous cap of every wait on a process [s] (a loaded 2-core machine).
+CAP_S = 120.0
+
+
+def _columns(path) -> tuple[dict[str, dict[str, list]], dict[str, dict[str, list]]]:
+    """Temporal columns by entity (rows sorted by sample) and the last static columns by entity."""
+    temporal: dict[str, dict[str, list]] = {}
+    static: dict[str, dict[str, list]] = {}
+    for chunk in rrc.RrdReader(str(path)).store().stream().to_chunks():
+        batch = chunk.to_record_batch()
+        values = {}
+        for name in batch.schema.names:
+            if name == "rerun.controls.RowId":
+                continue
+            column = batch.column(name)
+            if pa.types.is_duration(column.type):
+                column = column.cast(pa.int64())
+            values[name] = column.to_pylist()
+        if chunk.is_static:
+            static.setdefault(chunk.entity_path, {}).update(values)
+            continue
+        target = temporal.setdefault(chunk.entity_path, {})
+        for name, column in values.items():
+            target.setdefault(name, []).extend(column)
+    for entity, cols in temporal.items():
+        order = np.argsort(cols["sample"], kind="stable")
+        temporal[entity] = {name: [column[i] for i in order] for name, column in cols.items()}
+    return temporal, static
+
+
+def _scenario(duration: float):
+    return load_scenario("paper", overrides={"run.duration": duration})
+
+
+def _reference(duration: float):
+    """The in-process closed loop of the paper's scenario (what a run without a viewer logs)."""
+    sc = _scenario(duration)
+    return simulate(make_controller(sc.problem, sc.solver), open_plant(sc.plant, sc.base_dir), sc.x0,
+                    sc.duration, sc.Ts)
+
+
+class _Proc:
+    """A process whose output lines are collected by threads (so its pipes never fill)."""
+
+    def __init__(self, command: list[str]) -> None:
+        self.lines: list[str] = []
+        self.process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                        stderr=subprocess.PIPE, text=True)
+        self._threads = [threading.Thread(target=self._read, args=(s,), daemon=True)
+                         for s in (self.process.stdout, self.process.stderr)]
+        for thread in self._threads:
+            thread.start()
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            self.lines.append(line.rstrip())
+
+    def wait_line(self, text: str) -> str:
+        deadline = time.monotonic() + CAP_S
+        while time.monotonic() < deadline:
+            found = [line for line in self.lines if text in line]
+            if found:
+                return found[0]
+            assert self.process.poll() is None or any(text in line for line in self.lines), self.lines[-20:]
+            time.sleep(0.02)
+        raise AssertionError(f"no line with {text!r} within {CAP_S} s: {self.lines[-20:]}")
+
+    def wait(self) -> int:
+        rc = self.process.wait(timeout=CAP_S)
+        for thread in self._threads:
+            thread.join(timeout=5)
+        return rc
+
+    def kill(self) -> None:
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait()
+
+
+def _start_run(tmp_path, duration: float, wait_for_viewer: bool, run_id: str, prefix: list[str] | None = None,
+               host: str = "127.0.0.1") -> tuple[dict[str, _Proc], dict[str, int]]:
+    """The three node processes of a run on ``host``, as ``cosim run`` starts them."""
+    ports = {node: free_port() for node in ("plant", "controller", "recorder")}
+    commands = node_commands(_scenario(duration), run_id, tmp_path / "run.mcap", ports, wait_for_viewer)
+    procs = {}
+    for node, command in commands.items():
+        command = [c.replace("127.0.0.1", host) if c.startswith("tcp/") else c for c in command]
+        procs[node] = _Proc([*(prefix or []), *command])
+    return procs, ports
+
+
+def _viewer(run_id: str, endpoint: str, out, prefix: list[str] | None = None) -> _Proc:
+    return _Proc([*(prefix or []), sys.executable, "-m", "cosim.cli", "view", run_id, "--connect", endpoint,
+                  "--save", str(out), "--timeout", "60"])
+
+
+def _finish(procs: dict[str, _Proc]) -> dict[str, int]:
+    try:
+        return {node: proc.wait() for node, proc in procs.items()}
+    finally:
+        for proc in procs.values():
+            proc.kill()
+
+
+def test_a_viewer_from_the_start_records_what_the_replay_of_the_log_shows(tmp_path):
+    live, replayed, log = tmp_path / "live.rrd", tmp_path / "replay.rrd", tmp_path / "run.mcap"
+    assert cli(["run", "--duration", "0.3", "--view", str(live), "--from-start", "--log", str(log)]) == 0
+    assert cli(["replay", str(log), "--save", str(replayed)]) == 0
+    run = read_log(log)
+    (live_t, live_s), (replay_t, replay_s) = _columns(live), _columns(replayed)
+    root = f"/{run.run_id}/"
+    for entity in PER_SAMPLE:
+        assert live_t[root + entity]["sample"] == run.k.tolist(), entity  # one row per sample, none missing
+    assert len(live_t[root + "Ts"]["sample"]) == 2
+    ours = {e: c for e, c in live_t.items() if e.startswith(root)}
+    assert ours.keys() == {e for e in replay_t if e.startswith(root)}
+    for entity, columns in ours.items():  # repr: NaN (no control in the final row) equals NaN
+        assert repr(columns) == repr(replay_t[entity]), entity
+    for entity in ("solve_time_histogram", "phase/reference", "phase/forbidden"):
+        assert repr(live_s[root + entity]) == repr(replay_s[root + entity]), entity
+    np.testing.assert_array_equal(np.array(live_t[root + "state"]["Scalars:scalars"]), run.x)
+
+
+def test_a_viewer_attached_mid_run_holds_every_sample_from_its_attach_point_on(tmp_path):
+    run_id = "midrun" + os.urandom(3).hex()
+    procs, ports = _start_run(tmp_path, 60.0, False, run_id)
+    out = tmp_path / "live.rrd"
+    viewer = None
+    try:
+        procs["recorder"].wait_line('"k": 5')  # the run is going
+        viewer = _viewer(run_id, f"tcp/127.0.0.1:{ports['recorder']}", out)  # gossip finds the others
+        first = int(viewer.wait_line("viewer: showing run").rsplit(" ", 1)[1])
+        assert first > 0
+        time.sleep(0.5)
+        procs["plant"].process.send_signal(signal.SIGTERM)  # end the run: a finished log
+        _finish(procs)
+        assert viewer.wait() == 0, viewer.lines[-10:]
+    finally:
+        for proc in [*procs.values(), *([viewer] if viewer else [])]:
+            proc.kill()
+    run = read_log(tmp_path / "run.mcap")
+    temporal, _ = _columns(out)
+    shown = np.array(temporal[f"/{run_id}/state"]["sample"])
+    assert shown[0] == first and shown[-1] == run.k[-1] > first
+    np.testing.assert_array_equal(shown, np.arange(first, run.k[-1] + 1))
+    np.testing.assert_array_equal(np.array(temporal[f"/{run_id}/state"]["Scalars:scalars"]), run.x[first:])
+    controls = np.array(temporal[f"/{run_id}/control"]["Scalars:scalars"])
+    np.testing.assert_array_equal(controls[:-1], run.u[first:-1])  # the last row (final state) has no control
+
+
+def test_kill_9_of_the_viewer_changes_nothing_for_the_run(tmp_path):
+    run_id = "kill9v" + os.urandom(3).hex()
+    duration = 2.0
+    procs, ports = _start_run(tmp_path, duration, True, run_id)  # the viewer is in the barrier: it sees the run
+    viewer = _viewer(run_id, f"tcp/127.0.0.1:{ports['plant']}", tmp_path / "live.rrd")
+    try:
+        viewer.wait_line("viewer: showing run")
+        viewer.process.send_signal(signal.SIGKILL)
+        viewer.wait()
+        codes = _finish(procs)
+    finally:
+        viewer.kill()
+        for proc in procs.values():
+            proc.kill()
+    assert codes == {"plant": 0, "controller": 0, "recorder": 0}, {n: p.lines[-5:] for n, p in procs.items()}
+    run, ref = read_log(tmp_path / "run.mcap"), _reference(duration)
+    K = len(ref.u)
+    assert run.end is not None and run.end.ok and run.end.samples == K
+    assert np.array_equal(run.x, ref.x) and np.array_equal(run.u[:K], ref.u)
+
+
+@pytest.fixture
+def no_display(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+
+
+def _children() -> set[int]:
+    return {p.pid for p in psutil.Process().children(recursive=True)}
+
+
+def test_replay_without_a_display_says_so_in_one_line_and_leaves_no_process(tmp_path, no_display, capsys):
+    log = tmp_path / "s.mcap"
+    write_run(str(log), synth(50, seed=3), run_id="nodisp")
+    before = _children()
+    assert cli(["replay", str(log)]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "no display" in lines[0] and "--save" in lines[0] and "--serve" in lines[0], lines
+    assert _children() <= before
+
+
+def test_run_view_without_a_display_refuses_before_anything_starts(tmp_path, no_display, capsys):
+    before = _children()
+    log = tmp_path / "never.mcap"
+    assert cli(["run", "--duration", "0.1", "--view", "--log", str(log)]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "no display" in lines[0] and "--view serve" in lines[0], lines
+    assert _children() <= before and not log.exists()
+
+
+def _listening(ports: set[int]) -> set[tuple[str, int]]:
+    return {(c.laddr.ip, c.laddr.port) for c in psutil.net_connections(kind="inet")
+            if c.status == psutil.CONN_LISTEN and c.laddr.port in ports}
+
+
+def test_the_web_viewer_and_its_grpc_server_listen_on_loopback_by_default_and_are_reaped():
+    before = _children()
+    with Sinks(serve=True) as sinks:
+        ports = {urlsplit(sinks.urls["grpc"]).port, urlsplit(sinks.urls["web"]).port}
+        assert _listening(ports) == {("127.0.0.1", p) for p in ports}
+        started = _children() - before
+        assert started
+    assert not (_children() - before)
+    assert not [p for p in started if psutil.pid_exists(p) and psutil.Process(p).status() == psutil.STATUS_ZOMBIE]
+
+
+def test_replay_serve_listens_on_loopback_only(tmp_path):
+    log = tmp_path / "s.mcap"
+    write_run(str(log), synth(50, seed=4), run_id="serve")
+    grpc_port, web_port = free_port(), free_port()
+    child = _Proc([sys.executable, "-m", "cosim.cli", "replay", str(log), "--serve", "--port", str(grpc_port),
+                   "--web-port", str(web_port)])
+    try:
+        child.wait_line(f"serving rerun+http://127.0.0.1:{grpc_port}/proxy")
+        assert _listening({grpc_port, web_port}) == {("127.0.0.1", grpc_port), ("127.0.0.1", web_port)}
+    finally:
+        child.process.send_signal(signal.SIGINT)
+        try:
+            child.wait()
+        finally:
+            child.kill()
+    assert not _listening({grpc_port, web_port})  # the web server went with it
