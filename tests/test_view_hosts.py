@@ -1,0 +1,34 @@
+"""The live view from another host: the viewer in one network namespace, the run in another.
+
+Uses the two-hosts fixture of ``tests/test_two_hosts.py`` (two namespaces joined by a veth
+pair; skipped with its reason where namespaces cannot be made). The run's three nodes
+listen on host B's address; the viewer on host A is given one of them and finds the others
+through zenoh's gossip. The nodes wait for the viewer, so it must show every sample.
+"""
+from __future__ import annotations
+
+import numpy as np
+from test_two_hosts import HOST_A, HOST_B, hosts  # noqa: F401 (the fixture)
+from test_view import _columns, _finish, _start_run, _viewer
+
+from cosim.log.reader import read_log
+
+
+def test_a_viewer_on_another_host_shows_every_sample_of_the_run(tmp_path, hosts):  # noqa: F811
+    a, b = hosts["plant"], hosts["recorder"]
+    run_id = "viewhosts" + a[-6:]
+    procs, ports = _start_run(tmp_path, 0.3, True, run_id, prefix=["ip", "netns", "exec", b], host=HOST_B)
+    viewer = _viewer(run_id, f"tcp/{HOST_B}:{ports['recorder']}", tmp_path / "live.rrd",
+                     prefix=["ip", "netns", "exec", a])
+    try:
+        codes = _finish(procs)
+        assert viewer.wait() == 0, viewer.lines[-10:]
+    finally:
+        viewer.kill()
+    assert codes == {"plant": 0, "controller": 0, "recorder": 0}, {n: p.lines[-5:] for n, p in procs.items()}
+    assert HOST_A != HOST_B
+    run = read_log(tmp_path / "run.mcap")
+    temporal, _ = _columns(tmp_path / "live.rrd")
+    state = temporal[f"/{run_id}/state"]
+    assert state["sample"] == run.k.tolist()
+    np.testing.assert_array_equal(np.array(state["Scalars:scalars"]), run.x)
