@@ -39,9 +39,11 @@ from cosim.view.series import PALETTE, TIMELINE, RunSeries, new_recording, rows
 from cosim.view.sinks import LOOPBACK, NoDisplayError, Sinks, interrupt_flag, wait_for_interrupt
 
 NAME = "viewer"
-#: What the viewer subscribes to, as message types of :data:`cosim.messages.TOPICS` under
-#: ``cosim/<run>/`` ("**": every key of the run, as the recorder).
-SUBSCRIBE = ("**",)
+#: What the viewer subscribes to under ``cosim/<run>/`` (message types of
+#: :data:`cosim.messages.TOPICS`): the log's records - the controller's batches of them and
+#: the end-of-run where the run batches them (then the lockstep pair sends the viewer
+#: nothing per sample), else every key of the run.
+SUBSCRIBE = ("LogBatch", "EndOfRun") if "LogBatch" in messages.TOPICS else ("**",)
 #: The per-sample message types a row is made of (a row is released once each is in).
 ROW_TYPES = ("PlantState", "Control", "HorizonSolution")
 #: Wall time between two batches sent to Rerun [s] ...
@@ -129,25 +131,30 @@ class _Pending:
 def take(pending: _Pending, received: Received, run_id: str) -> None:
     """The adapter from the bus: one received sample into ``pending``, decoded by :mod:`cosim.messages`.
 
-    Row messages are kept by ``k``, end-of-run messages in a list; anything else of the run
-    (or undecodable) is counted as rejected.
+    A ``LogBatch`` (where the run batches its log records, as for the recorder) gives every
+    record it carries, a row message or end-of-run itself; row messages are kept by ``k``,
+    end-of-run messages in a list; anything else (or undecodable) is counted as rejected.
     """
     kind = received.message_type
-    if kind not in ROW_TYPES and kind != "EndOfRun":
-        pending.rejected += 1
-        return
     try:
-        message = messages.decode(kind, received.payload, run_id=run_id)
+        if kind == "LogBatch":
+            found = [(r.message_type, r.decode()) for r in messages.decode_batch(received.payload, run_id=run_id)[1]]
+        elif kind in ROW_TYPES or kind == "EndOfRun":
+            found = [(kind, messages.decode(kind, received.payload, run_id=run_id))]
+        else:
+            found = []
     except MessageError:
+        found = []
+    if not found:
         pending.rejected += 1
-        return
-    if kind == "EndOfRun":
-        pending.ends.append(message)
-        return
-    k = int(message.k)
-    pending.by_type[kind][k] = message
-    pending.first.setdefault(kind, k)
-    pending.top[kind] = max(pending.top.get(kind, -1), k)
+    for kind, message in found:
+        if kind == "EndOfRun":
+            pending.ends.append(message)
+        elif kind in ROW_TYPES:
+            k = int(message.k)
+            pending.by_type[kind][k] = message
+            pending.first.setdefault(kind, k)
+            pending.top[kind] = max(pending.top.get(kind, -1), k)
 
 
 class _Stream:
