@@ -124,8 +124,9 @@ def _start_run(tmp_path, duration: float, wait_for_viewer: bool, run_id: str, pr
     return procs, ports
 
 
-def _viewer(run_id: str, endpoint: str, out, prefix: list[str] | None = None) -> _Proc:
-    return _Proc([*(prefix or []), sys.executable, "-m", "cosim.cli", "view", run_id, "--connect", endpoint,
+def _viewer(run_id: str, endpoints: list[str], out, prefix: list[str] | None = None) -> _Proc:
+    connect = [a for endpoint in endpoints for a in ("--connect", endpoint)]
+    return _Proc([*(prefix or []), sys.executable, "-m", "cosim.cli", "view", run_id, *connect,
                   "--save", str(out), "--timeout", "60"])
 
 
@@ -163,7 +164,7 @@ def test_a_viewer_attached_mid_run_holds_every_sample_from_its_attach_point_on(t
     viewer = None
     try:
         procs["recorder"].wait_line('"k": 5')  # the run is going
-        viewer = _viewer(run_id, f"tcp/127.0.0.1:{ports['recorder']}", out)  # gossip finds the others
+        viewer = _viewer(run_id, [f"tcp/127.0.0.1:{ports['recorder']}"], out)  # gossip finds the others
         first = int(viewer.wait_line("viewer: showing run").rsplit(" ", 1)[1])
         assert first > 0
         time.sleep(0.5)
@@ -187,7 +188,7 @@ def test_kill_9_of_the_viewer_changes_nothing_for_the_run(tmp_path):
     run_id = "kill9v" + os.urandom(3).hex()
     duration = 2.0
     procs, ports = _start_run(tmp_path, duration, True, run_id)  # the viewer is in the barrier: it sees the run
-    viewer = _viewer(run_id, f"tcp/127.0.0.1:{ports['plant']}", tmp_path / "live.rrd")
+    viewer = _viewer(run_id, [f"tcp/127.0.0.1:{p}" for p in ports.values()], tmp_path / "live.rrd")
     try:
         viewer.wait_line("viewer: showing run")
         viewer.process.send_signal(signal.SIGKILL)

@@ -18,7 +18,7 @@ def test_a_viewer_on_another_host_shows_every_sample_of_the_run(tmp_path, hosts)
     a, b = hosts["plant"], hosts["recorder"]
     run_id = "viewhosts" + a[-6:]
     procs, ports = _start_run(tmp_path, 0.3, True, run_id, prefix=["ip", "netns", "exec", b], host=HOST_B)
-    viewer = _viewer(run_id, f"tcp/{HOST_B}:{ports['recorder']}", tmp_path / "live.rrd",
+    viewer = _viewer(run_id, [f"tcp/{HOST_B}:{ports['recorder']}"], tmp_path / "live.rrd",
                      prefix=["ip", "netns", "exec", a])
     try:
         codes = _finish(procs)
