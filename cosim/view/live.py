@@ -4,7 +4,8 @@ One more subscriber on ``cosim/<run>/**``: it publishes nothing, is no peer of t
 nodes (they never wait for it, and its loss - ``kill -9`` included - ends nothing) and
 joins or leaves at any time. Only when the run's nodes are started with
 ``--wait-for-viewer`` (``cosim run --view --from-start``) does their start barrier also wait
-for its liveliness token, so it sees sample 0.
+for its liveliness token, so it sees sample 0. It runs off the run's loop
+(:func:`cosim.view.sinks.off_the_loop`: nice +10, the recorder's CPU).
 
 Each loop drains what zenoh received (decoded by :mod:`cosim.messages` in :func:`take`),
 and every :data:`FLUSH_S` of wall time releases the samples whose messages are all in and
@@ -36,7 +37,7 @@ from cosim.service.nodes.common import NodeResult
 from cosim.service.transport import NodeSession, Received
 from cosim.view.blueprint import VIEWER_NOTES, blueprint
 from cosim.view.series import PALETTE, TIMELINE, RunSeries, new_recording, rows
-from cosim.view.sinks import LOOPBACK, NoDisplayError, Sinks, interrupt_flag, wait_for_interrupt
+from cosim.view.sinks import LOOPBACK, NoDisplayError, Sinks, interrupt_flag, off_the_loop, wait_for_interrupt
 
 NAME = "viewer"
 #: What the viewer subscribes to under ``cosim/<run>/`` (message types of
@@ -308,6 +309,8 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
                 final = bool(done)
                 while final and done != "detached" and (received := session.receive(0.0, check_peers=False)):
                     take(pending, received, run_id)
+                if done == "nodes_gone" and pending.end is not None:
+                    done = "run_ended"  # its end-of-run was still queued when the nodes left
                 batch = from_messages(*pending.release(final), run_id, metadata or {})
                 if from_start and result.first_k < 0 and batch.samples and batch.k[0] != 0:
                     say(f"viewer: the run was already at sample {batch.k[0]} when the viewer joined; start the "
@@ -359,12 +362,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="zenoh endpoint of one of the run's nodes, e.g. tcp/10.0.0.2:7449 (repeatable)")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                         help="zenoh endpoint to listen on (default: loopback, a free port)")
-    parser.add_argument("--save", metavar="LIVE.rrd", help="record what the viewer shows into this file")
+    parser.add_argument("--save", metavar="LIVE.rrd",
+                        help="record what the viewer shows into this file (alone: no window, headless)")
     parser.add_argument("--to", metavar="URL",
                         help="send to a running Rerun viewer or server, e.g. rerun+http://127.0.0.1:9876/proxy")
     parser.add_argument("--serve", action="store_true",
                         help="a web viewer instead of a native window (its URL is printed)")
-    parser.add_argument("--no-window", action="store_true", help="no viewer window (with --save: only the file)")
     parser.add_argument("--bind", default=LOOPBACK, metavar="ADDRESS",
                         help=f"address the web viewer listens on (default {LOOPBACK}; 0.0.0.0: every interface)")
     parser.add_argument("--port", type=int, default=0, help="gRPC port of --serve (default: a free one)")
@@ -384,7 +387,8 @@ def main(args: argparse.Namespace) -> int:
     samples shown, the thinning, the lag) on stdout and a summary on stderr.
     """
     messages.check_run_id(args.run_id)
-    spawn = not (args.serve or args.no_window or args.save or args.to)
+    off_the_loop()
+    spawn = not (args.serve or args.save or args.to)
     try:
         sinks = Sinks(spawn=spawn, serve=args.serve, save=args.save, to=args.to, bind=args.bind,
                       grpc_port=args.port, web_port=args.web_port)

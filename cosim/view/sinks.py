@@ -92,11 +92,26 @@ def _connect_host(bind: str) -> str:
     return LOOPBACK if bind in ("0.0.0.0", "::", "") else bind
 
 
+def off_the_loop() -> None:
+    """Make this process yield to the run's nodes: a lower priority (nice +10) and, on two
+    CPUs, the recorder's CPU rather than the one of the lockstep pair (Linux)."""
+    from cosim.service.launch import node_cpus
+
+    try:
+        os.nice(10)
+        cpus = node_cpus("viewer", os.sched_getaffinity(0))
+        if cpus is not None:
+            os.sched_setaffinity(0, cpus)
+    except (OSError, AttributeError):
+        pass  # not Linux, or not allowed: it only competes harder for the CPU
+
+
 def _start(command: list[str], ports: list[tuple[str, int]], what: str, *, own_session: bool) -> subprocess.Popen:
-    """Start ``command`` and wait until each (host, port) accepts; the child is reaped on failure."""
+    """Start ``command`` off the run's loop (:func:`off_the_loop`) and wait until each (host,
+    port) accepts; the child is reaped on failure."""
     log = tempfile.TemporaryFile(mode="w+")
     child = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=log, stderr=log,
-                             start_new_session=own_session)
+                             start_new_session=own_session, preexec_fn=off_the_loop)
     deadline = time.monotonic() + START_TIMEOUT_S
     waiting = list(ports)
     try:
