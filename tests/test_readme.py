@@ -1,4 +1,4 @@
-"""The README's scenario example is a valid scenario (examples are run by the tests)."""
+"""The README's examples run: the model and scenario example, and the Python API."""
 from __future__ import annotations
 
 import dataclasses
@@ -6,29 +6,37 @@ import re
 from pathlib import Path
 
 import numpy as np
-from user_models import PENDULUM_SOURCE
 
-from controller import make_controller
+from cosim import simulate
 from cosim.scenario import parse_scenario
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
-def test_readme_scenario_example_loads_and_controls(tmp_path):
-    example = re.findall(r"```toml\n(.*?)```", README.read_text(), flags=re.S)[0]
-    (tmp_path / "my_models.py").write_text(PENDULUM_SOURCE)
+def _blocks(language: str) -> list[str]:
+    return re.findall(rf"```{language}\n(.*?)```", README.read_text(), flags=re.S)
+
+
+def test_readme_model_and_scenario_example_keeps_off_the_end_stop_and_settles(tmp_path):
+    (model,) = [block for block in _blocks("python") if "class Pendulum" in block]
+    (tmp_path / "my_models.py").write_text(model)
+    example = _blocks("toml")[0]
     scenario = parse_scenario(example, base_dir=tmp_path, name="readme")
-    assert scenario.state_names == ("angle", "rate")
-    assert scenario.solver.mode == "feasible"
-    result = make_controller(scenario.problem, scenario.solver).step(0.0, scenario.x0)
-    assert result.status == "converged"
-    assert -5.0 <= result.u[0] <= 5.0
-    # The soft constraint 0.3 - angle <= 0 is active at x0 = 0.5: the control pushes the angle up.
-    np.testing.assert_array_less(0.0, result.x[-1, 0] - result.x[0, 0] + 1e-9)
+    assert scenario.state_names == ("angle", "rate") and scenario.solver.mode == "feasible"
+    result = simulate(scenario)
+    assert result.metrics.fallbacks == 0
+    # What the README says of it: unconstrained it swings past the end stop 0.6 rad (to about
+    # 0.65); with the constraint it turns before 0.6 and settles on the reference 0.5.
+    free = simulate(scenario.with_overrides({"controller.penalty": []}))
+    assert free.x[:, 0].max() > 0.62
+    assert result.x[:, 0].max() < 0.58
+    assert result.metrics.constraint_margin > 0
+    np.testing.assert_allclose(result.x[-1], [0.5, 0.0], atol=2e-3)
+    assert np.all(np.abs(result.u) <= 8.0)
 
 
 def test_readme_python_api_example_runs_and_its_zenoh_run_equals_the_in_process_one(tmp_path, monkeypatch, capsys):
-    (example,) = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    (example,) = [block for block in _blocks("python") if "import cosim" in block]
     monkeypatch.chdir(tmp_path)  # the log goes to ./logs
     namespace: dict = {}
     exec(compile(example, "README.md", "exec"), namespace)  # noqa: S102 - the README's own code
