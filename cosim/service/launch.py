@@ -3,7 +3,7 @@
 The scenario is validated first (nothing starts on bad input). Then a fresh run id and
 free loopback ports are picked and the plant, controller and recorder start as
 ``python -m cosim.cli <verb>`` subprocesses, fully meshed over ``tcp/127.0.0.1``. The
-recorder's progress lines drive a plain-text progress bar on stderr; at the end the log is
+recorder's progress lines drive the progress shown on stderr (:mod:`.console`); at the end the log is
 read back for the summary. Ctrl-C or SIGTERM stops every child cleanly (each sends its
 end-of-run, the recorder finishes the file); a child that does not stop in time is killed.
 
@@ -29,6 +29,7 @@ from types import FrameType
 from cosim.errors import ConfigError
 from cosim.scenario import Scenario, format_override, load_source
 from cosim.scenario.build import check_plant
+from cosim.service.console import RunConsole
 from cosim.service.nodes import common
 from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
 from cosim.service.nodes.recorder import PROGRESS_PREFIX
@@ -103,7 +104,7 @@ def _start_child(node: str) -> None:
 class _Child:
     """One node process and what it printed."""
 
-    def __init__(self, node: str, command: list[str], out: _Console) -> None:
+    def __init__(self, node: str, command: list[str], out: RunConsole) -> None:
         self.node = node
         self.result: NodeResult | None = None
         self.stderr: list[str] = []
@@ -128,7 +129,7 @@ class _Child:
             if line.startswith(RESULT_PREFIX):
                 self.result = NodeResult.from_json(line[len(RESULT_PREFIX):])
             elif line.startswith(PROGRESS_PREFIX):
-                self._out.progress = json.loads(line[len(PROGRESS_PREFIX):])
+                self._out.update(json.loads(line[len(PROGRESS_PREFIX):]))
             else:
                 self._out.message(f"[{self.node}] {line.rstrip()}")
 
@@ -144,52 +145,6 @@ class _Child:
     @property
     def running(self) -> bool:
         return self.process.poll() is None
-
-
-class _Console:
-    """The progress bar and the children's messages on stderr, one writer at a time."""
-
-    def __init__(self, samples: int, Ts: float, enabled: bool) -> None:
-        self.samples, self.Ts, self.enabled = samples, Ts, enabled
-        self.progress: dict[str, float] | None = None
-        self._lock = threading.Lock()
-        self._tty = sys.stderr.isatty()
-        self._shown = False
-        self._last_line = 0.0
-
-    def message(self, text: str) -> None:
-        with self._lock:
-            if self._shown and self._tty:
-                sys.stderr.write("\r\033[K")
-            sys.stderr.write(text + "\n")
-            sys.stderr.flush()
-            self._shown = False
-
-    def refresh(self) -> None:
-        p = self.progress
-        if not self.enabled or p is None:
-            return
-        now = time.monotonic()
-        if not self._tty and now - self._last_line < 2.0:
-            return  # a log file gets a line every 2 s, not a stream of carriage returns
-        self._last_line = now
-        done = min(1.0, max(0.0, (p["k"]) / self.samples)) if self.samples else 1.0
-        bar = "#" * int(30 * done) + "-" * (30 - int(30 * done))
-        text = (
-            f"[{bar}] t {p['t']:.3f}/{self.samples * self.Ts:.3f} s | {p['samples_per_s']:.0f} samples/s | "
-            f"solve p50 {p['solve_p50_us']:.0f} us max {p['solve_max_us']:.0f} us | misses {p['deadline_misses']}"
-        )
-        with self._lock:
-            sys.stderr.write(("\r\033[K" + text) if self._tty else text + "\n")
-            sys.stderr.flush()
-            self._shown = True
-
-    def done(self) -> None:
-        with self._lock:
-            if self._shown and self._tty:
-                sys.stderr.write("\n")
-                sys.stderr.flush()
-            self._shown = False
 
 
 def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = True) -> RunSummary:
@@ -232,7 +187,7 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
     while len(set(ports.values())) < 3:
         ports = {node: free_port() for node in ("plant", "controller", "recorder")}
     samples = int(round(scenario.duration / scenario.Ts))
-    console = _Console(samples, scenario.Ts, progress)
+    console = RunConsole(samples, scenario.Ts, progress)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -263,7 +218,7 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
             child.join()
         for s, handler in previous.items():
             signal.signal(s, handler)
-        console.done()
+        console.close()
     return summarize(
         run_id, plant, log_path, {c.node: c.result for c in children}, {c.node: c.process.returncode for c in children},
         {c.node: c.stderr[-1] if c.stderr else "" for c in children}, time.monotonic() - start, interrupted,
