@@ -99,7 +99,7 @@ TOPICS: dict[str, str] = {
     "EndOfRun": "run/end",
 }
 
-_RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+_RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}\Z")
 
 
 def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:

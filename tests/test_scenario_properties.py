@@ -11,13 +11,12 @@ from __future__ import annotations
 import json
 import math
 import tomllib
-from datetime import timedelta
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from cosim.errors import ConfigError
@@ -30,7 +29,7 @@ PAPER_DOC = tomllib.loads(PAPER)
 EMPTY = Path(__file__).resolve().parent / "no-such-folder-for-scenario-tests"
 # "Never hang": an example taking this long fails; typical examples take about a millisecond.
 def guard(max_examples: int = 100) -> settings:
-    return settings(max_examples=max_examples, deadline=timedelta(seconds=5), suppress_health_check=[HealthCheck.too_slow])
+    return settings(max_examples=max_examples, suppress_health_check=[HealthCheck.too_slow])  # no deadline: see conftest.py
 
 WORDS = [
     "inf", "-inf", "nan", "feedforward", "zero", "lockstep", "realtime", "gaussian", "quadratic",
@@ -210,6 +209,7 @@ def same(a: Any, b: Any) -> bool:
 
 @guard(300)
 @given(dotted_keys, toml_values)
+@example("description", {"0\n": 0.0})  # a key ending in a newline once passed for a bare key ("$" matched before it)
 def test_format_override_is_the_inverse_of_parse_override(key, value):
     assert same(parse_override(format_override(key, value)), (key, value))
 

@@ -36,7 +36,7 @@ from cosim.scenario.problems import kind
 from cosim.scenario.schema import default_plant
 from plants.spec import KINDS
 
-_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+\Z")
 _EXAMPLE = "e.g. --set run.duration=1.0"
 
 

@@ -22,8 +22,8 @@ from cosim.scenario.problems import did_you_mean, kind, problem
 MODES = ("lockstep", "realtime")
 U_REF_WORDS = ("feedforward", "zero")
 ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic")
-_ENDPOINT = re.compile(r"^(?P<proto>[a-z]+)/(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(?P<port>[0-9]{1,5})$")
-_MODULE = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
+_ENDPOINT = re.compile(r"^(?P<proto>[a-z]+)/(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(?P<port>[0-9]{1,5})\Z")
+_MODULE = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*\Z")
 
 
 def _is_number(value: Any) -> bool:
