@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import re
 import time
+from collections.abc import Iterable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
@@ -34,6 +36,7 @@ _SCALAR = {
     "uint32": _T.TYPE_UINT32,
     "bool": _T.TYPE_BOOL,
     "string": _T.TYPE_STRING,
+    "bytes": _T.TYPE_BYTES,
 }
 
 #: Message name -> fields as (name, type, repeated). Field numbers follow the order;
@@ -89,7 +92,35 @@ SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
         ("node", "string", False),         # the node that ended the run
         ("code", "string", False),         # why, as a code of cosim.service.nodes.common.END_CODES
     ],
+    # Wire only. Controller -> recorder, one or a few per chunk of simulated time: the log
+    # records of those samples, each the bytes of one message above, unchanged.
+    "LogBatch": [
+        ("run_id", "string", False),
+        ("node", "string", False),          # who sent it
+        ("seq", "uint64", False),           # 0, 1, ...: this node's batches in order
+        ("final", "bool", False),           # the sender's last batch: its log stream is over
+        ("types", "string", True),          # (n,) message type of each record
+        ("t_ns", "int64", True),            # (n,) log time of each record [ns]
+        ("records", "bytes", True),         # (n,) serialized messages, written to MCAP as they are
+        ("solve_time_ns", "int64", True),   # (controls,) for the recorder's progress line
+        ("fallbacks", "uint32", False),     # controls in this batch that are fallbacks
+        ("deadline_misses", "uint32", False),  # states in this batch flagged deadline_miss
+        ("last_k", "int64", False),         # highest state k in this batch, -1 if none
+        ("chunk_end", "bool", False),       # the last batch of its chunk (a chunk may take several)
+    ],
+    # Wire only. Every node -> all, repeated during the start barrier until each peer answers.
+    "Hello": [
+        ("run_id", "string", False),
+        ("node", "string", False),
+        ("heard", "string", True),          # the nodes whose Hello this node has received
+    ],
 }
+
+#: Message types that travel on zenoh but are not log channels (a batch is unpacked into the
+#: records it carries; the barrier's hellos are not part of the run).
+WIRE_ONLY = ("LogBatch", "Hello")
+#: The log's channels: every message type but :data:`WIRE_ONLY`.
+LOGGED = tuple(name for name in SCHEMA if name not in WIRE_ONLY)
 
 #: Zenoh key suffix (after ``cosim/<run_id>/``) of each message type.
 TOPICS: dict[str, str] = {
@@ -97,6 +128,8 @@ TOPICS: dict[str, str] = {
     "Control": "controller/control",
     "HorizonSolution": "controller/solution",
     "EndOfRun": "run/end",
+    "LogBatch": "log/batch",
+    "Hello": "run/hello",
 }
 
 _RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
@@ -127,6 +160,8 @@ PlantState = CLASSES["PlantState"]
 Control = CLASSES["Control"]
 HorizonSolution = CLASSES["HorizonSolution"]
 EndOfRun = CLASSES["EndOfRun"]
+LogBatch = CLASSES["LogBatch"]
+Hello = CLASSES["Hello"]
 
 
 def full_name(message_type: str) -> str:
@@ -201,6 +236,15 @@ def control(run_id: str, k: int, Ts: float, result: ControlResult):
     )
 
 
+def command(run_id: str, k: int, Ts: float, u: np.ndarray) -> bytes:
+    """The Control the plant needs for sample ``k``: ``run_id``, ``k``, ``t_ns`` and ``u`` (nu,) only.
+
+    What travels on the critical path; the full :func:`control`, with the solver's counters,
+    travels to the log in a :class:`LogBatch`.
+    """
+    return Control(run_id=run_id, k=k, t_ns=sample_time_ns(k, Ts), u=u.tolist()).SerializeToString()
+
+
 def horizon(run_id: str, k: int, Ts: float, result: ControlResult):
     """The HorizonSolution message behind Control ``k`` (time-major arrays, flattened)."""
     return HorizonSolution(
@@ -210,9 +254,85 @@ def horizon(run_id: str, k: int, Ts: float, result: ControlResult):
     )
 
 
+def horizon_bytes(run_id: str, k: int, Ts: float, result: ControlResult) -> bytes:
+    """``horizon(...).SerializeToString()``, the same bytes, without a Python float per value.
+
+    The four arrays are proto3 packed doubles (tag, length, little-endian IEEE 754 values),
+    appended from numpy in field order after the scalar fields that protobuf encodes;
+    ``tests/test_logbatch.py`` checks the bytes are identical. ~4x cheaper at N = 10.
+    """
+    head = HorizonSolution(run_id=run_id, k=k, t_ns=sample_time_ns(k, Ts), nx=result.x.shape[1],
+                           nu=result.u_hat.shape[1]).SerializeToString()
+    return b"".join((head, _packed_doubles(6, result.t), _packed_doubles(7, result.x),
+                     _packed_doubles(8, result.lam), _packed_doubles(9, result.u_hat)))
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while value > 0x7F:
+        out.append(value & 0x7F | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def _packed_doubles(number: int, values: np.ndarray) -> bytes:
+    """Field ``number`` as a packed repeated double (wire type 2); empty when there are no values."""
+    data = np.ascontiguousarray(values, dtype="<f8").tobytes()
+    return _varint(number << 3 | 2) + _varint(len(data)) + data if data else b""
+
+
 def end_of_run(run_id: str, samples: int, ok: bool, code: str, reason: str, node: str):
     """The EndOfRun message: ``node`` ended the run after ``samples`` samples, ``code`` says why."""
     return EndOfRun(run_id=run_id, samples=samples, ok=ok, code=code, reason=reason, node=node)
+
+
+class Record(NamedTuple):
+    """One log record carried by a :class:`LogBatch`: an MCAP message of the run, as bytes."""
+
+    message_type: str
+    t_ns: int
+    payload: bytes
+
+    def decode(self) -> Message:
+        """The record as its protobuf message."""
+        return decode(self.message_type, self.payload)
+
+
+def log_batch(run_id: str, node: str, seq: int, records: Sequence[Record], *, final: bool = False,
+              chunk_end: bool = True, solve_time_ns: Iterable[int] = (), fallbacks: int = 0,
+              deadline_misses: int = 0, last_k: int = -1) -> bytes:
+    """A serialized LogBatch of ``records`` (in log order), batch ``seq`` of ``node``."""
+    return LogBatch(
+        run_id=run_id, node=node, seq=seq, final=final, types=[r.message_type for r in records],
+        t_ns=[r.t_ns for r in records], records=[r.payload for r in records], solve_time_ns=list(solve_time_ns),
+        fallbacks=fallbacks, deadline_misses=deadline_misses, last_k=last_k, chunk_end=chunk_end,
+    ).SerializeToString()
+
+
+def decode_batch(payload: bytes, *, run_id: str | None = None) -> tuple[Message, list[Record]]:
+    """A LogBatch and its records, checked: one call for the recorder and any live viewer.
+
+    Raises
+    ------
+    MessageError
+        Not a LogBatch (of this run), lists of unequal lengths, or a record type that is no
+        log channel.
+    """
+    batch = decode("LogBatch", payload, run_id=run_id)
+    types, times, payloads = batch.types, batch.t_ns, batch.records
+    if not len(types) == len(times) == len(payloads):
+        raise MessageError(f"LogBatch {batch.seq} of {batch.node!r} has {len(types)} types, {len(times)} times "
+                           f"and {len(payloads)} records; they must be equal")
+    unknown = set(types) - set(LOGGED)
+    if unknown:
+        raise MessageError(f"LogBatch {batch.seq} carries unknown record types {sorted(unknown)}; known: {LOGGED}")
+    return batch, [Record(t, n, p) for t, n, p in zip(types, times, payloads)]
+
+
+def hello(run_id: str, node: str, heard: Iterable[str]) -> bytes:
+    """A serialized Hello of ``node``, naming the nodes it has heard."""
+    return Hello(run_id=run_id, node=node, heard=sorted(heard)).SerializeToString()
 
 
 def end_precedence(end: Message) -> int:

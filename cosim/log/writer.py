@@ -120,7 +120,7 @@ class LogWriter:
         schema_data = messages.file_descriptor_set()
         self._channels: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
-        for message_type in messages.SCHEMA:
+        for message_type in messages.LOGGED:
             schema_id = self._writer.register_schema(
                 name=messages.full_name(message_type), encoding="protobuf", data=schema_data
             )
@@ -133,7 +133,7 @@ class LogWriter:
         self._writer.add_metadata(VERSIONS_RECORD, package_versions())
         self._writer.flush()
         self._bucket: int | None = None
-        self.counts: dict[str, int] = dict.fromkeys(messages.SCHEMA, 0)
+        self.counts: dict[str, int] = dict.fromkeys(messages.LOGGED, 0)
 
     def write(
         self, message_type: str, log_time_ns: int, payload: bytes, publish_time_ns: int | None = None
@@ -143,7 +143,7 @@ class LogWriter:
         Parameters
         ----------
         message_type : str
-            A key of :data:`cosim.messages.SCHEMA`, e.g. ``"Control"``.
+            One of :data:`cosim.messages.LOGGED`, e.g. ``"Control"``.
         log_time_ns : int
             ``k * Ts`` of the sample [ns], >= 0.
         payload : bytes
@@ -174,6 +174,14 @@ class LogWriter:
             sequence=self._sequence[message_type] & 0xFFFFFFFF,
         )
         self.counts[message_type] += 1
+
+    def end_chunk(self) -> None:
+        """Close the chunk in progress now and push it to the OS (the recorder, after each batch).
+
+        A writer killed afterwards loses nothing written so far.
+        """
+        if self._file is not None:
+            self._writer.flush()
 
     def finish(self) -> None:
         """Write the summary and footer and close the file; later calls do nothing."""

@@ -2,9 +2,17 @@
 
 The only module that imports zenoh. A :class:`NodeSession` is one node of one run: a peer
 session that listens only on explicit endpoints (loopback by default), with multicast
-scouting off; reliable publishers whose congestion control blocks rather than drops; a
-liveliness token ``cosim/<run>/node/<name>``; and a liveliness subscriber that notices a
-peer that vanishes.
+scouting off and no scouting delay at open; reliable publishers whose congestion control
+blocks rather than drops; a liveliness token ``cosim/<run>/node/<name>``; and a liveliness
+subscriber that notices a peer that vanishes. zenoh's receive runtime gets one worker
+thread (``ZENOH_RUNTIME``, unless the environment sets it): on two CPUs a second one only
+adds wake-ups across CPUs.
+
+The start barrier does not rely on liveliness alone (a token declared before a late peer
+connected was seen to never reach it): every node repeats a ``Hello`` naming the peers it
+has heard until each of its peers has answered with a ``Hello`` that names it. A node that
+hears a peer has that peer's subscribers (declared before its first ``Hello``, and zenoh
+keeps each link in order), so once both sides have heard each other no later put is lost.
 
 Received samples are handed to the node's thread through zenoh FIFO channels, filled by
 zenoh's own threads without any Python callback (so nothing runs, let alone blocks, on a
@@ -27,10 +35,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 
-import zenoh
+# Before zenoh starts its runtime (at the first session): one receive worker thread.
+os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 1))")
+
+import zenoh  # noqa: E402  (after the runtime's environment)
 
 from cosim import messages
-from cosim.errors import ConfigError, PeerLostError, TransportError, WaitTimeout
+from cosim.errors import ConfigError, MessageError, PeerLostError, TransportError, WaitTimeout
 from cosim.scenario import TransportConfig
 
 #: Loopback endpoint with an OS-picked port: where a node listens if told nothing.
@@ -39,6 +50,8 @@ DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 NODES = ("plant", "controller", "recorder")
 #: A wait spins (with ``sched_yield``) this long before it sleeps in steps [s].
 SPIN_S = 0.002
+#: The start barrier repeats this node's Hello this often [s].
+HELLO_S = 0.02
 #: A waiting node looks at its peers' liveliness this often [s].
 PEER_CHECK_S = 0.001
 #: Sleep step of a wait after the spin [s].
@@ -94,6 +107,9 @@ def session_config(
     items: dict[str, object] = {
         "mode": "peer",
         "scouting/multicast/enabled": False,
+        # zenoh waits this long in open() for scouting answers (500 ms by default); the
+        # endpoints are explicit, so there is nothing to wait for.
+        "scouting/delay": 0,
         "listen/endpoints": listen,
         "connect/endpoints": connect,
         "connect/timeout_ms": min(timeout_ms, 1000),
@@ -200,9 +216,10 @@ class NodeSession:
 
     Notes
     -----
-    Subscribers and publishers are declared before the liveliness token, and all of a
-    node's declarations travel in order on each link, so a peer that sees the token also
-    knows the subscribers: a put made after the barrier is not lost.
+    Subscribers and publishers are declared before the liveliness token and the first
+    ``Hello``, and all of a node's declarations and puts travel in order on each link, so a
+    peer that hears this node also knows its subscribers: a put made after the barrier is
+    not lost.
     """
 
     def __init__(
@@ -230,11 +247,15 @@ class NodeSession:
         self._alive: set[str] = set()
         self._lost: list[str] = []
         self._publishers: list[Publisher] = []
+        self._heard: set[str] = set()  # peers whose Hello reached this node
+        self._answered: set[str] = set()  # peers whose Hello names this node
         try:
             self._channels = [self._declare_subscriber(t) for t in subscribe]
             self._liveliness = self._session.liveliness().declare_subscriber(
                 f"{self._prefix}node/*", zenoh.handlers.FifoChannel(1024), history=True
             )
+            self._hellos = self._declare_subscriber("Hello")
+            self._hello_pub = self.publisher("Hello", required=False)
         except zenoh.ZError as exc:
             self.close()
             raise TransportError(f"{name}: cannot subscribe: {exc}") from exc
@@ -304,7 +325,13 @@ class NodeSession:
             )
 
     def start_barrier(self, timeout_s: float | None = None) -> float:
-        """Announce this node and wait until every needed peer is up and matched.
+        """Announce this node and wait until every needed peer is up, has heard it, and is matched.
+
+        This node repeats its ``Hello`` (every :data:`HELLO_S`) until each peer's ``Hello``
+        names it, each required publisher has a subscriber and each peer's liveliness token
+        is seen (asked for directly when its announcement has not arrived), then sends one
+        more so that peers still waiting hear that it has heard them. Nodes may start in any
+        order and at any delay within the timeout.
 
         Returns
         -------
@@ -322,16 +349,28 @@ class NodeSession:
         timeout_s = self.timeout_s if timeout_s is None else float(timeout_s)
         start = time.monotonic()
         deadline = start + timeout_s
+        next_hello = next_query = start
         while True:
+            self._poll_hellos()
             self.check_peers()
-            missing = [p for p in self.peers if p not in self._alive]
+            missing = [p for p in self.peers if p not in self._answered]
             unmatched = [p.message_type for p in self._publishers if not p.matched]
-            if not missing and not unmatched:
-                return time.monotonic() - start
-            if time.monotonic() >= deadline:
-                if missing:
+            unseen = [p for p in self.peers if p not in self._alive]
+            now = time.monotonic()
+            if not missing and not unmatched and not unseen:
+                self._say_hello()
+                return now - start
+            if now >= next_hello:
+                self._say_hello()
+                next_hello = now + HELLO_S
+            if unseen and not missing and now >= next_query:
+                self._query_liveliness()
+                next_query = now + 5 * HELLO_S
+            if now >= deadline:
+                if missing or unseen:
+                    absent = [p for p in self.peers if p in missing or p in unseen]
                     raise WaitTimeout(
-                        f"{self.name}: no {', '.join(missing)} node of run {self.run_id} appeared within "
+                        f"{self.name}: no {', '.join(absent)} node of run {self.run_id} appeared within "
                         f"{timeout_s:g} s; start it with the same --run-id and check --listen/--connect"
                     )
                 raise WaitTimeout(
@@ -339,6 +378,33 @@ class NodeSession:
                     f"after {timeout_s:g} s"
                 )
             time.sleep(0.002)
+
+    def _say_hello(self) -> None:
+        self._hello_pub.put(messages.hello(self.run_id, self.name, self._heard))
+
+    def _poll_hellos(self) -> None:
+        while True:
+            sample = self._hellos.try_recv()
+            if sample is None:
+                return
+            try:
+                hello = messages.decode("Hello", sample.payload.to_bytes(), run_id=self.run_id)
+            except MessageError:
+                continue
+            if hello.node != self.name:
+                self._heard.add(hello.node)
+                if self.name in hello.heard:
+                    self._answered.add(hello.node)
+
+    def _query_liveliness(self) -> None:
+        """Ask for the run's tokens (a token announced before a late peer connected may not reach it)."""
+        try:
+            replies = self._session.liveliness().get(f"{self._prefix}node/*", timeout=0.1)
+            for reply in replies:
+                if reply.ok is not None:
+                    self._alive.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+        except zenoh.ZError:
+            pass  # asked again on the next round
 
     def wait_gone(self, nodes: Sequence[str], timeout_s: float) -> bool:
         """Wait until none of ``nodes`` is alive; True if they left within ``timeout_s``."""

@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
+import os
 import signal
 import sys
 import threading
@@ -135,6 +137,42 @@ class NodeResult:
     def from_json(cls, text: str) -> NodeResult:
         """Inverse of :meth:`to_json`."""
         return cls(**json.loads(text))
+
+
+def chunk_ns(scenario: Scenario) -> int:
+    """Simulated time of one log chunk, and so of one log batch [ns] (0.1 s for a log chunked by size)."""
+    duration = scenario.log.chunk_duration
+    return max(1, int(round((0.1 if duration is None else duration) * 1e9)))
+
+
+#: Garbage-collection thresholds inside a node's loop. Per sample a node allocates a handful
+#: of short-lived objects (messages, small arrays) freed by reference counting; with the
+#: start-up heap frozen a young collection is cheap and an old one finds nothing new.
+LOOP_GC_THRESHOLDS = (20_000, 50, 1000)
+
+
+def settle(realtime: bool = False) -> None:
+    """After start-up, before the first sample: keep the collector off the critical path.
+
+    Everything allocated so far (modules, the compiled solver, the plant) is collected once
+    and frozen (:func:`gc.freeze`), so later collections never walk it, and collections
+    become rarer (:data:`LOOP_GC_THRESHOLDS`). In real-time mode the node also asks for a
+    higher scheduling priority (``nice -5``) where it is allowed (root or CAP_SYS_NICE).
+    """
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(*LOOP_GC_THRESHOLDS)
+    if realtime:
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, -5)
+        except (OSError, AttributeError):
+            pass  # not allowed here: the run goes on at the normal priority
+
+
+def unsettle() -> None:
+    """After the loop: the collector's defaults again (its shutdown work is off the clock)."""
+    gc.set_threshold(700, 10, 10)
+    gc.unfreeze()
 
 
 def open_session(config: NodeConfig, name: str, subscribe: Sequence[str]) -> NodeSession:

@@ -1,8 +1,11 @@
-"""The controller node: answers each plant state with a control and its horizon solution.
+"""The controller node: answers each plant state with a control; batches the log's records.
 
-The controller is built (derived and compiled) before the node announces itself, so the
-start barrier also waits for the compile. Control k is published before the horizon
-solution k, so the log message is built while the plant already steps.
+The controller is built (derived and compiled, or loaded from the cache) before the node
+announces itself, so the start barrier also waits for the compile. The plant gets only
+what its next step needs (``k``, ``u``: :func:`cosim.messages.command`); the state as
+received, the full control with its solver counters and the horizon solution go to the
+recorder in one :class:`cosim.messages.LogBatch` per log chunk (:mod:`cosim.service.logbatch`),
+built after the command is sent.
 """
 from __future__ import annotations
 
@@ -13,6 +16,7 @@ import numpy as np
 
 from cosim import messages
 from cosim.errors import CosimError, MessageError, TransportError, WaitTimeout
+from cosim.service.logbatch import LogBatcher
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeConfig, NodeResult
 
@@ -38,8 +42,11 @@ def run(config: NodeConfig) -> NodeResult:
     nx = len(scenario.state_names)
     with common.open_session(config, NAME, ["PlantState", "EndOfRun"]) as session:
         control_pub = session.publisher("Control")
-        solution_pub = session.publisher("HorizonSolution", required=False)
+        recording = "recorder" in config.peers
+        batcher = LogBatcher(session.publisher("LogBatch") if recording else None, config.run_id, NAME,
+                             common.chunk_ns(scenario))
         end_pub = session.publisher("EndOfRun", required=False)
+        common.settle(scenario.mode == "realtime")  # before the barrier: peers may start at once
         session.start_barrier(config.start_timeout_s)
         start = time.monotonic()
         run_id, Ts, timeout = config.run_id, scenario.Ts, scenario.transport.timeout_s
@@ -71,6 +78,7 @@ def run(config: NodeConfig) -> NodeResult:
                     rejected += 1
                     continue
                 k = state.k
+                batcher.state(state.t_ns, received.payload, k, state.deadline_miss)
                 x = np.array(state.x, dtype=float)
                 # Real time may skip samples (the plant does not wait); lockstep may not.
                 if (k != expected and not (realtime and k > expected)) or x.shape != (nx,):
@@ -81,15 +89,19 @@ def run(config: NodeConfig) -> NodeResult:
                     continue  # the final state: logged, not controlled
                 # The same call as controller.closed_loop.simulate, so the run is bit for bit the same.
                 result = controller.step(0.0 + k * Ts, x)
-                control_pub.put(messages.control(run_id, k, Ts, result).SerializeToString())
-                solution_pub.put(messages.horizon(run_id, k, Ts, result).SerializeToString())
+                control_pub.put(messages.command(run_id, k, Ts, result.u))
                 sent += 1
+                batcher.control(state.t_ns, messages.control(run_id, k, Ts, result).SerializeToString(),
+                                messages.horizon_bytes(run_id, k, Ts, result), result.solve_time_ns, result.fallback)
+                batcher.send_if_due(messages.sample_time_ns(k + 1, Ts))
         except TransportError as exc:
             code, reason = common.transport_code(exc), str(exc).removeprefix(f"{NAME}: ")
         except KeyboardInterrupt:
             code, reason = "interrupted", "interrupted"
         ok = code == "completed"
+        common.unsettle()
         try:
+            batcher.flush(final=True)  # the end of this node's log stream, before any end-of-run
             if code != "completed":  # relays too: the recorder then knows this stream is over
                 end_pub.put(messages.end_of_run(run_id, sent, False, code, reason, NAME).SerializeToString())
             session.wait_gone(("recorder",), common.LINGER_S if ok else 1.0)

@@ -112,6 +112,7 @@ def run(config: NodeConfig) -> NodeResult:
     try:
         with common.open_session(config, NAME, ["Control", "EndOfRun"]) as session:
             loop = _Plant(config, session, len(scenario.input_names))
+            common.settle(scenario.mode == "realtime")  # before the barrier: peers may start at once
             session.start_barrier(config.start_timeout_s)
             start = time.monotonic()
             origin = ""
@@ -129,6 +130,7 @@ def run(config: NodeConfig) -> NodeResult:
             except KeyboardInterrupt:
                 code, reason = "interrupted", "interrupted"
             applied, ok = loop.applied, code == "completed"
+            common.unsettle()
             try:
                 loop.publish_end(applied, ok, code, reason)  # relays too: the recorder then knows we are done
                 # Stay until the recorder has the end-of-run (its token goes when the file is done).

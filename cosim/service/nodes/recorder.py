@@ -1,15 +1,21 @@
-"""The recorder node: writes every message of the run to the MCAP log, bytes as received.
+"""The recorder node: writes the run's log records to the MCAP log, bytes as received.
 
-It subscribes to ``cosim/<run>/**``, so it logs whatever the run publishes. After the run's
-end (an end-of-run, or a node that vanished) it logs until every other node's stream is over,
-finishes the file and leaves, so every sample sent before the end is in the log. Optional progress lines on stdout feed ``cosim run``'s progress bar.
+It subscribes to the run's log batches (:mod:`cosim.service.logbatch`) and end-of-run
+messages only, so it is on no critical path: the plant and the controller do not send it
+their per-sample messages. Each batch holds one chunk of simulated time and becomes one
+MCAP chunk, closed and pushed to the OS with the chunk's last batch, so chunks never
+overlap in time and a recorder killed with ``-9`` loses only the chunk it was writing. After the run's end (an
+end-of-run, or a node that vanished) it logs until every other node's stream is over (its
+final batch or end-of-run, or its liveliness gone) and then drains what is pending, so no
+record sent before the end is lost; the end-of-run messages are written last. Optional
+progress lines on stdout feed ``cosim run``'s progress bar.
 """
 from __future__ import annotations
 
 import argparse
 import sys
 import time
-from collections import deque
+from collections import Counter, deque
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +31,9 @@ NAME = "recorder"
 PROGRESS_PREFIX = "cosim-progress "
 #: The recorder is off the critical path: it sleeps this long when nothing is pending [s],
 #: then drains everything that came meanwhile.
-POLL_S = 0.001
+POLL_S = 0.002
+#: What the recorder subscribes to.
+SUBSCRIBE = ("LogBatch", "EndOfRun")
 
 
 def log_path(config: NodeConfig) -> Path:
@@ -38,7 +46,8 @@ class _Stats:
     """What the recorder has seen, for the progress line and the end check."""
 
     def __init__(self) -> None:
-        self.counts = dict.fromkeys(messages.SCHEMA, 0)
+        self.counts = dict.fromkeys(messages.LOGGED, 0)
+        self.batches = 0
         self.rejected = 0
         self.last_k = -1
         self.solve_ns: deque[int] = deque(maxlen=5000)  # recent samples: memory stays flat
@@ -46,6 +55,17 @@ class _Stats:
         self.misses = 0
         self.fallbacks = 0
         self.cpu = (0.0, 0.0)
+
+    def add_batch(self, batch, records) -> None:
+        """Count a batch's records and take its solver and deadline counters."""
+        self.batches += 1
+        for message_type, n in Counter(r.message_type for r in records).items():
+            self.counts[message_type] += n
+        self.last_k = max(self.last_k, batch.last_k)
+        self.solve_ns.extend(batch.solve_time_ns)
+        self.solve_max_ns = max(self.solve_max_ns, max(batch.solve_time_ns, default=0))
+        self.fallbacks += batch.fallbacks
+        self.misses += batch.deadline_misses
 
     def progress(self, Ts: float, wall_s: float) -> dict[str, float]:
         solve = np.asarray(self.solve_ns, dtype=float) * 1e-3
@@ -87,7 +107,7 @@ def run(config: NodeConfig, progress: bool = False) -> NodeResult:
     code, reason, origin = "", "", ""
     start = time.monotonic()
     try:
-        with common.open_session(config, NAME, ["**"]) as session:
+        with common.open_session(config, NAME, SUBSCRIBE) as session:
             session.start_barrier(config.start_timeout_s)
             start = time.monotonic()
             cpu0, main0 = time.process_time(), time.thread_time()
@@ -108,7 +128,7 @@ def run(config: NodeConfig, progress: bool = False) -> NodeResult:
             code, reason = "log_failed", f"{reason}; the log could not be finished: {exc}"
     if progress:
         _print_progress(stats, scenario.Ts, time.monotonic() - start)
-    extra = {f"messages_{name}": float(n) for name, n in stats.counts.items()}
+    extra = {f"messages_{name}": float(n) for name, n in stats.counts.items()} | {"batches": float(stats.batches)}
     extra |= {"cpu_s": stats.cpu[0], "main_thread_cpu_s": stats.cpu[1]}
     return NodeResult(
         NAME, code == "completed", code, reason, stats.counts["PlantState"], origin=origin, log=str(path),
@@ -126,18 +146,21 @@ def _chunking(config: NodeConfig) -> dict[str, int]:
 
 def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progress: bool,
             start: float) -> tuple[str, str, str]:
-    """Log messages until the end; (end code, reason, origin node).
+    """Log records until the end; (end code, reason, origin node).
 
     After an end-of-run or a lost peer the recorder keeps logging until every other node's
-    stream is over - it published an end-of-run or its liveliness is gone, and zenoh keeps
-    each link in order, so nothing it sent is still in flight - or, on a completed run,
-    until every announced sample is in.
+    stream is over - it sent its final batch or an end-of-run, or its liveliness is gone -
+    or, on a completed run, until every announced sample is in. zenoh keeps each link in
+    order and fills the receive queues before it reports an end or a loss, so what is
+    pending then is drained before the file is finished: nothing sent is still in flight.
     """
     # Twice the nodes' own wait: a node that gives up after timeout_s still gets its end-of-run logged.
     run_id, Ts, timeout = config.run_id, config.scenario.Ts, 2.0 * config.scenario.transport.timeout_s
+    by_chunk = config.scenario.log.chunk_size is None
     others = {p for p in config.peers if p != NAME}
-    ended: set[str] = set()  # nodes that published an end-of-run
-    last_t_ns = 0
+    ended: set[str] = set()  # nodes whose stream is over (final batch or end-of-run)
+    ends: list = []  # the end-of-run messages, logged after every record
+    state = {"last_t_ns": 0}
     next_progress = start
     end = None
     lost = ""
@@ -148,8 +171,39 @@ def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progr
             return True
         return not (others - ended) & session.alive()
 
+    def handle(received) -> None:
+        nonlocal end, give_up
+        try:
+            if received.message_type == "LogBatch":
+                batch, records = messages.decode_batch(received.payload, run_id=run_id)
+            elif received.message_type == "EndOfRun":
+                message = messages.decode("EndOfRun", received.payload, run_id=run_id)
+            else:
+                raise MessageError("a key of this run that is no message the recorder takes")
+        except MessageError:
+            stats.rejected += 1
+            return
+        if received.message_type == "EndOfRun":
+            ends.append(received.payload)
+            ended.add(message.node)
+            if end is None or messages.end_precedence(message) > messages.end_precedence(end):
+                end = message
+            give_up = give_up or time.monotonic() + timeout
+            return
+        for record in records:
+            writer.write(record.message_type, record.t_ns, record.payload)
+        if by_chunk and batch.chunk_end and not batch.final:
+            writer.end_chunk()  # the chunk's last batch: written through now
+        if records:
+            state["last_t_ns"] = max(state["last_t_ns"], records[-1].t_ns)
+        stats.add_batch(batch, records)
+        if batch.final:
+            ended.add(batch.node)
+
     while True:
         if give_up is not None and (over() or time.monotonic() >= give_up):
+            while (pending := session.receive(0.0, check_peers=False)) is not None:
+                handle(pending)
             break
         try:
             received = session.receive(
@@ -166,30 +220,10 @@ def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progr
             if give_up is None:
                 return "timeout", f"no message of run {run_id} for {timeout:g} s", ""
             continue
-        message_type = received.message_type
-        try:
-            if not message_type:
-                raise MessageError("a key of this run that is no cosim message")
-            message = messages.decode(message_type, received.payload, run_id=run_id)
-        except MessageError:
-            stats.rejected += 1
-            continue
-        t_ns = last_t_ns if message_type == "EndOfRun" else message.t_ns
-        writer.write(message_type, t_ns, received.payload)
-        stats.counts[message_type] += 1
-        if message_type == "PlantState":
-            last_t_ns = max(last_t_ns, t_ns)
-            stats.last_k = max(stats.last_k, message.k)
-            stats.misses += bool(message.deadline_miss)
-        elif message_type == "Control":
-            stats.solve_ns.append(message.solve_time_ns)
-            stats.solve_max_ns = max(stats.solve_max_ns, message.solve_time_ns)
-            stats.fallbacks += bool(message.fallback)
-        elif message_type == "EndOfRun":
-            ended.add(message.node)
-            if end is None or messages.end_precedence(message) > messages.end_precedence(end):
-                end = message
-            give_up = give_up or time.monotonic() + timeout
+        handle(received)
+    for payload in ends:
+        writer.write("EndOfRun", state["last_t_ns"], payload)
+        stats.counts["EndOfRun"] += 1
     if end is not None and end.ok and end.node == "plant":
         if not _complete(stats, end):
             return "log_incomplete", f"the run ended but samples are missing from the log: {stats.counts}", ""
