@@ -1,11 +1,18 @@
-"""End-to-end throughput of `cosim run` against the in-process closed loop, same scenario, same run.
+"""Throughput of `cosim run` against the in-process loop and the zenoh floor, same scenario, same run.
 
-The paper's scenario over 20 s (20 000 samples at Ts = 1 ms), lockstep, logging on: three
-processes over zenoh on loopback. The in-process baseline makes the same calls in the same
-order (controller.step, plant.step) in one process. Per-sample wall time over zenoh comes
-from the logged ``PlantState.wall_time_ns`` (publish to publish); the zenoh overhead is its
-median minus the in-process median. ``cosim run`` pins the nodes on a 2-CPU machine (plant
-and controller share one CPU, the recorder has the other; see ``cosim.service.launch.node_cpus``).
+The paper's scenario over 20 s (20 000 samples at Ts = 1 ms), lockstep:
+
+- **in process**: ``controller.step`` and ``plant.step`` in one process, no messages;
+- **zenoh floor**: two processes, pinned as ``cosim run`` pins the plant and the controller
+  (``cosim.service.launch.node_cpus``), with the same compute and the same sessions and
+  waits (:class:`cosim.service.transport.NodeSession`), exchanging only raw ``(k, x)`` and
+  ``(k, u)`` bytes: what zenoh and the compute cost, with no message encoding and no log;
+- **cosim run**: the three node processes with logging, as a user starts them.
+
+Reported: the rates, the ratios (cosim run / floor, cosim run / in process), the per-sample
+wall time of the lockstep loop (from the logged ``PlantState.wall_time_ns``), the start-up
+overhead of ``cosim run`` (its wall time less the sample loop's) and the load average.
+The machine is shared: compare the ratios measured in the same run.
 
     python benchmarks/cosim_throughput.py [--duration 20] [--repeat 1]
 """
@@ -15,6 +22,7 @@ import argparse
 import json
 import os
 import platform
+import struct
 import subprocess
 import sys
 import tempfile
@@ -23,28 +31,102 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import make_controller
 from cosim import messages
 from cosim.log.reader import iter_decoded
 from cosim.scenario import load_scenario
-from plants.spec import open_plant
+
+#: Targets of the data-path issue.
+TARGET_FLOOR_RATIO = 0.70
+TARGET_RATE = 7000.0
+TARGET_STARTUP_S = 1.5
+_HEADER = struct.Struct("<q")
 
 
-def in_process(duration: float) -> tuple[float, np.ndarray]:
-    """(wall [s], per-sample wall [s] (K,)) of the closed loop in one process."""
-    scenario = load_scenario(None).with_overrides({"run.duration": duration})
+def _scenario(duration: float):
+    return load_scenario(None).with_overrides({"run.duration": duration})
+
+
+def in_process(duration: float) -> float:
+    """Samples/s of the closed loop in one process."""
+    from controller import make_controller
+    from plants.spec import open_plant
+
+    scenario = _scenario(duration)
     controller = make_controller(scenario.problem, scenario.solver)
     plant = open_plant(scenario.plant, scenario.base_dir)
     samples = int(round(duration / scenario.Ts))
-    per = np.empty(samples)
     x = plant.reset(np.asarray(scenario.x0, dtype=float), 0.0)
     start = time.perf_counter()
     for k in range(samples):
-        t0 = time.perf_counter()
         result = controller.step(0.0 + k * scenario.Ts, x)
         x = plant.step(result.u, scenario.Ts)
-        per[k] = time.perf_counter() - t0
-    return time.perf_counter() - start, per
+    return samples / (time.perf_counter() - start)
+
+
+def floor_node(role: str, duration: float, run_id: str, listen: str, connect: str) -> None:
+    """One side of the floor's ping-pong (a subprocess); the plant side prints its samples/s."""
+    from cosim.service.nodes.common import settle
+    from cosim.service.transport import NodeSession
+
+    scenario = _scenario(duration)
+    samples = int(round(duration / scenario.Ts))
+    other = "controller" if role == "plant" else "plant"
+    mine, theirs = ("PlantState", "Control") if role == "plant" else ("Control", "PlantState")
+    if role == "plant":
+        from plants.spec import open_plant
+        model = open_plant(scenario.plant, scenario.base_dir)
+    else:
+        from controller import make_controller
+        model = make_controller(scenario.problem, scenario.solver)
+    with NodeSession(run_id, role, scenario.transport, [listen], [connect], peers=(other,), subscribe=[theirs]) as session:
+        pub = session.publisher(mine)
+        settle()
+        session.start_barrier(60.0)
+        start = time.perf_counter()
+        if role == "plant":
+            x = model.reset(np.asarray(scenario.x0, dtype=float), 0.0)
+            for k in range(samples):
+                pub.put(_HEADER.pack(k) + x.tobytes())
+                received = session.receive(10.0)
+                u = np.frombuffer(received.payload, dtype=float, offset=_HEADER.size)
+                x = model.step(u, scenario.Ts)
+            print(json.dumps({"samples_per_s": samples / (time.perf_counter() - start)}), flush=True)
+            session.wait_gone((other,), 5.0)
+        else:
+            for _ in range(samples):
+                received = session.receive(10.0)
+                k = _HEADER.unpack_from(received.payload)[0]
+                x = np.frombuffer(received.payload, dtype=float, offset=_HEADER.size)
+                result = model.step(0.0 + k * scenario.Ts, x.copy())
+                pub.put(_HEADER.pack(k) + result.u.tobytes())
+
+
+def zenoh_floor(duration: float) -> float:
+    """Samples/s of the floor's ping-pong (two pinned processes)."""
+    from cosim.service.launch import new_run_id, node_cpus
+    from cosim.service.transport import free_port
+
+    run_id = new_run_id()
+    ports = {"plant": free_port(), "controller": free_port()}
+    procs = {}
+    for role, other in (("plant", "controller"), ("controller", "plant")):
+        command = [sys.executable, __file__, "--floor-node", role, "--duration", repr(duration), "--run-id", run_id,
+                   "--listen", f"tcp/127.0.0.1:{ports[role]}", "--connect", f"tcp/127.0.0.1:{ports[other]}"]
+        procs[role] = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                       preexec_fn=_pin(role, node_cpus), process_group=0)
+    outs = {role: proc.communicate(timeout=600) for role, proc in procs.items()}
+    for role, proc in procs.items():
+        if proc.returncode != 0:
+            raise SystemExit(f"floor {role} failed: {outs[role][1][-2000:]}")
+    return float(json.loads(outs["plant"][0].strip().splitlines()[-1])["samples_per_s"])
+
+
+def _pin(node: str, node_cpus):
+    def pin() -> None:
+        cpus = node_cpus(node, os.sched_getaffinity(0))
+        if cpus is not None:
+            os.sched_setaffinity(0, cpus)
+    return pin
 
 
 def over_zenoh(duration: float, folder: Path) -> tuple[dict, np.ndarray, float]:
@@ -72,36 +154,46 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--repeat", type=int, default=1)
+    parser.add_argument("--floor-node", choices=("plant", "controller"), help=argparse.SUPPRESS)
+    parser.add_argument("--run-id", help=argparse.SUPPRESS)
+    parser.add_argument("--listen", help=argparse.SUPPRESS)
+    parser.add_argument("--connect", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.floor_node:
+        floor_node(args.floor_node, args.duration, args.run_id, args.listen, args.connect)
+        return
     rows = []
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.repeat):
-            wall_ip, per_ip = in_process(args.duration)
-            summary, per_z, total = over_zenoh(args.duration, Path(tmp))
-            rows.append((wall_ip, per_ip, summary, per_z, total))
+            rate_ip = in_process(args.duration)
+            rate_floor = zenoh_floor(args.duration)
+            summary, per, total = over_zenoh(args.duration, Path(tmp))
+            rows.append((rate_ip, rate_floor, summary, per, total))
     load_after = os.getloadavg()
     K = int(round(args.duration / 1e-3))
-    print(f"# cosim throughput: paper scenario, {args.duration:g} s = {K} samples, lockstep, logging on")
+    print(f"# cosim throughput: paper scenario, {args.duration:g} s = {K} samples, lockstep; cosim run with logging")
     print(f"# machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}, Python {platform.python_version()}")
     print(f"# load average (1, 5, 15 min) before {tuple(round(v, 2) for v in load_before)}, "
-          f"after {tuple(round(v, 2) for v in load_after)}")
-    print("# (the machine is shared with other jobs; medians of per-sample times are the robust numbers)")
+          f"after {tuple(round(v, 2) for v in load_after)} (a shared machine: compare ratios of one run)")
     print()
-    print("| run | in-process samples/s | in-process median/sample [us] | zenoh samples/s | zenoh median/sample [us] "
-          "| zenoh p99/sample [us] | overhead median [us] | ratio (in-process/zenoh rate) | wall incl. start [s] |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for i, (wall_ip, per_ip, summary, per_z, total) in enumerate(rows):
-        rate_ip = len(per_ip) / wall_ip
-        med_ip, med_z = np.median(per_ip) * 1e6, np.median(per_z) * 1e6
-        print(f"| {i} | {rate_ip:.0f} | {med_ip:.1f} | {summary['samples_per_s']:.0f} | {med_z:.1f} | "
-              f"{np.percentile(per_z, 99) * 1e6:.1f} | {med_z - med_ip:.1f} | {rate_ip / summary['samples_per_s']:.2f} | "
-              f"{total:.2f} |")
+    print("| run | in process [samples/s] | zenoh floor [samples/s] | cosim run [samples/s] | cosim run / floor "
+          "| cosim run / in process | median per sample [us] | p99 per sample [us] | cosim run wall [s] "
+          "| start-up overhead [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for i, (rate_ip, rate_floor, summary, per, total) in enumerate(rows):
+        rate = summary["samples_per_s"]
+        startup = summary["total_s"] - summary["wall_s"]
+        print(f"| {i} | {rate_ip:.0f} | {rate_floor:.0f} | {rate:.0f} | {rate / rate_floor:.2f} | {rate / rate_ip:.2f} "
+              f"| {np.median(per) * 1e6:.1f} | {np.percentile(per, 99) * 1e6:.1f} | {total:.2f} | {startup:.2f} |")
     print()
-    best = max(r[2]["samples_per_s"] for r in rows)
-    overhead = min(np.median(r[3]) * 1e6 - np.median(r[1]) * 1e6 for r in rows)
-    print(f"targets: >= 3000 samples/s -> best {best:.0f} ({'met' if best >= 3000 else 'MISSED'}); "
-          f"overhead <= 150 us median -> best {overhead:.1f} us ({'met' if overhead <= 150 else 'MISSED'})")
+    best = max(rows, key=lambda r: r[2]["samples_per_s"] / r[1])
+    ratio, rate = best[2]["samples_per_s"] / best[1], best[2]["samples_per_s"]
+    startup = min(r[2]["total_s"] - r[2]["wall_s"] for r in rows)
+    print(f"targets: cosim run >= {TARGET_FLOOR_RATIO:.0%} of the floor -> {ratio:.0%} "
+          f"({'met' if ratio >= TARGET_FLOOR_RATIO else 'MISSED'}); >= {TARGET_RATE:.0f} samples/s -> {rate:.0f} "
+          f"({'met' if rate >= TARGET_RATE else 'MISSED'}); start-up overhead <= {TARGET_STARTUP_S} s -> "
+          f"{startup:.2f} s ({'met' if startup <= TARGET_STARTUP_S else 'MISSED'})")
 
 
 if __name__ == "__main__":

@@ -10,9 +10,12 @@ adds wake-ups across CPUs.
 
 The start barrier does not rely on liveliness alone (a token declared before a late peer
 connected was seen to never reach it): every node repeats a ``Hello`` naming the peers it
-has heard until each of its peers has answered with a ``Hello`` that names it. A node that
-hears a peer has that peer's subscribers (declared before its first ``Hello``, and zenoh
-keeps each link in order), so once both sides have heard each other no later put is lost.
+has heard until each of its peers has answered with a ``Hello`` that names it; a session
+answers a peer's ``Hello`` at any time, from its open to its close (a zenoh callback: the
+one Python code that runs on a zenoh thread, only while hellos flow at the start). A node
+that hears a peer has that peer's subscribers (declared before its first ``Hello``, and
+zenoh keeps each link in order), so once both sides have heard each other no later put is
+lost.
 
 Received samples are handed to the node's thread through zenoh FIFO channels, filled by
 zenoh's own threads without any Python callback (so nothing runs, let alone blocks, on a
@@ -29,6 +32,7 @@ from __future__ import annotations
 import json
 import os
 import socket
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -254,8 +258,12 @@ class NodeSession:
             self._liveliness = self._session.liveliness().declare_subscriber(
                 f"{self._prefix}node/*", zenoh.handlers.FifoChannel(1024), history=True
             )
-            self._hellos = self._declare_subscriber("Hello")
-            self._hello_pub = self.publisher("Hello", required=False)
+            self._hello_lock = threading.Lock()
+            self._hello_pub = self._session.declare_publisher(
+                messages.key(self.run_id, "Hello"), reliability=zenoh.Reliability.RELIABLE,
+                congestion_control=zenoh.CongestionControl.DROP, express=True,  # repeated anyway
+            )
+            self._hellos = self._session.declare_subscriber(messages.key(self.run_id, "Hello"), self._on_hello)
         except zenoh.ZError as exc:
             self.close()
             raise TransportError(f"{name}: cannot subscribe: {exc}") from exc
@@ -351,9 +359,9 @@ class NodeSession:
         deadline = start + timeout_s
         next_hello = next_query = start
         while True:
-            self._poll_hellos()
             self.check_peers()
-            missing = [p for p in self.peers if p not in self._answered]
+            with self._hello_lock:
+                missing = [p for p in self.peers if p not in self._answered]
             unmatched = [p.message_type for p in self._publishers if not p.matched]
             unseen = [p for p in self.peers if p not in self._alive]
             now = time.monotonic()
@@ -380,21 +388,28 @@ class NodeSession:
             time.sleep(0.002)
 
     def _say_hello(self) -> None:
-        self._hello_pub.put(messages.hello(self.run_id, self.name, self._heard))
+        with self._hello_lock:
+            payload = messages.hello(self.run_id, self.name, self._heard)
+        try:
+            self._hello_pub.put(payload)
+        except zenoh.ZError:
+            pass  # the session is closing; a barrier repeats its hello anyway
 
-    def _poll_hellos(self) -> None:
-        while True:
-            sample = self._hellos.try_recv()
-            if sample is None:
-                return
-            try:
-                hello = messages.decode("Hello", sample.payload.to_bytes(), run_id=self.run_id)
-            except MessageError:
-                continue
-            if hello.node != self.name:
-                self._heard.add(hello.node)
-                if self.name in hello.heard:
-                    self._answered.add(hello.node)
+    def _on_hello(self, sample: zenoh.Sample) -> None:
+        """A peer's Hello (on a zenoh thread): note it, and answer a peer that has not heard this node."""
+        try:
+            hello = messages.decode("Hello", sample.payload.to_bytes(), run_id=self.run_id)
+        except MessageError:
+            return
+        if hello.node == self.name:
+            return
+        with self._hello_lock:
+            first = hello.node not in self._heard
+            self._heard.add(hello.node)
+            if self.name in hello.heard:
+                self._answered.add(hello.node)
+        if first or self.name not in hello.heard:
+            self._say_hello()
 
     def _query_liveliness(self) -> None:
         """Ask for the run's tokens (a token announced before a late peer connected may not reach it)."""
