@@ -92,6 +92,11 @@ SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
         ("node", "string", False),         # the node that ended the run
         ("code", "string", False),         # why, as a code of cosim.service.nodes.common.END_CODES
     ],
+}
+
+#: Messages that travel on zenoh but are no log channel (as :data:`SCHEMA`): a batch is
+#: unpacked into the records it carries; the barrier's hellos are not part of the run.
+WIRE_SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
     # Wire only. Controller -> recorder, one or a few per chunk of simulated time: the log
     # records of those samples, each the bytes of one message above, unchanged.
     "LogBatch": [
@@ -115,12 +120,9 @@ SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
         ("heard", "string", True),          # the nodes whose Hello this node has received
     ],
 }
-
-#: Message types that travel on zenoh but are not log channels (a batch is unpacked into the
-#: records it carries; the barrier's hellos are not part of the run).
-WIRE_ONLY = ("LogBatch", "Hello")
-#: The log's channels: every message type but :data:`WIRE_ONLY`.
-LOGGED = tuple(name for name in SCHEMA if name not in WIRE_ONLY)
+#: The log's channels (the messages of :data:`SCHEMA`) and the wire-only messages.
+LOGGED = tuple(SCHEMA)
+WIRE_ONLY = tuple(WIRE_SCHEMA)
 
 #: Zenoh key suffix (after ``cosim/<run_id>/``) of each message type.
 TOPICS: dict[str, str] = {
@@ -135,9 +137,9 @@ TOPICS: dict[str, str] = {
 _RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
 
-def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:
+def _file_descriptor(schema: dict[str, list[tuple[str, str, bool]]]) -> descriptor_pb2.FileDescriptorProto:
     proto = descriptor_pb2.FileDescriptorProto(name=_FILE, package=PACKAGE, syntax="proto3")
-    for name, fields in SCHEMA.items():
+    for name, fields in schema.items():
         message = proto.message_type.add(name=name)
         for number, (field_name, type_, repeated) in enumerate(fields, start=1):
             message.field.add(
@@ -150,11 +152,11 @@ def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:
 
 
 _POOL = descriptor_pool.DescriptorPool()
-_POOL.Add(_file_descriptor())
-#: Message name -> generated protobuf class.
+_POOL.Add(_file_descriptor(SCHEMA | WIRE_SCHEMA))
+#: Message name -> generated protobuf class (log and wire-only messages).
 CLASSES: dict[str, type[Message]] = {
     name: message_factory.GetMessageClass(_POOL.FindMessageTypeByName(f"{PACKAGE}.{name}"))
-    for name in SCHEMA
+    for name in SCHEMA | WIRE_SCHEMA
 }
 PlantState = CLASSES["PlantState"]
 Control = CLASSES["Control"]
@@ -170,8 +172,8 @@ def full_name(message_type: str) -> str:
 
 
 def file_descriptor_set() -> bytes:
-    """Serialized ``FileDescriptorSet`` of all messages (MCAP ``protobuf`` schema data)."""
-    return descriptor_pb2.FileDescriptorSet(file=[_file_descriptor()]).SerializeToString()
+    """Serialized ``FileDescriptorSet`` of the log's messages (MCAP ``protobuf`` schema data)."""
+    return descriptor_pb2.FileDescriptorSet(file=[_file_descriptor(SCHEMA)]).SerializeToString()
 
 
 def check_run_id(run_id: str) -> str:

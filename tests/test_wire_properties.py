@@ -149,7 +149,7 @@ def test_the_controller_node_rejects_wrong_runs_sequence_numbers_and_shapes_and_
     scenario = _scenario(0.005)
     run_id = "w" + secrets.token_hex(4)
     port = free_port()
-    config = NodeConfig(scenario, run_id, (f"tcp/127.0.0.1:{port}",), (), ("plant", "controller"))
+    config = NodeConfig(scenario, run_id, (f"tcp/127.0.0.1:{port}",), (), ("plant", "controller", "recorder"))
     box = {}
     thread = threading.Thread(target=lambda: box.setdefault("result", controller_node.run(config)), daemon=True)
     thread.start()
@@ -165,9 +165,14 @@ def test_the_controller_node_rejects_wrong_runs_sequence_numbers_and_shapes_and_
         lambda k: state(max(k - 1, 0) if k else 7, xs[k]),  # a stale or wrong one
         lambda k: state(k, [1.0, 2.0, 3.0]),              # the wrong shape
     ]
-    controls = []
-    with NodeSession(run_id, "plant", scenario.transport, [f"tcp/127.0.0.1:{free_port()}"], [f"tcp/127.0.0.1:{port}"],
-                     peers=("controller",), subscribe=["Control"]) as standin:
+    controls, logged = [], []
+    # The plant and the recorder as stand-ins: the plant gets the commands (k, u), the
+    # recorder the full controls in the controller's log batches.
+    recorder = NodeSession(run_id, "recorder", scenario.transport, [f"tcp/127.0.0.1:{free_port()}"],
+                           [f"tcp/127.0.0.1:{port}"], peers=("controller",), subscribe=["LogBatch"])
+    with recorder, NodeSession(run_id, "plant", scenario.transport, [f"tcp/127.0.0.1:{free_port()}"],
+                               [f"tcp/127.0.0.1:{port}"], peers=("controller",), subscribe=["Control"]) as standin:
+        recorder.announce()
         pub = standin.publisher("PlantState")
         end = standin.publisher("EndOfRun", required=False)
         standin.start_barrier(60.0)
@@ -179,16 +184,23 @@ def test_the_controller_node_rejects_wrong_runs_sequence_numbers_and_shapes_and_
             assert received is not None and received.message_type == "Control"
             controls.append(messages.decode("Control", received.payload, run_id=run_id))
         end.put(messages.EndOfRun(run_id=run_id, samples=len(xs), ok=True, reason="done", node="plant").SerializeToString())
+        final = False
+        while not final:
+            received = recorder.receive(10.0, check_peers=False)
+            assert received is not None, "the controller's final log batch never came"
+            batch, records = messages.decode_batch(received.payload, run_id=run_id)
+            logged += [r.decode() for r in records if r.message_type == "Control"]
+            final = batch.final
     thread.join(10.0)
     result = box["result"]
     assert result.ok and result.samples == len(xs)
     assert result.rejected == len(bad) * len(xs)
-    assert [c.k for c in controls] == list(range(len(xs)))
+    assert [c.k for c in controls] == [c.k for c in logged] == list(range(len(xs)))
     # Only the good states were applied: the same controller stepped in process on them agrees.
     reference = make_controller(scenario.problem, scenario.solver)
-    for k, (x, control) in enumerate(zip(xs, controls)):
+    for k, (x, control, full) in enumerate(zip(xs, controls, logged)):
         expected = reference.step(k * scenario.Ts, np.array(x))
-        assert list(control.u) == expected.u.tolist() and control.status == expected.status
+        assert list(control.u) == list(full.u) == expected.u.tolist() and full.status == expected.status
     # The NaN state: still a finite control, flagged as a fallback with the solver's status.
-    nan_control = controls[3]
+    nan_control = logged[3]
     assert np.isfinite(nan_control.u).all() and nan_control.fallback and nan_control.status != "converged"

@@ -1,0 +1,326 @@
+"""The data path: log batches off the critical path, the start barrier, the run's end, the chunks.
+
+Real zenoh sessions and node processes on loopback, real MCAP files.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from controller import make_controller
+from controller.closed_loop import simulate
+from cosim import messages
+from cosim.errors import MessageError
+from cosim.log.reader import read_log
+from cosim.scenario import load_scenario
+from cosim.service.launch import node_commands
+from cosim.service.logbatch import MAX_BATCH_BYTES, LogBatcher
+from cosim.service.nodes import recorder as recorder_node
+from cosim.service.nodes.common import RESULT_PREFIX, NodeConfig, NodeResult
+from cosim.service.transport import NODES, NodeSession, free_port
+from plants.spec import open_plant
+
+Ts_NS = 1_000_000
+CHUNK_NS = 100_000_000
+
+
+@pytest.fixture(scope="module")
+def loop():
+    """The paper's scenario in process over 0.25 s (250 samples)."""
+    scenario = load_scenario(None).with_overrides({"run.duration": 0.25})
+    plant = open_plant(scenario.plant, scenario.base_dir)
+    return scenario, simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0,
+                              scenario.duration, scenario.Ts)
+
+
+def _records(run_id: str, scenario, result) -> list[messages.Record]:
+    """The log records of an in-process run, in the order the controller node keeps them."""
+    out = []
+    K = len(result.results)
+    for k in range(K + 1):
+        t_ns = messages.sample_time_ns(k, scenario.Ts)
+        held = None if k == 0 else result.u[k - 1]
+        out.append(messages.Record("PlantState", t_ns, messages.plant_state(
+            run_id, k, scenario.Ts, result.x[k], held_control=held).SerializeToString()))
+        if k < K:
+            step = result.results[k]
+            out.append(messages.Record("Control", t_ns, messages.control(run_id, k, scenario.Ts, step).SerializeToString()))
+            out.append(messages.Record("HorizonSolution", t_ns, messages.horizon_bytes(run_id, k, scenario.Ts, step)))
+    return out
+
+
+# --- messages -----------------------------------------------------------------------------
+
+
+def test_horizon_bytes_are_protobufs_own_encoding(loop):
+    scenario, result = loop
+    for k in (0, 1, 17, 120, len(result.results) - 1):
+        step = result.results[k]
+        assert messages.horizon_bytes("r1", k, scenario.Ts, step) == \
+            messages.horizon("r1", k, scenario.Ts, step).SerializeToString()
+
+
+def test_the_command_carries_k_and_u_and_decodes_as_a_control(loop):
+    scenario, result = loop
+    step = result.results[5]
+    control = messages.decode("Control", messages.command("r1", 5, scenario.Ts, step.u), run_id="r1")
+    assert (control.k, control.t_ns, list(control.u)) == (5, 5 * Ts_NS, step.u.tolist())
+
+
+def test_a_batch_gives_back_its_records_byte_for_byte_and_refuses_inconsistent_ones(loop):
+    scenario, result = loop
+    records = _records("r1", scenario, result)[:30]
+    payload = messages.log_batch("r1", "controller", 3, records, final=True, solve_time_ns=[5, 7], fallbacks=1)
+    batch, back = messages.decode_batch(payload, run_id="r1")
+    assert back == records and (batch.seq, batch.final, list(batch.solve_time_ns), batch.fallbacks) == (3, True, [5, 7], 1)
+    assert [r.decode().k for r in back[:3]] == [0, 0, 0]
+    with pytest.raises(MessageError, match="belongs to run"):
+        messages.decode_batch(payload, run_id="other")
+    broken = messages.LogBatch(run_id="r1", types=["Control"], t_ns=[0, 1], records=[b""]).SerializeToString()
+    with pytest.raises(MessageError, match="must be equal"):
+        messages.decode_batch(broken)
+    alien = messages.LogBatch(run_id="r1", types=["Hello"], t_ns=[0], records=[b""]).SerializeToString()
+    with pytest.raises(MessageError, match="unknown record types"):
+        messages.decode_batch(alien)
+
+
+def test_a_log_written_before_batches_existed_still_reads(tmp_path, loop):
+    """A log as the recorder wrote it before batches: one MCAP message per zenoh message, in
+    arrival order (the controller's lagging), chunked by size, so chunks overlap in time."""
+    scenario, result = loop
+    K = len(result.results)
+    records = _records("old", scenario, result)
+    states = [r for r in records if r.message_type == "PlantState"]
+    answers = [r for r in records if r.message_type != "PlantState"]
+    arrival = []
+    for i, state in enumerate(states):  # the controller's messages arrive ~30 samples late
+        arrival.append(state)
+        arrival += answers[2 * (i - 30): 2 * (i - 29)] if i >= 30 else []
+    arrival += answers[2 * (K - 29):]
+    arrival.append(messages.Record("EndOfRun", K * Ts_NS, messages.end_of_run(
+        "old", K, True, "completed", "completed", "plant").SerializeToString()))
+    assert sorted(arrival) == sorted(records + arrival[-1:])
+    path = tmp_path / "old.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f, compression=CompressionType.ZSTD, chunk_size=20_000)
+        writer.start()
+        channels = {}
+        for name in messages.SCHEMA:
+            schema_id = writer.register_schema(name=messages.full_name(name), encoding="protobuf",
+                                               data=messages.file_descriptor_set())
+            channels[name] = writer.register_channel(topic=messages.key("old", name), message_encoding="protobuf",
+                                                     schema_id=schema_id)
+        for i, r in enumerate(arrival):
+            writer.add_message(channels[r.message_type], log_time=r.t_ns, data=r.payload, publish_time=r.t_ns, sequence=i)
+        writer.finish()
+    log = read_log(path)
+    np.testing.assert_array_equal(log.x, result.x)
+    np.testing.assert_array_equal(log.u[:K], result.u)
+    np.testing.assert_array_equal(log.x_hat[:K], np.array([r.x for r in result.results]))
+    assert log.end is not None and log.end.ok and log.end.samples == K
+
+
+# --- the batcher and the recorder over real zenoh -----------------------------------------
+
+
+def _recorder_in_thread(scenario, run_id: str, log: Path, port: int):
+    config = NodeConfig(dataclass_replace_log(scenario, log), run_id, (f"tcp/127.0.0.1:{port}",), (), NODES)
+    box: dict[str, NodeResult] = {}
+    thread = threading.Thread(target=lambda: box.setdefault("result", recorder_node.run(config)), daemon=True)
+    thread.start()
+    return thread, box
+
+
+def dataclass_replace_log(scenario, log: Path):
+    import dataclasses
+
+    return dataclasses.replace(scenario, log=dataclasses.replace(scenario.log, path=log))
+
+
+def _standin(run_id: str, name: str, scenario, port: int, publishes: str) -> NodeSession:
+    session = NodeSession(run_id, name, scenario.transport, [f"tcp/127.0.0.1:{free_port()}"],
+                          [f"tcp/127.0.0.1:{port}"], peers=("recorder",))
+    session.publisher(publishes)
+    return session
+
+
+def test_the_recorder_logs_a_stream_that_ends_after_the_plant_ended(tmp_path, loop):
+    """The plant's end-of-run first, the controller's batches afterwards: nothing is lost at the end."""
+    scenario, result = loop
+    run_id, port, log = "t" + secrets.token_hex(4), free_port(), tmp_path / "run.mcap"
+    thread, box = _recorder_in_thread(scenario, run_id, log, port)
+    K = len(result.results)
+    plant = _standin(run_id, "plant", scenario, port, "EndOfRun")
+    controller = _standin(run_id, "controller", scenario, port, "LogBatch")
+    with plant, controller:
+        end_pub, batch_pub = plant.publisher("EndOfRun"), controller.publisher("LogBatch")
+        plant.start_barrier(60.0)
+        controller.start_barrier(60.0)
+        end_pub.put(messages.end_of_run(run_id, K, True, "completed", "completed", "plant").SerializeToString())
+        time.sleep(0.3)  # the controller's stream is still under way when the plant's end arrives
+        batcher = LogBatcher(batch_pub, run_id, "controller", CHUNK_NS)
+        for r in _records(run_id, scenario, result):
+            if r.message_type == "PlantState":
+                batcher.state(r.t_ns, r.payload, r.t_ns // Ts_NS, False)
+            elif r.message_type == "Control":
+                control = r
+            else:
+                batcher.control(r.t_ns, control.payload, r.payload, 1000, False)
+                batcher.send_if_due(r.t_ns + Ts_NS)
+        batcher.flush(final=True)
+        thread.join(60.0)
+    assert box["result"].ok, box["result"].message
+    run = read_log(log)
+    np.testing.assert_array_equal(run.x, result.x)
+    np.testing.assert_array_equal(run.u[:K], result.u)
+    assert run.end is not None and run.end.ok and run.end.samples == K
+
+
+def test_a_batch_stays_within_one_zenoh_message_and_a_chunk(loop):
+    """Long horizons make large samples: the batcher splits a chunk rather than exceed what the
+    low-latency transport carries in one message (a larger one would close the link)."""
+    run_id, port = "t" + secrets.token_hex(4), free_port()
+    scenario = loop[0]
+    sender = NodeSession(run_id, "controller", scenario.transport, [f"tcp/127.0.0.1:{port}"], [], peers=("recorder",))
+    receiver = NodeSession(run_id, "recorder", scenario.transport, [f"tcp/127.0.0.1:{free_port()}"],
+                           [f"tcp/127.0.0.1:{port}"], peers=("controller",), subscribe=["LogBatch"])
+    with sender, receiver:
+        batcher = LogBatcher(sender.publisher("LogBatch"), run_id, "controller", CHUNK_NS)
+        receiver.announce()
+        sender.start_barrier(60.0)
+        receiver.start_barrier(60.0)
+        big = b"\x00" * 9000  # a horizon of nx = 16, N = 35
+        for k in range(250):
+            batcher.state(k * Ts_NS, b"s" * 60, k, False)
+            batcher.control(k * Ts_NS, b"c" * 130, big, 1, False)
+            batcher.send_if_due((k + 1) * Ts_NS)
+        batcher.flush(final=True)
+        sent = []
+        while not (sent and messages.decode_batch(sent[-1])[0].final):
+            received = receiver.receive(60.0)
+            assert received is not None and received.message_type == "LogBatch", "a batch was lost"
+            sent.append(received.payload)
+    batches = [messages.decode_batch(p)[0] for p in sent]
+    assert max(len(p) for p in sent) <= MAX_BATCH_BYTES + 1024 and len(batches) > 3 * 2
+    assert [b.seq for b in batches] == list(range(len(batches)))
+    # Every record once, in order; a batch holds records of one chunk, a chunk's last says chunk_end.
+    times = [t for b in batches for t in b.t_ns]
+    assert times == sorted(times) and len(times) == 750
+    assert all(len({t // CHUNK_NS for t in b.t_ns}) <= 1 for b in batches)
+    assert [b.t_ns[-1] // CHUNK_NS for b in batches if b.chunk_end and b.t_ns] == [0, 1, 2]
+
+
+# --- whole runs ---------------------------------------------------------------------------
+
+
+def test_chunks_of_a_run_hold_one_chunk_of_simulated_time_each_and_never_overlap(tmp_path, loop):
+    """Bug 8: the README promises 0.1 s chunks; a chunk is one batch's chunk of simulated time."""
+    scenario, result = loop
+    log = tmp_path / "run.mcap"
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", "--duration", "0.25", "--log", str(log), "--json"],
+                          capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr
+    with open(log, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.message_start_time)
+    spans = [(c.message_start_time, c.message_end_time) for c in chunks]
+    assert all(start // CHUNK_NS == end // CHUNK_NS for start, end in spans), spans
+    assert all(a[1] <= b[0] for a, b in itertools.pairwise(spans)), spans  # no overlap
+    run = read_log(log)
+    np.testing.assert_array_equal(run.x, result.x)  # bit for bit, the final state included
+
+
+def test_node_processes_import_neither_rerun_nor_matplotlib(tmp_path):
+    """What a node imports at start-up (everything up to its start barrier, which times out alone)."""
+    for verb in ("plant", "controller", "record"):
+        proc = subprocess.run(
+            [sys.executable, "-X", "importtime", "-m", "cosim.cli", verb, "--run-id", "alone" + secrets.token_hex(3),
+             "--set", "transport.timeout_s=0.2", *(["--log", str(tmp_path / "alone.mcap")] if verb == "record" else [])],
+            capture_output=True, text=True, timeout=300, check=False,
+        )
+        assert proc.returncode != 0 and "appeared within" in proc.stderr, proc.stderr[-2000:]
+        imported = {line.rsplit("|", 1)[-1].strip().split(".")[0] for line in proc.stderr.splitlines()
+                    if line.startswith("import time:")}
+        assert "numpy" in imported  # the listing is there
+        assert not imported & {"rerun", "rerun_bindings", "matplotlib"}, (verb, imported & {"rerun", "matplotlib"})
+
+
+_BARRIER_NODE = """
+import sys, time
+from cosim import messages
+from cosim.scenario import TransportConfig
+from cosim.service.transport import NodeSession
+run_id, name, listen, *connect = sys.argv[1:]
+peers = [p for p in ("plant", "controller", "recorder") if p != name]
+with NodeSession(run_id, name, TransportConfig(), [listen], connect, peers=peers, subscribe=["EndOfRun"]) as s:
+    pub = s.publisher("EndOfRun")
+    s.start_barrier(120.0)
+    pub.put(messages.end_of_run(run_id, 0, True, "completed", "hello", name).SerializeToString())
+    heard = set()
+    while not set(peers) <= heard:
+        received = s.receive(60.0, check_peers=False)
+        assert received is not None, f"{name} heard only {heard}"
+        heard.add(messages.decode("EndOfRun", received.payload).node)  # its own put too
+    s.wait_gone(peers, 60.0)
+print("ok", name, flush=True)
+"""
+
+
+def test_the_start_barrier_holds_for_every_start_order_with_delays():
+    """Nodes started in each of the 6 orders, 0.4 s apart: each passes, and its first put reaches both peers."""
+    runs = []
+    for order in itertools.permutations(NODES):
+        run_id, ports = "b" + secrets.token_hex(4), {n: free_port() for n in NODES}
+        runs.append((order, run_id, ports, []))
+    for step in range(3):
+        for order, run_id, ports, procs in runs:
+            node = order[step]
+            others = [f"tcp/127.0.0.1:{ports[o]}" for o in NODES if o != node]
+            procs.append(subprocess.Popen(
+                [sys.executable, "-c", _BARRIER_NODE, run_id, node, f"tcp/127.0.0.1:{ports[node]}", *others],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        time.sleep(0.4)
+    failures = []
+    for order, _, _, procs in runs:
+        for proc in procs:
+            out, err = proc.communicate(timeout=300)
+            if proc.returncode != 0 or not out.startswith("ok"):
+                failures.append((order, err[-1000:]))
+    assert not failures, failures
+
+
+def test_kill_9_of_the_controller_loses_at_most_one_chunk_and_the_log_reads(tmp_path):
+    ports = {n: free_port() for n in NODES}
+    run_id, log = "k" + secrets.token_hex(3), tmp_path / "run.mcap"
+    scenario = load_scenario(None, {"run.duration": 60})
+    procs = {n: subprocess.Popen(c, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for n, c in node_commands(scenario, run_id, log, ports).items()}
+    try:
+        for line in procs["recorder"].stdout:
+            if line.startswith("cosim-progress ") and json.loads(line.split(" ", 1)[1])["k"] >= 350:
+                break
+        procs["controller"].send_signal(signal.SIGKILL)
+        out, _ = procs["plant"].communicate(timeout=120)
+        procs["recorder"].communicate(timeout=120)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait()
+    plant = NodeResult.from_json(next(li for li in out.splitlines() if li.startswith(RESULT_PREFIX))[len(RESULT_PREFIX):])
+    run = read_log(log)  # finished by the recorder: no recovery needed
+    controls = run.counts[messages.key(run_id, "Control")]
+    # The plant applied `plant.samples` controls; the controller's unsent batch held at most one chunk.
+    assert plant.samples - CHUNK_NS // Ts_NS <= controls <= plant.samples + 1
+    assert run.end is not None and "controller node" in run.end.reason
