@@ -5,7 +5,6 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
-from scipy.integrate import ode, solve_ivp
 
 from plants.base import PlantBase
 from plants.errors import ModelError, SimulationError
@@ -103,6 +102,8 @@ class PythonModelPlant(PlantBase):
         self._t = 0.0
         self._solver = None
         if method in PERSISTENT_METHODS:
+            from scipy.integrate import ode  # here: ~1 s of imports that only a plant needs
+
             u = self._u
             self._solver = ode(lambda t, x: self._rhs(t, x, u)).set_integrator(
                 method, rtol=self.rtol, atol=self.atol, nsteps=max_steps
@@ -143,6 +144,8 @@ class PythonModelPlant(PlantBase):
                     f"from x = {self._x.tolist()}, u = {self._u.tolist()}"
                 )
         else:
+            from scipy.integrate import solve_ivp
+
             u_held = self._u.copy()
             sol = solve_ivp(
                 lambda t, x: self._rhs(t, x, u_held), (t0, t1), self._x,

@@ -12,7 +12,6 @@ from ctypes import byref, c_double, c_int32
 
 import numpy as np
 from fmpy.fmi2 import FMU2Model, fmi2EventInfo
-from scipy.integrate import ode
 
 from plants.errors import SimulationError
 from plants.fmu.fmi2 import FMI2Plant
@@ -42,6 +41,8 @@ class FMI2ModelExchangePlant(FMI2Plant):
         self._cs_view = np.ctypeslib.as_array(self._cs_buf)[: self._ncs]
         self._dx_view = np.ctypeslib.as_array(self._dx_buf)[: self._ncs]
         self._z_view = np.ctypeslib.as_array(self._z_buf)[: self._nz]
+        from scipy.integrate import ode  # here: ~1 s of imports that only this plant needs
+
         self._solver = ode(self._derivatives).set_integrator(self.method, rtol=self.rtol, atol=self.atol, nsteps=100_000)
 
     def _after_initialization(self) -> None:
