@@ -108,6 +108,13 @@ class PythonModelPlant(PlantBase):
             self._solver = ode(lambda t, x: self._rhs(t, x, u)).set_integrator(
                 method, rtol=self.rtol, atol=self.atol, nsteps=max_steps
             )
+            # scipy 1.17's C Runge-Kutta runner leaks ~64 B each time it is handed new work
+            # arrays, which set_initial_value allocates: 61 MiB in a 10^6-sample soak. Each
+            # step restarts the integrator by restoring the arrays' initial content instead
+            # (the same restart, bit for bit: tests/test_plants_accuracy.py).
+            self._solver.set_initial_value(np.zeros(self._nx), 0.0)
+            integrator = self._solver._integrator
+            self._fresh_work = (integrator.work.copy(), integrator.iwork.copy())
 
     @property
     def t(self) -> float:
@@ -130,13 +137,23 @@ class PythonModelPlant(PlantBase):
         self._x, self._t = x, float(t0)
         return x.copy()
 
+    def _restart(self, t0: float) -> None:
+        """``self._solver.set_initial_value(self._x, t0)`` on the integrator's own work arrays."""
+        solver, (work, iwork) = self._solver, self._fresh_work
+        integrator = solver._integrator
+        solver._y = np.array(self._x, dtype=float)  # the runner overwrites y in place
+        solver.t = t0
+        integrator.work[:] = work
+        integrator.iwork[:] = iwork
+        integrator.success = 1
+
     def step(self, u: np.ndarray, dt: float) -> np.ndarray:
         """Hold ``u`` (nu,) over ``dt`` [s]; return the state (nx,) at ``t + dt``."""
         self._u[:] = u
         t0, t1 = self._t, self._t + dt
         if self._solver is not None:
             solver = self._solver
-            solver.set_initial_value(self._x, t0)
+            self._restart(t0)
             x = solver.integrate(t1)
             if not solver.successful():
                 raise SimulationError(

@@ -109,3 +109,40 @@ def test_reset_restarts_the_fmu():
         assert plant.reset(X0).tolist() == X0.tolist()
         second = [plant.step(np.array([0.1, 0.0]), TS) for _ in range(100)]
     assert np.array(first).tobytes() == np.array(second).tobytes()
+
+
+@pytest.mark.parametrize("method", ["dop853", "dopri5"])
+def test_python_plant_restarts_as_a_fresh_integrator_bit_for_bit_and_without_growing(method):
+    """Each step restarts the Runge-Kutta code as scipy's set_initial_value would, bit for bit;
+    without set_initial_value's new work arrays (each leaked ~64 B in scipy 1.17's runner)."""
+    from scipy.integrate import ode
+
+    model = LotkaVolterra()
+    u = inputs()[:2000]
+    with open_plant(PlantSpec(kind="python", model="plants.lotka_volterra:LotkaVolterra", method=method)) as plant:
+        x = [plant.reset(X0)]
+        x += [plant.step(uk, TS) for uk in u]
+        rtol, atol = plant.rtol, plant.atol
+        held = np.zeros(2)
+        def rhs(t, s):  # the plant's control-affine right-hand side, in Python floats
+            xl, ul = s.tolist(), held.tolist()
+            return [fi + sum(gij * uj for gij, uj in zip(gi, ul)) for fi, gi in zip(model.f(xl), model.g(xl))]
+
+        solver = ode(rhs).set_integrator(method, rtol=rtol, atol=atol, nsteps=100_000)
+        fresh, t = [X0], 0.0
+        for uk in u:
+            held[:] = uk
+            solver.set_initial_value(fresh[-1], t)
+            t += TS  # the plant's clock, accumulated as the plant does
+            fresh.append(solver.integrate(t))
+        assert np.array(x).tobytes() == np.array(fresh).tobytes()
+
+        def rss_mib() -> float:
+            with open("/proc/self/statm") as f:
+                return int(f.read().split()[1]) * 4096 / 2**20
+
+        plant.step(u[0], TS)
+        before = rss_mib()
+        for k in range(40_000):
+            plant.step(u[k % len(u)], TS)
+        assert rss_mib() - before < 1.0  # 2.4 MiB with the leak
