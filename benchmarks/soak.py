@@ -116,7 +116,7 @@ def _report(samples, Ts, progress, rss, results, total, log_bytes, load_start, l
         r = results.get(node)
         lines.append(
             f"{node:<10} ok={r['ok'] if r else None} samples={r['samples'] if r else '-'} "
-            f"rejected={r['rejected'] if r else '-'} reason: {r['reason'] if r else 'no result'}"
+            f"rejected={r['rejected'] if r else '-'} reason: {r['message'] if r else 'no result'}"
         )
     lines.append("")
     if rss:
