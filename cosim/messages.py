@@ -1,13 +1,20 @@
 """Wire and log messages: one protobuf schema per message type and one encoder each, defined here.
 
-The bytes published on zenoh are the bytes written to MCAP, so Rerun and Foxglove
-decode the log natively. The schema is built in code from descriptor protos (no
-generated ``_pb2`` files, no ``protoc`` at install time); :func:`file_descriptor_set`
-gives the serialized ``FileDescriptorSet`` that MCAP stores as each channel's schema.
+The bytes of each log record are the bytes that travelled on zenoh: the plant's state as
+the controller received it, the controller's full control and horizon solution as it
+serialized them, carried to the recorder in a :class:`LogBatch` (:func:`decode_batch`
+gives them back, for the recorder and any live viewer alike) and written to MCAP
+unchanged, so Rerun and Foxglove decode the log natively. The critical path carries a
+:func:`command` (a ``Control`` with ``k`` and ``u`` only). The schema is built in code from
+descriptor protos (no generated ``_pb2`` files, no ``protoc`` at install time);
+:func:`file_descriptor_set` gives the serialized ``FileDescriptorSet`` of the log's
+messages (:data:`SCHEMA`) that MCAP stores as each channel's schema; the wire-only messages
+(:data:`WIRE_SCHEMA`) are not in the log.
 
 Keys: every key of a run lives under ``cosim/<run_id>/``; :func:`key` builds them and
 the MCAP topic of a message is its zenoh key. The encoders (:func:`plant_state`,
-:func:`control`, :func:`horizon`, :func:`end_of_run`) are the only places a message is
+:func:`control`, :func:`command`, :func:`horizon`, :func:`horizon_bytes`,
+:func:`end_of_run`, :func:`log_batch`, :func:`hello`) are the only places a message is
 built, by the nodes and by the in-process log alike; times are integer nanoseconds from
 ``k`` and ``Ts``, never accumulated floats.
 """

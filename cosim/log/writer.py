@@ -7,8 +7,9 @@ zenoh. Log times are integer ns from ``k * Ts`` (simulated time, not wall clock)
 
 Crash safety: chunks are closed every ``chunk_duration_ns`` of simulated time (0.1 s
 by default, i.e. <= 100 samples of each channel at Ts = 1 ms) and pushed to the OS, so a
-writer killed with ``-9`` loses at most the chunk in progress; :func:`cosim.log.recover.recover`
-turns the rest into a valid file.
+writer killed with ``-9`` loses at most the chunk in progress (the recorder closes each
+chunk with :meth:`LogWriter.end_chunk` as soon as its last batch is written);
+:func:`cosim.log.recover.recover` turns the rest into a valid file.
 
 Metadata records written at open (``name: keys``):
 
