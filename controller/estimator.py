@@ -74,12 +74,15 @@ class EKFSpec:
         Initial estimate.
     P0 : array_like, shape (nx, nx) or (nx,)
         Its covariance; positive semidefinite.
+    implementation : {"compiled", "casadi"}
+        How the filter's function is evaluated (see the module).
     """
 
     Qw: np.ndarray
     Rv: np.ndarray
     x0: np.ndarray
     P0: np.ndarray
+    implementation: str = DEFAULT_IMPLEMENTATION
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "x0", np.array(self.x0, dtype=float).reshape(-1))
@@ -87,6 +90,8 @@ class EKFSpec:
             raise ProblemError(f"x0 must be finite, got {self.x0.tolist()}")
         for name, definite in (("Qw", False), ("Rv", True), ("P0", False)):
             object.__setattr__(self, name, covariance(getattr(self, name), name, definite=definite))
+        if self.implementation not in IMPLEMENTATIONS:
+            raise ProblemError(f"implementation {self.implementation!r} is not known; use one of {IMPLEMENTATIONS}")
 
     @property
     def nx(self) -> int:
@@ -185,8 +190,6 @@ class ExtendedKalmanFilter:
         column among what it takes (e.g. :class:`cosim.scenario.expressions.StateExpression`).
     substeps : int
         RK4 steps per ``Ts``: the controller's (``SolverOptions.substeps``).
-    implementation : {"casadi", "compiled"}
-        CasADi's virtual machine, or the function compiled to C with gcc (see the module).
     """
 
     def __init__(
@@ -195,12 +198,10 @@ class ExtendedKalmanFilter:
         spec: EKFSpec,
         outputs: Sequence[Callable[[Any], Any]],
         substeps: int = 2,
-        implementation: str = DEFAULT_IMPLEMENTATION,
     ) -> None:
         nx, nu = problem.nx, problem.nu
         ny = len(outputs)
-        if implementation not in IMPLEMENTATIONS:
-            raise ProblemError(f"implementation {implementation!r} is not known; use one of {IMPLEMENTATIONS}")
+        implementation = spec.implementation
         if spec.nx != nx or spec.Qw.shape != (nx, nx) or spec.P0.shape != (nx, nx):
             raise ProblemError(f"x0 must have {nx} entries and Qw, P0 shape ({nx}, {nx}) (one per state)")
         if ny == 0 or spec.Rv.shape != (ny, ny):

@@ -124,8 +124,8 @@ class Measurement:
         """The outputs' names: ``outputs``, or the states' when none are given."""
         return tuple(self.outputs) or tuple(state_names)
 
-    def function(self, state_names: Sequence[str]) -> Callable[[np.ndarray], np.ndarray]:
-        """``h(x)`` (nx,) -> (ny,).
+    def output_functions(self, state_names: Sequence[str]) -> tuple[Callable[[Any], Any], ...]:
+        """``h_i(x)`` per output, ``x`` indexable by state number (floats or symbols alike).
 
         Raises
         ------
@@ -133,14 +133,22 @@ class Measurement:
             An output without a function is not a state name.
         """
         if self.functions:
-            functions = self.functions
-            return lambda x: np.array([h(x) for h in functions], dtype=float)
+            return tuple(self.functions)
         index = {name: i for i, name in enumerate(state_names)}
         unknown = [n for n in self.outputs if n not in index]
         if unknown:
             raise PlantConfigError(f"output {unknown[0]!r} is not a state; the states are {tuple(state_names)}")
         rows = [index[n] for n in self.outputs] if self.outputs else list(range(len(state_names)))
-        return lambda x: np.asarray(x, dtype=float)[rows]
+        return tuple((lambda x, i=i: x[i]) for i in rows)
+
+    def function(self, state_names: Sequence[str]) -> Callable[[np.ndarray], np.ndarray]:
+        """``h(x)`` (nx,) -> (ny,) on floats (see :meth:`output_functions`)."""
+        functions = self.output_functions(state_names)
+        return lambda x: np.array([h(x) for h in functions], dtype=float)
+
+    def is_state(self, state_names: Sequence[str]) -> bool:
+        """The outputs are the state itself, in order (what a controller without an estimator needs)."""
+        return not self.outputs or tuple(self.outputs) == tuple(state_names)
 
 
 @dataclass(frozen=True)

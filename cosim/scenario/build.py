@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from controller.errors import ProblemError
+from controller.estimator import EKFSpec, covariance
 from controller.problem import GaussianPenalty, OptimalControlProblem, QuadraticPenalty
 from cosim.errors import ConfigError
 from cosim.scenario import schema
@@ -31,6 +32,7 @@ from plants.fmu import map_by_name
 from plants.loading import construct, load_class
 from plants.python_model import model_names
 from plants.spec import BUILTIN_MAPPINGS, BUILTIN_PREFIX, PlantSpec
+from plants.uncertainty import Disturbance, Measurement, Uncertainty
 
 #: What the controller needs of its model (controller.problem.ControlAffineModel).
 CONTROLLER_MODEL_ATTRIBUTES = ("state_names", "input_names", "f", "g")
@@ -67,12 +69,15 @@ def build_scenario(
     for expression in _expressions(problem):
         _trial(expression, x0)
     model_ref = ModelRef(ref, dict(c.params))
+    plant = _plant(doc.plant, model_ref, base_dir, tuple(names), tuple(problem.model.input_names))
+    uncertainty = _uncertainty(doc.plant, plant, tuple(names), tuple(problem.model.input_names))
+    estimator = _estimator(c.estimator, uncertainty.measurement, x0, tuple(names))
     return Scenario(
         description=doc.description,
         controller_model=model_ref,
         problem=problem,
         solver=c.solver.options,
-        plant=_plant(doc.plant, model_ref, base_dir, tuple(names), tuple(problem.model.input_names)),
+        plant=plant,
         x0=x0,
         duration=doc.run.duration,
         mode=doc.run.mode,
@@ -84,6 +89,8 @@ def build_scenario(
         source=source,
         overrides=overrides,
         document=document,
+        uncertainty=uncertainty,
+        estimator=estimator,
     )
 
 
@@ -241,7 +248,7 @@ def _plant(
     if table is None:
         given = schema.default_plant(model.ref, model.params)
     else:
-        given = {key: getattr(table, key) for key in table.model_fields_set}
+        given = {key: getattr(table, key) for key in table.model_fields_set if key not in schema.UNCERTAINTY_KEYS}
         for key in ("model", "path"):
             if key in given:
                 given[key] = absolute(FILE_KEYS[("plant", key)], given[key], base_dir)
@@ -273,6 +280,81 @@ def _mapped(spec: PlantSpec, state_names: tuple[str, ...], input_names: tuple[st
                 f"{key} must map each of the controller's {len(names)} {what}s {names} to an FMU variable{missing}{extra}"
             )
     return dataclasses.replace(spec, states={n: states[n] for n in state_names}, inputs={n: inputs[n] for n in input_names})
+
+
+# --- uncertainty and estimation -----------------------------------------------------------
+
+
+def _uncertainty(
+    table: schema.PythonPlant | schema.FMUPlant | None, spec: PlantSpec,
+    state_names: tuple[str, ...], input_names: tuple[str, ...],
+) -> Uncertainty:
+    """``[plant.noise]``, ``[[plant.disturbance]]`` and ``[plant.measurement]``, checked against the model."""
+    if table is None:
+        return Uncertainty()
+    m = table.measurement
+    outputs = tuple(m.outputs or ()) if m is not None else ()
+    functions = tuple(
+        state_expression(text, state_names, context=f"[plant.measurement] outputs[{i}]") for i, text in enumerate(outputs)
+    )
+    disturbances = []
+    for i, d in enumerate(table.disturbance):
+        try:
+            disturbances.append(Disturbance(d.target, d.shape, d.value, d.at, d.frequency, d.phase, d.seed))
+        except PlantConfigError as exc:
+            raise ConfigError(f"[[plant.disturbance]] number {i + 1}: {exc}") from exc
+    noise = table.noise
+    try:
+        uncertainty = Uncertainty(
+            std=tuple(noise.std) if noise is not None else (), seed=noise.seed if noise is not None else 0,
+            disturbances=tuple(disturbances), measurement=Measurement(outputs, functions, m.delay if m is not None else 0),
+        )  # fmt: skip
+        uncertainty.check(state_names, input_names, derivatives=spec.kind == "python")
+    except PlantConfigError as exc:
+        message = str(exc)
+        if message.startswith("disturbance number"):
+            raise ConfigError(f"[[plant.disturbance]] {message.removeprefix('disturbance ')}") from exc
+        section = "[plant.noise]" if "std" in message else "[plant.measurement]"
+        raise ConfigError(f"{section} {message}") from exc
+    return uncertainty
+
+
+def _estimator(
+    table: schema.EstimatorTable, measurement: Measurement, x0: np.ndarray, state_names: tuple[str, ...]
+) -> EKFSpec | None:
+    """``[controller.estimator]``: None for ``kind = "none"``, which needs the whole state measured."""
+    outputs = measurement.names(state_names)
+    if table.kind == "none":
+        if not measurement.is_state(state_names):
+            raise ConfigError(
+                f"[plant.measurement] outputs = {list(outputs)} is not the state {list(state_names)}: without an "
+                "estimator the controller takes the measurement as its state; add [controller.estimator] kind = 'ekf'"
+            )
+        return None
+    where = "[controller.estimator]"
+    n = len(state_names)
+    matrices = {
+        key: _covariance(getattr(table, key), size, key, labels)
+        for key, size, labels in (("Qw", n, state_names), ("Rv", len(outputs), outputs), ("P0", n, state_names))
+    }
+    start = x0 if table.x0 is None else _vector(table.x0, n, "x0", where, state_names)
+    try:
+        for key, definite in (("Qw", False), ("Rv", True), ("P0", False)):
+            covariance(matrices[key], key, definite=definite)
+        return EKFSpec(**matrices, x0=start, **({} if table.implementation is None else {"implementation": table.implementation}))
+    except ProblemError as exc:
+        raise ConfigError(f"{where} {exc}") from exc
+
+
+def _covariance(value: Any, n: int, key: str, labels: Sequence[str]) -> np.ndarray:
+    """A covariance of the right shape: a diagonal of ``n`` or an ``n`` by ``n`` matrix (positivity: EKFSpec)."""
+    expected = f"({n},) (the diagonal, one per {', '.join(labels)}) or ({n}, {n})"
+    rows = value if isinstance(value, list) else None
+    if rows is None or (rows and all(isinstance(r, list) for r in rows) and (len(rows) != n or any(len(r) != n for r in rows))) \
+            or (rows and not isinstance(rows[0], list) and len(rows) != n):
+        got = kind(value) if rows is None else f"{len(rows)} entries"
+        raise ConfigError(f"[controller.estimator] {key} must have shape {expected}, got {got}")
+    return np.array(value, dtype=float)
 
 
 def _existing_file(text: str, base_dir: Path, where: str) -> Path:

@@ -16,12 +16,14 @@ from typing import Any
 
 import numpy as np
 
+from controller.estimator import EKFSpec
 from controller.options import SolverOptions
 from controller.problem import GaussianPenalty, OptimalControlProblem, QuadraticPenalty
 from cosim.jsonable import to_jsonable
 from cosim.scenario.expressions import StateExpression, TimeVector
 from cosim.scenario.schema import PLANT_KEYS
 from plants.spec import PlantSpec
+from plants.uncertainty import Uncertainty
 
 
 @dataclass(frozen=True)
@@ -161,6 +163,11 @@ class Scenario:
         rebuilds this scenario.
     document : mapping
         The TOML document as read, before the overrides.
+    uncertainty : plants.uncertainty.Uncertainty
+        Measurement noise, disturbances, what is measured and how late (``[plant.noise]``,
+        ``[[plant.disturbance]]``, ``[plant.measurement]``); applied by the plant.
+    estimator : controller.estimator.EKFSpec or None
+        ``[controller.estimator]``; None: the controller takes the measurement as its state.
     """
 
     name: str
@@ -179,6 +186,8 @@ class Scenario:
     source: str = ""
     overrides: tuple[tuple[str, Any], ...] = ()
     document: Mapping[str, Any] = field(default_factory=dict, repr=False)
+    uncertainty: Uncertainty = field(default_factory=Uncertainty)
+    estimator: EKFSpec | None = None
 
     @property
     def state_names(self) -> tuple[str, ...]:
@@ -189,6 +198,11 @@ class Scenario:
     def constraint_names(self) -> tuple[str, ...]:
         """Names of the constraints ``C_i(x) <= 0``, in the order the controller reports their values."""
         return tuple(penalty.name for penalty in self.problem.penalties)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        """What the plant measures, in order (the states unless ``[plant.measurement] outputs``)."""
+        return self.uncertainty.measurement.names(self.state_names)
 
     @property
     def input_names(self) -> tuple[str, ...]:
@@ -251,6 +265,8 @@ class Scenario:
             "penalty": [_penalty_out(k) for k in p.penalties],
             "solver": self.solver,
         }
+        if self.estimator is not None:
+            controller["estimator"] = _estimator_out(self.estimator)
         t = self.transport
         transport: dict[str, Any] = {"listen": t.listen, "connect": t.connect, "timeout_s": t.timeout_s}
         if t.tls is not None:
@@ -259,6 +275,7 @@ class Scenario:
             transport["auth"] = _without_none(t.auth)
         # Only the keys of the plant's kind, so that the output reads back as a [plant] table.
         plant = {k: v for k, v in dataclasses.asdict(self.plant).items() if k in PLANT_KEYS[self.plant.kind]}
+        plant |= _uncertainty_out(self.uncertainty)
         return to_jsonable({
             "name": self.name,
             "state_names": self.state_names,
@@ -284,6 +301,23 @@ def _penalty_out(penalty: GaussianPenalty | QuadraticPenalty) -> dict[str, Any]:
     if isinstance(penalty, GaussianPenalty):
         return {"kind": "gaussian", "name": penalty.name, "constraint": text, "a": penalty.a, "b": penalty.b}
     return {"kind": "quadratic", "name": penalty.name, "constraint": text, "weight": penalty.weight, "margin": penalty.margin}
+
+
+def _uncertainty_out(u: Uncertainty) -> dict[str, Any]:
+    """The ``[plant]`` sub-tables of ``u`` that are set, as they read back."""
+    out: dict[str, Any] = {}
+    if u.std:
+        out["noise"] = {"std": list(u.std), "seed": u.seed}
+    if u.disturbances:
+        out["disturbance"] = [_without_none(d) for d in u.disturbances]
+    m = u.measurement
+    if m.outputs or m.delay:
+        out["measurement"] = {"delay": m.delay, **({"outputs": list(m.outputs)} if m.outputs else {})}
+    return out
+
+
+def _estimator_out(spec: EKFSpec) -> dict[str, Any]:
+    return {"kind": "ekf", "Qw": spec.Qw, "Rv": spec.Rv, "x0": spec.x0, "P0": spec.P0, "implementation": spec.implementation}
 
 
 def _without_none(config: Any) -> dict[str, Any]:

@@ -46,6 +46,8 @@ from pydantic import (
 )
 
 from controller.errors import ProblemError
+from controller.estimator import IMPLEMENTATIONS
+from controller.estimator import KINDS as ESTIMATOR_KINDS
 from controller.options import SolverOptions
 from cosim.errors import ConfigError
 from cosim.scenario.problems import Layout, problem, structure_problems
@@ -57,6 +59,7 @@ from cosim.scenario.values import (
     Endpoints,
     FilePath,
     FiniteData,
+    FiniteNumber,
     InputReference,
     Margin,
     ModelReference,
@@ -69,10 +72,12 @@ from cosim.scenario.values import (
     Vector,
     Weight,
     integer,
+    listed,
     positive,
     text,
     word,
 )
+from plants.uncertainty import SHAPES
 
 #: Tolerances of the plant made from the controller's model when a scenario has no [plant].
 DEFAULT_PLANT_TOLERANCE = 1e-10
@@ -88,7 +93,82 @@ class Table(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
 
-class PythonPlant(Table):
+# --- uncertainty: what the plant does that the controller's model does not ---------------
+
+
+class NoiseTable(Table):
+    """``[plant.noise]``: Gaussian measurement noise, one standard deviation per measured output."""
+
+    std: Vector
+    seed: integer(0, "an integer") = 0
+
+
+class DisturbanceTable(Table):
+    """``[[plant.disturbance]]``: added to an input, or to a state's derivative (``"dx:<state>"``)."""
+
+    target: NonEmpty
+    shape: word(SHAPES)
+    value: FiniteNumber
+    at: FiniteNumber = 0.0
+    frequency: FiniteNumber = 0.0
+    phase: FiniteNumber = 0.0
+    seed: integer(0, "an integer") | None = None
+
+
+class MeasurementTable(Table):
+    """``[plant.measurement]``: what is measured (state names or expressions) and how many samples late."""
+
+    outputs: listed(NonEmpty, "must be a list of state names or expressions of the state") | None = None
+    delay: integer(0, "an integer number of samples") = 0
+
+
+def _disturbance_tables(value: Any, handler: Callable[[Any], Any]) -> Any:
+    if not isinstance(value, list) or not all(isinstance(d, dict) for d in value):
+        raise problem("must be [[plant.disturbance]] tables (one per disturbance)")
+    return handler(value)
+
+
+class UncertainPlantKeys(Table):
+    """The ``[plant]`` keys of every kind that make the plant differ from what the controller is told."""
+
+    noise: NoiseTable | None = None
+    disturbance: Annotated[list[DisturbanceTable], WrapValidator(_disturbance_tables)] = Field(default_factory=list)
+    measurement: MeasurementTable | None = None
+
+
+#: The [plant] keys of :class:`UncertainPlantKeys`: not a plants.spec.PlantSpec's.
+UNCERTAINTY_KEYS = tuple(UncertainPlantKeys.model_fields)
+
+
+class EstimatorTable(Table):
+    """``[controller.estimator]``: ``"none"`` (the measurement is the state) or an EKF from the model."""
+
+    kind: word(ESTIMATOR_KINDS) = "none"
+    Qw: Weight | None = None
+    Rv: Weight | None = None
+    x0: Vector | None = None
+    P0: Weight | None = None
+    implementation: word(IMPLEMENTATIONS) | None = None
+
+    @model_validator(mode="after")
+    def _complete(self) -> EstimatorTable:
+        missing = [key for key in ("Qw", "Rv", "P0") if getattr(self, key) is None]
+        if self.kind == "ekf" and missing:
+            raise problem(f"kind = 'ekf' needs {', '.join(missing)} (covariances; a vector is the diagonal)")
+        return self
+
+
+def implicit_plant(plant: Any, controller: Any) -> Any:
+    """A ``[plant]`` that names no kind, model or path is the controller's model (its own params if given)."""
+    if not isinstance(plant, dict) or any(key in plant for key in ("kind", "model", "path")):
+        return plant
+    model = controller.get("model") if isinstance(controller, dict) else None
+    params = controller.get("params", {}) if isinstance(controller, dict) else {}
+    return {"kind": "python", "model": model, "params": params, "rtol": DEFAULT_PLANT_TOLERANCE,
+            "atol": DEFAULT_PLANT_TOLERANCE, **plant}
+
+
+class PythonPlant(UncertainPlantKeys):
     """``[plant]`` of kind ``"python"`` (plants.spec.PlantSpec); unset keys take its defaults."""
 
     kind: Literal["python"]
@@ -99,7 +179,7 @@ class PythonPlant(Table):
     params: Params | None = None
 
 
-class FMUPlant(Table):
+class FMUPlant(UncertainPlantKeys):
     """``[plant]`` of kind ``"fmu"`` (plants.spec.PlantSpec); unset keys take its defaults."""
 
     kind: Literal["fmu"]
@@ -189,6 +269,7 @@ class ControllerTable(Table):
     u_max: Bounds | None = None
     penalty: Annotated[list[Penalty], WrapValidator(_penalty_tables)] = Field(default_factory=list)
     solver: SolverTable = Field(default_factory=SolverTable)
+    estimator: EstimatorTable = Field(default_factory=EstimatorTable)
 
     @model_validator(mode="after")
     def _horizon(self) -> ControllerTable:
@@ -307,6 +388,13 @@ class Document(Table):
             return {k: v for k, v in value.items() if k not in READER_KEYS}
         return value
 
+    @model_validator(mode="before")
+    @classmethod
+    def _implicit_plant(cls, value: Any) -> Any:
+        if isinstance(value, dict) and "plant" in value:
+            return {**value, "plant": implicit_plant(value["plant"], value.get("controller"))}
+        return value
+
 
 def _keys(table: type[BaseModel]) -> tuple[str, ...]:
     return tuple(table.model_fields)
@@ -322,13 +410,17 @@ LAYOUT = Layout(
         ("controller",): {None: _keys(ControllerTable)},
         ("controller", "penalty"): {"gaussian": _keys(GaussianPenaltyTable), "quadratic": _keys(QuadraticPenaltyTable)},
         ("controller", "solver"): {None: _keys(SolverTable)},
+        ("controller", "estimator"): {None: _keys(EstimatorTable)},
+        ("plant", "noise"): {None: _keys(NoiseTable)},
+        ("plant", "disturbance"): {None: _keys(DisturbanceTable)},
+        ("plant", "measurement"): {None: _keys(MeasurementTable)},
         ("run",): {None: _keys(RunTable)},
         ("transport",): {None: _keys(TransportTable)},
         ("transport", "tls"): {None: _keys(TLSTable)},
         ("transport", "auth"): {None: _keys(AuthTable)},
         ("log",): {None: _keys(LogTable)},
     },
-    arrays=frozenset({("controller", "penalty")}),
+    arrays=frozenset({("controller", "penalty"), ("plant", "disturbance")}),
 )
 
 
