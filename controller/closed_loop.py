@@ -5,8 +5,8 @@ bit for bit, so the order of calls here is the protocol's order.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -20,6 +20,29 @@ class SteppablePlant(Protocol):
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> np.ndarray: ...
 
     def step(self, u: np.ndarray, dt: float) -> np.ndarray: ...
+
+
+@runtime_checkable
+class MeasuredPlant(Protocol):
+    """A plant that also says what the controller receives (``plants.uncertainty.UncertainPlant``).
+
+    ``reset`` and ``step`` return the true state; ``measurement`` (ny,) is what is measured
+    (noisy, partial, delayed) at the current sample.
+    """
+
+    measurement: np.ndarray
+
+    def reset(self, x0: np.ndarray, t0: float = 0.0) -> np.ndarray: ...
+
+    def step(self, u: np.ndarray, dt: float) -> np.ndarray: ...
+
+
+class Estimator(Protocol):
+    """What the loop needs of a state estimator (``controller.estimator.ExtendedKalmanFilter``)."""
+
+    def reset(self) -> None: ...
+
+    def step(self, y: np.ndarray, u_previous: np.ndarray | None) -> Any: ...
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,6 +69,12 @@ class ClosedLoopResult:
     candidate : ndarray of str, shape (K,)
     results : list of ControlResult
         The full per-sample results (horizon solutions included).
+    y : ndarray, shape (K+1, ny), or None
+        What the controller received at each sample, when the plant measures
+        (:class:`MeasuredPlant`); None: it received ``x``.
+    estimates : list
+        The estimator's result per controlled sample (``controller.estimator.Estimate``),
+        empty without an estimator.
     """
 
     t: np.ndarray
@@ -59,6 +88,8 @@ class ClosedLoopResult:
     fallback: np.ndarray
     candidate: np.ndarray
     results: list[ControlResult]
+    y: np.ndarray | None = None
+    estimates: list[Any] = field(default_factory=list)
 
     @property
     def lam(self) -> np.ndarray:
@@ -72,7 +103,7 @@ class ClosedLoopResult:
 
 
 def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, duration: float,
-             Ts: float, t0: float = 0.0) -> ClosedLoopResult:
+             Ts: float, t0: float = 0.0, estimator: Estimator | None = None) -> ClosedLoopResult:
     """Run the receding horizon against ``plant`` for ``duration`` seconds.
 
     Parameters
@@ -87,6 +118,9 @@ def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, dura
         Sampling period [s].
     t0 : float
         Start time [s].
+    estimator : Estimator, optional
+        Turns each measurement into the state the controller solves from (reset first);
+        without one the controller solves from the measurement.
 
     Returns
     -------
@@ -95,11 +129,23 @@ def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, dura
     samples = int(round(duration / Ts))
     x = np.empty((samples + 1, len(x0)))
     x[0] = plant.reset(np.asarray(x0, dtype=float), t0)
+    measured = isinstance(plant, MeasuredPlant)
+    y = [plant.measurement] if measured else []
     results: list[ControlResult] = []
+    estimates: list[Any] = []
+    if estimator is not None:
+        estimator.reset()
+    # The plant and controller nodes make these calls in this order (bit for bit the same run).
     for k in range(samples):
-        result = controller.step(t0 + k * Ts, x[k])
+        state = y[k] if measured else x[k]
+        if estimator is not None:
+            estimates.append(estimator.step(state, results[-1].u if results else None))
+            state = estimates[-1].x
+        result = controller.step(t0 + k * Ts, state)
         results.append(result)
         x[k + 1] = plant.step(result.u, Ts)
+        if measured:
+            y.append(plant.measurement)
     return ClosedLoopResult(
         t=t0 + Ts * np.arange(samples + 1),
         x=x,
@@ -112,6 +158,8 @@ def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, dura
         fallback=np.array([r.fallback for r in results], dtype=bool),
         candidate=np.array([r.candidate for r in results], dtype=str),
         results=results,
+        y=np.array(y, dtype=float) if measured else None,
+        estimates=estimates,
     )
 
 

@@ -16,10 +16,13 @@ import numpy as np
 from controller import make_controller
 from controller.closed_loop import ClosedLoopResult
 from controller.closed_loop import simulate as closed_loop
+from controller.estimator import ExtendedKalmanFilter
 from controller.metrics import RunMetrics
 from cosim.log.writer import run_metadata, write_closed_loop
 from cosim.scenario import Scenario
+from plants.base import Plant
 from plants.spec import open_plant
+from plants.uncertainty import open_uncertain_plant
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,6 +76,16 @@ class SimulationResult:
         return self.loop.status
 
     @property
+    def y(self) -> np.ndarray | None:
+        """What the controller received at each sample, shape (K+1, ny); None when it got ``x``."""
+        return self.loop.y
+
+    @property
+    def x_est(self) -> np.ndarray:
+        """The estimate the controller solved from, shape (K, nx) (no columns without an estimator)."""
+        return np.array([e.x for e in self.loop.estimates], dtype=float).reshape(len(self.loop.estimates), -1)
+
+    @property
     def metrics(self) -> RunMetrics:
         """Tracking error, constraint margins (by the scenario's names), solve-time statistics, fallbacks."""
         loop = self.loop
@@ -100,6 +113,25 @@ def simulate(scenario: Scenario) -> SimulationResult:
     SimulationResult
     """
     controller = make_controller(scenario.problem, scenario.solver)
-    with open_plant(scenario.plant, scenario.base_dir) as plant:
-        loop = closed_loop(controller, plant, scenario.x0, scenario.duration, scenario.Ts)
+    with open_scenario_plant(scenario) as plant:
+        loop = closed_loop(controller, plant, scenario.x0, scenario.duration, scenario.Ts,
+                           estimator=make_estimator(scenario))
     return SimulationResult(scenario, loop)
+
+
+def open_scenario_plant(scenario: Scenario) -> Plant:
+    """The scenario's plant, with its ``[plant]`` noise, disturbances and measurement applied if any.
+
+    The plant node opens its plant here too, so both loops apply the same uncertainty.
+    """
+    if not scenario.uncertainty.active:
+        return open_plant(scenario.plant, scenario.base_dir)
+    return open_uncertain_plant(scenario.plant, scenario.uncertainty, scenario.Ts, scenario.base_dir)
+
+
+def make_estimator(scenario: Scenario) -> ExtendedKalmanFilter | None:
+    """The scenario's ``[controller.estimator]`` (derived and compiled now), or None."""
+    if scenario.estimator is None:
+        return None
+    outputs = scenario.uncertainty.measurement.output_functions(scenario.state_names)
+    return ExtendedKalmanFilter(scenario.problem, scenario.estimator, outputs, scenario.solver.substeps)

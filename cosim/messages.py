@@ -36,6 +36,10 @@ _SCALAR = {
     "string": _T.TYPE_STRING,
 }
 
+#: Version of :data:`SCHEMA`, logged in each run's metadata (``schema_version``; a log without
+#: it is version 1). 2: ``PlantState.y`` and the ``Estimate`` message (measurement, estimation).
+SCHEMA_VERSION = 2
+
 #: Message name -> fields as (name, type, repeated). Field numbers follow the order;
 #: append new fields at the end to stay wire-compatible.
 SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
@@ -49,6 +53,9 @@ SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
         ("deadline_miss", "bool", False),  # real-time mode: control k-1 came late, held
         ("held_control", "double", True),  # (nu,) the input applied over [t_{k-1}, t_k)
         ("status", "string", False),       # "ok" or the plant's error
+        # Version 2: x above is the true state; y is what the controller receives (noisy,
+        # partial, delayed); empty when the plant measures exactly its state.
+        ("y", "double", True),             # (ny,) measurement delivered at sample k
     ],
     # Controller -> plant, the answer to PlantState k.
     "Control": [
@@ -80,6 +87,16 @@ SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
         ("lam", "double", True),           # (N+1)*nx co-state
         ("u", "double", True),             # (N+1)*nu predicted input at the grid points
     ],
+    # Controller -> log (version 2): the state estimate the solve of sample k started from.
+    "Estimate": [
+        ("run_id", "string", False),
+        ("k", "uint64", False),
+        ("t_ns", "int64", False),
+        ("x", "double", True),             # (nx,) estimate
+        ("p_diag", "double", True),        # (nx,) diagonal of its covariance
+        ("innovation", "double", True),    # (ny,) y_k - h(x_prior)
+        ("time_ns", "int64", False),       # wall time of the estimator's step
+    ],
     # Any node -> all, once: the run is over (normally or not).
     "EndOfRun": [
         ("run_id", "string", False),
@@ -97,6 +114,7 @@ TOPICS: dict[str, str] = {
     "Control": "controller/control",
     "HorizonSolution": "controller/solution",
     "EndOfRun": "run/end",
+    "Estimate": "controller/estimate",
 }
 
 _RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
@@ -127,6 +145,7 @@ PlantState = CLASSES["PlantState"]
 Control = CLASSES["Control"]
 HorizonSolution = CLASSES["HorizonSolution"]
 EndOfRun = CLASSES["EndOfRun"]
+Estimate = CLASSES["Estimate"]
 
 
 def full_name(message_type: str) -> str:
@@ -180,13 +199,21 @@ def sample_time_ns(k: int, Ts: float) -> int:
 
 
 def plant_state(run_id: str, k: int, Ts: float, x: np.ndarray, *, held_control: np.ndarray | None = None,
-                deadline_miss: bool = False, status: str = "ok"):
-    """The PlantState message of sample ``k``: measured state ``x`` (nx,)."""
+                deadline_miss: bool = False, status: str = "ok", y: np.ndarray | None = None):
+    """The PlantState message of sample ``k``: true state ``x`` (nx,), measurement ``y`` (ny,) if any."""
     return PlantState(
         run_id=run_id, k=k, t_ns=sample_time_ns(k, Ts), wall_time_ns=time.time_ns(),
         x=np.asarray(x, dtype=float).tolist(), deadline_miss=deadline_miss,
         held_control=[] if held_control is None else np.asarray(held_control, dtype=float).tolist(),
-        status=status,
+        status=status, y=[] if y is None else np.asarray(y, dtype=float).tolist(),
+    )
+
+
+def estimate(run_id: str, k: int, Ts: float, est):
+    """The Estimate message of sample ``k`` (``est``: a ``controller.estimator.Estimate``)."""
+    return Estimate(
+        run_id=run_id, k=k, t_ns=sample_time_ns(k, Ts), x=est.x.tolist(), p_diag=est.p_diag.tolist(),
+        innovation=est.innovation.tolist(), time_ns=int(est.time_ns),
     )
 
 

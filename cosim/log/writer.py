@@ -199,10 +199,14 @@ class LogWriter:
 def run_metadata(scenario: Scenario, mode: str, **extra: str) -> dict[str, str]:
     """The ``cosim.run`` items every log of ``scenario`` carries (``mode``: how it ran).
 
-    ``constraint_names`` (JSON) names the columns of the logged constraint values.
+    ``constraint_names`` (JSON) names the columns of the logged constraint values,
+    ``output_names`` (JSON) those of the measurements; ``schema_version`` is
+    :data:`cosim.messages.SCHEMA_VERSION`.
     """
     return {"scenario": scenario.name, "mode": mode, "Ts": repr(scenario.Ts),
-            "constraint_names": jsonable.dumps(scenario.constraint_names), **extra}
+            "constraint_names": jsonable.dumps(scenario.constraint_names),
+            "schema_version": str(messages.SCHEMA_VERSION), "output_names": jsonable.dumps(scenario.output_names),
+            **extra}
 
 
 def _run_record(run_id: str, metadata: Mapping[str, str] | None) -> dict[str, str]:
@@ -244,17 +248,24 @@ def write_closed_loop(path, run_id: str, Ts: float, result, *, metadata=None, sc
 
     The messages are those a zenoh run would carry for the same samples: states 0..K
     (the final state x_K too, uncontrolled), controls and horizons 0..K-1, one end-of-run;
-    so ``cosim replay`` and ``cosim inspect`` treat both alike.
+    so ``cosim replay`` and ``cosim inspect`` treat both alike; with measurements and an
+    estimator, the same ``PlantState.y`` and ``Estimate`` messages as the nodes send.
     """
     samples = len(result.results)
+    y = getattr(result, "y", None)
+    estimates = getattr(result, "estimates", [])
     with LogWriter(path, run_id, metadata, scenario_toml=scenario_toml, scenario_resolved=scenario_resolved) as log:
         for k in range(samples + 1):
             t_ns = messages.sample_time_ns(k, Ts)
             held = None if k == 0 else result.u[k - 1]
-            log.write("PlantState", t_ns, messages.plant_state(run_id, k, Ts, result.x[k], held_control=held).SerializeToString())
+            measured = None if y is None else y[k]
+            log.write("PlantState", t_ns, messages.plant_state(run_id, k, Ts, result.x[k], held_control=held,
+                                                               y=measured).SerializeToString())
             if k < samples:
                 step = result.results[k]
                 log.write("Control", t_ns, messages.control(run_id, k, Ts, step).SerializeToString())
+                if estimates:
+                    log.write("Estimate", t_ns, messages.estimate(run_id, k, Ts, estimates[k]).SerializeToString())
                 log.write("HorizonSolution", t_ns, messages.horizon(run_id, k, Ts, step).SerializeToString())
         log.write("EndOfRun", messages.sample_time_ns(samples, Ts),
                   messages.end_of_run(run_id, samples, True, "completed", f"completed {samples} samples", "closed_loop").SerializeToString())

@@ -32,13 +32,18 @@ def run(config: NodeConfig) -> NodeResult:
         ``samples`` is the number of controls sent.
     """
     from controller import make_controller
+    from cosim.inprocess import make_estimator
 
     scenario = config.scenario
     controller = make_controller(scenario.problem, scenario.solver)
-    nx = len(scenario.state_names)
+    estimator = make_estimator(scenario)
+    # What the plant measures: y when it sends one (noise, outputs, delay), else the state.
+    ny = len(scenario.output_names)
+    u_previous = None
     with common.open_session(config, NAME, ["PlantState", "EndOfRun"]) as session:
         control_pub = session.publisher("Control")
         solution_pub = session.publisher("HorizonSolution", required=False)
+        estimate_pub = session.publisher("Estimate", required=False) if estimator is not None else None
         end_pub = session.publisher("EndOfRun", required=False)
         session.start_barrier(config.start_timeout_s)
         start = time.monotonic()
@@ -71,17 +76,24 @@ def run(config: NodeConfig) -> NodeResult:
                     rejected += 1
                     continue
                 k = state.k
-                x = np.array(state.x, dtype=float)
+                x = np.array(state.y if len(state.y) else state.x, dtype=float)
                 # Real time may skip samples (the plant does not wait); lockstep may not.
-                if (k != expected and not (realtime and k > expected)) or x.shape != (nx,):
+                if (k != expected and not (realtime and k > expected)) or x.shape != (ny,):
                     rejected += 1
                     continue
                 expected = k + 1
                 if k >= config.samples:
                     continue  # the final state: logged, not controlled
-                # The same call as controller.closed_loop.simulate, so the run is bit for bit the same.
+                # The same calls as controller.closed_loop.simulate, so the run is bit for bit the same.
+                estimate = None
+                if estimator is not None:
+                    estimate = estimator.step(x, u_previous)
+                    x = estimate.x
                 result = controller.step(0.0 + k * Ts, x)
+                u_previous = result.u
                 control_pub.put(messages.control(run_id, k, Ts, result).SerializeToString())
+                if estimate is not None:  # before the horizon: its arrival tells the recorder sample k is whole
+                    estimate_pub.put(messages.estimate(run_id, k, Ts, estimate).SerializeToString())
                 solution_pub.put(messages.horizon(run_id, k, Ts, result).SerializeToString())
                 sent += 1
         except TransportError as exc:

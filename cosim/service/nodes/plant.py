@@ -45,9 +45,11 @@ class _Plant:
         self.state_pub = session.publisher("PlantState")
         self.end_pub = session.publisher("EndOfRun", required=False)
 
-    def publish_state(self, k: int, x: np.ndarray, held: np.ndarray | None, miss: bool) -> None:
+    def publish_state(self, k: int, x: np.ndarray, held: np.ndarray | None, miss: bool, plant=None) -> None:
+        # With [plant] noise, disturbances or measurement the controller gets y, the log both.
+        y = getattr(plant, "measurement", None)
         message = messages.plant_state(self.config.run_id, k, self.config.scenario.Ts, x, held_control=held,
-                                       deadline_miss=miss)
+                                       deadline_miss=miss, y=y)
         self.state_pub.put(message.SerializeToString())
 
     def publish_end(self, samples: int, ok: bool, code: str, reason: str) -> None:
@@ -105,10 +107,10 @@ def run(config: NodeConfig) -> NodeResult:
     NodeResult
         ``samples`` is the number of controls applied.
     """
-    from plants.spec import open_plant
+    from cosim.inprocess import open_scenario_plant
 
     scenario = config.scenario
-    plant = open_plant(scenario.plant, scenario.base_dir)
+    plant = open_scenario_plant(scenario)
     try:
         with common.open_session(config, NAME, ["Control", "EndOfRun"]) as session:
             loop = _Plant(config, session, len(scenario.input_names))
@@ -151,7 +153,7 @@ def _lockstep(loop: _Plant, plant, start: float) -> None:
     held: np.ndarray | None = None
     for k in range(config.samples + 1):
         common.check_stop()
-        loop.publish_state(k, x, held, False)
+        loop.publish_state(k, x, held, False, plant)
         if k == config.samples:
             break
         u = loop.wait_control(k, time.monotonic() + timeout)
@@ -174,7 +176,7 @@ def _realtime(loop: _Plant, plant, start: float) -> None:
     miss = False
     for k in range(config.samples + 1):
         common.check_stop()
-        loop.publish_state(k, x, last, miss)
+        loop.publish_state(k, x, last, miss, plant)
         if k == config.samples:
             break
         # Ticks come from k, so pacing never drifts.
