@@ -12,7 +12,7 @@ import json
 import math
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -82,6 +82,15 @@ class RunLog:
         Wall clock [ns] at which the plant published each state (0 where none was logged).
     truncated : bool
         Read with ``salvage`` from a file whose end is missing or damaged.
+    y : ndarray, shape (K, ny)
+        What the controller received (schema version 2; no columns when the plant sent its
+        state, and in older logs).
+    x_est, p_diag : ndarray, shape (K, nx)
+        The estimate the solve started from and its covariance's diagonal (no columns
+        without an estimator, and in older logs).
+    innovation : ndarray, shape (K, ny)
+    estimate_time : ndarray, shape (K,)
+        Wall time of the estimator's step [s] (NaN where none).
     """
 
     k: np.ndarray
@@ -111,6 +120,11 @@ class RunLog:
     end: RunEnd | None
     wall_time_ns: np.ndarray
     truncated: bool = False
+    y: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
+    x_est: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
+    p_diag: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
+    innovation: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
+    estimate_time: np.ndarray = field(default_factory=lambda: np.empty(0))
 
     @property
     def samples(self) -> int:
@@ -128,6 +142,22 @@ class RunLog:
         rows = self.controlled
         return RunMetrics.of(self.x[rows], self.x_ref[rows], self.constraint[rows], self.solve_time[rows],
                              self.fallback[rows], self.status[rows], self.deadline_miss, self.constraint_names)
+
+    @property
+    def schema_version(self) -> int:
+        """The message schema's version the log was written with (1 for logs that do not say)."""
+        text = self.metadata.get(RUN_RECORD, {}).get("schema_version", "1")
+        return int(text) if text.isdigit() else 1
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        """Names of the measurement columns ``y`` (``y1 ... yny`` for a log that does not name them)."""
+        try:
+            names = json.loads(self.metadata.get(RUN_RECORD, {}).get("output_names", "[]"))
+        except json.JSONDecodeError:
+            names = []
+        valid = isinstance(names, list) and len(names) == self.y.shape[1] and all(isinstance(n, str) for n in names)
+        return tuple(names) if valid else tuple(f"y{i + 1}" for i in range(self.y.shape[1]))
 
     @property
     def constraint_names(self) -> tuple[str, ...]:
@@ -245,6 +275,7 @@ class _Columns:
         self.state: dict[int, Any] = {}
         self.control: dict[int, Any] = {}
         self.horizon: dict[int, Any] = {}
+        self.estimate: dict[int, Any] = {}
         self.end: Any = None
         self.counts: dict[str, int] = {}
         self.run_ids: set[str] = set()
@@ -281,7 +312,8 @@ def _read(path: str | os.PathLike[str], salvage: bool) -> RunLog:
     cols = _Columns()
     prefix = messages.PACKAGE + "."
     kinds: dict[int, str] = {}  # channel id -> message type
-    targets = {"PlantState": cols.state, "Control": cols.control, "HorizonSolution": cols.horizon}
+    targets = {"PlantState": cols.state, "Control": cols.control, "HorizonSolution": cols.horizon,
+               "Estimate": cols.estimate}
     for schema, channel, _message, decoded in iter_decoded(name, salvage):
         if decoded is None:
             continue
@@ -310,6 +342,7 @@ def _assemble(cols: _Columns, run_id: str, metadata: dict[str, dict[str, str]]) 
     states = [cols.state.get(int(k)) for k in ks]
     controls = [cols.control.get(int(k)) for k in ks]
     horizons = [cols.horizon.get(int(k)) for k in ks]
+    estimates = [cols.estimate.get(int(k)) for k in ks]
 
     def width(rows: list[Any], field: str) -> int:
         return max((len(getattr(r, field)) for r in rows if r is not None), default=0)
@@ -341,6 +374,8 @@ def _assemble(cols: _Columns, run_id: str, metadata: dict[str, dict[str, str]]) 
     x_hat = matrix(horizons, "x", nx, n1).reshape(K, n1, nx)
     lam = matrix(horizons, "lam", nx, n1).reshape(K, n1, nx)
     u_hat = matrix(horizons, "u", nu, n1).reshape(K, n1, nu)
+    ny = width(states, "y")
+    nx_est = width(estimates, "x")
     state_names, input_names = _names(metadata, nx, nu)
     end = None
     if cols.end is not None:
@@ -372,6 +407,11 @@ def _assemble(cols: _Columns, run_id: str, metadata: dict[str, dict[str, str]]) 
         input_names=input_names,
         counts=cols.counts,
         end=end,
+        y=matrix(states, "y", ny),
+        x_est=matrix(estimates, "x", nx_est),
+        p_diag=matrix(estimates, "p_diag", nx_est),
+        innovation=matrix(estimates, "innovation", ny),
+        estimate_time=scalar(estimates, "time_ns", np.nan, float) * 1e-9,
     )
 
 

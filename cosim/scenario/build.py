@@ -311,11 +311,12 @@ def _uncertainty(
         )  # fmt: skip
         uncertainty.check(state_names, input_names, derivatives=spec.kind == "python")
     except PlantConfigError as exc:
+        # The library words each problem by its concept: "disturbance number i", "noise std", the rest measurement.
         message = str(exc)
-        if message.startswith("disturbance number"):
-            raise ConfigError(f"[[plant.disturbance]] {message.removeprefix('disturbance ')}") from exc
-        section = "[plant.noise]" if "std" in message else "[plant.measurement]"
-        raise ConfigError(f"{section} {message}") from exc
+        for concept, section in (("disturbance ", "[[plant.disturbance]]"), ("noise ", "[plant.noise]")):
+            if message.startswith(concept):
+                raise ConfigError(f"{section} {message.removeprefix(concept)}") from exc
+        raise ConfigError(f"[plant.measurement] {message}") from exc
     return uncertainty
 
 
