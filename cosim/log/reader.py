@@ -345,13 +345,14 @@ def _assemble(cols: _Columns, run_id: str, metadata: dict[str, dict[str, str]]) 
     estimates = [cols.estimate.get(int(k)) for k in ks]
 
     def width(rows: list[Any], field: str) -> int:
-        return max((len(getattr(r, field)) for r in rows if r is not None), default=0)
+        # getattr with a default: a log of an older schema decodes without the newer fields
+        return max((len(getattr(r, field, ())) for r in rows if r is not None), default=0)
 
     def matrix(rows: list[Any], field: str, n: int, per_row: int = 1) -> np.ndarray:
         """(K, per_row * n) from a repeated field; short or missing rows are NaN-padded."""
         width_ = per_row * n
         # [:] copies a protobuf repeated field into a list far faster than iterating it
-        values = [getattr(row, field)[:] if row is not None else [] for row in rows]
+        values = [getattr(row, field, [])[:] if row is not None else [] for row in rows]
         if all(len(v) == width_ for v in values):
             return np.array(values, dtype=float).reshape(K, width_)
         out = np.full((K, width_), np.nan)

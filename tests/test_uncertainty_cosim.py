@@ -1,0 +1,116 @@
+"""Noise, disturbances, delay and the EKF over zenoh: three node processes equal the in-process loop bit
+for bit; one seed twice gives identical logs, another seed another; logs of schema version 1 still read."""
+from __future__ import annotations
+
+import io
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.writer import Writer
+
+import cosim
+from cosim import messages
+from cosim.log.reader import read_log
+
+ROOT = Path(__file__).resolve().parents[1]
+OVERRIDES = {
+    "run.duration": 0.05,
+    "plant.measurement": {"outputs": ["predator"], "delay": 2},
+    "plant.noise": {"std": [0.5], "seed": 3},
+    "plant.disturbance": [
+        {"target": "u_prey", "shape": "step", "value": 0.2, "at": 0.02},
+        {"target": "dx:predator", "shape": "white", "value": 2.0},
+    ],
+}
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return cosim.load_scenario("paper_predator_ekf", overrides=OVERRIDES)
+
+
+@pytest.fixture(scope="module")
+def reference(scenario):
+    return cosim.simulate(scenario)
+
+
+def test_lockstep_over_zenoh_equals_the_in_process_loop_bit_for_bit(scenario, reference, tmp_path):
+    summary = cosim.run(scenario.with_overrides({"log.path": str(tmp_path / "run.mcap")}))
+    assert summary.ok, summary
+    log = read_log(summary.log)
+    K = len(reference.u)
+    assert np.array_equal(log.x, reference.x)
+    assert np.array_equal(log.y, reference.y)
+    assert np.array_equal(log.u[:K], reference.u)
+    assert np.array_equal(log.x_est[:K], reference.x_est)
+    assert np.array_equal(log.p_diag[:K], np.array([e.p_diag for e in reference.loop.estimates]))
+    assert np.array_equal(log.innovation[:K], np.array([e.innovation for e in reference.loop.estimates]))
+    assert log.schema_version == messages.SCHEMA_VERSION and log.output_names == ("predator",)
+    # The in-process log holds the same.
+    saved = read_log(reference.save(tmp_path / "inprocess.mcap"))
+    for name in ("x", "y", "u", "x_est", "p_diag", "innovation"):
+        assert np.array_equal(getattr(saved, name), getattr(log, name), equal_nan=True), name
+
+
+def test_one_seed_twice_is_identical_and_another_seed_differs(scenario, reference):
+    again = cosim.simulate(scenario)
+    other = cosim.simulate(scenario.with_overrides({"plant.noise.seed": 4}))
+    assert np.array_equal(again.x, reference.x) and np.array_equal(again.y, reference.y)
+    assert np.array_equal(again.x_est, reference.x_est)
+    assert not np.array_equal(other.y, reference.y) and not np.array_equal(other.x, reference.x)
+
+
+def test_the_controller_receives_the_measurement_of_d_samples_before(reference):
+    x, y = reference.x, reference.y
+    noise = y[2:, 0] - x[:-2, 1]  # y_k = x2_{k-2} + v_{k-2}
+    assert np.all(np.abs(noise) < 5 * 0.5) and np.std(noise) > 0.1
+    assert np.array_equal(y[:2], np.repeat(y[:1], 2, axis=0))
+
+
+def version_1_messages() -> types.ModuleType:
+    """cosim.messages as it was before the schema's version 2: its SCHEMA without the additions."""
+    module = types.ModuleType("messages_v1")
+    source = (ROOT / "cosim" / "messages.py").read_text(encoding="utf-8")
+    exec(compile(source, "messages_v1", "exec"), module.__dict__)  # noqa: S102 - our own module, re-built
+    return module
+
+
+def test_a_log_of_schema_version_1_still_reads(tmp_path):
+    schema = {name: [f for f in fields if f[0] != "y"] for name, fields in messages.SCHEMA.items() if name != "Estimate"}
+    v1 = version_1_messages()
+    v1.SCHEMA.clear()
+    v1.SCHEMA.update(schema)
+    from google.protobuf import descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(v1._file_descriptor())
+    state_class = message_factory.GetMessageClass(pool.FindMessageTypeByName("cosim.PlantState"))
+    buffer = io.BytesIO()
+    writer = Writer(buffer)
+    writer.start()
+    schema_id = writer.register_schema("cosim.PlantState", "protobuf", v1.file_descriptor_set())
+    channel = writer.register_channel("cosim/old/plant/state", "protobuf", schema_id)
+    for k in range(3):
+        state = state_class(run_id="old", k=k, t_ns=k * 1_000_000, x=[40.0 + k, 41.0])
+        writer.add_message(channel, log_time=k * 1_000_000, data=state.SerializeToString(), publish_time=k * 1_000_000)
+    writer.finish()
+    path = tmp_path / "old.mcap"
+    path.write_bytes(buffer.getvalue())
+    log = read_log(path)
+    assert log.schema_version == 1
+    assert np.array_equal(log.x, [[40.0, 41.0], [41.0, 41.0], [42.0, 41.0]])
+    assert log.y.shape == (3, 0) and log.x_est.shape == (3, 0) and log.output_names == ()
+
+
+def test_cosim_check_refuses_a_bad_uncertainty_before_anything_starts(tmp_path):
+    done = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "check", "paper", "--set", "plant.measurement.delay=-1"],
+        capture_output=True, text=True, cwd=tmp_path, timeout=120,
+    )
+    assert done.returncode == 2
+    assert "[plant.measurement] delay must be an integer number of samples >= 0, got int -1" in done.stderr
+    assert not (tmp_path / "logs").exists()
