@@ -353,3 +353,44 @@ class _Compiled:
         nx = self.nx
         return (v["x_post"].copy(), v["P_post"].reshape(nx, nx, order="F").copy(), v["e"].copy(),
                 v["K"].reshape(nx, self.ny, order="F").copy())
+
+
+@dataclass(frozen=True)
+class EstimationErrors:
+    """How far the estimates were from the true state, per state, over the estimated samples.
+
+    Attributes
+    ----------
+    state_names : tuple of str
+    samples : int
+        Samples with an estimate.
+    rms, bias, max_abs : tuple of float
+        Of ``x_est - x`` per state: root mean square, mean, largest magnitude.
+    within_2_sigma : tuple of float
+        Fraction of samples with ``|x_est - x| <= 2 sqrt(P_ii)``: about 0.95 for a
+        consistent filter with Gaussian errors; much less means it is overconfident.
+    """
+
+    state_names: tuple[str, ...]
+    samples: int
+    rms: tuple[float, ...]
+    bias: tuple[float, ...]
+    max_abs: tuple[float, ...]
+    within_2_sigma: tuple[float, ...]
+
+    @classmethod
+    def of(cls, x: np.ndarray, x_est: np.ndarray, p_diag: np.ndarray, state_names: Sequence[str]) -> EstimationErrors:
+        """From the true states ``x``, estimates ``x_est`` and variances ``p_diag``, each (K, nx); rows with NaN are skipped."""
+        rows = np.all(np.isfinite(x_est), axis=1) & np.all(np.isfinite(x), axis=1)
+        e, var = x_est[rows] - x[rows], p_diag[rows]
+        if not e.size:
+            nan = tuple(float("nan") for _ in state_names)
+            return cls(tuple(state_names), 0, nan, nan, nan, nan)
+
+        def per_state(values: np.ndarray) -> tuple[float, ...]:
+            return tuple(float(v) for v in values)
+
+        return cls(
+            tuple(state_names), int(rows.sum()), per_state(np.sqrt(np.mean(e**2, axis=0))), per_state(e.mean(axis=0)),
+            per_state(np.abs(e).max(axis=0)), per_state(np.mean(np.abs(e) <= 2.0 * np.sqrt(np.maximum(var, 0.0)), axis=0)),
+        )

@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
+from controller.estimator import EstimationErrors
 from controller.metrics import RunMetrics
 from cosim import jsonable
 from cosim.log.reader import RunLog, read_log
@@ -37,6 +39,13 @@ class LogSummary:
         The scenario as given (its TOML text, before overrides).
     ended : str
         How the run ended (its EndOfRun), or ``"no end-of-run message"``.
+    parameters : dict
+        ``{"plant": ..., "controller": ...}``: each side's model parameters (they differ
+        when the plant is not the controller's model).
+    measured : str
+        What the controller received (outputs, noise, delay), in words.
+    estimation : EstimationErrors or None
+        Estimate against true state, for a run with an estimator.
     """
 
     run_id: str
@@ -50,6 +59,9 @@ class LogSummary:
     scenario: str
     scenario_given: str
     ended: str
+    parameters: dict[str, Any] = field(default_factory=dict)
+    measured: str = ""
+    estimation: EstimationErrors | None = None
 
 
 def summarize(run: RunLog) -> LogSummary:
@@ -71,7 +83,27 @@ def summarize(run: RunLog) -> LogSummary:
         scenario=to_toml({k: v for k, v in resolved.items() if k not in READER_KEYS}) if resolved else "",
         scenario_given=run.metadata.get(SCENARIO_RECORD, {}).get("toml", ""),
         ended=ended,
+        **_uncertainty(run, resolved),
     )
+
+
+def _uncertainty(run: RunLog, resolved: dict[str, Any]) -> dict[str, Any]:
+    """Both parameter sets, what was measured, and the estimation errors (schema version 2)."""
+    plant, controller = resolved.get("plant", {}), resolved.get("controller", {})
+    parameters = {"plant": plant.get("params", plant.get("parameters", {})), "controller": controller.get("params", {})}
+    noise, measurement = plant.get("noise", {}), plant.get("measurement", {})
+    measured = ", ".join(run.output_names or run.state_names)
+    if noise:
+        measured += f"; noise std {noise.get('std')} (seed {noise.get('seed')})"
+    if measurement.get("delay"):
+        measured += f"; {measurement['delay']} samples late"
+    disturbances = plant.get("disturbance", [])
+    if disturbances:
+        measured += "; disturbances " + ", ".join(f"{d.get('shape')} on {d.get('target')}" for d in disturbances)
+    estimation = None
+    if run.x_est.shape[1] == run.x.shape[1] and run.x_est.shape[1]:
+        estimation = EstimationErrors.of(run.x, run.x_est, run.p_diag, run.state_names)
+    return {"parameters": parameters, "measured": measured, "estimation": estimation}
 
 
 def format_summary(summary: LogSummary, given: bool = False) -> str:
@@ -92,11 +124,27 @@ def format_summary(summary: LogSummary, given: bool = False) -> str:
         f"solver status     {', '.join(f'{k}: {v}' for k, v in m.statuses.items())}",
         f"fallbacks         {m.fallbacks}",
         f"deadline misses   {m.deadline_misses}",
+        *_uncertainty_lines(summary),
     ]
     text, title = (summary.scenario_given, "as given") if given else (summary.scenario, "as run: resolved")
     if text:
         lines += [f"scenario ({title})", *(f"  {line}" for line in text.splitlines())]
     return "\n".join(lines)
+
+
+def _uncertainty_lines(summary: LogSummary) -> list[str]:
+    p = summary.parameters
+    lines = [f"parameters        plant {p.get('plant')}; controller {p.get('controller')}"] if p else []
+    if summary.measured:
+        lines.append(f"measured          {summary.measured}")
+    e = summary.estimation
+    if e is not None:
+        lines.append(f"estimation error  over {e.samples} samples (x_est - x)")
+        lines += [
+            f"  {name:<15} rms {rms:.4g}  bias {bias:+.4g}  max {worst:.4g}  within 2 sigma {inside:.1%}"
+            for name, rms, bias, worst, inside in zip(e.state_names, e.rms, e.bias, e.max_abs, e.within_2_sigma)
+        ]
+    return lines
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

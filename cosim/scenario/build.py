@@ -407,7 +407,9 @@ def check_plant(scenario: Scenario) -> str:
             f"{scenario.state_names} and {scenario.input_names}; name them alike (a Python plant) or map them "
             "(an FMU's [plant] states and inputs)"
         )
+    controller = f"; controller's model params {dict(scenario.controller_model.params)}"
     if spec.kind == "python":
-        return f"Python model {spec.model}"
+        return f"Python model {spec.model} params {dict(spec.params)}{controller}"
     mapping = ", ".join(f"{k} <- {v}" for k, v in {**spec.states, **spec.inputs}.items())
-    return f"FMU {spec.path} (FMI {spec.fmi_version} {spec.interface.upper()}): {mapping}"
+    parameters = f"; parameters {dict(spec.parameters)}" if spec.parameters else ""
+    return f"FMU {spec.path} (FMI {spec.fmi_version} {spec.interface.upper()}): {mapping}{parameters}{controller}"
