@@ -114,3 +114,29 @@ def test_cosim_check_refuses_a_bad_uncertainty_before_anything_starts(tmp_path):
     assert done.returncode == 2
     assert "[plant.measurement] delay must be an integer number of samples >= 0, got int -1" in done.stderr
     assert not (tmp_path / "logs").exists()
+
+
+def test_replay_shows_true_measured_and_estimated_states_together(reference, tmp_path):
+    import rerun.chunk as rrc
+
+    from cosim.cli import main as cli
+
+    log_path = reference.save(tmp_path / "run.mcap", run_id="ekf")
+    out = tmp_path / "run.rrd"
+    assert cli(["replay", str(log_path), "--save", str(out)]) == 0
+    rows: dict[str, int] = {}
+    values: dict[str, dict[int, list]] = {}
+    for chunk in rrc.RrdReader(str(out)).store().stream().to_chunks():
+        if chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+        if "Scalars:scalars" in batch.schema.names:
+            values.setdefault(chunk.entity_path, {}).update(zip(batch.column("sample").to_pylist(),
+                                                                batch.column("Scalars:scalars").to_pylist()))
+    K = len(reference.x)
+    for entity in ("state", "measured", "estimate", "estimation_error", "phase/estimate"):
+        assert rows[f"/ekf/{entity}"] == K, entity
+    estimate = np.array([values["/ekf/estimate"][k] for k in range(K - 1)])
+    np.testing.assert_array_equal(estimate, reference.x_est)
+    np.testing.assert_array_equal(np.array([values["/ekf/measured"][k] for k in range(K)]), reference.y)

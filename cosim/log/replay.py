@@ -11,7 +11,10 @@ and ``sample`` (``k``). Entities of a run ``L``, one row per sample unless noted
 - ``L/phase/trajectory`` (one segment per sample, shown from the start to the cursor),
   ``L/phase/state``, ``L/phase/reference_point``, ``L/phase/horizon`` (x_hat at the
   cursor); static: ``L/phase/reference`` (the whole reference path),
-  ``L/phase/forbidden`` (the disks ``C(x) > 0``), ``L/solve_time_histogram``.
+  ``L/phase/forbidden`` (the disks ``C(x) > 0``), ``L/solve_time_histogram``;
+- with measurements and an estimator (schema version 2, :func:`_send_estimation`):
+  ``L/measured`` (what the controller received), ``L/estimate``, ``L/estimation_error``
+  (``x_est - x`` and ``2 sqrt(P_ii)``), ``L/phase/estimate``, ``L/phase/measured``.
 """
 from __future__ import annotations
 
@@ -115,6 +118,8 @@ def _send_run(rec: rr.RecordingStream, run: RunLog, label: str, color: np.ndarra
             rr.BarChart(counts.astype(np.float64), abscissa=(edges[:-1] + edges[1:]) / 2, color=color.tolist()),
             static=True)
 
+    _send_estimation(rec, run, label, color, index, series)
+
     if nx >= 2:
         xy = run.x[:, :2]
         segments = np.stack([np.vstack([xy[:1], xy[:-1]]), xy], axis=1)
@@ -147,6 +152,30 @@ def _send_run(rec: rr.RecordingStream, run: RunLog, label: str, color: np.ndarra
             ), static=True)
 
 
+def _send_estimation(rec: rr.RecordingStream, run: RunLog, label: str, color: np.ndarray, index: list,
+                     series) -> None:
+    """True, measured and estimated states together: the series and the phase-plane points of the estimate."""
+    names_x = list(run.state_names)
+    if run.y.shape[1]:
+        series(f"{label}/measured", run.y, [f"{s} measured" for s in run.output_names], 0.8)
+    if not run.x_est.shape[1]:
+        return
+    series(f"{label}/estimate", run.x_est, [f"{s} estimate" for s in names_x], 1.5)
+    sigma2 = 2.0 * np.sqrt(np.maximum(run.p_diag, 0.0))
+    series(f"{label}/estimation_error", np.hstack([run.x_est - run.x, sigma2]),
+           [f"{s} estimate - true" for s in names_x] + [f"2 sigma {s}" for s in names_x], 1.0)
+    if run.x_est.shape[1] >= 2:
+        rr.send_columns(f"{label}/phase/estimate", indexes=index,
+                        columns=rr.Points2D.columns(positions=run.x_est[:, :2]), recording=rec)
+        rec.log(f"{label}/phase/estimate", rr.Points2D.from_fields(colors=[_shade(color, 2, 3)], radii=[0.5]),
+                static=True)
+    if run.y.shape[1] >= 2 and run.output_names[:2] == tuple(names_x[:2]):
+        rr.send_columns(f"{label}/phase/measured", indexes=index,
+                        columns=rr.Points2D.columns(positions=run.y[:, :2]), recording=rec)
+        rec.log(f"{label}/phase/measured", rr.Points2D.from_fields(colors=[[120, 120, 120]], radii=[0.3]),
+                static=True)
+
+
 def blueprint(runs: Sequence[RunLog], names: Sequence[str]) -> rrb.Blueprint:
     """The layout: phase plane and histogram on the left, time series on the right."""
 
@@ -171,13 +200,17 @@ def blueprint(runs: Sequence[RunLog], names: Sequence[str]) -> rrb.Blueprint:
     )
     histogram = rrb.BarChartView(name="solve-time histogram [ms]", origin="/", contents=under("solve_time_histogram"))
     series = [
-        rrb.TimeSeriesView(name="states vs reference", origin="/", contents=under("state", "reference")),
+        rrb.TimeSeriesView(name="states vs reference", origin="/",
+                           contents=under("state", "reference", "measured", "estimate")),
         rrb.TimeSeriesView(name="tracking error", origin="/", contents=under("error")),
         rrb.TimeSeriesView(name="controls", origin="/", contents=under("control")),
         rrb.TimeSeriesView(name="co-states (horizon start)", origin="/", contents=under("costate")),
         rrb.TimeSeriesView(name="solve time vs Ts [ms]", origin="/", contents=under("solve_time", "Ts")),
         rrb.TextLogView(name="solver status", origin="/", contents=under("status")),
     ]
+    if any(r.x_est.shape[1] for r in runs):
+        series.append(rrb.TimeSeriesView(name="estimation error (x_est - x, 2 sigma)", origin="/",
+                                         contents=under("estimation_error")))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(phase, histogram, row_shares=[3, 1]),
