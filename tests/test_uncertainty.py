@@ -236,3 +236,15 @@ def test_the_resolved_scenario_reads_back_with_its_uncertainty_and_estimator():
     assert back.resolved() == sc.resolved()
     assert back.uncertainty.std == (0.5,) and back.uncertainty.measurement.delay == 2
     assert back.estimator is not None and np.array_equal(back.estimator.P0, np.diag([100.0, 100.0]))
+
+
+@pytest.mark.parametrize("name", ["noise_seeds", "noise_seeds_no_ekf", "noise_seeds_predator"])
+def test_the_noise_seed_sweeps_name_a_shipped_scenario_and_keys_it_takes(name):
+    import tomllib
+    from pathlib import Path
+
+    sweep = tomllib.loads((Path(__file__).resolve().parents[1] / "sweeps" / f"{name}.toml").read_text())
+    seeds = sweep["grid"]["plant.noise.seed"]
+    assert seeds == list(range(100))
+    sc = cosim.load_scenario(sweep["scenario"], overrides={"plant.noise.seed": seeds[-1]})
+    assert sc.uncertainty.seed == 99 and sc.uncertainty.std
