@@ -248,3 +248,10 @@ def test_the_noise_seed_sweeps_name_a_shipped_scenario_and_keys_it_takes(name):
     assert seeds == list(range(100))
     sc = cosim.load_scenario(sweep["scenario"], overrides={"plant.noise.seed": seeds[-1]})
     assert sc.uncertainty.seed == 99 and sc.uncertainty.std
+
+
+def test_a_plant_swap_keeps_the_noise_disturbances_and_measurement():
+    sc = cosim.load_scenario("paper_predator_ekf", overrides={"plant": "fmu:builtin:lotka_volterra"})
+    assert sc.plant.kind == "fmu"
+    assert (sc.uncertainty.std, sc.uncertainty.seed, sc.output_names) == ((0.5,), 3, ("predator",))
+    assert sc.estimator is not None

@@ -33,7 +33,7 @@ import numpy as np
 from cosim.errors import ConfigError
 from cosim.scenario.paths import absolute_within
 from cosim.scenario.problems import kind
-from cosim.scenario.schema import default_plant
+from cosim.scenario.schema import UNCERTAINTY_KEYS, default_plant
 from plants.spec import KINDS
 
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -123,7 +123,8 @@ def _plant_from_shorthand(text: str, doc: Mapping[str, Any]) -> dict[str, Any]:
     if base.get("kind") == plant_kind:
         table = copy.deepcopy(base)
     else:
-        table = {"kind": plant_kind, **{k: base[k] for k in ("rtol", "atol") if k in base}}
+        # Another kind of plant, the same run: tolerances, noise, disturbances and measurement stay.
+        table = {"kind": plant_kind, **{k: base[k] for k in ("rtol", "atol", *UNCERTAINTY_KEYS) if k in base}}
     table["model" if plant_kind == "python" else "path"] = rest
     return table
 
