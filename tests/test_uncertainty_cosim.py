@@ -140,3 +140,29 @@ def test_replay_shows_true_measured_and_estimated_states_together(reference, tmp
     estimate = np.array([values["/ekf/estimate"][k] for k in range(K - 1)])
     np.testing.assert_array_equal(estimate, reference.x_est)
     np.testing.assert_array_equal(np.array([values["/ekf/measured"][k] for k in range(K)]), reference.y)
+
+
+def test_inspect_reports_both_parameter_sets_and_the_estimation_errors(reference, tmp_path):
+    from controller.estimator import EstimationErrors
+    from cosim.log.inspect import format_summary, summarize
+
+    summary = summarize(read_log(reference.save(tmp_path / "run.mcap")))
+    assert summary.parameters == {"plant": {"alpha": 0.2625, "beta": 0.25, "gamma": 0.008, "delta": 0.008},
+                                  "controller": {"alpha": 0.25, "beta": 0.25, "gamma": 0.008, "delta": 0.008}}
+    estimates = reference.loop.estimates
+    expected = EstimationErrors.of(reference.x[:-1], reference.x_est, np.array([e.p_diag for e in estimates]),
+                                   ("prey", "predator"))
+    assert summary.estimation == expected
+    e = reference.x_est - reference.x[:-1]
+    np.testing.assert_allclose(expected.rms, np.sqrt(np.mean(e**2, axis=0)), rtol=1e-12)
+    text = format_summary(summary)
+    assert "measured          predator; noise std [0.5] (seed 3); 2 samples late" in text
+    assert f"  prey            rms {expected.rms[0]:.4g}" in text
+
+
+def test_the_run_summary_names_the_plants_and_the_controllers_parameters(scenario):
+    from cosim.scenario.build import check_plant
+
+    line = check_plant(scenario)
+    assert line.startswith("Python model plants.lotka_volterra:LotkaVolterra params {'alpha': 0.2625")
+    assert "controller's model params {'alpha': 0.25," in line
