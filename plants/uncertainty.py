@@ -211,7 +211,7 @@ class Uncertainty:
                     "a state's derivative needs a Python plant"
                 )
         names = self.measurement.names(state_names)
-        self.measurement.function(state_names)
+        self.measurement.output_functions(state_names)  # every output a state, or a function of it
         if self.std and len(self.std) != len(names):
             raise PlantConfigError(
                 f"noise std has {len(self.std)} entries; it needs one per measured output {names} ({len(names)})"
@@ -311,6 +311,9 @@ class UncertainPlant(PlantBase):
                 "build it with open_uncertain_plant"
             )
         self._nu = len(self.input_names)
+        # The column of the plant's input each disturbance adds to.
+        self._columns = [self._nu + self._states.index(d.state) if d.state is not None else self.input_names.index(d.target)
+                         for d in uncertainty.disturbances]
         self._k = 0
         self._t0 = 0.0
         self.measurement = np.empty(len(self.output_names))
@@ -351,9 +354,7 @@ class UncertainPlant(PlantBase):
         t = self._t0 + k * self.Ts
         applied = np.zeros(self._nu + len(self._states))
         applied[: self._nu] = u
-        for source in self._sources:
-            d = source.d
-            column = self._nu + self._states.index(d.state) if d.state is not None else self.input_names.index(d.target)
+        for source, column in zip(self._sources, self._columns):
             applied[column] += source.value(k, t)
         x = self.plant.step(applied, dt)
         self._k = k + 1

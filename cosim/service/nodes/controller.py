@@ -86,6 +86,8 @@ def run(config: NodeConfig) -> NodeResult:
                     continue  # the final state: logged, not controlled
                 # The same calls as controller.closed_loop.simulate, so the run is bit for bit the same.
                 estimate = None
+                # The EKF predicts one Ts from the control it sent last: in lockstep that is what the
+                # plant held; a real-time sample skipped or a control held late is not modelled.
                 if estimator is not None:
                     estimate = estimator.step(x, u_previous)
                     x = estimate.x
