@@ -166,3 +166,18 @@ def test_the_run_summary_names_the_plants_and_the_controllers_parameters(scenari
     line = check_plant(scenario)
     assert line.startswith("Python model plants.lotka_volterra:LotkaVolterra params {'alpha': 0.2625")
     assert "controller's model params {'alpha': 0.25," in line
+
+
+def test_real_time_mode_applies_the_same_noise_and_delay_in_samples(scenario, tmp_path):
+    from plants.uncertainty import NOISE_STREAM, stream
+
+    realtime = scenario.with_overrides({"run.mode": "realtime", "run.duration": 0.2, "plant.disturbance": [],
+                                        "log.path": str(tmp_path / "rt.mcap")})
+    summary = cosim.run(realtime)
+    assert summary.ok, summary
+    log = read_log(summary.log)
+    # y_k = x2_{k-2} + v_{k-2}, v from the noise stream in sample order, whatever the pacing did.
+    v = 0.5 * stream(3, NOISE_STREAM).standard_normal((log.samples, 1))[:, 0]
+    measured = log.x[:, 1] + v
+    np.testing.assert_array_equal(log.y[2:, 0], measured[:-2])
+    np.testing.assert_array_equal(log.y[:2, 0], measured[[0, 0]])
