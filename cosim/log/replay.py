@@ -156,8 +156,14 @@ def _send_estimation(rec: rr.RecordingStream, run: RunLog, label: str, color: np
                      series) -> None:
     """True, measured and estimated states together: the series and the phase-plane points of the estimate."""
     names_x = list(run.state_names)
-    if run.y.shape[1]:
-        series(f"{label}/measured", run.y, [f"{s} measured" for s in run.output_names], 0.8)
+    ny = run.y.shape[1]
+    if ny:
+        # Dots, not a line: a noisy measurement drawn as a line hides the true state under it.
+        rec.log(f"{label}/measured", rr.SeriesPoints(
+            names=[f"{label}: {s} measured" for s in run.output_names], colors=[_shade(color, 3, 4)] * ny,
+            marker_sizes=[1.0] * ny,
+        ), static=True)
+        rr.send_columns(f"{label}/measured", indexes=index, columns=rr.Scalars.columns(scalars=run.y), recording=rec)
     if not run.x_est.shape[1]:
         return
     series(f"{label}/estimate", run.x_est, [f"{s} estimate" for s in names_x], 1.5)
