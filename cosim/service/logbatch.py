@@ -75,11 +75,14 @@ class LogBatcher:
         self._last_k = max(self._last_k, k)
         self._misses += bool(deadline_miss)
 
-    def control(self, t_ns: int, control: bytes, horizon: bytes, solve_time_ns: int, fallback: bool) -> None:
-        """Keep the Control and HorizonSolution records of one sample."""
+    def control(self, t_ns: int, control: bytes, horizon: bytes, solve_time_ns: int, fallback: bool,
+                estimate: bytes | None = None) -> None:
+        """Keep the Control, Estimate (when the controller estimates) and HorizonSolution records of one sample."""
         if self._publisher is None:
             return
         self._add("Control", t_ns, control)
+        if estimate is not None:
+            self._add("Estimate", t_ns, estimate)
         self._add("HorizonSolution", t_ns, horizon)
         self._solve_ns.append(solve_time_ns)
         self._fallbacks += bool(fallback)

@@ -36,10 +36,14 @@ def run(config: NodeConfig) -> NodeResult:
         ``samples`` is the number of controls sent.
     """
     from controller import make_controller
+    from cosim.inprocess import make_estimator
 
     scenario = config.scenario
     controller = make_controller(scenario.problem, scenario.solver)
-    nx = len(scenario.state_names)
+    estimator = make_estimator(scenario)
+    # What the plant measures: y when it sends one (noise, outputs, delay), else the state.
+    ny = len(scenario.output_names)
+    u_previous = None
     with common.open_session(config, NAME, ["PlantState", "EndOfRun"]) as session:
         control_pub = session.publisher("Control")
         recording = "recorder" in config.peers
@@ -79,20 +83,29 @@ def run(config: NodeConfig) -> NodeResult:
                     continue
                 k = state.k
                 batcher.state(state.t_ns, received.payload, k, state.deadline_miss)
-                x = np.array(state.x, dtype=float)
+                x = np.array(state.y if len(state.y) else state.x, dtype=float)
                 # Real time may skip samples (the plant does not wait); lockstep may not.
-                if (k != expected and not (realtime and k > expected)) or x.shape != (nx,):
+                if (k != expected and not (realtime and k > expected)) or x.shape != (ny,):
                     rejected += 1
                     continue
                 expected = k + 1
                 if k >= config.samples:
                     continue  # the final state: logged, not controlled
-                # The same call as controller.closed_loop.simulate, so the run is bit for bit the same.
+                # The same calls as controller.closed_loop.simulate, so the run is bit for bit the same.
+                estimate = None
+                # The EKF predicts one Ts from the control it sent last: in lockstep that is what the
+                # plant held; a real-time sample skipped or a control held late is not modelled.
+                if estimator is not None:
+                    estimate = estimator.step(x, u_previous)
+                    x = estimate.x
                 result = controller.step(0.0 + k * Ts, x)
+                u_previous = result.u
                 control_pub.put(messages.command(run_id, k, Ts, result.u))
                 sent += 1
+                estimated = None if estimate is None else messages.estimate(run_id, k, Ts, estimate).SerializeToString()
                 batcher.control(state.t_ns, messages.control(run_id, k, Ts, result).SerializeToString(),
-                                messages.horizon_bytes(run_id, k, Ts, result), result.solve_time_ns, result.fallback)
+                                messages.horizon_bytes(run_id, k, Ts, result), result.solve_time_ns, result.fallback,
+                                estimate=estimated)
                 batcher.send_if_due(messages.sample_time_ns(k + 1, Ts))
         except TransportError as exc:
             code, reason = common.transport_code(exc), str(exc).removeprefix(f"{NAME}: ")
