@@ -24,6 +24,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "recover": ("cosim.log.recover", "salvage an MCAP log whose writer was killed"),
     "check": ("cosim.check", "check a scenario, its plant and its derived co-state against finite differences"),
     "scenarios": ("cosim.scenario.catalogue", "list the shipped scenarios (or print one with --show NAME)"),
+    "sweep": ("cosim.sweep.command", "run a sweep of a scenario on Ray (local cores or a cluster)"),
     "bench": ("cosim.bench.command", "run the benchmarks (solver, table3, ...)"),
 }
 

@@ -1,0 +1,206 @@
+"""Ray, the engine of every sweep: the only module that imports it.
+
+:class:`Engine` is a Ray session. Without an address it starts a local Ray in this process:
+every Ray process listens on 127.0.0.1 only, the dashboard is off, and ``workers`` CPUs
+(default: every core) run one task each at a time. With an address it joins an existing
+cluster: ``"HOST:6379"`` as a driver on a node of the cluster, ``"ray://HOST:10001"``
+through Ray Client from anywhere; there ``workers`` caps how many tasks run at once.
+
+:meth:`Engine.map_unordered` runs a function on batches of items, one Ray task per batch
+(``fn`` and the items are pickled; ``fn`` must be importable on the workers), and yields
+each batch's results as its task finishes, with the node that ran it and the task's attempt
+number. Tasks in flight are bounded, so the driver's memory does not grow with the number
+of runs. A task whose worker process or node died is retried by Ray (``max_retries``); an
+attempt counter (a small actor on the driver's node) tells which attempt succeeded. A task
+that still fails yields :class:`Lost` results. Leaving the ``with`` block early (Ctrl-C, an
+error) cancels every task still queued or running, and a local Ray is shut down.
+
+Measured here (2 shared cores, Ray 2.61): ``ray.init`` 3-7 s; one trivial task about 1 ms
+after the workers are warm, a batch of 200 in 0.6 s (``benchmarks/sweep_scaling.txt``
+measures it against 0.3 s closed loops).
+"""
+from __future__ import annotations
+
+import os
+import socket
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+#: How long one wait for a finished task lasts before Ctrl-C is looked at again [s].
+POLL_S = 0.2
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where and at which attempt a task ran.
+
+    Attributes
+    ----------
+    node_id : str
+        Ray's node id (hex).
+    node_ip : str
+    attempt : int
+        1 for the first try.
+    """
+
+    node_id: str
+    node_ip: str
+    attempt: int
+
+
+@dataclass(frozen=True)
+class Lost:
+    """An item whose task Ray gave up on (its worker or node died more often than allowed)."""
+
+    message: str
+
+
+def _import_ray(local: bool) -> Any:
+    if local:
+        # Read when Ray is imported: the node address becomes 127.0.0.1, and every Ray
+        # process (GCS, raylet, workers) then binds loopback only.
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    import ray
+
+    return ray
+
+
+class _Attempts:
+    """Counts the starts of each task (Ray keeps a task's id across its retries)."""
+
+    def __init__(self) -> None:
+        self.starts: dict[int, int] = {}
+
+    def begin(self, key: int) -> int:
+        self.starts[key] = self.starts.get(key, 0) + 1
+        return self.starts[key]
+
+
+def _call(fn: Callable[[Any], Any], batch: Sequence[Any], attempts: Any, key: int) -> tuple[Placement, list[Any]]:
+    """The body of every task: count the attempt, say where, apply ``fn`` to each item."""
+    import ray
+
+    attempt = ray.get(attempts.begin.remote(key))
+    placement = Placement(ray.get_runtime_context().get_node_id(), ray.util.get_node_ip_address(), attempt)
+    return placement, [fn(item) for item in batch]
+
+
+class Engine:
+    """A Ray session for one sweep (``with Engine(...) as engine:``).
+
+    Parameters
+    ----------
+    workers : int, optional
+        Local: the CPUs of the Ray started here (default ``os.cpu_count()``). Cluster: at
+        most this many tasks at once (default: as many as the cluster has CPUs).
+    address : str, optional
+        An existing cluster (``"HOST:6379"``, ``"ray://HOST:10001"``, ``"auto"``); None
+        starts a local Ray. If Ray is already initialised in this process, that session
+        is used and left running.
+    runtime_env : dict, optional
+        Ray's runtime environment for the workers (e.g. ``{"pip": ["cosim-pmp"]}`` or
+        ``{"working_dir": "."}``), see the README's "Sweeps".
+    """
+
+    def __init__(self, workers: int | None = None, address: str | None = None,
+                 runtime_env: dict[str, Any] | None = None) -> None:
+        if workers is not None and workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self.workers, self.address, self.runtime_env = workers, address, runtime_env
+        self._ray: Any = None
+        self._started = False
+        self._pending: dict[Any, int] = {}
+        self._attempts: Any = None
+
+    def __enter__(self) -> Engine:
+        ray = self._ray = _import_ray(self.address is None)
+        if not ray.is_initialized():
+            options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
+                                       "runtime_env": self.runtime_env}
+            if self.address is None:
+                options |= {"num_cpus": self.workers or os.cpu_count() or 1, "_node_ip_address": "127.0.0.1"}
+            else:
+                options["address"] = self.address
+            if self.address is not None and self.address.startswith("ray://"):
+                options.pop("include_dashboard")
+            ray.init(**options)
+            self._started = True
+        node = ray.get_runtime_context().get_node_id()
+        strategy = ray.util.scheduling_strategies.NodeAffinitySchedulingStrategy(node_id=node, soft=True)
+        self._attempts = ray.remote(num_cpus=0)(_Attempts).options(scheduling_strategy=strategy).remote()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.cancel()
+        if self._started:
+            self._ray.shutdown()
+            self._started = False
+
+    @property
+    def cpus(self) -> int:
+        """CPUs of the Ray session (all nodes)."""
+        return int(self._ray.cluster_resources().get("CPU", 1))
+
+    @property
+    def concurrency(self) -> int:
+        """How many tasks run at once."""
+        if self.address is not None and self.workers is not None:
+            return min(self.workers, self.cpus)
+        return self.cpus
+
+    def nodes(self) -> list[str]:
+        """Ids of the session's live nodes."""
+        return [n["NodeID"] for n in self._ray.nodes() if n.get("Alive")]
+
+    def map_unordered(self, fn: Callable[[Any], Any], batches: Iterable[Sequence[Any]], *,
+                      retries: int = 3) -> Iterator[tuple[int, Placement | None, list[Any]]]:
+        """Run ``fn`` on every item, one task per batch; yield ``(batch index, placement, results)``.
+
+        ``results`` has one entry per item, in the batch's order: ``fn``'s return value, or
+        :class:`Lost` for every item when Ray gave up on the task (placement None).
+        """
+        ray = self._ray
+        remote = ray.remote(num_cpus=1)(_call).options(max_retries=retries, retry_exceptions=False)
+        # More in flight than run at once keeps every worker fed; a cluster capped by
+        # --workers gets exactly that many.
+        limit = self.concurrency if self.address is not None and self.workers is not None else 2 * self.concurrency
+        queue = iter(enumerate(batches))
+        sizes: dict[int, int] = {}
+        exhausted = False
+        while not exhausted or self._pending:
+            while not exhausted and len(self._pending) < limit:
+                item = next(queue, None)
+                if item is None:
+                    exhausted = True
+                    break
+                index, batch = item
+                sizes[index] = len(batch)
+                self._pending[remote.remote(fn, list(batch), self._attempts, index)] = index
+            if not self._pending:
+                break
+            ready, _ = ray.wait(list(self._pending), num_returns=1, timeout=POLL_S)
+            for ref in ready:
+                index = self._pending.pop(ref)
+                try:
+                    placement, results = ray.get(ref)
+                except ray.exceptions.RayError as exc:
+                    message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                    yield index, None, [Lost(f"{type(exc).__name__}: {message}")] * sizes.pop(index)
+                else:
+                    sizes.pop(index)
+                    yield index, placement, results
+
+    def cancel(self) -> None:
+        """Cancel every task still queued or running (force: their worker processes are killed)."""
+        pending, self._pending = list(self._pending), {}
+        for ref in pending:
+            try:
+                self._ray.cancel(ref, force=True)
+            except Exception:  # noqa: BLE001 - already finished or its node is gone: nothing to cancel
+                pass
+
+
+def driver_host() -> str:
+    """This host's name, for the sweep's record of where its driver ran."""
+    return socket.gethostname()
