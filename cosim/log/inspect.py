@@ -101,13 +101,22 @@ def format_summary(summary: LogSummary, given: bool = False) -> str:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``cosim inspect``."""
-    parser.add_argument("log", metavar="LOG.mcap", help="a cosim MCAP log")
+    parser.add_argument("log", metavar="LOG.mcap", help="a cosim MCAP log, or a sweep folder (its summary)")
+    parser.add_argument("--where", action="append", default=[], metavar="KEY=VALUE",
+                        help="of a sweep folder, only the runs where KEY=VALUE (also !=, <, >; repeatable)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON (times in s)")
     parser.add_argument("--given", action="store_true", help="show the scenario as given instead of as run")
 
 
 def main(args: argparse.Namespace) -> int:
     """Run ``cosim inspect``."""
+    from cosim.sweep.select import is_sweep_folder
+
+    if is_sweep_folder(args.log):
+        from cosim.sweep.summary import inspect_sweep
+
+        print(inspect_sweep(args.log, args.where, as_json=args.json))
+        return 0
     summary = summarize(read_log(args.log))
     print(jsonable.dumps(summary, indent=2) if args.json else format_summary(summary, args.given))
     return 0

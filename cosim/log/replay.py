@@ -216,7 +216,10 @@ def save(runs: Sequence[RunLog], path: str | os.PathLike[str]) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``cosim replay``."""
-    parser.add_argument("logs", nargs="+", metavar="LOG.mcap", help="one or more cosim MCAP logs (overlaid)")
+    parser.add_argument("logs", nargs="+", metavar="LOG.mcap",
+                        help="one or more cosim MCAP logs or sweep folders (overlaid)")
+    parser.add_argument("--where", action="append", default=[], metavar="KEY=VALUE",
+                        help="of a sweep folder, only the runs where KEY=VALUE (also !=, <, >; repeatable)")
     parser.add_argument("--save", metavar="OUT.rrd", help="write a .rrd file instead of opening a viewer")
     parser.add_argument("--serve", action="store_true", help="serve the recording for a remote viewer (gRPC + web)")
     parser.add_argument("--port", type=int, default=9876, help="gRPC port for --serve (default 9876)")
@@ -226,7 +229,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Run ``cosim replay``."""
-    runs = [read_log(path) for path in args.logs]
+    from cosim.sweep.select import expand_logs
+
+    runs = [read_log(path) for path in expand_logs(args.logs, args.where)]
     if args.png:
         from cosim.log.plot import write_figures
 

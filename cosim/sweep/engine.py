@@ -22,7 +22,6 @@ measures it against 0.3 s closed loops).
 from __future__ import annotations
 
 import os
-import socket
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -153,12 +152,14 @@ class Engine:
         """Ids of the session's live nodes."""
         return [n["NodeID"] for n in self._ray.nodes() if n.get("Alive")]
 
-    def map_unordered(self, fn: Callable[[Any], Any], batches: Iterable[Sequence[Any]], *,
-                      retries: int = 3) -> Iterator[tuple[int, Placement | None, list[Any]]]:
+    def map_unordered(self, fn: Callable[[Any], Any], batches: Iterable[Sequence[Any]], *, retries: int = 3,
+                      raise_errors: bool = False) -> Iterator[tuple[int, Placement | None, list[Any]]]:
         """Run ``fn`` on every item, one task per batch; yield ``(batch index, placement, results)``.
 
         ``results`` has one entry per item, in the batch's order: ``fn``'s return value, or
-        :class:`Lost` for every item when Ray gave up on the task (placement None).
+        :class:`Lost` for every item when Ray gave up on the task (placement None). With
+        ``raise_errors``, an exception raised by ``fn`` propagates instead (Ray's error is
+        an instance of the original exception's class).
         """
         ray = self._ray
         remote = ray.remote(num_cpus=1)(_call).options(max_retries=retries, retry_exceptions=False)
@@ -185,6 +186,8 @@ class Engine:
                 try:
                     placement, results = ray.get(ref)
                 except ray.exceptions.RayError as exc:
+                    if raise_errors and isinstance(exc, ray.exceptions.RayTaskError):
+                        raise
                     message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
                     yield index, None, [Lost(f"{type(exc).__name__}: {message}")] * sizes.pop(index)
                 else:
@@ -199,8 +202,3 @@ class Engine:
                 self._ray.cancel(ref, force=True)
             except Exception:  # noqa: BLE001 - already finished or its node is gone: nothing to cancel
                 pass
-
-
-def driver_host() -> str:
-    """This host's name, for the sweep's record of where its driver ran."""
-    return socket.gethostname()

@@ -107,3 +107,16 @@ def _short(value: Any) -> str:
     if isinstance(value, list):
         return "[" + ", ".join(_short(v) for v in value) + "]"
     return str(value)
+
+
+def inspect_sweep(folder: str | Path, where: Sequence[str] = (), as_json: bool = False) -> str:
+    """What ``cosim inspect DIR`` prints of a sweep folder: the summary of the chosen rows (or JSON lines)."""
+    from cosim import jsonable
+    from cosim.sweep.driver import read_record
+    from cosim.sweep.results import read_results
+    from cosim.sweep.select import select
+
+    rows = select(read_results(folder), where)
+    if as_json:
+        return "\n".join(jsonable.dumps(row) for row in rows)
+    return format_summary(Path(folder), rows, read_record(folder))
