@@ -1,0 +1,183 @@
+"""``cosim sweep`` on a real local Ray: a grid's rows are the single runs bit for bit, a seed
+gives the same table twice, a failing run is a row, a spec error starts nothing.
+
+One local Ray (2 CPUs, loopback only) is shared by the module; starting Ray costs seconds.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # Ray on 127.0.0.1 only; read when Ray is imported
+
+import math  # noqa: E402
+import textwrap  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import ray  # noqa: E402
+
+import cosim  # noqa: E402
+from cosim.cli import main as cli_main  # noqa: E402
+from cosim.errors import ConfigError  # noqa: E402
+from cosim.log.reader import read_log  # noqa: E402
+from cosim.sweep import open_sweep, parse_sweep, run_sweep  # noqa: E402
+from cosim.sweep.results import read_table  # noqa: E402
+from cosim.sweep.worker import RunTask, make_run  # noqa: E402
+
+#: Columns that do not depend on timing or placement.
+DETERMINISTIC = ("run_id", "index", "status", "samples", "tracking_error", "constraint_margin", "violations",
+                 "fallbacks", "not_converged", "statuses", "constraints")
+
+BLOWUP_MODEL = textwrap.dedent('''
+    import math
+
+    from plants.lotka_volterra import LotkaVolterra
+
+
+    class Blowup:
+        """The paper's model until t = nan_after, NaN afterwards (a user's model gone wrong)."""
+
+        state_names = ("prey", "predator")
+        input_names = ("u_prey", "u_predator")
+
+        def __init__(self, nan_after=1e9, **params):
+            self.nan_after = nan_after
+            self._model = LotkaVolterra(**params)
+
+        def rhs(self, t, x, u):
+            if t > self.nan_after:
+                return [math.nan, math.nan]
+            f, g = self._model.f(x), self._model.g(x)
+            return [f[0] + g[0][0] * u[0], f[1] + g[1][1] * u[1]]
+''')
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+def sweep_file(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "sweep.toml"
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def test_a_spec_error_is_refused_with_the_scenarios_message_before_anything_starts(tmp_path, capsys):
+    root = tmp_path / "sweeps"
+    with pytest.raises(ConfigError) as unknown:
+        open_sweep(parse_sweep('scenario = "paper"\n[grid]\n"run.duraton" = [1.0]\n', tmp_path), root=root)
+    with pytest.raises(ConfigError) as direct:
+        cosim.load_scenario("paper", {"run.duraton": 1.0})
+    assert str(direct.value) in str(unknown.value) and "did you mean 'duration'" in str(unknown.value)
+    with pytest.raises(ConfigError) as shape:
+        open_sweep(parse_sweep('scenario = "paper"\n[grid]\n"run.x0" = [[40, 40], [1, 2, 3]]\n', tmp_path),
+                   root=root)
+    with pytest.raises(ConfigError) as direct:
+        cosim.load_scenario("paper", {"run.x0": [1, 2, 3]})
+    assert str(direct.value) in str(shape.value) and "run.x0=[1, 2, 3]" in str(shape.value)
+    with pytest.raises(ConfigError, match="empty"):
+        parse_sweep('scenario = "paper"\n[grid]\n"run.x0" = []\n', tmp_path)
+    with pytest.raises(ConfigError, match="unknown key 'sampels' in \\[random\\]|sampels"):
+        parse_sweep('scenario = "paper"\n[random]\nsampels = 3\nseed = 1\n"run.x0" = { uniform = [0, 1] }\n',
+                    tmp_path)
+    file = sweep_file(tmp_path, 'scenario = "paper"\n[grid]\n"run.duraton" = [1.0]\n')
+    assert cli_main(["sweep", str(file), "--out", str(root)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("cosim sweep: error: [grid] run.duraton=1.0: unknown key 'duraton' in [run]")
+    assert not root.exists() and not ray.is_initialized()  # no folder, no Ray, no task
+
+
+def test_a_grid_sweeps_rows_and_logs_are_the_single_runs_bit_for_bit(local_ray, tmp_path):
+    file = sweep_file(tmp_path, """
+        scenario = "paper"
+        [grid]
+        "run.x0" = [[40, 40], [30, 45]]
+        "controller.P" = [[10, 35], [100, 350]]
+        [execution]
+        duration = 0.02
+    """)
+    result = run_sweep(file, root=tmp_path / "sweeps")
+    assert [r["run_id"] for r in result.rows] == ["0000", "0001", "0002", "0003"]
+    assert [(r["run.x0"], r["controller.P"]) for r in result.rows] == [
+        ([40.0, 40.0], [10.0, 35.0]), ([40.0, 40.0], [100.0, 350.0]),
+        ([30.0, 45.0], [10.0, 35.0]), ([30.0, 45.0], [100.0, 350.0])]
+    for row in result.rows:
+        single = cosim.simulate(cosim.load_scenario("paper", {"run.duration": 0.02, "run.x0": row["run.x0"],
+                                                              "controller.P": row["controller.P"]}))
+        log = read_log(result.folder / row["log"])
+        assert row["status"] == "ok" and row["attempts"] == 1 and row["node_ip"] == "127.0.0.1"
+        assert np.array_equal(log.x, single.x) and np.array_equal(log.u[:-1], single.u)
+        m = single.metrics
+        assert (row["samples"], row["tracking_error"], row["constraint_margin"], row["violations"],
+                row["fallbacks"]) == (m.samples, m.tracking_error, m.constraint_margin, m.violations, m.fallbacks)
+    table = read_table(result.folder)  # the Parquet file holds the same rows
+    assert table.num_rows == 4 and table.column("tracking_error").to_pylist() == [r["tracking_error"]
+                                                                                 for r in result.rows]
+    assert (result.folder / "sweep.toml").read_text() == file.read_text()
+
+
+def test_a_worker_reuses_its_solver_and_plant_and_the_run_is_unchanged(tmp_path):
+    sc = cosim.load_scenario("paper", {"run.duration": 0.02})
+    tasks = [RunTask(f"r{i}", "paper", sc.source_text, str(sc.base_dir), sc.overrides + (("run.x0", x0),),
+                     "inprocess", "all") for i, x0 in enumerate(([40, 40], [30, 45], [40, 40]))]
+    first, second, again = (make_run(task) for task in tasks)
+    assert second.built is False and again.built is False  # built at most once (the first may hit an earlier build)
+    path = tmp_path / "again.mcap"
+    path.write_bytes(again.log)
+    fresh = cosim.simulate(cosim.load_scenario("paper", {"run.duration": 0.02}))
+    assert np.array_equal(read_log(path).x, fresh.x)
+    assert again.metrics.tracking_error == first.metrics.tracking_error == fresh.metrics.tracking_error
+
+
+def test_a_random_sweep_with_the_same_seed_gives_the_same_table(local_ray, tmp_path):
+    file = sweep_file(tmp_path, """
+        scenario = "paper"
+        [random]
+        samples = 3
+        seed = 7
+        "run.x0" = { uniform = [[20, 30], [80, 70]] }
+        [execution]
+        duration = 0.01
+        logs = "none"
+    """)
+    one = run_sweep(file, root=tmp_path / "a")
+    two = run_sweep(file, root=tmp_path / "b")
+    drawn = np.random.default_rng(7).uniform([20, 30], [80, 70], size=(3, 2))
+    assert [r["run.x0"] for r in one.rows] == drawn.tolist()
+    assert [[r[c] for c in DETERMINISTIC + ("run.x0",)] for r in one.rows] == \
+        [[r[c] for c in DETERMINISTIC + ("run.x0",)] for r in two.rows]
+    assert all(r["log"] == "" for r in one.rows) and not list((one.folder / "runs").iterdir())
+
+
+def test_a_failing_run_and_a_refused_draw_are_rows_and_the_sweep_goes_on(local_ray, tmp_path):
+    (tmp_path / "blowup.py").write_text(BLOWUP_MODEL)
+    file = sweep_file(tmp_path, f"""
+        scenario = "paper"
+        [grid]
+        "plant" = ["python:{tmp_path / 'blowup.py'}:Blowup"]
+        "plant.params.nan_after" = [1.0, 0.0105]
+        [random]
+        samples = 4
+        seed = 3
+        "controller.Ts" = {{ choice = [0.001, -0.001] }}
+        [execution]
+        duration = 0.02
+        logs = "failed"
+    """)
+    result = run_sweep(file, root=tmp_path / "sweeps")
+    rows = result.rows
+    assert len(rows) == 8
+    draws = np.random.default_rng(3).integers(0, 2, size=4)
+    for row in rows:
+        sample = row["index"] % 4
+        if draws[sample] == 1:  # Ts = -0.001: refused by the scenario's validation, never run
+            assert row["status"] == "invalid" and "Ts" in row["message"] and row["samples"] == 0
+        elif row["plant.params.nan_after"] < 1:
+            assert row["status"] == "failed" and "failed on [0.01, 0.011] s" in row["message"] and row["log"] == ""
+        else:
+            assert row["status"] == "ok" and row["samples"] == 20 and math.isfinite(row["tracking_error"])
+    assert {r["status"] for r in rows} == {"ok", "failed", "invalid"}
