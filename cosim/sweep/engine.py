@@ -115,14 +115,12 @@ class Engine:
     def __enter__(self) -> Engine:
         ray = self._ray = _import_ray(self.address is None)
         if not ray.is_initialized():
-            options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
-                                       "runtime_env": self.runtime_env}
+            options: dict[str, Any] = {"log_to_driver": False, "runtime_env": self.runtime_env}
             if self.address is None:
-                options |= {"num_cpus": self.workers or os.cpu_count() or 1, "_node_ip_address": "127.0.0.1"}
+                options |= {"num_cpus": self.workers or os.cpu_count() or 1, "include_dashboard": False,
+                            "_node_ip_address": "127.0.0.1"}
             else:
                 options["address"] = self.address
-            if self.address is not None and self.address.startswith("ray://"):
-                options.pop("include_dashboard")
             ray.init(**options)
             self._started = True
         node = ray.get_runtime_context().get_node_id()

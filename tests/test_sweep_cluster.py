@@ -1,0 +1,62 @@
+"""``cosim sweep`` on a two-node Ray cluster on this machine (127.0.0.1): runs land on both
+nodes and every log reaches the driver's folder; the same through Ray Client (``ray://``)."""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # Ray on 127.0.0.1 only; read when Ray is imported
+
+import textwrap  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from ray.cluster_utils import Cluster  # noqa: E402
+
+from cosim.log.reader import read_log  # noqa: E402
+from cosim.service.transport import free_port  # noqa: E402
+from cosim.sweep import run_sweep  # noqa: E402
+
+SWEEP = """
+    scenario = "paper"
+    [grid]
+    "run.x0" = [[40, 40], [30, 45], [60, 50], [50, 60], [45, 35], [35, 55]]
+    [execution]
+    duration = 0.05
+"""
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    port = free_port()
+    two = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False,
+                                                         "ray_client_server_port": port})
+    two.add_node(num_cpus=1)
+    two.wait_for_nodes()
+    yield two, port
+    two.shutdown()
+
+
+def check_rows_and_logs(result, runs: int) -> set[str]:
+    assert [row["status"] for row in result.rows] == ["ok"] * runs
+    for row in result.rows:
+        log = read_log(result.folder / row["log"])  # in the driver's folder, whichever node ran it
+        assert log.run_id == row["run_id"] and log.samples == 51
+        assert np.array_equal(log.x[0], row["run.x0"])
+    assert sorted(p.name for p in (result.folder / "runs").iterdir()) == [f"{row['run_id']}.mcap" for row in result.rows]
+    return {row["node_id"] for row in result.rows}
+
+
+def test_runs_land_on_both_nodes_and_every_log_reaches_the_drivers_folder(cluster, tmp_path):
+    two, _ = cluster
+    (tmp_path / "sweep.toml").write_text(textwrap.dedent(SWEEP))
+    result = run_sweep(tmp_path / "sweep.toml", address=two.address, root=tmp_path / "sweeps")
+    nodes = check_rows_and_logs(result, 6)
+    assert nodes == {two.head_node.node_id, *(node.node_id for node in two.worker_nodes)}
+
+
+def test_a_sweep_through_ray_client(cluster, tmp_path):
+    _, port = cluster
+    (tmp_path / "sweep.toml").write_text(textwrap.dedent(SWEEP).replace(
+        '"run.x0" = [[40, 40], [30, 45], [60, 50], [50, 60], [45, 35], [35, 55]]', '"run.x0" = [[40, 40], [30, 45]]'))
+    result = run_sweep(tmp_path / "sweep.toml", address=f"ray://127.0.0.1:{port}", root=tmp_path / "sweeps")
+    check_rows_and_logs(result, 2)
