@@ -29,6 +29,16 @@ def _ints(text: str) -> list[int]:
     return values
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
+    return value
+
+
 def _floats(text: str) -> list[float]:
     try:
         values = [float(v) for v in _names(text)]
@@ -67,6 +77,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "paper_literal,paper_literal_unconstrained")
     table3.add_argument("--out", default=os.path.join("logs", "bench"), help="folder of the MCAP logs (logs/bench)")
     table3.add_argument("--figures", help="folder of the PNG figures (<out>/figures)")
+    table3.add_argument("--workers", type=_positive_int, help="runs at once on the sweep engine (Ray; default 1)")
     table3.add_argument("--json", action="store_true", help="print JSON instead of the table")
     table3.add_argument("--save-json", metavar="FILE", help="also write the JSON to FILE")
 
@@ -76,6 +87,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     stability.add_argument("--duration", type=positive_duration, help="closed-loop time [s] (scenario's, 10)")
     stability.add_argument("--plot", default=os.path.join("logs", "bench", "stability.png"),
                            help="PNG of the sweep (logs/bench/stability.png)")
+    stability.add_argument("--workers", type=_positive_int, help="runs at once on the sweep engine (Ray; default 1)")
     stability.add_argument("--json", action="store_true", help="print JSON instead of the table")
     stability.add_argument("--save-json", metavar="FILE", help="also write the JSON to FILE")
 
@@ -95,12 +107,12 @@ def main(args: argparse.Namespace) -> int:
 
         figures = args.figures or os.path.join(args.out, "figures")
         report = run_table3(args.out, figures, duration=args.duration, slow_duration=args.slow_duration,
-                            methods=args.methods, scenarios=args.scenarios)
+                            methods=args.methods, scenarios=args.scenarios, workers=args.workers)
         text = format_table3(report)
     else:
         from cosim.bench.stability import format_stability, run_stability
 
-        report = run_stability(args.p, duration=args.duration, plot=args.plot)
+        report = run_stability(args.p, duration=args.duration, plot=args.plot, workers=args.workers)
         text = format_stability(report)
     data = to_json(report)
     _write_json(args.save_json, data)

@@ -16,7 +16,7 @@ import os
 import platform
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -230,6 +230,18 @@ def cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def bench_map(fn: Callable[[Any], Any], jobs: Sequence[Any], workers: int | None, watch: LoadWatch) -> list[Any]:
+    """``[fn(job) for job in jobs]`` on the sweep engine (:func:`cosim.sweep.parallel_map`), the
+    load sampled as each result arrives.
+
+    ``workers`` defaults to 1: one run at a time, so that solve times compare with the
+    committed tables; more runs the jobs in parallel (the numbers then share the cores).
+    """
+    from cosim.sweep.parallel import parallel_map
+
+    return parallel_map(fn, jobs, workers=workers or 1, on_result=lambda index, result: watch.sample())
 
 
 def to_json(report: Any) -> str:

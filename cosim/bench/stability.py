@@ -4,7 +4,7 @@ The ``stabilisation`` scenario (x_ref = (1, 1), the equilibrium of the model wit
 inputs in a box holding 0 inside; no penalty) is run from a few initial states with
 ``P = p I`` for p over some decades. Theorem 5.8 says ``limsup ||x(t) - x_ref||`` falls below
 any epsilon once P is large enough; we measure it as the maximum of ``||x_k - x_ref||`` over
-the last part of each run.
+the last part of each run. The runs are tasks of the sweep engine (:func:`cosim.sweep.parallel_map`).
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cosim.bench.common import LoadWatch, Machine
+from cosim.bench.common import LoadWatch, Machine, bench_map
 from cosim.scenario import load_scenario
 from plants.spec import open_plant
 
@@ -75,7 +75,7 @@ class StabilityReport:
 
 def run_stability(p_values: Sequence[float] = P_VALUES, starts: Sequence[tuple[float, float]] = STARTS,
                   duration: float | None = None, plot: str | os.PathLike[str] | None = None,
-                  scenario_name: str = "stabilisation") -> StabilityReport:
+                  scenario_name: str = "stabilisation", workers: int | None = None) -> StabilityReport:
     """Sweep ``P = p I`` over ``p_values`` from every start; optionally plot into ``plot`` (PNG path).
 
     Parameters
@@ -86,30 +86,16 @@ def run_stability(p_values: Sequence[float] = P_VALUES, starts: Sequence[tuple[f
         Initial states.
     duration : float, optional
         Closed-loop time [s]; default the scenario's.
+    workers : int, optional
+        Runs at once, on the sweep engine (default 1: one at a time, timings as committed).
     """
-    from controller import make_controller
-    from controller.closed_loop import simulate
-
     watch = LoadWatch()
     scenario = load_scenario(scenario_name)
     length = duration or scenario.duration
-    rows, errors = [], {}
-    for x0 in starts:
-        for p in p_values:
-            problem = replace(scenario.problem, P=np.eye(scenario.problem.nx) * p)
-            controller = make_controller(problem, scenario.solver)
-            with open_plant(scenario.plant, scenario.base_dir) as plant:
-                result = simulate(controller, plant, np.array(x0, dtype=float), length, scenario.Ts)
-            error = np.linalg.norm(result.x[:-1] - result.x_ref, axis=1)
-            tail = error[int((1 - TAIL_FRACTION) * len(error)):]
-            inside = np.flatnonzero(error < SETTLE_RADIUS)
-            rows.append(StabilityRow(
-                tuple(x0), float(p), float(tail.max()), float(error[-1]), float(error.mean()),
-                float(result.t[inside[0]]) if inside.size else math.nan, result.metrics.fallbacks,
-                float(np.median(result.solve_time)) * 1e6,
-            ))
-            errors[(tuple(x0), float(p))] = (result.t[:-1], error)
-        watch.sample()
+    jobs = [(scenario_name, tuple(x0), float(p), length) for x0 in starts for p in p_values]
+    made = bench_map(stability_run, jobs, workers, watch)
+    rows = [row for row, _, _ in made]
+    errors = {(row.x0, row.p): (t, error) for row, t, error in made}
     monotone = all(
         all(a.limsup > b.limsup for a, b in zip(mine, mine[1:]))
         for mine in ([r for r in rows if r.x0 == tuple(x0)] for x0 in starts)
@@ -117,6 +103,29 @@ def run_stability(p_values: Sequence[float] = P_VALUES, starts: Sequence[tuple[f
     drawn = _plot(rows, errors, starts, p_values, plot) if plot is not None else ""
     return StabilityReport(watch.machine(), scenario.name, length, scenario.Ts, scenario.problem.horizon_steps,
                            scenario.solver.tolerance, rows, monotone, drawn)
+
+
+def stability_run(job: tuple[str, tuple[float, ...], float, float]) -> tuple[StabilityRow, np.ndarray, np.ndarray]:
+    """One run on a worker: ``(scenario, x0, p, duration)`` -> its row, the sample times (K,)
+    [s] and the error ``||x_k - x_ref||`` (K,)."""
+    from controller import make_controller
+    from controller.closed_loop import simulate
+
+    name, x0, p, length = job
+    scenario = load_scenario(name)
+    problem = replace(scenario.problem, P=np.eye(scenario.problem.nx) * p)
+    controller = make_controller(problem, scenario.solver)
+    with open_plant(scenario.plant, scenario.base_dir) as plant:
+        result = simulate(controller, plant, np.array(x0, dtype=float), length, scenario.Ts)
+    error = np.linalg.norm(result.x[:-1] - result.x_ref, axis=1)
+    tail = error[int((1 - TAIL_FRACTION) * len(error)):]
+    inside = np.flatnonzero(error < SETTLE_RADIUS)
+    row = StabilityRow(
+        tuple(x0), float(p), float(tail.max()), float(error[-1]), float(error.mean()),
+        float(result.t[inside[0]]) if inside.size else math.nan, result.metrics.fallbacks,
+        float(np.median(result.solve_time)) * 1e6,
+    )
+    return row, result.t[:-1], error
 
 
 def _plot(rows: Sequence[StabilityRow], errors: dict, starts: Sequence[tuple[float, float]],

@@ -3,17 +3,29 @@
 Each method runs the closed loop of each reading of the example (feed-forward ``u_ref`` /
 ``u_ref = 0`` as printed), with and without the disk penalty. Every run is written to MCAP
 (``<out>/<scenario>/<method>.mcap``: what ``cosim replay`` and ``cosim plot`` read), and the
-paper's Figures 2-6 are drawn from those logs.
+paper's Figures 2-6 are drawn from those logs. The runs are tasks of the sweep engine
+(:func:`cosim.sweep.parallel_map`): one at a time by default, ``--workers N`` at once.
 """
 from __future__ import annotations
 
 import math
 import os
+import tempfile
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
-from cosim.bench.common import BASELINE, PMP_METHODS, LoadWatch, Machine, MethodRow, fmt, ratio, run_method
+from cosim.bench.common import (
+    BASELINE,
+    PMP_METHODS,
+    LoadWatch,
+    Machine,
+    MethodRow,
+    bench_map,
+    fmt,
+    ratio,
+    run_method,
+)
 from cosim.errors import ConfigError
 from cosim.scenario import load_scenario
 from plants.spec import open_plant
@@ -99,7 +111,8 @@ class Table3Report:
 
 def run_table3(out: str | os.PathLike[str], figures: str | os.PathLike[str] | None, *,
                duration: float | None = None, slow_duration: float | None = None,
-               methods: Sequence[str] | None = None, scenarios: Sequence[str] | None = None) -> Table3Report:
+               methods: Sequence[str] | None = None, scenarios: Sequence[str] | None = None,
+               workers: int | None = None) -> Table3Report:
     """Run every method on every reading, log each run, draw the figures.
 
     Parameters
@@ -116,8 +129,9 @@ def run_table3(out: str | os.PathLike[str], figures: str | os.PathLike[str] | No
         Subset of :func:`table3_methods`; our PMP is always run (every ratio is to it).
     scenarios : sequence of str, optional
         Subset of :data:`VARIANTS`' scenario names.
+    workers : int, optional
+        Runs at once, on the sweep engine (default 1: one at a time, timings as committed).
     """
-    from cosim.log.writer import run_metadata, write_closed_loop
 
     known = dict(VARIANTS)
     chosen_scenarios = list(scenarios or known)
@@ -125,7 +139,7 @@ def run_table3(out: str | os.PathLike[str], figures: str | os.PathLike[str] | No
     if unknown:
         raise ConfigError(f"unknown table3 scenario(s) {', '.join(unknown)}; choose from {', '.join(known)}")
     watch = LoadWatch()
-    tables = []
+    plans = []
     for name in chosen_scenarios:
         scenario = load_scenario(name)
         allowed = table3_methods(scenario.problem.horizon_steps)
@@ -135,28 +149,45 @@ def run_table3(out: str | os.PathLike[str], figures: str | os.PathLike[str] | No
             raise ConfigError(f"unknown table3 method(s) {', '.join(bad)}; choose from {', '.join(allowed)}")
         if BASELINE not in chosen:
             chosen.insert(0, BASELINE)
+        lengths = [min(duration or scenario.duration, slow_duration or SLOW_CAPS[m]) if m in SLOW_CAPS
+                   else duration or scenario.duration for m in chosen]
+        plans.append((name, list(zip(chosen, lengths))))
+    jobs = [(name, method, length) for name, cases in plans for method, length in cases]
+    done = iter(bench_map(table3_run, jobs, workers, watch))
+    tables = []
+    for name, cases in plans:
         folder = Path(out) / name
         folder.mkdir(parents=True, exist_ok=True)
-        rows, base = [], math.nan
-        for method in chosen:
-            length = duration or scenario.duration
-            if method in SLOW_CAPS:
-                length = min(length, slow_duration or SLOW_CAPS[method])
-            timed = run_method(method, scenario.problem, scenario.solver,
-                               lambda: open_plant(scenario.plant, scenario.base_dir), scenario.x0, length)
-            watch.sample()
-            if method == BASELINE:
-                base = timed.result.metrics.solve_time.mean
-            path = folder / f"{method}.mcap"
-            write_closed_loop(path, method, scenario.Ts, timed.result,
-                            metadata=run_metadata(scenario, "inprocess", bench="table3", method=method),
-                            scenario_toml=scenario.source_text, scenario_resolved=scenario.resolved())
-            column = paper_column(method)
+        made = [next(done) for _ in cases]
+        base_ms = next(row.mean_ms for row, _ in made if row.method == BASELINE)
+        rows = []
+        for row, log in made:
+            path = folder / f"{row.method}.mcap"
+            path.write_bytes(log)
+            column = paper_column(row.method)
             paper = PAPER.get(column or "", (math.nan,) * 4)
-            rows.append(Table3Row(MethodRow.of(timed, base), column, *paper, str(path)))
+            mean_ratio = row.mean_ms / base_ms if base_ms > 0 else math.nan
+            rows.append(Table3Row(replace(row, mean_ratio=mean_ratio), column, *paper, str(path)))
         tables.append(VariantTable(name, known[name], rows))
     drawn = draw_figures(tables, figures) if figures is not None else []
     return Table3Report(watch.machine(), tables, drawn)
+
+
+def table3_run(job: tuple[str, str, float]) -> tuple[MethodRow, bytes]:
+    """One case of the table on a worker: ``(scenario, method, duration)`` -> its row (ratio
+    unset: the driver takes it against the baseline) and its MCAP log's bytes."""
+    from cosim.log.writer import run_metadata, write_closed_loop
+
+    name, method, length = job
+    scenario = load_scenario(name)
+    timed = run_method(method, scenario.problem, scenario.solver,
+                       lambda: open_plant(scenario.plant, scenario.base_dir), scenario.x0, length)
+    with tempfile.TemporaryDirectory(prefix="cosim-table3-") as tmp:
+        path = Path(tmp) / f"{method}.mcap"
+        write_closed_loop(path, method, scenario.Ts, timed.result,
+                          metadata=run_metadata(scenario, "inprocess", bench="table3", method=method),
+                          scenario_toml=scenario.source_text, scenario_resolved=scenario.resolved())
+        return MethodRow.of(timed, math.nan), path.read_bytes()
 
 
 def draw_figures(tables: Sequence[VariantTable], folder: str | os.PathLike[str]) -> list[str]:

@@ -17,7 +17,8 @@ T = TypeVar("T")
 
 def parallel_map(fn: Callable[[Any], T], items: Sequence[Any], *, workers: int | None = None,
                  address: str | None = None, retries: int = 3, batch: int = 1,
-                 runtime_env: dict[str, Any] | None = None) -> list[T]:
+                 runtime_env: dict[str, Any] | None = None,
+                 on_result: Callable[[int, T], None] | None = None) -> list[T]:
     """``[fn(item) for item in items]``, one Ray task per ``batch`` items.
 
     Parameters
@@ -31,6 +32,8 @@ def parallel_map(fn: Callable[[Any], T], items: Sequence[Any], *, workers: int |
         Ray's retries of a task whose worker or node died.
     batch : int
         Items per task.
+    on_result : callable, optional
+        Called with ``(item index, result)`` as each result arrives (in any order).
 
     Raises
     ------
@@ -48,4 +51,6 @@ def parallel_map(fn: Callable[[Any], T], items: Sequence[Any], *, workers: int |
                 if isinstance(value, Lost):
                     raise CosimError(f"item {index * batch + offset} was lost: {value.message}")
                 results[index * batch + offset] = value
+                if on_result is not None:
+                    on_result(index * batch + offset, value)
     return results
