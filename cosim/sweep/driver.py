@@ -126,7 +126,7 @@ class Sweep:
             with SweepProgress(len(plan.runs), already, progress) as bar:
                 if batches:
                     with Engine(workers=workers, address=address, runtime_env=runtime_env) as engine:
-                        tasks = ([self._task(run) for run in batch] for batch in batches)
+                        tasks = ([self.task(run) for run in batch] for batch in batches)
                         for index, placement, outcomes in engine.map_unordered(make_run, tasks,
                                                                                retries=execution.retries):
                             for run, outcome in zip(batches[index], outcomes, strict=True):
@@ -138,7 +138,8 @@ class Sweep:
             writer.finish()
         return SweepResult(self.folder, plan, read_results(self.folder), time.perf_counter() - start)
 
-    def _task(self, run: PlannedRun) -> RunTask:
+    def task(self, run: PlannedRun) -> RunTask:
+        """What a worker gets to make ``run``."""
         base, execution = self.plan.base, self.plan.spec.execution
         return RunTask(run.run_id, base.source, base.source_text, str(base.base_dir), run.overrides,
                        execution.mode, execution.logs)
