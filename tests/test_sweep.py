@@ -10,6 +10,7 @@ import os
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # Ray on 127.0.0.1 only; read when Ray is imported
 
 import math  # noqa: E402
+import re  # noqa: E402
 import textwrap  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -21,7 +22,7 @@ import cosim  # noqa: E402
 from cosim.cli import main as cli_main  # noqa: E402
 from cosim.errors import ConfigError  # noqa: E402
 from cosim.log.reader import read_log  # noqa: E402
-from cosim.sweep import open_sweep, parse_sweep, run_sweep  # noqa: E402
+from cosim.sweep import make_plan, open_sweep, parse_sweep, run_sweep  # noqa: E402
 from cosim.sweep.results import read_table  # noqa: E402
 from cosim.sweep.worker import RunTask, make_run  # noqa: E402
 
@@ -89,6 +90,17 @@ def test_a_spec_error_is_refused_with_the_scenarios_message_before_anything_star
     err = capsys.readouterr().err
     assert err.startswith("cosim sweep: error: [grid] run.duraton=1.0: unknown key 'duraton' in [run]")
     assert not root.exists() and not ray.is_initialized()  # no folder, no Ray, no task
+
+
+def test_the_readmes_sweep_file_plans_every_grid_point_with_every_sample(tmp_path):
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    text = re.search(r"## Sweeps.*?```toml\n(.*?)```", readme, re.S).group(1)
+    spec = parse_sweep(text.replace("samples = 200", "samples = 2"), tmp_path)
+    plan = make_plan(spec)
+    assert len(plan.runs) == 3 * 2 * 2 and not any(run.invalid for run in plan.runs)
+    assert plan.keys == ("run.x0", "controller.P", "controller.R", "plant.params.alpha")
+    assert [run.values["run.x0"] for run in plan.runs[:4]] == [[40, 40]] * 4
+    assert plan.runs[0].values["controller.R"] == plan.runs[2].values["controller.R"]  # the same draws per point
 
 
 def test_a_grid_sweeps_rows_and_logs_are_the_single_runs_bit_for_bit(local_ray, tmp_path):
