@@ -193,3 +193,19 @@ def test_a_failing_run_and_a_refused_draw_are_rows_and_the_sweep_goes_on(local_r
         else:
             assert row["status"] == "ok" and row["samples"] == 20 and math.isfinite(row["tracking_error"])
     assert {r["status"] for r in rows} == {"ok", "failed", "invalid"}
+
+
+def test_a_cosim_mode_sweep_runs_the_three_zenoh_processes_and_logs_the_same_trajectory(local_ray, tmp_path):
+    file = sweep_file(tmp_path, """
+        scenario = "paper"
+        [grid]
+        "run.x0" = [[30, 45]]
+        [execution]
+        mode = "cosim"
+        duration = 0.01
+    """)
+    (row,) = run_sweep(file, root=tmp_path / "sweeps").rows
+    single = cosim.simulate(cosim.load_scenario("paper", {"run.duration": 0.01, "run.x0": [30, 45]}))
+    assert row["status"] == "ok" and row["samples"] == 10 and row["tracking_error"] == single.metrics.tracking_error
+    log = read_log(tmp_path / "sweeps" / next((tmp_path / "sweeps").iterdir()).name / row["log"])
+    assert np.array_equal(log.x, single.x)

@@ -7,11 +7,12 @@ cluster: ``"HOST:6379"`` as a driver on a node of the cluster, ``"ray://HOST:100
 through Ray Client from anywhere; there ``workers`` caps how many tasks run at once.
 
 :meth:`Engine.map_unordered` runs a function on batches of items, one Ray task per batch
-(``fn`` and the items are pickled; ``fn`` must be importable on the workers), and yields
+(``fn`` is sent by its name and must be a module-level function importable on the
+workers; the items are pickled), and yields
 each batch's results as its task finishes, with the node that ran it and the task's attempt
 number. Tasks in flight are bounded, so the driver's memory does not grow with the number
 of runs. A task whose worker process or node died is retried by Ray (``max_retries``); an
-attempt counter (a small actor on the driver's node) tells which attempt succeeded. A task
+attempt counter (a small actor on the head node) tells which attempt succeeded. A task
 that still fails yields :class:`Lost` results. Leaving the ``with`` block early (Ctrl-C, an
 error) cancels every task still queued or running, and a local Ray is shut down.
 
@@ -21,6 +22,7 @@ measures it against 0.3 s closed loops).
 """
 from __future__ import annotations
 
+import importlib
 import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -28,6 +30,8 @@ from typing import Any
 
 #: How long one wait for a finished task lasts before Ctrl-C is looked at again [s].
 POLL_S = 0.2
+#: The resource Ray gives the head node alone.
+HEAD = "node:__internal_head__"
 
 
 @dataclass(frozen=True)
@@ -76,13 +80,34 @@ class _Attempts:
         return self.starts[key]
 
 
-def _call(fn: Callable[[Any], Any], batch: Sequence[Any], attempts: Any, key: int) -> tuple[Placement, list[Any]]:
-    """The body of every task: count the attempt, say where, apply ``fn`` to each item."""
+def _call(fn: str, batch: Sequence[Any], attempts: Any, key: int) -> tuple[Placement, list[Any]]:
+    """The body of every task: count the attempt, say where, apply ``fn`` to each item.
+
+    ``fn`` is ``"module:name"``, imported only after the attempt is counted: importing the
+    package takes seconds on a loaded machine, and a node lost meanwhile is still a retry.
+    """
     import ray
 
     attempt = ray.get(attempts.begin.remote(key))
     placement = Placement(ray.get_runtime_context().get_node_id(), ray.util.get_node_ip_address(), attempt)
-    return placement, [fn(item) for item in batch]
+    module, _, name = fn.partition(":")
+    function = getattr(importlib.import_module(module), name)
+    return placement, [function(item) for item in batch]
+
+
+def function_name(fn: Callable[[Any], Any]) -> str:
+    """``"module:name"`` of a module-level function (what a worker imports).
+
+    Raises
+    ------
+    ValueError
+        ``fn`` is a lambda, a nested function or not importable by its name.
+    """
+    module, name = getattr(fn, "__module__", None), getattr(fn, "__qualname__", "")
+    if not module or not name or "<" in name or "." in name or getattr(importlib.import_module(module), name,
+                                                                        None) is not fn:
+        raise ValueError(f"{fn!r} must be a module-level function the workers can import by its name")
+    return f"{module}:{name}"
 
 
 class Engine:
@@ -123,9 +148,9 @@ class Engine:
                 options["address"] = self.address
             ray.init(**options)
             self._started = True
-        node = ray.get_runtime_context().get_node_id()
-        strategy = ray.util.scheduling_strategies.NodeAffinitySchedulingStrategy(node_id=node, soft=True)
-        self._attempts = ray.remote(num_cpus=0)(_Attempts).options(scheduling_strategy=strategy).remote()
+        # On the head node (Ray's own resource names it): it lives as long as the cluster, while
+        # any worker node may go.
+        self._attempts = ray.remote(num_cpus=0, resources={HEAD: 0.001})(_Attempts).remote()
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -159,7 +184,7 @@ class Engine:
         ``raise_errors``, an exception raised by ``fn`` propagates instead (Ray's error is
         an instance of the original exception's class).
         """
-        ray = self._ray
+        ray, name = self._ray, function_name(fn)
         remote = ray.remote(num_cpus=1)(_call).options(max_retries=retries, retry_exceptions=False)
         # More in flight than run at once keeps every worker fed; a cluster capped by
         # --workers gets exactly that many.
@@ -175,7 +200,7 @@ class Engine:
                     break
                 index, batch = item
                 sizes[index] = len(batch)
-                self._pending[remote.remote(fn, list(batch), self._attempts, index)] = index
+                self._pending[remote.remote(name, list(batch), self._attempts, index)] = index
             if not self._pending:
                 break
             ready, _ = ray.wait(list(self._pending), num_returns=1, timeout=POLL_S)

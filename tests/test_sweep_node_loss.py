@@ -1,0 +1,56 @@
+"""A worker node lost mid-sweep: Ray runs its task again on another node, and the table says so
+(``attempts`` 2), with the same row as an undisturbed run."""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # Ray on 127.0.0.1 only; read when Ray is imported
+
+import textwrap  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+
+from ray.cluster_utils import Cluster  # noqa: E402
+
+import cosim  # noqa: E402
+from cosim.sweep import run_sweep  # noqa: E402
+
+#: Generous caps [s]: Ray and its workers start slowly on a loaded 2-core machine.
+FIRST_ROW_CAP_S, SWEEP_CAP_S = 300.0, 600.0
+
+
+def test_a_run_on_a_lost_node_is_retried_elsewhere_and_its_row_counts_two_attempts(tmp_path):
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "include_dashboard": False})
+    try:
+        doomed = cluster.add_node(num_cpus=1)
+        cluster.add_node(num_cpus=1)
+        cluster.wait_for_nodes()
+        file = tmp_path / "sweep.toml"
+        file.write_text(textwrap.dedent("""
+            scenario = "paper"
+            [grid]
+            "run.x0" = [[40, 40], [30, 45], [60, 50], [50, 60], [45, 35], [35, 55]]
+            [execution]
+            duration = 1.0
+            logs = "none"
+        """))
+        root = tmp_path / "sweeps"
+        results = []
+        sweep = threading.Thread(target=lambda: results.append(run_sweep(file, address=cluster.address, root=root)))
+        sweep.start()
+        deadline = time.monotonic() + FIRST_ROW_CAP_S
+        while not list(root.glob("*/parts/part-*.parquet")):  # a run has finished: the next one is running
+            assert sweep.is_alive() and time.monotonic() < deadline
+            time.sleep(0.05)
+        cluster.remove_node(doomed, allow_graceful=False)
+        sweep.join(timeout=SWEEP_CAP_S)
+        (result,) = results
+        rows = result.rows
+        assert [row["status"] for row in rows] == ["ok"] * 6, [(row["run_id"], row["message"]) for row in rows]
+        retried = [row for row in rows if row["attempts"] > 1]
+        assert retried and all(row["node_id"] != doomed.node_id for row in retried)
+        for row in retried:
+            single = cosim.simulate(cosim.load_scenario("paper", {"run.duration": 1.0, "run.x0": row["run.x0"]}))
+            assert (row["samples"], row["tracking_error"]) == (single.metrics.samples, single.metrics.tracking_error)
+    finally:
+        cluster.shutdown()
