@@ -19,6 +19,7 @@ import pytest  # noqa: E402
 import ray  # noqa: E402
 
 import cosim  # noqa: E402
+import cosim.sweep.worker as worker  # noqa: E402
 from cosim.cli import main as cli_main  # noqa: E402
 from cosim.errors import ConfigError  # noqa: E402
 from cosim.log.reader import read_log  # noqa: E402
@@ -132,15 +133,20 @@ def test_a_grid_sweeps_rows_and_logs_are_the_single_runs_bit_for_bit(local_ray, 
     assert (result.folder / "sweep.toml").read_text() == file.read_text()
 
 
-def test_a_worker_reuses_its_solver_and_plant_and_the_run_is_unchanged(tmp_path):
-    sc = cosim.load_scenario("paper", {"run.duration": 0.02})
+@pytest.mark.parametrize("plant", [None, "fmu:builtin:lotka_volterra"])
+def test_a_worker_reuses_its_solver_and_plant_and_the_run_is_unchanged(tmp_path, plant):
+    overrides = {"run.duration": 0.02} | ({"plant": plant} if plant else {})
+    sc = cosim.load_scenario("paper", overrides)
     tasks = [RunTask(f"r{i}", "paper", sc.source_text, str(sc.base_dir), sc.overrides + (("run.x0", x0),),
                      "inprocess", "all") for i, x0 in enumerate(([40, 40], [30, 45], [40, 40]))]
-    first, second, again = (make_run(task) for task in tasks)
+    first = make_run(tasks[0])
+    opened = list(worker._PLANTS.values())  # noqa: SLF001 - the worker's cache is what is tested
+    second, again = make_run(tasks[1]), make_run(tasks[2])
     assert second.built is False and again.built is False  # built at most once (the first may hit an earlier build)
+    assert list(worker._PLANTS.values()) == opened  # noqa: SLF001 - the same plant (FMU unpacked once), reset
     path = tmp_path / "again.mcap"
     path.write_bytes(again.log)
-    fresh = cosim.simulate(cosim.load_scenario("paper", {"run.duration": 0.02}))
+    fresh = cosim.simulate(sc)
     assert np.array_equal(read_log(path).x, fresh.x)
     assert again.metrics.tracking_error == first.metrics.tracking_error == fresh.metrics.tracking_error
 
@@ -209,3 +215,19 @@ def test_a_cosim_mode_sweep_runs_the_three_zenoh_processes_and_logs_the_same_tra
     assert row["status"] == "ok" and row["samples"] == 10 and row["tracking_error"] == single.metrics.tracking_error
     log = read_log(tmp_path / "sweeps" / next((tmp_path / "sweeps").iterdir()).name / row["log"])
     assert np.array_equal(log.x, single.x)
+
+
+@pytest.mark.parametrize("foreign, room", [("ray", "cosim/sweep/engine.py"), ("pyarrow", "cosim/sweep/results.py"),
+                                           ("rich", "cosim/sweep/progress.py")])
+def test_each_foreign_library_of_sweeps_stays_in_its_module(foreign, room):
+    import ast
+
+    root = Path(__file__).resolve().parents[1]
+    users = []
+    for path in sorted((root / "cosim").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module] if isinstance(node, ast.ImportFrom) and node.module and node.level == 0 else [])
+            if any(name.split(".")[0] == foreign for name in names):
+                users.append(str(path.relative_to(root)))
+    assert sorted(set(users)) == [room]

@@ -12,6 +12,7 @@ Nothing here knows Ray: :mod:`.engine` calls :func:`make_run` inside its tasks.
 """
 from __future__ import annotations
 
+import atexit
 import hashlib
 import os
 import tempfile
@@ -100,6 +101,13 @@ class RunOutcome:
 
 _CONTROLLERS: OrderedDict[str, Any] = OrderedDict()
 _PLANTS: OrderedDict[str, Any] = OrderedDict()
+
+
+@atexit.register
+def _close_plants() -> None:
+    """At the worker's exit: close the kept plants (an FMU deletes its unpacked files)."""
+    while _PLANTS:
+        _close(_PLANTS.popitem()[1])
 
 
 def make_run(task: RunTask) -> RunOutcome:
