@@ -83,7 +83,7 @@ def test_a_spec_error_is_refused_with_the_scenarios_message_before_anything_star
     assert str(direct.value) in str(shape.value) and "run.x0=[1, 2, 3]" in str(shape.value)
     with pytest.raises(ConfigError, match="empty"):
         parse_sweep('scenario = "paper"\n[grid]\n"run.x0" = []\n', tmp_path)
-    with pytest.raises(ConfigError, match="unknown key 'sampels' in \\[random\\]|sampels"):
+    with pytest.raises(ConfigError, match="unknown key 'sampels' in \\[random\\]; did you mean 'samples'"):
         parse_sweep('scenario = "paper"\n[random]\nsampels = 3\nseed = 1\n"run.x0" = { uniform = [0, 1] }\n',
                     tmp_path)
     file = sweep_file(tmp_path, 'scenario = "paper"\n[grid]\n"run.duraton" = [1.0]\n')

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -178,8 +177,3 @@ def read_table(folder: str | Path) -> pa.Table:
     if table is None:
         raise FileNotFoundError(f"{folder} holds no sweep results")
     return table
-
-
-def is_missing(value: Any) -> bool:
-    """True for None and NaN (a statistic over no samples)."""
-    return value is None or (isinstance(value, float) and math.isnan(value))

@@ -34,6 +34,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from cosim.errors import ConfigError
+from cosim.scenario.problems import did_you_mean, kind
 
 #: Distribution kinds of ``[random]`` and what each takes.
 DISTRIBUTIONS = {
@@ -110,6 +111,10 @@ class RandomTable(BaseModel):
         if not isinstance(value, dict):
             return value
         fixed = {k: value[k] for k in ("samples", "seed") if k in value}
+        for key, entry in value.items():
+            if key not in fixed and "." not in key and not isinstance(entry, dict):
+                raise ValueError(f"unknown key {key!r} in [random]{did_you_mean(key, ('samples', 'seed'))} "
+                                 "(keys: samples, seed, and dotted scenario keys with a distribution)")
         keys = {k: _distribution(k, v) for k, v in value.items() if k not in ("samples", "seed")}
         if not keys:
             raise ValueError("[random] names no key to draw; add e.g. \"run.x0\" = { uniform = [[20, 30], [80, 70]] }")
@@ -157,23 +162,24 @@ def problems(error: ValidationError) -> list[str]:
     """Every problem of a sweep file's validation, one line each."""
     lines = []
     for e in error.errors(include_url=False):
-        loc = [str(part) for part in e["loc"]]
-        if loc[-1:] == ["keys"] or (loc[:1] == ["random"] and len(loc) > 1 and loc[1] == "keys"):
-            loc = loc[:1]
+        loc = [str(part) for part in e["loc"] if part != "keys"]
         table = f"[{loc[0]}]" if loc and loc[0] in ("grid", "random", "execution") else "the top level"
-        key = " ".join(repr(p) for p in loc[1:]) if table != "the top level" else " ".join(repr(p) for p in loc)
+        key = " ".join(repr(p) for p in (loc[1:] if table != "the top level" else loc))
         message = e["msg"].removeprefix("Value error, ")
         if e["type"] == "extra_forbidden":
             known = {"the top level": _TOP_KEYS, "[execution]": tuple(Execution.model_fields)}.get(table, ())
-            lines.append(f"unknown key {loc[-1]!r} in {table} of the sweep file; known keys: {', '.join(known)}")
+            lines.append(f"unknown key {loc[-1]!r} in {table} of the sweep file{did_you_mean(loc[-1], known)} "
+                         f"(keys: {', '.join(known)})")
         elif e["type"] == "missing":
             lines.append(f"the sweep file is missing {key} at {table}")
-        elif e["type"] == "too_short" and table == "[grid]":
-            lines.append(f"[grid] {key} is empty; give it at least one value (an empty grid runs nothing)")
-        elif message.startswith("[") or message.startswith("the sweep"):
+        elif e["type"] == "list_type" and table == "[grid]":
+            lines.append(f"[grid] {key} must be a list of the values to run, got {kind(e.get('input'))}")
+        elif e["type"] == "string_type" and loc == ["scenario"]:
+            lines.append(f"'scenario' must be a shipped scenario's name or a scenario file, got {kind(e.get('input'))}")
+        elif message.startswith(("[", "the sweep", "unknown key")):
             lines.append(message)
         else:
-            lines.append(f"{table} {key}: {message}".replace("  ", " "))
+            lines.append(f"{table} {key}: {message}")
     return lines
 
 
