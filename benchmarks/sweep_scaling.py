@@ -52,16 +52,20 @@ def rss_mib() -> float:
     return float("nan")
 
 
-def timed_sweep(spec, workers: int, root: Path) -> tuple[float, float, list[dict]]:
-    """Ray's start [s], the sweep's wall time after it [s], and the rows."""
+def timed_sweep(spec, workers: int, root: Path) -> tuple[float, float, float, list[dict]]:
+    """Ray's start [s]; the sweep's wall time on fresh workers and again on the same, warm
+    workers (package imported, solver built) [s]; the rows of the first."""
     start = time.perf_counter()
     ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
     started = time.perf_counter()
     try:
-        result = open_sweep(spec, root=root).run()
+        rows = open_sweep(spec, root=root).run().rows
+        cold = time.perf_counter()
+        open_sweep(spec, root=root).run()
+        warm = time.perf_counter()
     finally:
         ray.shutdown()
-    return started - start, time.perf_counter() - started, result.rows
+    return started - start, cold - started, warm - cold, rows
 
 
 def noop(item: int) -> int:
@@ -88,7 +92,7 @@ def memory_sweep(runs: int, duration: float, root: Path) -> tuple[list[tuple[flo
     spec = sweep_spec("paper", {"run.x0": grid_x0(side * side)[:runs]}, duration=duration, logs="all")
     samples: list[tuple[float, float]] = []
     stop = threading.Event()
-    start = time.perf_counter()
+    start = 0.0
 
     def sample() -> None:
         while not stop.is_set():
@@ -98,6 +102,7 @@ def memory_sweep(runs: int, duration: float, root: Path) -> tuple[list[tuple[flo
     sampler = threading.Thread(target=sample, daemon=True)
     ray.init(num_cpus=os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
     try:
+        start = time.perf_counter()
         sweep = open_sweep(spec, root=root)
         planned = time.perf_counter() - start
         sampler.start()
@@ -133,9 +138,9 @@ def main(argv: list[str] | None = None) -> int:
         plain = [make_run(task) for task in tasks]
         plain_s = time.perf_counter() - start
         watch.sample()
-        init1, wall1, rows1 = timed_sweep(spec, 1, root / "one")
+        init1, wall1, warm1, rows1 = timed_sweep(spec, 1, root / "one")
         watch.sample()
-        init2, wall2, rows2 = timed_sweep(spec, 2, root / "two")
+        init2, wall2, warm2, rows2 = timed_sweep(spec, 2, root / "two")
         watch.sample()
         per_task = task_overhead(args.tasks)
         watch.sample()
@@ -150,14 +155,17 @@ def main(argv: list[str] | None = None) -> int:
         say()
         ok = all(r["status"] == "ok" for r in rows1 + rows2) and all(o.status == "ok" for o in plain)
         say(f"plain in-process loop (make_run, solver reused): {plain_s:8.2f} s  ({plain_s / args.runs * 1e3:.1f} ms/run)")
-        say(f"sweep, 1 worker:  Ray start {init1:5.1f} s, sweep {wall1:8.2f} s  ({wall1 / args.runs * 1e3:.1f} ms/run)")
-        say(f"sweep, 2 workers: Ray start {init2:5.1f} s, sweep {wall2:8.2f} s  ({wall2 / args.runs * 1e3:.1f} ms/run)")
+        for n, init, wall, warm in ((1, init1, wall1, warm1), (2, init2, wall2, warm2)):
+            say(f"sweep, {n} worker(s): Ray start {init:5.1f} s; sweep on fresh workers {wall:8.2f} s "
+                f"({wall / args.runs * 1e3:.1f} ms/run), again on warm workers {warm:8.2f} s "
+                f"({warm / args.runs * 1e3:.1f} ms/run)")
         speedup = wall1 / wall2
-        say(f"speed-up 2 vs 1 workers: {speedup:.2f}x (target >= 1.8x: {'met' if speedup >= 1.8 else 'MISSED'})")
-        overhead = (wall1 - plain_s) / args.runs
-        say(f"per-run overhead of the 1-worker sweep over the plain loop: {overhead * 1e3:.1f} ms "
-            f"(target <= 50 ms: {'met' if overhead <= 0.05 else 'MISSED'}); workers' first runs build the solver "
-            "and import the package inside it")
+        say(f"speed-up 2 vs 1 workers, fresh workers: {speedup:.2f}x, warm: {warm1 / warm2:.2f}x "
+            f"(target >= 1.8x: {'met' if speedup >= 1.8 else 'MISSED'})")
+        overhead, steady = (wall1 - plain_s) / args.runs, (warm1 - plain_s) / args.runs
+        say(f"per-run overhead of the 1-worker sweep over the plain loop: {overhead * 1e3:.1f} ms on fresh workers "
+            f"(target <= 50 ms: {'met' if overhead <= 0.05 else 'MISSED'}; a fresh worker imports the package and "
+            f"builds the solver in its first run), {steady * 1e3:.1f} ms on warm ones")
         say(f"Ray's bare cost per task (warm worker, {args.tasks} trivial tasks): {per_task * 1e3:.2f} ms")
         same = [r["tracking_error"] for r in rows1] == [r["tracking_error"] for r in rows2] == [
             o.metrics.tracking_error for o in plain]

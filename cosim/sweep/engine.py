@@ -8,7 +8,7 @@ through Ray Client from anywhere; there ``workers`` caps how many tasks run at o
 
 :meth:`Engine.map_unordered` runs a function on batches of items, one Ray task per batch
 (``fn`` is sent by its name and must be a module-level function importable on the
-workers; the items are pickled), and yields
+workers; the items are pickled; the results come back through Ray's object store), and yields
 each batch's results as its task finishes, with the node that ran it and the task's attempt
 number. Tasks in flight are bounded, so the driver's memory does not grow with the number
 of runs. A task whose worker process or node died is retried by Ray (``max_retries``); an
@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import importlib
 import os
+import pickle
+import secrets
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -73,18 +75,19 @@ class _Attempts:
     """Counts the starts of each task (Ray keeps a task's id across its retries)."""
 
     def __init__(self) -> None:
-        self.starts: dict[int, int] = {}
+        self.starts: dict[tuple[str, int], int] = {}
 
-    def begin(self, key: int) -> int:
+    def begin(self, key: tuple[str, int]) -> int:
         self.starts[key] = self.starts.get(key, 0) + 1
         return self.starts[key]
 
 
-def _call(fn: str, batch: Sequence[Any], attempts: Any, key: int) -> tuple[Placement, list[Any]]:
+def _call(fn: str, batch: bytes, attempts: Any, key: tuple[str, int]) -> tuple[Placement, list[Any]]:
     """The body of every task: count the attempt, say where, apply ``fn`` to each item.
 
-    ``fn`` is ``"module:name"``, imported only after the attempt is counted: importing the
-    package takes seconds on a loaded machine, and a node lost meanwhile is still a retry.
+    ``fn`` is ``"module:name"`` and ``batch`` the pickled items, both opened only after the
+    attempt is counted: importing the package takes seconds on a loaded machine, and a node
+    lost meanwhile is still a retry.
     """
     import ray
 
@@ -92,7 +95,7 @@ def _call(fn: str, batch: Sequence[Any], attempts: Any, key: int) -> tuple[Place
     placement = Placement(ray.get_runtime_context().get_node_id(), ray.util.get_node_ip_address(), attempt)
     module, _, name = fn.partition(":")
     function = getattr(importlib.import_module(module), name)
-    return placement, [function(item) for item in batch]
+    return placement, [function(item) for item in pickle.loads(batch)]
 
 
 def function_name(fn: Callable[[Any], Any]) -> str:
@@ -108,6 +111,23 @@ def function_name(fn: Callable[[Any], Any]) -> str:
                                                                         None) is not fn:
         raise ValueError(f"{fn!r} must be a module-level function the workers can import by its name")
     return f"{module}:{name}"
+
+
+_COUNTER: dict[str, Any] = {}
+
+
+def _attempt_counter(ray: Any) -> Any:
+    """The attempt counter of this Ray session (driver and job), made on first use.
+
+    On the head node (Ray's own resource names it): it lives as long as the cluster, while any
+    worker node may go. One per session, kept by this module so that later engines reuse it:
+    an actor is a process of its own, seconds to start on a loaded machine.
+    """
+    job = ray.get_runtime_context().get_job_id()
+    if job not in _COUNTER:
+        _COUNTER.clear()
+        _COUNTER[job] = ray.remote(num_cpus=0, resources={HEAD: 0.001})(_Attempts).remote()
+    return _COUNTER[job]
 
 
 class Engine:
@@ -148,9 +168,7 @@ class Engine:
                 options["address"] = self.address
             ray.init(**options)
             self._started = True
-        # On the head node (Ray's own resource names it): it lives as long as the cluster, while
-        # any worker node may go.
-        self._attempts = ray.remote(num_cpus=0, resources={HEAD: 0.001})(_Attempts).remote()
+        self._attempts = _attempt_counter(ray)
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -184,7 +202,7 @@ class Engine:
         ``raise_errors``, an exception raised by ``fn`` propagates instead (Ray's error is
         an instance of the original exception's class).
         """
-        ray, name = self._ray, function_name(fn)
+        ray, name, token = self._ray, function_name(fn), secrets.token_hex(8)
         remote = ray.remote(num_cpus=1)(_call).options(max_retries=retries, retry_exceptions=False)
         # More in flight than run at once keeps every worker fed; a cluster capped by
         # --workers gets exactly that many.
@@ -200,7 +218,8 @@ class Engine:
                     break
                 index, batch = item
                 sizes[index] = len(batch)
-                self._pending[remote.remote(name, list(batch), self._attempts, index)] = index
+                items = pickle.dumps(list(batch), protocol=pickle.HIGHEST_PROTOCOL)
+                self._pending[remote.remote(name, items, self._attempts, (token, index))] = index
             if not self._pending:
                 break
             ready, _ = ray.wait(list(self._pending), num_returns=1, timeout=POLL_S)

@@ -96,10 +96,10 @@ def make_plan(spec: SweepSpec) -> Plan:
     if both:
         raise ConfigError(f"{both[0]!r} is both in [grid] and in [random]; vary each key in one table")
     points = [dict(zip(spec.grid, values)) for values in itertools.product(*spec.grid.values())]
-    for point in points:
-        _check(base, point, "[grid]")
     draws: list[dict[str, Any]] = [{}]
     if random is not None:
+        for point in points:  # a grid point alone (with every draw, each run is checked below)
+            _check(base, point, "[grid]")
         rng = np.random.default_rng(random.seed)
         columns = {key: dist.draw(rng, random.samples) for key, dist in random.keys.items()}
         draws = [{key: columns[key][i] for key in columns} for i in range(random.samples)]
@@ -112,6 +112,8 @@ def make_plan(spec: SweepSpec) -> Plan:
             scenario = base.with_overrides(values)
             overrides = scenario.overrides
         except ConfigError as exc:
+            if random is None:
+                raise ConfigError(f"[grid] {_values(values)}: {exc}") from None
             invalid, overrides = str(exc), base.overrides + override_items(values)
         runs.append(PlannedRun(index, f"{index:0{width}d}", values, overrides, invalid))
     if random is not None and all(run.invalid for run in runs):
