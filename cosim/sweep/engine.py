@@ -113,6 +113,7 @@ def function_name(fn: Callable[[Any], Any]) -> str:
     return f"{module}:{name}"
 
 
+#: The attempt counter of the current Ray session, by session.
 _COUNTER: dict[str, Any] = {}
 
 
@@ -123,11 +124,12 @@ def _attempt_counter(ray: Any) -> Any:
     worker node may go. One per session, kept by this module so that later engines reuse it:
     an actor is a process of its own, seconds to start on a loaded machine.
     """
-    job = ray.get_runtime_context().get_job_id()
-    if job not in _COUNTER:
+    context = ray.get_runtime_context()
+    session = f"{context.gcs_address}/{context.get_job_id()}"  # job ids restart with every cluster
+    if session not in _COUNTER:
         _COUNTER.clear()
-        _COUNTER[job] = ray.remote(num_cpus=0, resources={HEAD: 0.001})(_Attempts).remote()
-    return _COUNTER[job]
+        _COUNTER[session] = ray.remote(num_cpus=0, resources={HEAD: 0.001})(_Attempts).remote()
+    return _COUNTER[session]
 
 
 class Engine:
@@ -176,6 +178,7 @@ class Engine:
         if self._started:
             self._ray.shutdown()
             self._started = False
+            _COUNTER.clear()
 
     @property
     def cpus(self) -> int:
