@@ -9,6 +9,7 @@ import os
 
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # Ray on 127.0.0.1 only; read when Ray is imported
 
+import json  # noqa: E402
 import math  # noqa: E402
 import re  # noqa: E402
 import textwrap  # noqa: E402
@@ -19,6 +20,7 @@ import pytest  # noqa: E402
 import ray  # noqa: E402
 
 import cosim  # noqa: E402
+import cosim.sweep.select as select  # noqa: E402
 import cosim.sweep.worker as worker  # noqa: E402
 from cosim.cli import main as cli_main  # noqa: E402
 from cosim.errors import ConfigError  # noqa: E402
@@ -104,7 +106,10 @@ def test_the_readmes_sweep_file_plans_every_grid_point_with_every_sample(tmp_pat
     assert plan.runs[0].values["controller.R"] == plan.runs[2].values["controller.R"]  # the same draws per point
 
 
-def test_a_grid_sweeps_rows_and_logs_are_the_single_runs_bit_for_bit(local_ray, tmp_path):
+@pytest.fixture(scope="module")
+def grid(local_ray, tmp_path_factory):
+    """A 2 x 2 grid sweep (x0, P) of 0.02 s runs, every log kept: its file and result."""
+    tmp_path = tmp_path_factory.mktemp("grid")
     file = sweep_file(tmp_path, """
         scenario = "paper"
         [grid]
@@ -113,7 +118,11 @@ def test_a_grid_sweeps_rows_and_logs_are_the_single_runs_bit_for_bit(local_ray, 
         [execution]
         duration = 0.02
     """)
-    result = run_sweep(file, root=tmp_path / "sweeps")
+    return file, run_sweep(file, root=tmp_path / "sweeps")
+
+
+def test_a_grid_sweeps_rows_and_logs_are_the_single_runs_bit_for_bit(grid):
+    file, result = grid
     assert [r["run_id"] for r in result.rows] == ["0000", "0001", "0002", "0003"]
     assert [(r["run.x0"], r["controller.P"]) for r in result.rows] == [
         ([40.0, 40.0], [10.0, 35.0]), ([40.0, 40.0], [100.0, 350.0]),
@@ -131,6 +140,29 @@ def test_a_grid_sweeps_rows_and_logs_are_the_single_runs_bit_for_bit(local_ray, 
     assert table.num_rows == 4 and table.column("tracking_error").to_pylist() == [r["tracking_error"]
                                                                                  for r in result.rows]
     assert (result.folder / "sweep.toml").read_text() == file.read_text()
+
+
+def test_replay_plot_and_inspect_take_a_sweep_folder_and_its_where(grid, tmp_path, capsys):
+    _, result = grid
+    folder = str(result.folder)
+    chosen = [r for r in result.rows if r["controller.P"] == [100.0, 350.0]]
+    assert select.sweep_logs(folder, ["controller.P=[100, 350]"]) == [result.folder / r["log"] for r in chosen]
+    assert cli_main(["plot", folder, "--where", "controller.P=[100, 350]", "--out", str(tmp_path / "two")]) == 0
+    assert (tmp_path / "two" / "fig5_phase_plane_overlay.png").exists()  # the chosen runs overlaid
+    assert cli_main(["plot", folder, "--where", "run.x0=[30, 45]", "--where", "controller.P=[10, 35]",
+                     "--out", str(tmp_path / "one")]) == 0
+    assert (tmp_path / "one" / "fig2_phase_plane.png").exists()  # both conditions: one run
+    assert cli_main(["replay", folder, "--where", "tracking_error>0", "--save", str(tmp_path / "all.rrd")]) == 0
+    assert (tmp_path / "all.rrd").stat().st_size > 0
+    capsys.readouterr()
+    assert cli_main(["inspect", folder, "--json", "--where", "status=ok", "--where", "run.x0=[40, 40]"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [r["run_id"] for r in rows] == ["0000", "0001"]
+    assert cli_main(["inspect", folder]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith(f"sweep {result.folder.name}: 4 runs (4 ok)") and "cosim replay " in text
+    assert cli_main(["plot", folder, "--where", "status=failed", "--out", str(tmp_path / "none")]) == 2
+    assert "no row matches --where" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("plant", [None, "fmu:builtin:lotka_volterra"])
