@@ -12,7 +12,8 @@ The Python API, four calls (each name is imported on first use)::
 
 Subpackages: :mod:`cosim.scenario` (TOML scenarios), :mod:`cosim.service` (zenoh transport,
 nodes, ``cosim run``), :mod:`cosim.log` (MCAP writer, reader, replay, plots),
-:mod:`cosim.bench` (benchmarks); the libraries below are ``controller`` and ``plants``.
+:mod:`cosim.sweep` (many runs on Ray, ``cosim sweep``), :mod:`cosim.bench` (benchmarks); the
+libraries below are ``controller`` and ``plants``.
 """
 from __future__ import annotations
 

@@ -16,9 +16,10 @@ attempt counter (a small actor on the head node) tells which attempt succeeded. 
 that still fails yields :class:`Lost` results. Leaving the ``with`` block early (Ctrl-C, an
 error) cancels every task still queued or running, and a local Ray is shut down.
 
-Measured here (2 shared cores, Ray 2.61): ``ray.init`` 3-7 s; one trivial task about 1 ms
-after the workers are warm, a batch of 200 in 0.6 s (``benchmarks/sweep_scaling.txt``
-measures it against 0.3 s closed loops).
+Measured here (2 shared cores, Ray 2.61, load average 12-38 from other jobs): ``ray.init``
+12-20 s; a worker's first task seconds more (a Python process, the package imported, the
+solver built); then 6-10 ms per trivial task, the attempt count included, and about 10 ms over
+the run itself per 50-sample run (``benchmarks/sweep_scaling.py``).
 """
 from __future__ import annotations
 
