@@ -15,7 +15,8 @@ Nothing here is specific to a model: the derivatives come from CasADi's algorith
 differentiation of the user's ``f`` and ``g``. Two continuation parameters
 ``par = (theta, sigma)`` enter the penalty: ``theta`` blends each Gaussian penalty with a
 monotone one and ``sigma`` scales all penalties,
-``kappa = sigma (theta kappa_gauss + (1 - theta) w max(0, C + margin)^2 + kappa_quadratic)``;
+``kappa = sigma (theta kappa_gauss + (1 - theta) w max(0, C + margin)^2 + kappa_monotone)``
+(``kappa_monotone``: the quadratic and barrier penalties, which need no blending);
 ``par = (1, 1)`` is the problem as posed (a scalar 1 broadcasts to it); docs/derivation.md,
 section "Penalty kinds", says why the Gaussian penalty needs them.
 """
@@ -29,7 +30,7 @@ import numpy as np
 
 from controller.errors import ModelError
 from controller.options import SolverOptions
-from controller.problem import GaussianPenalty, OptimalControlProblem, QuadraticPenalty
+from controller.problem import BarrierPenalty, GaussianPenalty, OptimalControlProblem, QuadraticPenalty
 
 # Model code uses numpy ufuncs (np.exp, np.sin, ...) that dispatch to CasADi on symbols;
 # keep CasADi's established behaviour for that and silence its notice about it.
@@ -166,6 +167,10 @@ def _penalty(problem: OptimalControlProblem, options: SolverOptions, x: ca.SX, t
             quad = penalty.weight * ca.fmax(0, c + penalty.margin) ** 2
             blended += quad
             true += quad
+        elif isinstance(penalty, BarrierPenalty):
+            barrier = penalty.value(-c)
+            blended += barrier
+            true += barrier
         else:  # pragma: no cover - the problem's type excludes it
             raise ModelError(f"unknown penalty type {type(penalty).__name__}")
     constraint = ca.vertcat(*values) if values else ca.SX(0, 1)

@@ -97,7 +97,62 @@ class QuadraticPenalty:
             raise ProblemError(f"penalty {self.name!r}: margin must be finite and >= 0, got {self.margin}")
 
 
-Penalty = GaussianPenalty | QuadraticPenalty
+@dataclass(frozen=True)
+class BarrierPenalty:
+    """Relaxed logarithmic barrier on the slack ``z = -C(x)``, truncated at a cutoff.
+
+    ``kappa = beta(-C(x))`` with (docs/derivation.md, section "Relaxed log barrier")::
+
+        beta(z) = 0                                              z >= c
+                  mu (-ln(z / c) + z / c - 1)                    delta <= z <= c
+                  beta(delta) + beta'(delta) (z - delta)
+                              + beta''(delta) (z - delta)^2 / 2  z < delta
+
+    Zero away from the constraint (``z >= c``), value and slope zero at the cutoff ``c``,
+    value, slope and curvature matched at ``delta`` (Feller & Ebenbauer's relaxation;
+    Hauser & Saccon): ``C^1``, convex, monotone and finite everywhere, so it is defined in
+    the forbidden region too and grows there like a quadratic.
+
+    Parameters
+    ----------
+    constraint : callable
+        ``C(x)``; admissible where ``C(x) <= 0``.
+    mu : float
+        Barrier weight [cost units / s].
+    delta : float
+        Relaxation point [C-units], ``0 < delta < cutoff``.
+    cutoff : float
+        Where the barrier starts [C-units before the boundary].
+    name : str
+        Label used in logs and plots.
+    """
+
+    constraint: StateFunction
+    mu: float
+    delta: float
+    cutoff: float
+    name: str = "constraint"
+
+    def __post_init__(self) -> None:
+        for key in ("mu", "delta", "cutoff"):
+            _require_positive(f"penalty {self.name!r}: {key}", getattr(self, key))
+        if self.delta >= self.cutoff:
+            raise ProblemError(
+                f"penalty {self.name!r}: delta ({self.delta}) must be below the cutoff ({self.cutoff})"
+            )
+
+    def value(self, z):
+        """``beta(z)`` on floats, numpy arrays or CasADi symbols, with ``z = -C`` [C-units]."""
+        mu, delta, c = self.mu, self.delta, self.cutoff
+        z_top = np.fmin(z, c)                      # beyond the cutoff: beta(c) = 0, slope 0
+        z_log = np.fmax(z_top, delta)              # where the logarithm is evaluated
+        step = z_top - z_log                       # < 0 only below delta
+        slope = mu * (1.0 / c - 1.0 / delta)       # beta'(delta)
+        curvature = mu / delta**2                  # beta''(delta)
+        return mu * (-np.log(z_log / c) + z_log / c - 1.0) + slope * step + 0.5 * curvature * step**2
+
+
+Penalty = GaussianPenalty | QuadraticPenalty | BarrierPenalty
 
 
 @dataclass(frozen=True)
@@ -120,7 +175,7 @@ class OptimalControlProblem:
         docs/derivation.md, section "The input reference").
     u_min, u_max : array_like, shape (nu,)
         Input box (Assumption 3.2); ``-inf`` / ``inf`` for unbounded.
-    penalties : sequence of GaussianPenalty or QuadraticPenalty
+    penalties : sequence of GaussianPenalty, QuadraticPenalty or BarrierPenalty
         Soft state constraints added to the integrand (eq. 19).
     Ts : float
         Sampling period [s].

@@ -19,13 +19,14 @@ from typing import Any
 import numpy as np
 
 from controller.errors import ProblemError
-from controller.problem import GaussianPenalty, OptimalControlProblem, QuadraticPenalty
+from controller.keepout import Choice, KeepOut, choose, solver_settings
+from controller.problem import BarrierPenalty, GaussianPenalty, OptimalControlProblem, Penalty, QuadraticPenalty
 from cosim.errors import ConfigError
 from cosim.scenario import schema
 from cosim.scenario.expressions import StateExpression, TimeVector, state_expression, time_vector
 from cosim.scenario.paths import FILE_KEYS, absolute, resolve
 from cosim.scenario.problems import kind
-from cosim.scenario.scenario import AuthConfig, LogConfig, ModelRef, Scenario, TLSConfig, TransportConfig
+from cosim.scenario.scenario import AuthConfig, ConstraintConfig, LogConfig, ModelRef, Scenario, TLSConfig, TransportConfig
 from plants.errors import FMUError, ModelError, PlantConfigError
 from plants.fmu import map_by_name
 from plants.loading import construct, load_class
@@ -64,14 +65,19 @@ def build_scenario(
     names = problem.model.state_names
     x0 = _vector(doc.run.x0, len(names), "x0", "[run]", names)
     _evaluate_model(model, x0, ref)
-    for expression in _expressions(problem):
+    keepouts = [_keepout(table, i, names) for i, table in enumerate(c.constraint)]
+    for expression in _expressions(problem) + [k.constraint for k in keepouts]:
         _trial(expression, x0)
+    constraints = _keep_out(problem, c.constraint, keepouts, x0, doc.run.duration)
+    problem = dataclasses.replace(problem, penalties=problem.penalties + tuple(
+        k.choice.penalty(keepout.constraint) for k, keepout in zip(constraints, keepouts)))
     model_ref = ModelRef(ref, dict(c.params))
     return Scenario(
         description=doc.description,
         controller_model=model_ref,
         problem=problem,
-        solver=c.solver.options,
+        solver=_solver(c.solver, constraints),
+        constraints=constraints,
         plant=_plant(doc.plant, model_ref, base_dir, tuple(names), tuple(problem.model.input_names)),
         x0=x0,
         duration=doc.run.duration,
@@ -195,14 +201,51 @@ def _reference(value: Any, n: int, key: str, labels: Sequence[str]) -> TimeVecto
 
 
 def _penalty(
-    table: schema.GaussianPenaltyTable | schema.QuadraticPenaltyTable, index: int, names: Sequence[str]
-) -> GaussianPenalty | QuadraticPenalty:
+    table: schema.GaussianPenaltyTable | schema.QuadraticPenaltyTable | schema.BarrierPenaltyTable, index: int,
+    names: Sequence[str],
+) -> Penalty:
     where = f"[[controller.penalty]] number {index + 1}"
     constraint = state_expression(table.constraint, names, context=f"{where} constraint")
     name = table.name or f"C{index + 1}"
     if isinstance(table, schema.GaussianPenaltyTable):
         return GaussianPenalty(constraint, table.a, table.b, name)
+    if isinstance(table, schema.BarrierPenaltyTable):
+        try:
+            return BarrierPenalty(constraint, table.mu, table.delta, table.cutoff, name)
+        except ProblemError as exc:
+            raise ConfigError(f"{where}: {exc}") from exc
     return QuadraticPenalty(constraint, table.weight, table.margin, name)
+
+
+def _keepout(table: schema.ConstraintTable, index: int, names: Sequence[str]) -> KeepOut:
+    where = f"[[controller.constraint]] number {index + 1}"
+    expression = state_expression(table.expr, names, context=f"{where} expr")
+    try:
+        return KeepOut(expression, table.name or f"K{index + 1}", table.formulation)
+    except ProblemError as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
+
+
+def _keep_out(problem: OptimalControlProblem, tables: Sequence[schema.ConstraintTable], keepouts: Sequence[KeepOut],
+              x0: np.ndarray, duration: float) -> tuple[ConstraintConfig, ...]:
+    """Each keep-out constraint with its penalty: the ``chosen`` table where given, else the rule's choice."""
+    try:
+        chosen = choose(problem, tuple(keepouts), x0, duration) if any(t.chosen is None for t in tables) else ()
+    except ProblemError as exc:
+        raise ConfigError(f"[[controller.constraint]] {exc}") from exc
+    configs = []
+    for i, (table, keepout) in enumerate(zip(tables, keepouts)):
+        given = table.chosen
+        choice = chosen[i] if given is None else Choice.given(keepout.name, given.formulation, given.parameters)
+        configs.append(ConstraintConfig(keepout.name, table.expr, table.hold, table.formulation, choice))
+    return tuple(configs)
+
+
+def _solver(table: Any, constraints: Sequence[ConstraintConfig]):
+    """The solver options: the keep-out rule's settings where the scenario does not set them itself."""
+    asked = solver_settings(tuple(c.choice for c in constraints))
+    unset = {k: v for k, v in asked.items() if k not in table.model_fields_set}
+    return dataclasses.replace(table.options, **unset)
 
 
 def _expressions(problem: OptimalControlProblem) -> list[TimeVector | StateExpression]:

@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from controller.options import SolverOptions
-from controller.problem import GaussianPenalty, OptimalControlProblem, QuadraticPenalty
+from controller.keepout import Choice
+from controller.problem import BarrierPenalty, GaussianPenalty, OptimalControlProblem, Penalty
 from cosim.jsonable import to_jsonable
 from cosim.scenario.expressions import StateExpression, TimeVector
 from cosim.scenario.schema import PLANT_KEYS
@@ -125,6 +126,30 @@ class LogConfig:
     chunk_duration: float | None = 0.1
 
 
+@dataclass(frozen=True)
+class ConstraintConfig:
+    """A ``[[controller.constraint]]`` as used: what was asked and what the keep-out rule chose.
+
+    Attributes
+    ----------
+    name : str
+    expr : str
+        ``C(x)`` as written; ``C(x) <= 0`` is admissible.
+    hold : str
+        ``"hard"``.
+    formulation : str
+        As asked: ``"auto"``, ``"quadratic"`` or ``"barrier"``.
+    choice : controller.keepout.Choice
+        The penalty chosen (its parameters and the reasons in words).
+    """
+
+    name: str
+    expr: str
+    hold: str
+    formulation: str
+    choice: Choice
+
+
 @dataclass(frozen=True, eq=False)
 class Scenario:
     """A validated scenario, everything a run needs, resolved.
@@ -161,6 +186,8 @@ class Scenario:
         rebuilds this scenario.
     document : mapping
         The TOML document as read, before the overrides.
+    constraints : tuple of ConstraintConfig
+        The keep-out constraints; their penalties are the last entries of ``problem.penalties``.
     """
 
     name: str
@@ -179,6 +206,7 @@ class Scenario:
     source: str = ""
     overrides: tuple[tuple[str, Any], ...] = ()
     document: Mapping[str, Any] = field(default_factory=dict, repr=False)
+    constraints: tuple[ConstraintConfig, ...] = ()
 
     @property
     def state_names(self) -> tuple[str, ...]:
@@ -248,7 +276,8 @@ class Scenario:
             "u_ref": "zero" if p.u_ref is None else p.u_ref if isinstance(p.u_ref, str) else _reference_out(p.u_ref),
             "u_min": p.u_min,
             "u_max": p.u_max,
-            "penalty": [_penalty_out(k) for k in p.penalties],
+            "penalty": [_penalty_out(k) for k in p.penalties[: len(p.penalties) - len(self.constraints)]],
+            "constraint": [_constraint_out(c) for c in self.constraints],
             "solver": self.solver,
         }
         t = self.transport
@@ -279,11 +308,21 @@ def _reference_out(value: Any) -> list[Any]:
     return [float(v) for v in np.asarray(value, dtype=float)]
 
 
-def _penalty_out(penalty: GaussianPenalty | QuadraticPenalty) -> dict[str, Any]:
+def _penalty_out(penalty: Penalty) -> dict[str, Any]:
     text = penalty.constraint.text if isinstance(penalty.constraint, StateExpression) else repr(penalty.constraint)
     if isinstance(penalty, GaussianPenalty):
         return {"kind": "gaussian", "name": penalty.name, "constraint": text, "a": penalty.a, "b": penalty.b}
+    if isinstance(penalty, BarrierPenalty):
+        return {"kind": "barrier", "name": penalty.name, "constraint": text, "mu": penalty.mu, "delta": penalty.delta,
+                "cutoff": penalty.cutoff}
     return {"kind": "quadratic", "name": penalty.name, "constraint": text, "weight": penalty.weight, "margin": penalty.margin}
+
+
+def _constraint_out(constraint: ConstraintConfig) -> dict[str, Any]:
+    """A ``[[controller.constraint]]`` that loads back to the same penalty: the choice as its ``chosen`` table."""
+    choice = constraint.choice
+    return {"name": constraint.name, "expr": constraint.expr, "hold": constraint.hold,
+            "formulation": constraint.formulation, "chosen": {"formulation": choice.formulation, **choice.parameters}}
 
 
 def _without_none(config: Any) -> dict[str, Any]:

@@ -46,6 +46,7 @@ from pydantic import (
 )
 
 from controller.errors import ProblemError
+from controller.keepout import FORMULATIONS, HOLDS
 from controller.options import SolverOptions
 from cosim.errors import ConfigError
 from cosim.scenario.problems import Layout, problem, structure_problems
@@ -135,7 +136,66 @@ class QuadraticPenaltyTable(Table):
     margin: Margin = 0.0
 
 
-Penalty = Annotated[GaussianPenaltyTable | QuadraticPenaltyTable, Field(discriminator="kind")]
+class BarrierPenaltyTable(Table):
+    """``[[controller.penalty]]`` with ``kind = "barrier"``: the relaxed log barrier on ``-C(x)``."""
+
+    kind: Literal["barrier"]
+    name: NonEmpty | None = None
+    constraint: Constraint
+    mu: positive("cost units per second, e.g. mu = 1e5")
+    delta: positive("C-units, below the cutoff, e.g. delta = 1")
+    cutoff: positive("C-units before the boundary where the barrier starts, e.g. cutoff = 2")
+
+
+Penalty = Annotated[GaussianPenaltyTable | QuadraticPenaltyTable | BarrierPenaltyTable, Field(discriminator="kind")]
+
+#: The keys of each formulation's parameters in a ``chosen`` table.
+CHOSEN_KEYS = {"quadratic": ("weight", "margin"), "barrier": ("mu", "delta", "cutoff")}
+
+
+class ChosenTable(Table):
+    """``[controller.constraint.chosen]``: the keep-out rule's choice, as written by a resolved
+    scenario; given, it is used as is (the run is reproduced without re-running the rule)."""
+
+    formulation: word(tuple(CHOSEN_KEYS))
+    weight: positive("cost units, e.g. weight = 1e5") | None = None
+    margin: positive("C-units, e.g. margin = 2") | None = None
+    mu: positive("cost units per second, e.g. mu = 1e5") | None = None
+    delta: positive("C-units, e.g. delta = 1") | None = None
+    cutoff: positive("C-units, e.g. cutoff = 2") | None = None
+
+    @model_validator(mode="after")
+    def _complete(self) -> ChosenTable:
+        wanted = CHOSEN_KEYS[self.formulation]
+        missing = [k for k in wanted if getattr(self, k) is None]
+        extra = [k for keys in CHOSEN_KEYS.values() for k in keys if k not in wanted and getattr(self, k) is not None]
+        if missing or extra:
+            raise problem(f"of formulation {self.formulation!r} needs exactly {', '.join(wanted)}"
+                          + (f"; missing {', '.join(missing)}" if missing else "")
+                          + (f"; {', '.join(extra)} belong to another formulation" if extra else ""))
+        return self
+
+    @property
+    def parameters(self) -> dict[str, float]:
+        """The chosen penalty's parameters by key."""
+        return {k: float(getattr(self, k)) for k in CHOSEN_KEYS[self.formulation]}
+
+
+class ConstraintTable(Table):
+    """``[[controller.constraint]]``: a state constraint ``expr <= 0`` that must hold; the keep-out
+    rule (controller.keepout) picks its penalty from the problem's scale."""
+
+    name: NonEmpty | None = None
+    expr: Constraint
+    hold: word(HOLDS)
+    formulation: word(FORMULATIONS) = "auto"
+    chosen: ChosenTable | None = None
+
+
+def _constraint_tables(value: Any, handler: Callable[[Any], Any]) -> Any:
+    if not isinstance(value, list) or not all(isinstance(p, dict) for p in value):
+        raise problem("must be [[controller.constraint]] tables (one per constraint)")
+    return handler(value)
 
 
 def _penalty_tables(value: Any, handler: Callable[[Any], Any]) -> Any:
@@ -188,6 +248,7 @@ class ControllerTable(Table):
     u_min: Bounds | None = None
     u_max: Bounds | None = None
     penalty: Annotated[list[Penalty], WrapValidator(_penalty_tables)] = Field(default_factory=list)
+    constraint: Annotated[list[ConstraintTable], WrapValidator(_constraint_tables)] = Field(default_factory=list)
     solver: SolverTable = Field(default_factory=SolverTable)
 
     @model_validator(mode="after")
@@ -320,7 +381,10 @@ LAYOUT = Layout(
         (): {None: _keys(Document)},
         ("plant",): PLANT_KEYS,
         ("controller",): {None: _keys(ControllerTable)},
-        ("controller", "penalty"): {"gaussian": _keys(GaussianPenaltyTable), "quadratic": _keys(QuadraticPenaltyTable)},
+        ("controller", "penalty"): {"gaussian": _keys(GaussianPenaltyTable), "quadratic": _keys(QuadraticPenaltyTable),
+                                    "barrier": _keys(BarrierPenaltyTable)},
+        ("controller", "constraint"): {None: _keys(ConstraintTable)},
+        ("controller", "constraint", "chosen"): {None: _keys(ChosenTable)},
         ("controller", "solver"): {None: _keys(SolverTable)},
         ("run",): {None: _keys(RunTable)},
         ("transport",): {None: _keys(TransportTable)},
@@ -328,7 +392,7 @@ LAYOUT = Layout(
         ("transport", "auth"): {None: _keys(AuthTable)},
         ("log",): {None: _keys(LogTable)},
     },
-    arrays=frozenset({("controller", "penalty")}),
+    arrays=frozenset({("controller", "penalty"), ("controller", "constraint")}),
 )
 
 

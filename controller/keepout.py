@@ -1,0 +1,309 @@
+"""Keep-out constraints: a penalty chosen from the problem's own scale, with the reasons.
+
+A constraint declared ``hold = "hard"`` is not tuned by hand: :func:`choose` picks a monotone
+penalty that starts *before* the boundary (quadratic or relaxed log barrier) and its
+parameters from the problem's scale, and says why in words. The rule and its justification
+are in docs/derivation.md, section "Keep-out rule"; in short, for each constraint ``C``:
+
+1. **Where the loop meets the constraint.** Boundary points ``b`` (``C(b) = 0``): the
+   reference samples and the start projected onto the boundary by Newton steps along
+   ``grad C``, and the far side of the forbidden set along the same rays where it has one.
+2. **The push to resist.** Near the boundary the terminal co-state ``lam(T) = 2 P (x - x_ref)``
+   drives the state toward the reference; over the horizon the penalty adds about
+   ``Tp kappa'(C) grad C`` to the co-state. The penalty wins when its slope at the boundary
+   exceeds ``S = 2 lmax(P) e / (Tp |grad C|)``, ``e`` the largest distance from a boundary
+   point to a reference sample. The slope is set to ``SLOPE_FACTOR S``.
+3. **How early it starts (the reach).** At a boundary point the state moves at
+   ``v = |f(b) + g(b) u|`` with the unconstrained control law at ``lam = 2 P (b - x_ref)``;
+   the zone ``-reach <= C <= 0`` must be several samples deep (``SAMPLES_DEEP v Ts |grad C|``)
+   so that the penalty is seen before the boundary is crossed, and must leave the
+   reference outside (``<= REACH_CAP`` of the reference's clearance ``min -C(x_ref)``), else
+   it biases tracking; it is at least ``REACH_FLOOR`` of the clearance.
+4. **Selection.** Roots are selected feasible-first (solver mode ``"feasible"``) once the warm
+   path comes within two reaches of a constraint.
+
+Quadratic ``w max(0, C + m)^2``: ``m = reach``, ``w = slope / (2 m)``. Barrier: cutoff
+``c = reach``, ``delta = c / 2``, ``mu = slope c / 3`` (its slope at the boundary is ``3 mu / c``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from controller.errors import ProblemError
+from controller.problem import BarrierPenalty, OptimalControlProblem, QuadraticPenalty, StateFunction
+
+#: How a constraint may be held: ``"hard"``, kept out from every start (the rule below).
+HOLDS = ("hard",)
+#: Formulations a keep-out constraint can take; ``"auto"`` lets the rule pick.
+FORMULATIONS = ("auto", "quadratic", "barrier")
+#: What ``"auto"`` picks: the quadratic (measured: the same keep-out, lower p99; docs/derivation.md).
+AUTO = "quadratic"
+#: Penalty slope at the boundary, in units of the push S.
+SLOPE_FACTOR = 3.0
+#: The zone is at least this many samples of travel deep.
+SAMPLES_DEEP = 2.0
+#: The reach leaves the reference out of the zone: at most this fraction of its clearance...
+REACH_CAP = 0.8
+#: ... and is at least this fraction of it.
+REACH_FLOOR = 0.25
+#: Feasible-first selection starts when the warm path is within this many reaches.
+NEAR_REACHES = 2.0
+#: Reference samples the rule looks at.
+REFERENCE_SAMPLES = 64
+
+
+@dataclass(frozen=True)
+class KeepOut:
+    """A state constraint ``C(x) <= 0`` that must hold (``hold = "hard"``).
+
+    Parameters
+    ----------
+    constraint : callable
+        ``C(x)`` on floats, arrays and CasADi symbols.
+    name : str
+    formulation : {"auto", "quadratic", "barrier"}
+    """
+
+    constraint: StateFunction
+    name: str = "constraint"
+    formulation: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.formulation not in FORMULATIONS:
+            raise ProblemError(
+                f"constraint {self.name!r}: formulation must be one of {FORMULATIONS}, got {self.formulation!r}"
+            )
+
+
+@dataclass(frozen=True)
+class Scale:
+    """What the rule measured of one constraint in its problem.
+
+    Attributes
+    ----------
+    error : float
+        ``e``: largest distance from a boundary point to a reference sample [state units].
+    speed : float
+        ``v``: largest ``|f + g u|`` at a boundary point [state units / s].
+    clearance : float
+        ``min_j -C(x_ref(t_j))`` [C-units]; <= 0 if the reference enters.
+    gradient : float
+        Smallest ``|grad C|`` at the boundary points [C-units / state unit].
+    push : float
+        ``S = 2 lmax(P) e / (Tp |grad C|)`` [cost / (s C-unit)].
+    """
+
+    error: float
+    speed: float
+    clearance: float
+    gradient: float
+    push: float
+
+
+@dataclass(frozen=True)
+class Choice:
+    """The penalty the rule chose for one keep-out constraint, and why.
+
+    Attributes
+    ----------
+    name : str
+    formulation : {"quadratic", "barrier"}
+    parameters : dict
+        ``{"weight", "margin"}`` or ``{"mu", "delta", "cutoff"}``: the penalty's own keys.
+    reach : float
+        Where the penalty starts, C-units before the boundary.
+    slope : float
+        Its slope at the boundary [cost / (s C-unit)].
+    scale : Scale or None
+        What was measured (``None`` when the parameters were given, e.g. loaded back).
+    reasons : tuple of str
+        The choice in words.
+    """
+
+    name: str
+    formulation: str
+    parameters: dict[str, float]
+    reach: float
+    slope: float
+    scale: Scale | None
+    reasons: tuple[str, ...]
+
+    def penalty(self, constraint: StateFunction) -> QuadraticPenalty | BarrierPenalty:
+        """The penalty on ``constraint``."""
+        if self.formulation == "quadratic":
+            return QuadraticPenalty(constraint, self.parameters["weight"], self.parameters["margin"], self.name)
+        return BarrierPenalty(constraint, self.parameters["mu"], self.parameters["delta"], self.parameters["cutoff"],
+                              self.name)
+
+    @classmethod
+    def given(cls, name: str, formulation: str, parameters: dict[str, float]) -> Choice:
+        """A choice made before (a ``chosen`` table loaded back): the same penalty, no measurement."""
+        if formulation == "quadratic":
+            reach, slope = parameters["margin"], 2 * parameters["weight"] * parameters["margin"]
+        else:
+            reach, slope = parameters["cutoff"], parameters["mu"] * (2 / parameters["delta"] - 1 / parameters["cutoff"])
+        return cls(name, formulation, dict(parameters), float(reach), float(slope), None,
+                   ("parameters as chosen before (the scenario's chosen table)",))
+
+
+def parameters_of(formulation: str, reach: float, slope: float) -> dict[str, float]:
+    """The penalty parameters with boundary slope ``slope`` starting ``reach`` C-units before the boundary."""
+    if formulation == "quadratic":
+        return {"weight": slope / (2 * reach), "margin": reach}
+    return {"mu": slope * reach / 3, "delta": reach / 2, "cutoff": reach}
+
+
+def choose(problem: OptimalControlProblem, keepouts: tuple[KeepOut, ...], x0: np.ndarray,
+           span: float) -> tuple[Choice, ...]:
+    """Penalties for ``keepouts`` from the scale of ``problem`` (see the module docstring).
+
+    Parameters
+    ----------
+    problem : OptimalControlProblem
+        The problem without the keep-out penalties (its other penalties are ignored here).
+    keepouts : tuple of KeepOut
+    x0 : ndarray, shape (nx,)
+        The start, whose projection onto each boundary is a place the loop may meet it.
+    span : float
+        The reference is sampled over ``[0, span]`` [s] (the run's duration).
+
+    Returns
+    -------
+    tuple of Choice
+        One per keep-out, in order.
+    """
+    from controller.derivation import derive
+
+    base = replace(problem, penalties=())
+    equations = derive(base)
+    times = np.linspace(0.0, max(span, problem.Tp), REFERENCE_SAMPLES)
+    refs = [equations.reference(t) for t in times]
+    x_ref = np.array([np.asarray(r[0], dtype=float).ravel() for r in refs])
+    u_ref = np.array([np.asarray(r[1], dtype=float).ravel() for r in refs])
+    return tuple(_choose_one(problem, k, x_ref, u_ref, np.asarray(x0, dtype=float)) for k in keepouts)
+
+
+def _choose_one(problem: OptimalControlProblem, keepout: KeepOut, x_ref: np.ndarray, u_ref: np.ndarray,
+                x0: np.ndarray) -> Choice:
+    C = keepout.constraint
+    clearance = float(min(-float(C(r)) for r in x_ref))
+    points = [(_project(C, r), j) for j, r in enumerate(x_ref)] + [(_project(C, x0), None)]
+    points += [(_far_side(C, b, r), j) for b, j in points[:-1] if b is not None for r in [x_ref[j]]]
+    boundary = [(b, j) for b, j in points if b is not None]
+    if not boundary:
+        raise ProblemError(f"constraint {keepout.name!r}: no boundary point C(x) = 0 found from the reference or x0; "
+                           "is C(x) <= 0 everywhere near them?")
+    gradient = min(float(np.linalg.norm(_gradient(C, b))) for b, _ in boundary)
+    error, speed = 0.0, 0.0
+    for b, _ in boundary:
+        distances = np.linalg.norm(x_ref - b, axis=1)
+        j = int(np.argmax(distances))
+        error = max(error, float(distances[j]))
+        speed = max(speed, _speed(problem, b, x_ref[j], u_ref[j]))
+    lmax_P = float(np.linalg.eigvalsh(problem.P).max())
+    push = 2 * lmax_P * error / (problem.Tp * max(gradient, 1e-12))
+    slope = SLOPE_FACTOR * push
+    travel = SAMPLES_DEEP * speed * problem.Ts * gradient
+    reasons = [
+        f"boundary met {error:.3g} from the reference (largest distance from a boundary point to it), "
+        f"lmax(P) = {lmax_P:.3g}, Tp = {problem.Tp:.3g} s, |grad C| >= {gradient:.3g}: "
+        f"push S = 2 lmax(P) e / (Tp |grad C|) = {push:.3g}; slope at the boundary {SLOPE_FACTOR:g} S = {slope:.3g}",
+    ]
+    if clearance > 0:
+        low, high = REACH_FLOOR * clearance, REACH_CAP * clearance
+        reach = min(max(travel, low), high)
+        why = ("the travel" if low <= travel <= high else
+               f"{REACH_FLOOR:g} of the clearance (travel is less)" if travel < low else
+               f"capped at {REACH_CAP:g} of the clearance (travel {travel:.3g} is more: the zone may be crossed "
+               "within fewer samples than wanted; feasible-first selection covers the rest)")
+        reasons.append(
+            f"reach {reach:.3g} C-units = {why}; travel = {SAMPLES_DEEP:g} samples at speed {speed:.3g} "
+            f"(|f + g u| at the boundary) = {travel:.3g}; the reference keeps {clearance:.3g} C-units of clearance"
+        )
+    else:
+        reach = max(travel, 1e-3)
+        reasons.append(
+            f"reach {reach:.3g} C-units = {SAMPLES_DEEP:g} samples of travel at speed {speed:.3g}; WARNING: the "
+            f"reference itself enters the forbidden set (clearance {clearance:.3g}): tracking and keep-out conflict"
+        )
+    formulation = AUTO if keepout.formulation == "auto" else keepout.formulation
+    parameters = parameters_of(formulation, reach, slope)
+    reasons.append(
+        f"{formulation} ({'the rule picks it: same keep-out as the barrier, lower p99' if keepout.formulation == 'auto' else 'as asked'}): "
+        + ", ".join(f"{k} = {v:.4g}" for k, v in parameters.items())
+    )
+    scale = Scale(error=error, speed=speed, clearance=clearance, gradient=gradient, push=push)
+    return Choice(keepout.name, formulation, parameters, reach, slope, scale, tuple(reasons))
+
+
+def solver_settings(choices: tuple[Choice, ...]) -> dict[str, Any]:
+    """The solver options keep-out constraints ask for: feasible-first selection near them."""
+    if not choices:
+        return {}
+    return {"mode": "feasible", "candidate_margin": NEAR_REACHES * max(c.reach for c in choices)}
+
+
+# --- geometry on floats ----------------------------------------------------------------------
+
+
+def _gradient(C: StateFunction, x: np.ndarray) -> np.ndarray:
+    """``grad C`` (nx,) by central differences."""
+    g = np.empty(x.size)
+    for i in range(x.size):
+        h = 1e-6 * (1.0 + abs(x[i]))
+        e = np.zeros(x.size)
+        e[i] = h
+        g[i] = (float(C(x + e)) - float(C(x - e))) / (2 * h)
+    return g
+
+
+def _project(C: StateFunction, x: np.ndarray, iterations: int = 30) -> np.ndarray | None:
+    """A point on ``C = 0`` near ``x`` by Newton steps along ``grad C``; None if none is found."""
+    y = np.array(x, dtype=float)
+    scale = 1.0 + float(np.abs(y).max())
+    for _ in range(iterations):
+        c = float(C(y))
+        if abs(c) <= 1e-10 * scale:
+            return y
+        g = _gradient(C, y)
+        gg = float(g @ g)
+        if not np.isfinite(c) or gg == 0.0:
+            return None
+        y = y - c * g / gg
+    return y if abs(float(C(y))) <= 1e-6 * scale else None
+
+
+def _far_side(C: StateFunction, b: np.ndarray, r: np.ndarray) -> np.ndarray | None:
+    """Where the ray from ``r`` through the boundary point ``b`` leaves the forbidden set, if it does."""
+    d = b - r
+    length = float(np.linalg.norm(d))
+    if length == 0.0:
+        return None
+    inside = b + 1e-6 * d
+    if float(C(inside)) <= 0:
+        return None
+    lo = 1e-6
+    for hi in np.geomspace(1e-3, 1e3, 60):
+        if float(C(b + hi * d)) <= 0:
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                if float(C(b + mid * d)) > 0:
+                    lo = mid
+                else:
+                    hi = mid
+            return b + hi * d
+        lo = hi
+    return None
+
+
+def _speed(problem: OptimalControlProblem, b: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray) -> float:
+    """``|f(b) + g(b) u|`` with the control law at the terminal co-state ``2 P (b - x_ref)``."""
+    f = np.asarray(problem.model.f(b), dtype=float)
+    g = np.asarray(problem.model.g(b), dtype=float)
+    lam = 2 * problem.P @ (b - x_ref)
+    u = u_ref - 0.5 * np.linalg.solve(problem.R, g.T @ lam)
+    u = np.clip(u, problem.u_min, problem.u_max)
+    return float(np.linalg.norm(f + g @ u))
