@@ -8,6 +8,8 @@ Usable on any user model: ``cosim check SCENARIO.toml`` runs both at the scenari
 - :func:`check_costate`: the co-state at the start of the horizon equals the gradient
   of the optimal cost with respect to the measured state, ``lam(t_k) = dJ*/dx_k`` (the
   adjoint gradient), by central differences of re-solved problems.
+- :func:`predicted_margin`: the constraint margin of a predicted horizon between its nodes,
+  the Python twin of the compiled driver's fine-grid check (``ControlResult.predicted_margin``).
 """
 from __future__ import annotations
 
@@ -139,3 +141,54 @@ def check_costate(problem: OptimalControlProblem, t: float, x: np.ndarray, optio
     lam0 = base.lam[0]
     error = float(np.max(np.abs(lam0 - gradient)) / max(1.0, np.max(np.abs(gradient))))
     return CostateCheck(lam0=lam0, gradient=gradient, relative_error=error, status=base.status)
+
+
+def predicted_margin(equations: PMPEquations, t: np.ndarray, x: np.ndarray, lam: np.ndarray,
+                     substeps: int = 8) -> float:
+    """The constraint margin of a predicted horizon, evaluated finely between its nodes.
+
+    Each interval ``[t_i, t_{i+1}]`` is integrated from the node ``(x_i, lam_i)`` with
+    ``substeps`` RK4 steps of the canonical field (as posed), and the constraints are
+    evaluated at every RK4 stage point and at the nodes, as the compiled driver does for
+    ``ControlResult.predicted_margin``; this is its independent check in Python.
+
+    Parameters
+    ----------
+    equations : PMPEquations
+    t : ndarray, shape (N+1,)
+        Node times [s].
+    x, lam : ndarray, shape (N+1, nx)
+        Predicted state and co-state at the nodes.
+    substeps : int
+        RK4 steps per interval.
+
+    Returns
+    -------
+    float
+        ``min -max_i C_i`` over the evaluated points [C-units]; ``inf`` without constraints.
+    """
+    if equations.nc == 0:
+        return float("inf")
+    par = (1.0, 1.0)
+    worst = -np.inf
+
+    def visit(z: np.ndarray) -> None:
+        nonlocal worst
+        worst = max(worst, float(np.max(np.array(equations.constraint(z[: equations.nx])))))
+
+    def F(tt: float, z: np.ndarray) -> np.ndarray:
+        visit(z)
+        return np.array(equations.field(tt, z, par)).ravel()
+
+    for i in range(len(t) - 1):
+        z = np.concatenate([x[i], lam[i]])
+        h = (t[i + 1] - t[i]) / substeps
+        for m in range(substeps):
+            tm = t[i] + m * h
+            k1 = F(tm, z)
+            k2 = F(tm + h / 2, z + h / 2 * k1)
+            k3 = F(tm + h / 2, z + h / 2 * k2)
+            k4 = F(tm + h, z + h * k3)
+            z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    visit(np.concatenate([x[-1], lam[-1]]))
+    return -worst

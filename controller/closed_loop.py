@@ -44,6 +44,8 @@ class ClosedLoopResult:
     status : ndarray of str, shape (K,)
     fallback : ndarray of bool, shape (K,)
     candidate : ndarray of str, shape (K,)
+    predicted_margin : ndarray, shape (K,)
+        Each sample's predicted-path margin (``ControlResult.predicted_margin``).
     results : list of ControlResult
         The full per-sample results (horizon solutions included).
     """
@@ -58,6 +60,7 @@ class ClosedLoopResult:
     status: np.ndarray
     fallback: np.ndarray
     candidate: np.ndarray
+    predicted_margin: np.ndarray
     results: list[ControlResult]
 
     @property
@@ -68,7 +71,8 @@ class ClosedLoopResult:
     @property
     def metrics(self) -> RunMetrics:
         """Tracking error, constraint margin, solve-time statistics and counts of the run."""
-        return RunMetrics.of(self.x[:-1], self.x_ref, self.constraint, self.solve_time, self.fallback, self.status)
+        return RunMetrics.of(self.x[:-1], self.x_ref, self.constraint, self.solve_time, self.fallback, self.status,
+                             predicted_margin=self.predicted_margin)
 
 
 def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, duration: float,
@@ -111,6 +115,7 @@ def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, dura
         status=np.array([r.status for r in results], dtype=str),
         fallback=np.array([r.fallback for r in results], dtype=bool),
         candidate=np.array([r.candidate for r in results], dtype=str),
+        predicted_margin=np.array([r.predicted_margin for r in results], dtype=float),
         results=results,
     )
 

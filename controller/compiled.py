@@ -34,7 +34,7 @@ SCALARS = (
     "B_T", "B_TS", "B_SUBSTEPS", "B_EVAL_SUBSTEPS", "B_TOL", "B_MAX_ITER", "B_MAX_HALV",
     "B_TIME_BUDGET", "B_MODE", "B_HOM_STEPS", "B_RESET",
     "B_STATUS", "B_ITER", "B_RESIDUAL", "B_COST", "B_CANDIDATE", "B_FALLBACK", "B_SOLVE_NS",
-    "B_MARGIN", "B_WARM_VALID", "B_HOM_VALID", "B_NEAR", "B_ALT_VALID",
+    "B_MARGIN", "B_WARM_VALID", "B_HOM_VALID", "B_NEAR", "B_ALT_VALID", "B_PRED_MARGIN",
 )
 
 # The codes the buffer carries, each a position in one table here; the header turns every

@@ -46,7 +46,7 @@ SLOPE_FACTOR = 3.0
 #: The zone is at least this many samples of travel deep.
 SAMPLES_DEEP = 2.0
 #: The reach leaves the reference out of the zone: at most this fraction of its clearance...
-REACH_CAP = 0.8
+REACH_CAP = 0.6
 #: ... and is at least this fraction of it.
 REACH_FLOOR = 0.25
 #: Feasible-first selection starts when the warm path is within this many reaches.

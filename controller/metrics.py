@@ -119,6 +119,12 @@ class RunMetrics:
         Samples per solver status.
     constraints : tuple of ConstraintMetrics
         Each constraint's margin and violations, in the problem's order.
+    predicted_margin : float
+        ``min_k`` of each sample's predicted-path margin (``ControlResult.predicted_margin``:
+        every constraint along the horizon, evaluated finely): > 0 the predicted paths kept
+        out too; NaN where the run does not carry it.
+    predicted_violations : int
+        Samples whose predicted path entered a forbidden region.
     """
 
     samples: int
@@ -131,6 +137,17 @@ class RunMetrics:
     deadline_misses: int = 0
     statuses: dict[str, int] = field(default_factory=dict)
     constraints: tuple[ConstraintMetrics, ...] = ()
+    predicted_margin: float = float("nan")
+    predicted_violations: int = 0
+
+    @property
+    def predicted_verdict(self) -> str:
+        """In words: whether the predicted paths kept out too (empty if the run does not carry them)."""
+        if not np.isfinite(self.predicted_margin) and not np.isinf(self.predicted_margin):
+            return ""
+        if self.predicted_violations == 0:
+            return f"kept out: min margin {self.predicted_margin:.3g}"
+        return f"ENTERED: min margin {self.predicted_margin:.3g}, {self.predicted_violations} predictions inside"
 
     @classmethod
     def empty(cls) -> RunMetrics:
@@ -149,6 +166,7 @@ class RunMetrics:
         status: np.ndarray,
         deadline_miss: np.ndarray | None = None,
         constraint_names: Sequence[str] | None = None,
+        predicted_margin: np.ndarray | None = None,
     ) -> RunMetrics:
         """The metrics of K controlled samples.
 
@@ -165,6 +183,8 @@ class RunMetrics:
         deadline_miss : ndarray of bool, shape (K,), optional
         constraint_names : sequence of str, optional
             The nc constraints' names (default ``C1 ... Cnc``).
+        predicted_margin : ndarray, shape (K,), optional
+            Each sample's predicted-path margin; NaN entries (not checked) are skipped.
         """
         errors = tracking_errors(x, x_ref)
         errors = errors[np.isfinite(errors)]
@@ -188,4 +208,14 @@ class RunMetrics:
             deadline_misses=0 if deadline_miss is None else int(np.count_nonzero(deadline_miss)),
             statuses=dict(sorted(Counter(status.tolist()).items())),
             constraints=each,
+            **_predicted(predicted_margin),
         )
+
+
+def _predicted(margin: np.ndarray | None) -> dict[str, float | int]:
+    """The predicted-path fields of :class:`RunMetrics` from the per-sample margins (K,)."""
+    m = np.zeros(0) if margin is None else np.asarray(margin, dtype=float)
+    m = m[~np.isnan(m)]
+    if m.size == 0:
+        return {}
+    return {"predicted_margin": float(m.min()), "predicted_violations": int(np.count_nonzero(m < 0))}

@@ -79,6 +79,7 @@ class PMPController:
             u_hat=self._u_nodes.copy(),
             x_ref=self._x_ref.copy(),
             constraint=self._constraint.copy(),
+            predicted_margin=float(buffer[o["B_PRED_MARGIN"]]),
         )
         self.last = result
         return result

@@ -56,6 +56,10 @@ class ControlResult:
     optimizer_time_ns : int
         Wall time of the numerical optimizer's call alone [ns], for methods that wrap one in
         more work (do-mpc's IPOPT inside ``make_step``); -1 where the solve is the whole call.
+    predicted_margin : float
+        ``min -max_i C_i`` along the predicted path, evaluated finely between the nodes
+        (controller.check.predicted_margin); ``>= 0``: the predicted path keeps out too.
+        ``inf`` without constraints, NaN where the method does not check it.
     """
 
     u: np.ndarray
@@ -74,6 +78,7 @@ class ControlResult:
     x_ref: np.ndarray
     constraint: np.ndarray
     optimizer_time_ns: int = -1
+    predicted_margin: float = float("nan")
 
     @property
     def success(self) -> bool:

@@ -4,7 +4,8 @@ Runs before any process starts and on any user model: the scenario is loaded (ev
 checked), its plant is opened once (an FMU's mapping checked against the controller's states
 and inputs: ``cosim check --plant fmu:X.fmu`` checks a plant swap), the PMP equations are derived, the field is compared with finite differences
 of the Hamiltonian and the co-state with finite differences of the optimal cost, both at
-the scenario's initial state.
+the scenario's initial state. For each keep-out constraint (``hold = "hard"``) it reports
+the penalty the keep-out rule chose, its parameters and why (controller/keepout.py).
 """
 from __future__ import annotations
 
@@ -48,6 +49,12 @@ def main(args: argparse.Namespace) -> int:
         "lam0": costate.lam0.tolist(),
         "dJ_dx0": costate.gradient.tolist(),
         "solver_status": costate.status,
+        "keep_out": [
+            {"name": c.name, "formulation": c.choice.formulation, "parameters": c.choice.parameters,
+             "reach": c.choice.reach, "slope": c.choice.slope, "reasons": list(c.choice.reasons)}
+            for c in scenario.constraints
+        ],
+        "solver_mode": scenario.solver.mode,
         "ok": ok,
     }
     if args.json:
@@ -60,5 +67,10 @@ def main(args: argparse.Namespace) -> int:
         print(f"field vs dH       {field.relative_error:.2e} relative (derived x', lam' vs differences of H)")
         print(f"co-state vs dJ*   {costate.relative_error:.2e} relative (lam(t0) {costate.lam0} "
               f"vs dJ*/dx0 {costate.gradient})")
+        for c in scenario.constraints:
+            parameters = ", ".join(f"{k} = {v:.4g}" for k, v in c.choice.parameters.items())
+            print(f"keep out {c.name:<8} {c.choice.formulation}: {parameters} (solver mode {scenario.solver.mode}, "
+                  f"roots compete within {scenario.solver.candidate_margin:.3g} C-units)")
+            print("\n".join(f"  because         {reason}" for reason in c.choice.reasons))
         print("result            " + ("ok" if ok else f"FAILED (threshold {THRESHOLD:g})"))
     return 0 if ok else 1

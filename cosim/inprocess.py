@@ -77,7 +77,7 @@ class SimulationResult:
         """Tracking error, constraint margins (by the scenario's names), solve-time statistics, fallbacks."""
         loop = self.loop
         return RunMetrics.of(loop.x[:-1], loop.x_ref, loop.constraint, loop.solve_time, loop.fallback, loop.status,
-                             constraint_names=self.scenario.constraint_names)
+                             constraint_names=self.scenario.constraint_names, predicted_margin=loop.predicted_margin)
 
     def save(self, path: str | os.PathLike[str], run_id: str = "inprocess") -> Path:
         """Write the run as the MCAP log a zenoh run of the same scenario writes; return the path."""

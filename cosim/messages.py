@@ -67,6 +67,7 @@ SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
         ("x_ref", "double", True),         # (nx,) x_ref(t_k)
         ("constraint", "double", True),    # (nc,) C_i(x_k); <= 0 is admissible
         ("candidate", "string", False),    # which root won (constraint-respecting mode)
+        ("predicted_margin", "double", True),  # (1,) margin of the predicted path, finely evaluated; () if unknown
     ],
     # Controller -> log, the horizon solution behind Control k (time-major, flattened).
     "HorizonSolution": [
@@ -198,6 +199,7 @@ def control(run_id: str, k: int, Ts: float, result: ControlResult):
         status=result.status, message=result.message, residual=float(result.residual),
         fallback=bool(result.fallback), cost=float(result.cost), x_ref=result.x_ref.tolist(),
         constraint=result.constraint.tolist(), candidate=result.candidate,
+        predicted_margin=[] if np.isnan(result.predicted_margin) else [float(result.predicted_margin)],
     )
 
 

@@ -53,8 +53,8 @@ def error(text: str, base_dir: Path | None = None) -> str:
 # --- the paper's scenario ------------------------------------------------------------------
 
 
-def test_default_scenario_is_the_papers_example():
-    s = load_scenario()
+def test_the_paper_scenario_is_the_papers_example():
+    s = load_scenario("paper")
     p = s.problem
     assert s.name == "paper"
     assert isinstance(p.model, LotkaVolterra)
@@ -74,13 +74,13 @@ def test_default_scenario_is_the_papers_example():
 
 def test_default_reference_is_eq_28():
     t = np.linspace(0.0, 2 * np.pi, 17)
-    xr = load_scenario().problem.x_ref(t)
+    xr = load_scenario("paper").problem.x_ref(t)
     np.testing.assert_allclose(xr[0], 10 * np.cos(t) + 100, rtol=1e-15)
     np.testing.assert_allclose(xr[1], 10 * np.sin(t) + 50, rtol=1e-15)
 
 
 def test_default_penalty_is_eq_24_on_the_disk_23():
-    (penalty,) = load_scenario().problem.penalties
+    (penalty,) = load_scenario("paper").problem.penalties
     assert isinstance(penalty, GaussianPenalty)
     assert (penalty.a, penalty.b) == (5e5, 10.0)
     C = penalty.constraint
@@ -90,7 +90,7 @@ def test_default_penalty_is_eq_24_on_the_disk_23():
 
 
 def test_default_plant_and_solver():
-    s = load_scenario()
+    s = load_scenario("paper")
     assert isinstance(s.plant, PlantSpec)
     assert (s.plant.kind, s.plant.model, s.plant.rtol, s.plant.atol) == (
         "python", "plants.lotka_volterra:LotkaVolterra", 1e-10, 1e-10,
@@ -157,7 +157,7 @@ def test_with_overrides(tmp_path, monkeypatch):
     (tmp_path / "models").mkdir()
     shutil.copy(build_fmu("lotka_volterra"), tmp_path / "models" / "lv.fmu")
     monkeypatch.chdir(tmp_path)
-    s = load_scenario()
+    s = load_scenario("paper")
     mapping = {"plant.states": {"prey": "x1", "predator": "x2"}, "plant.inputs": {"u_prey": "u1", "u_predator": "u2"}}
     o = s.with_overrides({"run.duration": 20.0, "run.mode": "realtime", "log.path": "run.mcap",
                           "plant": "fmu:models/lv.fmu", **mapping})
@@ -188,15 +188,15 @@ def test_with_overrides(tmp_path, monkeypatch):
 )
 def test_bad_overrides(override, words):
     with pytest.raises(ConfigError) as info:
-        load_scenario().with_overrides(override)
+        load_scenario("paper").with_overrides(override)
     assert words in str(info.value)
     with pytest.raises(ConfigError) as again:
-        load_scenario(None, override)
+        load_scenario("paper", override)
     assert str(again.value) == str(info.value)
 
 
 def test_dotted_overrides_reach_every_kind_of_place():
-    s = load_scenario(None, {
+    s = load_scenario("paper", {
         "run.x0": [30, 45], "controller.P": [100, 350], "controller.penalty.0.a": 1e4, "plant.params.alpha": 0.26,
         "controller.solver.substeps": 4, "transport.timeout_s": 3.0,
     })  # fmt: skip
@@ -207,7 +207,7 @@ def test_dotted_overrides_reach_every_kind_of_place():
     assert s.solver.substeps == 4 and s.transport.timeout_s == 3.0
     appended = s.with_overrides({"controller.penalty.1": {"kind": "quadratic", "constraint": "x1 - 200", "weight": 1.0}})
     assert [p.name for p in appended.problem.penalties] == ["disk", "C2"]
-    created = load_scenario(None, {"log.chunk_size": 4096})  # the paper's [log] has no chunking: the default goes
+    created = load_scenario("paper", {"log.chunk_size": 4096})  # the paper's [log] has no chunking: the default goes
     assert created.log.chunk_size == 4096 and created.log.chunk_duration is None
 
 
@@ -236,7 +236,7 @@ def test_overrides_are_recorded_and_rebuild_the_same_scenario(tmp_path, monkeypa
 
 
 def test_plant_shorthand_keeps_the_scenarios_settings():
-    fmu = load_scenario(None, {"plant": {"kind": "fmu", "path": "builtin:lotka_volterra", "states": {"predator": "x2", "prey": "x1"},
+    fmu = load_scenario("paper", {"plant": {"kind": "fmu", "path": "builtin:lotka_volterra", "states": {"predator": "x2", "prey": "x1"},
                                          "interface": "me", "rtol": 1e-9}})
     other = fmu.with_overrides({"plant": "fmu:builtin:lotka_volterra"})
     assert (other.plant.states, other.plant.interface, other.plant.rtol) == ({"prey": "x1", "predator": "x2"}, "me", 1e-9)
@@ -285,7 +285,7 @@ def test_files_in_overrides_resolve_against_the_working_directory(tmp_path, monk
     (tmp_path / "models").mkdir()
     (tmp_path / "models" / "pendulum.py").write_text(MODEL_FILE)
     monkeypatch.chdir(tmp_path)
-    s = load_scenario(None, {"transport.listen": ["tls/127.0.0.1:7447"], "transport.tls.root_ca": "ca.pem"})
+    s = load_scenario("paper", {"transport.listen": ["tls/127.0.0.1:7447"], "transport.tls.root_ca": "ca.pem"})
     assert s.transport.tls.root_ca == tmp_path / "ca.pem"
     assert s.overrides[1] == ("transport.tls.root_ca", str(tmp_path / "ca.pem"))
     folder = tmp_path / "elsewhere"
@@ -408,7 +408,7 @@ def test_misspelt_keys_are_named_with_the_right_one(old, new, words):
         ("duration = 6.283185307179586", "duration = -1.0", "[run] duration must be a positive number"),
         ('mode = "lockstep"', 'mode = "lockstpe"', "[run] mode = 'lockstpe' must be one of ('lockstep', 'realtime'); did you mean 'lockstep'?"),
         ('u_ref = "feedforward"', 'u_ref = "feedfoward"', "[controller] u_ref = 'feedfoward' is not one of ('feedforward', 'zero'); did you mean 'feedforward'?"),
-        ('kind = "gaussian"', 'kind = "gauss"', "kind = 'gauss' must be one of ('gaussian', 'quadratic'); did you mean 'gaussian'?"),
+        ('kind = "gaussian"', 'kind = "gauss"', "kind = 'gauss' must be one of ('gaussian', 'quadratic', 'barrier'); did you mean 'gaussian'?"),
         ("\na = 5e5", "\na = -5e5", "[[controller.penalty]] number 1 a must be a positive number"),
         ("[controller.solver]", '[controller.solver]\nmethod = "newton"', "[controller.solver] solver method must be one of"),
         ("[controller.solver]", '[controller.solver]\nsubsteps = "two"', "[controller.solver] solver option substeps must be an integer"),
@@ -682,7 +682,7 @@ dictionary_file = "users.txt"
 def test_log_options():
     s = parse(edit('dir = "logs"', 'dir = "out"\npath = "run.mcap"\nchunk_size = 65536'))
     assert (s.log.dir, s.log.path, s.log.chunk_size, s.log.chunk_duration) == (Path("out"), Path("run.mcap"), 65536, None)
-    assert load_scenario().log.chunk_duration == 0.1
+    assert load_scenario("paper").log.chunk_duration == 0.1
     assert "either chunk_size (bytes) or chunk_duration" in error(edit('dir = "logs"', "chunk_size = 10\nchunk_duration = 0.1"))
     assert "[log] chunk_size must be an integer number of bytes >= 1" in error(edit('dir = "logs"', "chunk_size = -1"))
 
@@ -720,7 +720,7 @@ def test_an_fmu_without_a_mapping_is_bound_by_name(tmp_path):
 def test_an_fmu_whose_names_differ_is_refused_with_its_variables_and_a_mapping_to_fill_in(tmp_path):
     fmu = _fmu_copy(tmp_path)
     with pytest.raises(ConfigError) as info:
-        load_scenario(None, {"plant": f"fmu:{fmu}"})  # the paper's states are prey, predator
+        load_scenario("paper", {"plant": f"fmu:{fmu}"})  # the paper's states are prey, predator
     message = str(info.value)
     assert message.startswith("[plant] lv.fmu has no variable named 'prey'")
     assert "Its outputs and locals: x1, x2" in message and "its inputs: u1, u2" in message
@@ -732,4 +732,4 @@ def test_an_fmu_mapping_of_the_wrong_size_is_refused_at_load(tmp_path):
     three = {"plant": f"fmu:{fmu}", "plant.states": {"prey": "x1", "predator": "x2", "third": "x1"},
              "plant.inputs": {"u_prey": "u1", "u_predator": "u2"}}
     with pytest.raises(ConfigError, match=r"states must map each of the controller's 2 states .* 'third' is not one"):
-        load_scenario(None, three)
+        load_scenario("paper", three)

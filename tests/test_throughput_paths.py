@@ -22,7 +22,7 @@ DURATION = 0.05
 
 @pytest.fixture(scope="module")
 def loop():
-    scenario = load_scenario(None).with_overrides({"run.duration": DURATION})
+    scenario = load_scenario("paper").with_overrides({"run.duration": DURATION})
     plant = open_plant(scenario.plant, scenario.base_dir)
     return scenario, simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0,
                               scenario.duration, scenario.Ts)

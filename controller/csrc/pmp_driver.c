@@ -708,12 +708,23 @@ static void write_sample_outputs(Ctx* c, const Outcome* out, int iterations) {
     b[B_SOLVE_NS] = 1e9 * elapsed(c);
 }
 
+/*
+ * The predicted path checked: the constraint margin of the applied nodes on the fine grid
+ * (eval_substeps RK4 steps per interval), written to B_PRED_MARGIN. A diagnostic run after
+ * the clock has stopped: it changes neither the control nor the warm starts.
+ */
+static void check_predicted_path(Ctx* c) {
+    double cost, margin = INFINITY;
+    if (NC > 0) evaluate(c, c->b + O_S, AS_POSED, c->eval_substeps, &cost, &margin);
+    c->b[B_PRED_MARGIN] = margin;
+}
+
 /* ---------------------------------------------------------------- entry point */
 
 /*
  * Solve one sample. Reads B_T, O_XK and the options from the buffer; writes the status,
- * counters, control, nodes, predicted inputs and the candidate report; keeps the warm
- * starts in the buffer.
+ * counters, control, nodes, predicted inputs, the candidate report and the predicted
+ * path's fine-grid margin; keeps the warm starts in the buffer.
  */
 void pmp_solve(double* b) {
     Ctx c;
@@ -734,4 +745,5 @@ void pmp_solve(double* b) {
     write_candidate_report(b, cand);
     const Outcome out = chosen >= 0 ? apply_root(&c, &cand[chosen], cand_S[chosen], chosen) : hold(&c, cand);
     write_sample_outputs(&c, &out, total_iterations(cand));
+    check_predicted_path(&c);
 }

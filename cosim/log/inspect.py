@@ -88,6 +88,7 @@ def format_summary(summary: LogSummary, given: bool = False) -> str:
         *(f"  {topic:<40} {count}" for topic, count in summary.channels.items()),
         f"tracking error    {m.tracking_error:.6g} (mean |x - x_ref|)",
         *(f"{c.name:<17} {c.verdict}" for c in m.constraints),
+        *([f"predicted paths   {m.predicted_verdict}"] if m.constraints and m.predicted_verdict else []),
         f"solve time [ms]   mean {s.mean * ms:.4g}  median {s.median * ms:.4g}  p99 {s.p99 * ms:.4g}  max {s.max * ms:.4g}",
         f"solver status     {', '.join(f'{k}: {v}' for k, v in m.statuses.items())}",
         f"fallbacks         {m.fallbacks}",

@@ -66,6 +66,8 @@ class RunLog:
         Of the solution behind the control; NaN where the control is a fallback (the shifted
         previous plan: no root was accepted that sample, so it has no residual or cost of its own).
     fallback, deadline_miss : ndarray of bool, shape (K,)
+    predicted_margin : ndarray, shape (K,)
+        Margin of each predicted path, finely evaluated (NaN where not logged).
     horizon_t : ndarray, shape (K, N+1)
         Horizon grid [s].
     x_hat, lam : ndarray, shape (K, N+1, nx)
@@ -111,6 +113,7 @@ class RunLog:
     end: RunEnd | None
     wall_time_ns: np.ndarray
     truncated: bool = False
+    predicted_margin: np.ndarray | None = None
 
     @property
     def samples(self) -> int:
@@ -127,7 +130,8 @@ class RunLog:
         """The run's metrics over its controlled rows (:class:`controller.metrics.RunMetrics`)."""
         rows = self.controlled
         return RunMetrics.of(self.x[rows], self.x_ref[rows], self.constraint[rows], self.solve_time[rows],
-                             self.fallback[rows], self.status[rows], self.deadline_miss, self.constraint_names)
+                             self.fallback[rows], self.status[rows], self.deadline_miss, self.constraint_names,
+                             None if self.predicted_margin is None else self.predicted_margin[rows])
 
     @property
     def constraint_names(self) -> tuple[str, ...]:
@@ -362,6 +366,7 @@ def _assemble(cols: _Columns, run_id: str, metadata: dict[str, dict[str, str]]) 
         cost=scalar(controls, "cost", np.nan, float),
         deadline_miss=scalar(states, "deadline_miss", False, bool),
         wall_time_ns=scalar(states, "wall_time_ns", 0, np.int64),
+        predicted_margin=matrix(controls, "predicted_margin", 1)[:, 0],
         horizon_t=horizon_t,
         x_hat=x_hat,
         lam=lam,

@@ -26,7 +26,15 @@ from cosim.scenario import schema
 from cosim.scenario.expressions import StateExpression, TimeVector, state_expression, time_vector
 from cosim.scenario.paths import FILE_KEYS, absolute, resolve
 from cosim.scenario.problems import kind
-from cosim.scenario.scenario import AuthConfig, ConstraintConfig, LogConfig, ModelRef, Scenario, TLSConfig, TransportConfig
+from cosim.scenario.scenario import (
+    AuthConfig,
+    ConstraintConfig,
+    LogConfig,
+    ModelRef,
+    Scenario,
+    TLSConfig,
+    TransportConfig,
+)
 from plants.errors import FMUError, ModelError, PlantConfigError
 from plants.fmu import map_by_name
 from plants.loading import construct, load_class

@@ -24,8 +24,8 @@ from cosim.scenario.overrides import apply_overrides, override_items
 from cosim.scenario.scenario import Scenario
 from cosim.scenario.schema import validate_document
 
-#: The scenario ``load_scenario(None)`` loads: the paper's example.
-DEFAULT_SCENARIO = "paper"
+#: The scenario ``load_scenario(None)`` and ``cosim run`` load: the paper's example with its disk held (Fig. 2).
+DEFAULT_SCENARIO = "paper_keepout"
 
 
 def shipped_scenarios() -> tuple[str, ...]:

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from controller.options import SolverOptions
 from controller.keepout import Choice
+from controller.options import SolverOptions
 from controller.problem import BarrierPenalty, GaussianPenalty, OptimalControlProblem, Penalty
 from cosim.jsonable import to_jsonable
 from cosim.scenario.expressions import StateExpression, TimeVector

@@ -73,6 +73,7 @@ class RunSummary:
             f"{self.total_s:.2f} s with process start)",
             f"  tracking error    {m.tracking_error:.6g} (mean |x - x_ref|)",
             *(f"  {c.name:<17} {c.verdict}" for c in m.constraints),
+            *([f"  predicted paths   {m.predicted_verdict}"] if m.constraints and m.predicted_verdict else []),
             f"  solve time        median {s.median * us:.1f} us, p99 {s.p99 * us:.1f} us, max {s.max * us:.1f} us "
             f"(mean {s.mean * us:.1f} us)",
             f"  fallbacks         {m.fallbacks}",
