@@ -192,25 +192,36 @@ def _choose_one(problem: OptimalControlProblem, keepout: KeepOut, x_ref: np.ndar
     clearance = float(min(-float(C(r)) for r in x_ref))
     points = [(_project(C, r), j) for j, r in enumerate(x_ref)] + [(_project(C, x0), None)]
     points += [(_far_side(C, b, r), j) for b, j in points[:-1] if b is not None for r in [x_ref[j]]]
-    boundary = [(b, j) for b, j in points if b is not None]
+    boundary, seen = [], set()
+    for b, j in points:  # each boundary point once (a box's projections coincide)
+        key = None if b is None else tuple(np.round(b, 9))
+        if key is not None and key not in seen:
+            seen.add(key)
+            boundary.append((b, j))
     if not boundary:
         raise ProblemError(f"constraint {keepout.name!r}: no boundary point C(x) = 0 found from the reference or x0; "
                            "is C(x) <= 0 everywhere near them?")
     gradient = min(float(np.linalg.norm(_gradient(C, b))) for b, _ in boundary)
-    error, speed = 0.0, 0.0
+    error, speed, push = 0.0, 0.0, 0.0
     for b, _ in boundary:
         distances = np.linalg.norm(x_ref - b, axis=1)
         j = int(np.argmax(distances))
         error = max(error, float(distances[j]))
-        speed = max(speed, _speed(problem, b, x_ref[j], u_ref[j]))
+        transition, integral, g = _linearised(problem, b, u_ref[j])
+        speed = max(speed, _speed(problem, b, x_ref[j], u_ref[j], transition, g))
+        # The input the terminal co-state asks for, against what a unit penalty slope over the
+        # horizon gives (both through g^T, R^-1): their ratio is the slope that balances them.
+        terminal = np.linalg.solve(problem.R, g.T @ transition.T @ (2 * problem.P @ (b - x_ref[j])))
+        penalty = np.linalg.solve(problem.R, g.T @ integral.T @ _gradient(C, b))
+        push = max(push, float(np.linalg.norm(terminal) / max(np.linalg.norm(penalty), 1e-300)))
     lmax_P = float(np.linalg.eigvalsh(problem.P).max())
-    push = 2 * lmax_P * error / (problem.Tp * max(gradient, 1e-12))
     slope = SLOPE_FACTOR * push
     travel = SAMPLES_DEEP * speed * problem.Ts * gradient
     reasons = [
-        f"boundary met {error:.3g} from the reference (largest distance from a boundary point to it), "
-        f"lmax(P) = {lmax_P:.3g}, Tp = {problem.Tp:.3g} s, |grad C| >= {gradient:.3g}: "
-        f"push S = 2 lmax(P) e / (Tp |grad C|) = {push:.3g}; slope at the boundary {SLOPE_FACTOR:g} S = {slope:.3g}",
+        f"boundary met up to e = {error:.3g} from the reference; the input the terminal co-state 2 P e asks "
+        f"for there, over the input a unit penalty slope gives over Tp = {problem.Tp:.3g} s (linearised): "
+        f"push S = {push:.3g} (2 lmax(P) e / (Tp |grad C|) = {2 * lmax_P * error / (problem.Tp * gradient):.3g} "
+        f"for a first-order model); slope at the boundary {SLOPE_FACTOR:g} S = {slope:.3g}",
     ]
     if clearance > 0:
         low, high = REACH_FLOOR * clearance, REACH_CAP * clearance
@@ -286,9 +297,9 @@ def _far_side(C: StateFunction, b: np.ndarray, r: np.ndarray) -> np.ndarray | No
     if float(C(inside)) <= 0:
         return None
     lo = 1e-6
-    for hi in np.geomspace(1e-3, 1e3, 60):
+    for hi in np.geomspace(1e-3, 1e3, 31):
         if float(C(b + hi * d)) <= 0:
-            for _ in range(60):
+            for _ in range(40):
                 mid = 0.5 * (lo + hi)
                 if float(C(b + mid * d)) > 0:
                     lo = mid
@@ -299,11 +310,45 @@ def _far_side(C: StateFunction, b: np.ndarray, r: np.ndarray) -> np.ndarray | No
     return None
 
 
-def _speed(problem: OptimalControlProblem, b: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray) -> float:
-    """``|f(b) + g(b) u|`` with the control law at the terminal co-state ``2 P (b - x_ref)``."""
+def _linearised(problem: OptimalControlProblem, b: np.ndarray, u: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """At ``b`` with input ``u``: the transition ``Phi(Tp)`` and ``int_0^Tp Phi(s) ds`` of the
+    linearised model (nx, nx) each, and ``g(b)`` (nx, nu)."""
+    def velocity(x: np.ndarray) -> np.ndarray:
+        return np.asarray(problem.model.f(x), dtype=float) + np.asarray(problem.model.g(x), dtype=float) @ u
+
+    nx = b.size
+    A = np.empty((nx, nx))
+    for i in range(nx):
+        h = 1e-6 * (1.0 + abs(b[i]))
+        e = np.zeros(nx)
+        e[i] = h
+        A[:, i] = (velocity(b + e) - velocity(b - e)) / (2 * h)
+    block = np.zeros((2 * nx, 2 * nx))
+    block[:nx, :nx], block[:nx, nx:] = A, np.eye(nx)
+    both = _expm(block * problem.Tp)
+    return both[:nx, :nx], both[:nx, nx:], np.asarray(problem.model.g(b), dtype=float)
+
+
+def _expm(M: np.ndarray) -> np.ndarray:
+    """``exp(M)`` by scaling and squaring of a Taylor series (small matrices; no BLAS threads)."""
+    norm = float(np.abs(M).sum(axis=0).max())
+    squarings = max(0, int(np.ceil(np.log2(norm / 0.5)))) if norm > 0.5 else 0
+    X = M / 2.0**squarings
+    result, term = np.eye(M.shape[0]), np.eye(M.shape[0])
+    for k in range(1, 18):
+        term = term @ X / k
+        result = result + term
+    for _ in range(squarings):
+        result = result @ result
+    return result
+
+
+def _speed(problem: OptimalControlProblem, b: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray,
+           transition: np.ndarray, g: np.ndarray) -> float:
+    """``|f(b) + g(b) u|`` with the control law at the co-state ``Phi(Tp)^T 2 P (b - x_ref)``."""
     f = np.asarray(problem.model.f(b), dtype=float)
-    g = np.asarray(problem.model.g(b), dtype=float)
-    lam = 2 * problem.P @ (b - x_ref)
+    lam = transition.T @ (2 * problem.P @ (b - x_ref))
     u = u_ref - 0.5 * np.linalg.solve(problem.R, g.T @ lam)
     u = np.clip(u, problem.u_min, problem.u_max)
     return float(np.linalg.norm(f + g @ u))

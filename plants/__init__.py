@@ -24,6 +24,8 @@ _EXPORTS = {
     "build_fmu": "plants.fmu",
     "LotkaVolterra": "plants.lotka_volterra",
     "ChainedLotkaVolterra": "plants.chained_lv",
+    "Vehicle": "plants.vehicle",
+    "Crane": "plants.crane",
     "load_class": "plants.loading",
     "instantiate": "plants.loading",
     "PlantError": "plants.errors",
