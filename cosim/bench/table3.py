@@ -7,6 +7,7 @@ paper's Figures 2-6 are drawn from those logs.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from collections.abc import Sequence
@@ -37,8 +38,12 @@ PAPER = {
 }
 #: Default duration caps [s] of the slowest methods (tens to hundreds of ms per sample).
 SLOW_CAPS = {"IP-10": 1.0, "NM-10": 0.2}
+#: Keep-out rows: our PMP on the scenario that holds the reading's disk with the keep-out rule
+#: (controller/keepout.py; feasible-first roots), beside the paper's formulation.
+KEEPOUT = {"paper": "paper_keepout"}
+KEEPOUT_METHOD = "pmp-keepout"
 #: Methods overlaid in Fig. 5 (the paper's: PMP, SQP-1, SQP-10), when they ran.
-FIG5_METHODS = ("pmp", "pmp-feasible", "solve_bvp", "SQP-1", "SQP-10", "casadi-sqp-ms10", "do-mpc")
+FIG5_METHODS = ("pmp", "pmp-feasible", "pmp-keepout", "solve_bvp", "SQP-1", "SQP-10", "casadi-sqp-ms10", "do-mpc")
 
 
 def table3_methods(horizon_steps: int = 10) -> tuple[str, ...]:
@@ -50,7 +55,7 @@ def table3_methods(horizon_steps: int = 10) -> tuple[str, ...]:
 
 def paper_column(method: str) -> str | None:
     """The column of the paper's Table 3 a method is compared with (its PMP is bvp5c)."""
-    if method in PMP_METHODS:
+    if method in PMP_METHODS or method == KEEPOUT_METHOD:
         return "PMP"
     return method if method in PAPER else None
 
@@ -129,7 +134,10 @@ def run_table3(out: str | os.PathLike[str], figures: str | os.PathLike[str] | No
     for name in chosen_scenarios:
         scenario = load_scenario(name)
         allowed = table3_methods(scenario.problem.horizon_steps)
-        chosen = list(methods or allowed)
+        keepout = KEEPOUT.get(name)
+        chosen = list(methods or (*allowed[:len(PMP_METHODS)], *([KEEPOUT_METHOD] if keepout else ()),
+                                  *allowed[len(PMP_METHODS):]))
+        allowed = (*allowed, *([KEEPOUT_METHOD] if keepout else ()))
         bad = [m for m in chosen if m not in allowed]
         if bad:
             raise ConfigError(f"unknown table3 method(s) {', '.join(bad)}; choose from {', '.join(allowed)}")
@@ -142,15 +150,18 @@ def run_table3(out: str | os.PathLike[str], figures: str | os.PathLike[str] | No
             length = duration or scenario.duration
             if method in SLOW_CAPS:
                 length = min(length, slow_duration or SLOW_CAPS[method])
-            timed = run_method(method, scenario.problem, scenario.solver,
-                               lambda: open_plant(scenario.plant, scenario.base_dir), scenario.x0, length)
+            # The keep-out row: the keep-out scenario's problem and solver, feasible-first.
+            ran = load_scenario(keepout) if method == KEEPOUT_METHOD else scenario
+            timed = run_method("pmp-feasible" if method == KEEPOUT_METHOD else method, ran.problem, ran.solver,
+                               lambda: open_plant(ran.plant, ran.base_dir), ran.x0, length)
+            timed = dataclasses.replace(timed, method=method)
             watch.sample()
             if method == BASELINE:
                 base = timed.result.metrics.solve_time.mean
             path = folder / f"{method}.mcap"
             write_closed_loop(path, method, scenario.Ts, timed.result,
-                            metadata=run_metadata(scenario, "inprocess", bench="table3", method=method),
-                            scenario_toml=scenario.source_text, scenario_resolved=scenario.resolved())
+                            metadata=run_metadata(ran, "inprocess", bench="table3", method=method),
+                            scenario_toml=ran.source_text, scenario_resolved=ran.resolved())
             column = paper_column(method)
             paper = PAPER.get(column or "", (math.nan,) * 4)
             rows.append(Table3Row(MethodRow.of(timed, base), column, *paper, str(path)))
