@@ -1,4 +1,4 @@
-"""``cosim bench solver | table3 | stability``: the command line of the benchmarks, each printing a table."""
+"""``cosim bench solver | table3 | stability | constraints``: the command line of the benchmarks, each printing a table."""
 from __future__ import annotations
 
 import argparse
@@ -80,6 +80,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     stability.add_argument("--save-json", metavar="FILE", help="also write the JSON to FILE")
 
 
+    constraints = subs.add_parser("constraints", help="state constraints from random starts: entered, margins, times")
+    constraints.add_argument("--starts", type=int, default=200, help="random starts per model (200)")
+    constraints.add_argument("--seed", type=int, default=11, help="seed of the start sets (11)")
+    constraints.add_argument("--duration", type=positive_duration, help="closed-loop time per start [s] (scenario's)")
+    constraints.add_argument("--models", type=_names, help="comma-separated subset of lotka_volterra,vehicle,crane")
+    constraints.add_argument("--json", action="store_true", help="print JSON instead of the table")
+    constraints.add_argument("--save-json", metavar="FILE", help="also write the JSON to FILE")
+
+
 def main(args: argparse.Namespace) -> int:
     """Run ``cosim bench``."""
     if args.bench == "solver":
@@ -97,6 +106,11 @@ def main(args: argparse.Namespace) -> int:
         report = run_table3(args.out, figures, duration=args.duration, slow_duration=args.slow_duration,
                             methods=args.methods, scenarios=args.scenarios)
         text = format_table3(report)
+    elif args.bench == "constraints":
+        from cosim.bench.constraints import format_constraints, run_constraints
+
+        report = run_constraints(max(args.starts, 1), args.seed, args.duration, args.models)
+        text = format_constraints(report)
     else:
         from cosim.bench.stability import format_stability, run_stability
 
