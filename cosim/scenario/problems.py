@@ -95,8 +95,9 @@ def _place(loc: Sequence[Any], layout: Layout) -> _Place:
             if i + 1 >= len(loc) or not isinstance(loc[i + 1], int):
                 break  # the array itself, as a key of its table
             table, label, i = candidate, f"[[{'.'.join(candidate)}]] number {loc[i + 1] + 1}", i + 2
-        else:
-            table, label, i = candidate, f"[{'.'.join(candidate)}]", i + 1
+        else:  # a table inside an array's entry is named after the entry: "[[...]] number 1 chosen"
+            nested = table in layout.arrays
+            table, label, i = candidate, f"{label} {loc[i]}" if nested else f"[{'.'.join(candidate)}]", i + 1
         tag = None
         if None not in layout.tables[table] and i < len(loc):
             tag, i = loc[i], i + 1  # pydantic names the kind of a tagged table in the location
