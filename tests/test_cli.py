@@ -32,4 +32,5 @@ def test_a_shown_scenario_copied_to_a_file_is_the_same_scenario(tmp_path):
     mine, shipped = load_scenario(tmp_path / "mine.toml").resolved(), load_scenario("stabilisation").resolved()
     assert {k: v for k, v in mine.items() if k != "name"} == {k: v for k, v in shipped.items() if k != "name"}
     missing = cosim("scenarios", "--show", "nope")
-    assert missing.returncode == 2 and "no shipped scenario 'nope'; shipped: paper" in missing.stderr
+    assert missing.returncode == 2 and "no shipped scenario 'nope'; shipped: " in missing.stderr
+    assert "paper_keepout" in missing.stderr.split("shipped: ")[1]

@@ -239,3 +239,33 @@ def test_a_bad_barrier_penalty_table_names_its_key():
         "a = 5e5\nb = 10.0", "mu = 1e5\ndelta = 3.0\ncutoff = 2.0")
     with pytest.raises(ConfigError, match=r"\[\[controller.penalty\]\] number 1: .*delta \(3.0\) must be below the cutoff"):
         parse_scenario(text, base_dir=load_source("paper").parent, name="bad")
+
+
+# --- the benchmarks ------------------------------------------------------------------------
+
+
+def test_constraints_bench_rows_agree_with_their_starts():
+    from cosim.bench.constraints import MODELS, run_constraints, start_row, with_choices
+
+    report = run_constraints(starts=2, seed=3, duration=0.01, models=["lotka_volterra"], own_duration=0.01)
+    formulations, sampler = MODELS["lotka_volterra"]
+    assert [r.formulation for r in report.rows] == [f.name for f in formulations]
+    rng = np.random.default_rng(3)
+    points = [sampler(rng) for _ in range(2)]
+    quadratic = report.rows[0]
+    assert quadratic.parameters[0]["kind"] == "quadratic" and quadratic.starts == 2
+    scenario = with_choices(load_scenario("paper_keepout"))
+    rows = [start_row(scenario, {"run.x0": x0, "run.duration": 0.01}) for x0 in points]
+    assert quadratic.worst_margin == min(r.margin for r in rows)  # the same closed loops, deterministic
+    assert quadratic.entered == sum(r.entered for r in rows)
+    assert quadratic.max_us >= quadratic.p99_us >= quadratic.median_us > 0
+
+
+def test_table3_has_the_keep_out_row_beside_the_papers(tmp_path):
+    from cosim.bench.table3 import KEEPOUT_METHOD, run_table3
+
+    report = run_table3(tmp_path, None, duration=0.004, methods=["pmp", KEEPOUT_METHOD], scenarios=["paper"])
+    (table,) = report.tables
+    pmp, keepout = (row.ours for row in table.rows)
+    assert keepout.method == KEEPOUT_METHOD and table.rows[1].paper_column == "PMP"
+    assert keepout.samples == pmp.samples == 4

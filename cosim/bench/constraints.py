@@ -218,7 +218,7 @@ def _parameters(scenario: Scenario) -> list[dict[str, Any]]:
 
 
 def run_constraints(starts: int = STARTS, seed: int = SEED, duration: float | None = None,
-                    models: Sequence[str] | None = None) -> ConstraintsReport:
+                    models: Sequence[str] | None = None, own_duration: float | None = None) -> ConstraintsReport:
     """Every formulation of every model over ``starts`` seeded random starts, and its own run.
 
     Parameters
@@ -230,6 +230,8 @@ def run_constraints(starts: int = STARTS, seed: int = SEED, duration: float | No
         Closed-loop time of each start [s]; default the scenario's.
     models : sequence of str, optional
         Subset of :data:`MODELS`.
+    own_duration : float, optional
+        Closed-loop time of the scenario's own run [s]; default the scenario's (the disk: 2 pi s).
     """
     watch = LoadWatch()
     rows = []
@@ -240,7 +242,7 @@ def run_constraints(starts: int = STARTS, seed: int = SEED, duration: float | No
         for formulation in formulations:
             scenario = with_choices(load_scenario(formulation.scenario, formulation.overrides))
             results = run_starts(scenario, points, duration)
-            own = start_row(scenario, {})
+            own = start_row(scenario, {} if own_duration is None else {"run.duration": own_duration})
             watch.sample()
             times = np.concatenate([r.solve_time for r in results]) if results else np.zeros(0)
             median, p99, worst = _times_us(times) if times.size else (math.nan,) * 3
