@@ -9,12 +9,14 @@ are in docs/derivation.md, section "Keep-out rule"; in short, for each constrain
    reference samples and the start projected onto the boundary by Newton steps along
    ``grad C``, and the far side of the forbidden set along the same rays where it has one.
 2. **The push to resist.** Near the boundary the terminal co-state ``lam(T) = 2 P (x - x_ref)``
-   drives the state toward the reference; over the horizon the penalty adds about
-   ``Tp kappa'(C) grad C`` to the co-state. The penalty wins when its slope at the boundary
-   exceeds ``S = 2 lmax(P) e / (Tp |grad C|)``, ``e`` the largest distance from a boundary
-   point to a reference sample. The slope is set to ``SLOPE_FACTOR S``.
+   drives the state toward the reference; a penalty of slope ``kappa'`` adds
+   ``int_0^Tp Phi(s)^T ds grad C kappa'`` to ``lam(0)`` (``Phi``: the transition of the model
+   linearised at the boundary point). Both reach the input through ``R^-1 g^T``; the slope
+   that balances them is the push ``S`` (for a first-order model over a short horizon,
+   ``2 lmax(P) e / (Tp |grad C|)``, ``e`` the largest distance from a boundary point to a
+   reference sample; twice that for relative degree two). The slope is set to ``SLOPE_FACTOR S``.
 3. **How early it starts (the reach).** At a boundary point the state moves at
-   ``v = |f(b) + g(b) u|`` with the unconstrained control law at ``lam = 2 P (b - x_ref)``;
+   ``v = |f(b) + g(b) u|`` with the unconstrained control law at ``lam = Phi(Tp)^T 2 P (b - x_ref)``;
    the zone ``-reach <= C <= 0`` must be several samples deep (``SAMPLES_DEEP v Ts |grad C|``)
    so that the penalty is seen before the boundary is crossed, and must leave the
    reference outside (``<= REACH_CAP`` of the reference's clearance ``min -C(x_ref)``), else
@@ -93,7 +95,8 @@ class Scale:
     gradient : float
         Smallest ``|grad C|`` at the boundary points [C-units / state unit].
     push : float
-        ``S = 2 lmax(P) e / (Tp |grad C|)`` [cost / (s C-unit)].
+        ``S``, the penalty slope whose input balances the terminal co-state's at the boundary
+        (module docstring, step 2) [cost / (s C-unit)].
     """
 
     error: float
