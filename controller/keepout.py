@@ -186,11 +186,13 @@ def choose(problem: OptimalControlProblem, keepouts: tuple[KeepOut, ...], x0: np
     refs = [equations.reference(t) for t in times]
     x_ref = np.array([np.asarray(r[0], dtype=float).ravel() for r in refs])
     u_ref = np.array([np.asarray(r[1], dtype=float).ravel() for r in refs])
-    return tuple(_choose_one(problem, k, x_ref, u_ref, np.asarray(x0, dtype=float)) for k in keepouts)
+    x0 = np.asarray(x0, dtype=float)
+    path = _rollout(problem, equations, x0, float(times[-1]), [k.constraint for k in keepouts])
+    return tuple(_choose_one(problem, k, x_ref, u_ref, x0, path) for k in keepouts)
 
 
 def _choose_one(problem: OptimalControlProblem, keepout: KeepOut, x_ref: np.ndarray, u_ref: np.ndarray,
-                x0: np.ndarray) -> Choice:
+                x0: np.ndarray, path: np.ndarray) -> Choice:
     C = keepout.constraint
     clearance = float(min(-float(C(r)) for r in x_ref))
     points = [(_project(C, r), j) for j, r in enumerate(x_ref)] + [(_project(C, x0), None)]
@@ -220,6 +222,9 @@ def _choose_one(problem: OptimalControlProblem, keepout: KeepOut, x_ref: np.ndar
     lmax_P = float(np.linalg.eigvalsh(problem.P).max())
     slope = SLOPE_FACTOR * push
     travel = SAMPLES_DEEP * speed * problem.Ts * gradient
+    rate, deceleration = _approach(problem, C, path)
+    braking = rate**2 / (2 * deceleration) if rate > 0 and np.isfinite(deceleration) and deceleration > 0 else 0.0
+    deep = max(travel, braking)
     reasons = [
         f"boundary met up to e = {error:.3g} from the reference; the input the terminal co-state 2 P e asks "
         f"for there, over the input a unit penalty slope gives over Tp = {problem.Tp:.3g} s (linearised): "
@@ -228,17 +233,21 @@ def _choose_one(problem: OptimalControlProblem, keepout: KeepOut, x_ref: np.ndar
     ]
     if clearance > 0:
         low, high = REACH_FLOOR * clearance, REACH_CAP * clearance
-        reach = min(max(travel, low), high)
-        why = ("the travel" if low <= travel <= high else
-               f"{REACH_FLOOR:g} of the clearance (travel is less)" if travel < low else
-               f"capped at {REACH_CAP:g} of the clearance (travel {travel:.3g} is more: the zone may be crossed "
+        reach = min(max(deep, low), high)
+        what = "the travel" if travel >= braking else "the braking distance"
+        why = (what if low <= deep <= high else
+               f"{REACH_FLOOR:g} of the clearance (travel and braking need less)" if deep < low else
+               f"capped at {REACH_CAP:g} of the clearance ({what} {deep:.3g} is more: the zone may be crossed "
                "within fewer samples than wanted; feasible-first selection covers the rest)")
         reasons.append(
             f"reach {reach:.3g} C-units = {why}; travel = {SAMPLES_DEEP:g} samples at speed {speed:.3g} "
-            f"(|f + g u| at the boundary) = {travel:.3g}; the reference keeps {clearance:.3g} C-units of clearance"
+            f"(|f + g u| at the boundary) = {travel:.3g}; braking = {braking:.3g} (the unconstrained law from x0 "
+            f"meets the boundary at dC/dt = {rate:.3g}, the input box changes d2C/dt2 by at most "
+            f"{deceleration:.3g}: rate^2 / 2 deceleration; 0 where the input acts on dC/dt itself); "
+            f"the reference keeps {clearance:.3g} C-units of clearance"
         )
     else:
-        reach = max(travel, 1e-3)
+        reach = max(deep, 1e-3)
         reasons.append(
             f"reach {reach:.3g} C-units = {SAMPLES_DEEP:g} samples of travel at speed {speed:.3g}; WARNING: the "
             f"reference itself enters the forbidden set (clearance {clearance:.3g}): tracking and keep-out conflict"
@@ -331,6 +340,79 @@ def _linearised(problem: OptimalControlProblem, b: np.ndarray, u: np.ndarray
     block[:nx, :nx], block[:nx, nx:] = A, np.eye(nx)
     both = _expm(block * problem.Tp)
     return both[:nx, :nx], both[:nx, nx:], np.asarray(problem.model.g(b), dtype=float)
+
+
+def _rollout(problem: OptimalControlProblem, equations: Any, x0: np.ndarray, span: float,
+             constraints: list[StateFunction]) -> np.ndarray:
+    """States (K+1, nx), every Ts over ``span``, of a stand-in for the unconstrained loop from ``x0``,
+    until every one of ``constraints`` has been reached (``C >= 0``).
+
+    RK4 steps of ``x' = f + g u`` with ``u`` held over each step at the control law of the
+    co-state ``Phi(Tp)^T 2 P (x - x_ref)`` (``Phi`` linearised once, at ``x0``), clipped to the box.
+    It stops early where the state stops being finite (a stand-in, not the loop).
+    """
+    steps = min(int(np.ceil(span / problem.Ts)), 20000)
+    u_ref0 = np.asarray(equations.reference(0.0)[1], dtype=float).ravel()
+    transition, _, _ = _linearised(problem, x0, u_ref0)
+    weight = transition.T @ (2 * problem.P)
+
+    def velocity(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return np.asarray(problem.model.f(x), dtype=float) + np.asarray(problem.model.g(x), dtype=float) @ u
+
+    x, out = x0.copy(), [x0.copy()]
+    reached = [float(C(x0)) >= 0 for C in constraints]
+    with np.errstate(all="ignore"):
+        for k in range(steps):
+            r, ur = (np.asarray(v, dtype=float).ravel() for v in equations.reference(k * problem.Ts))
+            g = np.asarray(problem.model.g(x), dtype=float)
+            u = np.clip(ur - 0.5 * np.linalg.solve(problem.R, g.T @ weight @ (x - r)), problem.u_min, problem.u_max)
+            h = problem.Ts
+            k1 = velocity(x, u)
+            k2 = velocity(x + h / 2 * k1, u)
+            k3 = velocity(x + h / 2 * k2, u)
+            k4 = velocity(x + h * k3, u)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            if not np.all(np.isfinite(x)):
+                break
+            out.append(x.copy())
+            reached = [done or float(C(x)) >= 0 for done, C in zip(reached, constraints)]
+            if all(reached):
+                break
+    return np.array(out)
+
+
+def _approach(problem: OptimalControlProblem, C: StateFunction, path: np.ndarray) -> tuple[float, float]:
+    """Where ``path`` first reaches ``C = 0``: the rate ``dC/dt`` there and the largest change of
+    ``d2C/dt2`` the input box allows when the input does not act on ``dC/dt`` (relative degree
+    two); ``(0, inf)`` if the path never reaches the boundary or the input acts on ``dC/dt``."""
+    values = np.array([float(C(x)) for x in path])
+    crossing = np.flatnonzero(values >= 0)
+    if crossing.size == 0 or crossing[0] == 0:
+        return 0.0, float("inf")
+    b = path[crossing[0] - 1]
+    g = np.asarray(problem.model.g(b), dtype=float)
+    grad = _gradient(C, b)
+    rate = float((path[crossing[0]] - path[crossing[0] - 1]) @ grad / problem.Ts)
+    if np.linalg.norm(grad @ g) > 1e-9 * (1.0 + np.linalg.norm(grad) * np.linalg.norm(g)):
+        return max(rate, 0.0), float("inf")  # relative degree one: the input stops the approach at once
+
+    def drift_rate(x: np.ndarray) -> float:  # dC/dt along the drift, by a difference along f
+        fx = np.asarray(problem.model.f(x), dtype=float)
+        eps = 1e-6 / (1.0 + float(np.linalg.norm(fx)))
+        return (float(C(x + eps * fx)) - float(C(x - eps * fx))) / (2 * eps)
+
+    w = np.empty(b.size)
+    for i in range(b.size):
+        h = 1e-4 * (1.0 + abs(b[i]))
+        e = np.zeros(b.size)
+        e[i] = h
+        w[i] = (drift_rate(b + e) - drift_rate(b - e)) / (2 * h)
+    effect = w @ g  # (nu,): d2C/dt2 per unit input
+    half_range = 0.5 * (problem.u_max - problem.u_min)
+    used = np.abs(effect) > 1e-12
+    if np.any(~np.isfinite(half_range[used])):
+        return max(rate, 0.0), float("inf")
+    return max(rate, 0.0), float(np.sum(np.abs(effect[used]) * half_range[used]))
 
 
 def _expm(M: np.ndarray) -> np.ndarray:
