@@ -43,8 +43,9 @@ HOLDS = ("hard",)
 FORMULATIONS = ("auto", "quadratic", "barrier")
 #: What ``"auto"`` picks: the quadratic (measured: the same keep-out, lower p99; docs/derivation.md).
 AUTO = "quadratic"
-#: Penalty slope at the boundary, in units of the push S.
-SLOPE_FACTOR = 3.0
+#: Penalty slope at the boundary, in units of the push S (measured band 2-4; 3 let 1 of 40
+#: random starts into the paper's disk, 3.5 none of 80: docs/derivation.md, "Keep-out rule").
+SLOPE_FACTOR = 3.5
 #: The zone is at least this many samples of travel deep.
 SAMPLES_DEEP = 2.0
 #: The reach leaves the reference out of the zone: at most this fraction of its clearance...

@@ -130,7 +130,7 @@ def test_the_rule_reproduces_its_documented_choice_on_the_papers_disk():
     assert choice.reach == REACH_CAP * scale.clearance
     assert choice.formulation == "quadratic"
     assert choice.parameters == parameters_of("quadratic", choice.reach, choice.slope)
-    assert choice.parameters["weight"] == pytest.approx(8.25e4, rel=0.02)
+    assert choice.parameters["weight"] == pytest.approx(9.64e4, rel=0.02)
     assert choice.parameters["margin"] == pytest.approx(2.1, rel=1e-3)
 
 
