@@ -41,8 +41,9 @@ from controller.problem import BarrierPenalty, OptimalControlProblem, QuadraticP
 HOLDS = ("hard",)
 #: Formulations a keep-out constraint can take; ``"auto"`` lets the rule pick.
 FORMULATIONS = ("auto", "quadratic", "barrier")
-#: What ``"auto"`` picks: the quadratic (measured: the same keep-out, lower p99; docs/derivation.md).
-AUTO = "quadratic"
+#: What ``"auto"`` picks: the barrier (measured: the quadratic let 1 of 20 random starts into the
+#: paper's disk, the barrier none of 105; docs/derivation.md, "Keep-out rule").
+AUTO = "barrier"
 #: Penalty slope at the boundary, in units of the push S (measured band 2-4; 3 let 1 of 40
 #: random starts into the paper's disk, 3.5 none of 80: docs/derivation.md, "Keep-out rule").
 SLOPE_FACTOR = 3.5
@@ -256,7 +257,7 @@ def _choose_one(problem: OptimalControlProblem, keepout: KeepOut, x_ref: np.ndar
     formulation = AUTO if keepout.formulation == "auto" else keepout.formulation
     parameters = parameters_of(formulation, reach, slope)
     reasons.append(
-        f"{formulation} ({'the rule picks it: same keep-out as the barrier, lower p99' if keepout.formulation == 'auto' else 'as asked'}): "
+        f"{formulation} ({'the rule picks it: it kept out where the quadratic did not' if keepout.formulation == 'auto' else 'as asked'}): "
         + ", ".join(f"{k} = {v:.4g}" for k, v in parameters.items())
     )
     scale = Scale(error=error, speed=speed, clearance=clearance, gradient=gradient, push=push)

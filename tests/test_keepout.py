@@ -20,7 +20,7 @@ from controller.closed_loop import simulate
 from controller.derivation import derive
 from controller.keepout import REACH_CAP, SLOPE_FACTOR, parameters_of
 from controller.pmp import PMPController
-from controller.problem import BarrierPenalty
+from controller.problem import BarrierPenalty, QuadraticPenalty
 from cosim.errors import ConfigError
 from cosim.scenario import load_scenario, parse_scenario
 from cosim.scenario.load import load_source, scenario_from_mapping
@@ -128,10 +128,17 @@ def test_the_rule_reproduces_its_documented_choice_on_the_papers_disk():
     assert choice.slope == SLOPE_FACTOR * scale.push
     # The state moves thousands of units per second at the boundary: the reach is capped by the reference.
     assert choice.reach == REACH_CAP * scale.clearance
-    assert choice.formulation == "quadratic"
-    assert choice.parameters == parameters_of("quadratic", choice.reach, choice.slope)
-    assert choice.parameters["weight"] == pytest.approx(9.64e4, rel=0.02)
-    assert choice.parameters["margin"] == pytest.approx(2.1, rel=1e-3)
+    assert choice.formulation == "barrier"
+    assert choice.parameters == parameters_of("barrier", choice.reach, choice.slope)
+    assert choice.parameters["mu"] == pytest.approx(3.5 * 1.155e5 * 2.1 / 3, rel=0.02)
+    assert choice.parameters["cutoff"] == pytest.approx(2.1, rel=1e-3)
+    assert choice.parameters["delta"] == choice.parameters["cutoff"] / 2
+
+
+def test_a_shorter_run_or_another_start_keeps_the_controller_of_the_scenario_as_written():
+    sc = load_scenario("paper_keepout")
+    other = load_scenario("paper_keepout", {"run.duration": 0.05, "run.x0": [70.0, 60.0]})
+    assert other.problem.penalties == sc.problem.penalties and other.solver == sc.solver
 
 
 def test_the_rule_doubles_the_push_for_relative_degree_two():
@@ -154,18 +161,18 @@ def test_the_choice_is_written_into_the_resolved_scenario_and_loads_back_unchang
     sc = load_scenario("paper_keepout")
     resolved = sc.resolved()
     (table,) = resolved["controller"]["constraint"]
-    assert table["chosen"]["formulation"] == "quadratic"
+    assert table["chosen"]["formulation"] == "barrier"
     back = scenario_from_mapping(resolved, base_dir=sc.base_dir, name="back")
     assert back.problem.penalties == sc.problem.penalties
     assert back.solver == sc.solver and back.solver.mode == "feasible"
     assert back.resolved()["controller"] == resolved["controller"]
 
 
-def test_a_forced_barrier_formulation_is_used():
-    sc = load_scenario("paper_keepout", {"controller.constraint.0.formulation": "barrier"})
+def test_a_forced_quadratic_formulation_is_used():
+    sc = load_scenario("paper_keepout", {"controller.constraint.0.formulation": "quadratic"})
     (penalty,) = sc.problem.penalties
-    assert isinstance(penalty, BarrierPenalty)
-    assert penalty.cutoff == pytest.approx(2.1, rel=1e-3) and penalty.delta == penalty.cutoff / 2
+    assert isinstance(penalty, QuadraticPenalty)
+    assert penalty.margin == pytest.approx(2.1, rel=1e-3)
 
 
 # --- closed loops that keep out ------------------------------------------------------------
@@ -254,7 +261,7 @@ def test_constraints_bench_rows_agree_with_their_starts():
     points = [sampler(rng) for _ in range(2)]
     quadratic = report.rows[0]
     assert quadratic.parameters[0]["kind"] == "quadratic" and quadratic.starts == 2
-    scenario = with_choices(load_scenario("paper_keepout"))
+    scenario = with_choices(load_scenario("paper_keepout", {"controller.constraint.0.formulation": "quadratic"}))
     rows = [start_row(scenario, {"run.x0": x0, "run.duration": 0.01}) for x0 in points]
     assert quadratic.worst_margin == min(r.margin for r in rows)  # the same closed loops, deterministic
     assert quadratic.entered == sum(r.entered for r in rows)

@@ -76,7 +76,7 @@ def build_scenario(
     keepouts = [_keepout(table, i, names) for i, table in enumerate(c.constraint)]
     for expression in _expressions(problem) + [k.constraint for k in keepouts]:
         _trial(expression, x0)
-    constraints = _keep_out(problem, c.constraint, keepouts, x0, doc.run.duration)
+    constraints = _keep_out(problem, c.constraint, keepouts, *_run_as_written(document, x0, doc.run.duration))
     problem = dataclasses.replace(problem, penalties=problem.penalties + tuple(
         k.choice.penalty(keepout.constraint) for k, keepout in zip(constraints, keepouts)))
     model_ref = ModelRef(ref, dict(c.params))
@@ -247,6 +247,22 @@ def _keep_out(problem: OptimalControlProblem, tables: Sequence[schema.Constraint
         choice = chosen[i] if given is None else Choice.given(keepout.name, given.formulation, given.parameters)
         configs.append(ConstraintConfig(keepout.name, table.expr, table.hold, table.formulation, choice))
     return tuple(configs)
+
+
+def _run_as_written(document: Mapping[str, Any], x0: np.ndarray, duration: float) -> tuple[np.ndarray, float]:
+    """The start and duration the scenario's file gives (before any override), where valid, for
+    the keep-out rule: a run made shorter or started elsewhere (``--set run.x0=...``,
+    ``--duration``) keeps the controller of the scenario as written."""
+    run = document.get("run") if isinstance(document.get("run"), Mapping) else {}
+    try:
+        written_x0 = np.array(run.get("x0"), dtype=float)
+        if written_x0.shape != x0.shape or not np.all(np.isfinite(written_x0)):
+            written_x0 = x0
+    except (TypeError, ValueError):
+        written_x0 = x0
+    written = run.get("duration")
+    valid = isinstance(written, (int, float)) and not isinstance(written, bool) and np.isfinite(written) and written > 0
+    return written_x0, float(written) if valid else duration
 
 
 def _solver(table: Any, constraints: Sequence[ConstraintConfig]):
