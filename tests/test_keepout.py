@@ -9,6 +9,7 @@ model keeps out from a few starts chosen to be hard; the paper's Gaussian enters
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -276,3 +277,15 @@ def test_table3_has_the_keep_out_row_beside_the_papers(tmp_path):
     pmp, keepout = (row.ours for row in table.rows)
     assert keepout.method == KEEPOUT_METHOD and table.rows[1].paper_column == "PMP"
     assert keepout.samples == pmp.samples == 4
+
+
+def test_cosim_check_reports_the_choice_and_why(capsys):
+    from cosim.cli import main
+
+    assert main(["check", "paper_keepout", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    (keep_out,) = report["keep_out"]
+    chosen = load_scenario("paper_keepout").constraints[0].choice
+    assert keep_out["name"] == "disk" and keep_out["formulation"] == chosen.formulation == "barrier"
+    assert keep_out["parameters"] == pytest.approx(chosen.parameters, rel=1e-12)
+    assert any("push S" in reason for reason in keep_out["reasons"]) and report["solver_mode"] == "feasible"
