@@ -67,6 +67,8 @@ class ClosedLoopResult:
     status : ndarray of str, shape (K,)
     fallback : ndarray of bool, shape (K,)
     candidate : ndarray of str, shape (K,)
+    predicted_margin : ndarray, shape (K,)
+        Each sample's predicted-path margin (``ControlResult.predicted_margin``).
     results : list of ControlResult
         The full per-sample results (horizon solutions included).
     y : ndarray, shape (K+1, ny), or None
@@ -87,6 +89,7 @@ class ClosedLoopResult:
     status: np.ndarray
     fallback: np.ndarray
     candidate: np.ndarray
+    predicted_margin: np.ndarray
     results: list[ControlResult]
     y: np.ndarray | None = None
     estimates: list[Any] = field(default_factory=list)
@@ -99,7 +102,8 @@ class ClosedLoopResult:
     @property
     def metrics(self) -> RunMetrics:
         """Tracking error, constraint margin, solve-time statistics and counts of the run."""
-        return RunMetrics.of(self.x[:-1], self.x_ref, self.constraint, self.solve_time, self.fallback, self.status)
+        return RunMetrics.of(self.x[:-1], self.x_ref, self.constraint, self.solve_time, self.fallback, self.status,
+                             predicted_margin=self.predicted_margin)
 
 
 def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, duration: float,
@@ -157,6 +161,7 @@ def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, dura
         status=np.array([r.status for r in results], dtype=str),
         fallback=np.array([r.fallback for r in results], dtype=bool),
         candidate=np.array([r.candidate for r in results], dtype=str),
+        predicted_margin=np.array([r.predicted_margin for r in results], dtype=float),
         results=results,
         y=np.array(y, dtype=float) if measured else None,
         estimates=estimates,

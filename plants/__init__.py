@@ -29,6 +29,8 @@ _EXPORTS = {
     "open_uncertain_plant": "plants.uncertainty",
     "LotkaVolterra": "plants.lotka_volterra",
     "ChainedLotkaVolterra": "plants.chained_lv",
+    "Vehicle": "plants.vehicle",
+    "Crane": "plants.crane",
     "load_class": "plants.loading",
     "instantiate": "plants.loading",
     "PlantError": "plants.errors",

@@ -27,7 +27,7 @@ def test_readme_model_and_scenario_example_keeps_off_the_end_stop_and_settles(tm
     assert result.metrics.fallbacks == 0
     # What the README says of it: unconstrained it swings past the end stop 0.6 rad (to about
     # 0.65); with the constraint it turns before 0.6 and settles on the reference 0.5.
-    free = simulate(scenario.with_overrides({"controller.penalty": []}))
+    free = simulate(scenario.with_overrides({"controller.constraint": []}))
     assert free.x[:, 0].max() > 0.62
     assert result.x[:, 0].max() < 0.58
     assert result.metrics.constraint_margin > 0
