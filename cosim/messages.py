@@ -1,13 +1,20 @@
 """Wire and log messages: one protobuf schema per message type and one encoder each, defined here.
 
-The bytes published on zenoh are the bytes written to MCAP, so Rerun and Foxglove
-decode the log natively. The schema is built in code from descriptor protos (no
-generated ``_pb2`` files, no ``protoc`` at install time); :func:`file_descriptor_set`
-gives the serialized ``FileDescriptorSet`` that MCAP stores as each channel's schema.
+The bytes of each log record are the bytes that travelled on zenoh: the plant's state as
+the controller received it, the controller's full control and horizon solution as it
+serialized them, carried to the recorder in a :class:`LogBatch` (:func:`decode_batch`
+gives them back, for the recorder and any live viewer alike) and written to MCAP
+unchanged, so Rerun and Foxglove decode the log natively. The critical path carries a
+:func:`command` (a ``Control`` with ``k`` and ``u`` only). The schema is built in code from
+descriptor protos (no generated ``_pb2`` files, no ``protoc`` at install time);
+:func:`file_descriptor_set` gives the serialized ``FileDescriptorSet`` of the log's
+messages (:data:`SCHEMA`) that MCAP stores as each channel's schema; the wire-only messages
+(:data:`WIRE_SCHEMA`) are not in the log.
 
 Keys: every key of a run lives under ``cosim/<run_id>/``; :func:`key` builds them and
 the MCAP topic of a message is its zenoh key. The encoders (:func:`plant_state`,
-:func:`control`, :func:`horizon`, :func:`end_of_run`) are the only places a message is
+:func:`control`, :func:`command`, :func:`horizon`, :func:`horizon_bytes`,
+:func:`end_of_run`, :func:`log_batch`, :func:`hello`) are the only places a message is
 built, by the nodes and by the in-process log alike; times are integer nanoseconds from
 ``k`` and ``Ts``, never accumulated floats.
 """
@@ -15,6 +22,8 @@ from __future__ import annotations
 
 import re
 import time
+from collections.abc import Iterable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
@@ -34,7 +43,12 @@ _SCALAR = {
     "uint32": _T.TYPE_UINT32,
     "bool": _T.TYPE_BOOL,
     "string": _T.TYPE_STRING,
+    "bytes": _T.TYPE_BYTES,
 }
+
+#: Version of :data:`SCHEMA`, logged in each run's metadata (``schema_version``; a log without
+#: it is version 1). 2: ``PlantState.y`` and the ``Estimate`` message (measurement, estimation).
+SCHEMA_VERSION = 2
 
 #: Message name -> fields as (name, type, repeated). Field numbers follow the order;
 #: append new fields at the end to stay wire-compatible.
@@ -49,6 +63,9 @@ SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
         ("deadline_miss", "bool", False),  # real-time mode: control k-1 came late, held
         ("held_control", "double", True),  # (nu,) the input applied over [t_{k-1}, t_k)
         ("status", "string", False),       # "ok" or the plant's error
+        # Version 2: x above is the true state; y is what the controller receives (noisy,
+        # partial, delayed); empty when the plant measures exactly its state.
+        ("y", "double", True),             # (ny,) measurement delivered at sample k
     ],
     # Controller -> plant, the answer to PlantState k.
     "Control": [
@@ -67,6 +84,7 @@ SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
         ("x_ref", "double", True),         # (nx,) x_ref(t_k)
         ("constraint", "double", True),    # (nc,) C_i(x_k); <= 0 is admissible
         ("candidate", "string", False),    # which root won (constraint-respecting mode)
+        ("predicted_margin", "double", True),  # (1,) margin of the predicted path, finely evaluated; () if unknown
     ],
     # Controller -> log, the horizon solution behind Control k (time-major, flattened).
     "HorizonSolution": [
@@ -80,6 +98,16 @@ SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
         ("lam", "double", True),           # (N+1)*nx co-state
         ("u", "double", True),             # (N+1)*nu predicted input at the grid points
     ],
+    # Controller -> log (version 2): the state estimate the solve of sample k started from.
+    "Estimate": [
+        ("run_id", "string", False),
+        ("k", "uint64", False),
+        ("t_ns", "int64", False),
+        ("x", "double", True),             # (nx,) estimate
+        ("p_diag", "double", True),        # (nx,) diagonal of its covariance
+        ("innovation", "double", True),    # (ny,) y_k - h(x_prior)
+        ("time_ns", "int64", False),       # wall time of the estimator's step
+    ],
     # Any node -> all, once: the run is over (normally or not).
     "EndOfRun": [
         ("run_id", "string", False),
@@ -91,20 +119,53 @@ SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
     ],
 }
 
+#: Messages that travel on zenoh but are no log channel (as :data:`SCHEMA`): a batch is
+#: unpacked into the records it carries; the barrier's hellos are not part of the run.
+WIRE_SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
+    # Wire only. Controller -> recorder, one or a few per chunk of simulated time: the log
+    # records of those samples, each the bytes of one message above, unchanged.
+    "LogBatch": [
+        ("run_id", "string", False),
+        ("node", "string", False),          # who sent it
+        ("seq", "uint64", False),           # 0, 1, ...: this node's batches in order
+        ("final", "bool", False),           # the sender's last batch: its log stream is over
+        ("types", "string", True),          # (n,) message type of each record
+        ("t_ns", "int64", True),            # (n,) log time of each record [ns]
+        ("records", "bytes", True),         # (n,) serialized messages, written to MCAP as they are
+        ("solve_time_ns", "int64", True),   # (controls,) for the recorder's progress line
+        ("fallbacks", "uint32", False),     # controls in this batch that are fallbacks
+        ("deadline_misses", "uint32", False),  # states in this batch flagged deadline_miss
+        ("last_k", "int64", False),         # highest state k in this batch, -1 if none
+        ("chunk_end", "bool", False),       # the last batch of its chunk (a chunk may take several)
+    ],
+    # Wire only. Every node -> all, repeated during the start barrier until each peer answers.
+    "Hello": [
+        ("run_id", "string", False),
+        ("node", "string", False),
+        ("heard", "string", True),          # the nodes whose Hello this node has received
+    ],
+}
+#: The log's channels (the messages of :data:`SCHEMA`) and the wire-only messages.
+LOGGED = tuple(SCHEMA)
+WIRE_ONLY = tuple(WIRE_SCHEMA)
+
 #: Zenoh key suffix (after ``cosim/<run_id>/``) of each message type.
 TOPICS: dict[str, str] = {
     "PlantState": "plant/state",
     "Control": "controller/control",
     "HorizonSolution": "controller/solution",
     "EndOfRun": "run/end",
+    "LogBatch": "log/batch",
+    "Hello": "run/hello",
+    "Estimate": "controller/estimate",
 }
 
-_RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+_RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}\Z")
 
 
-def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:
+def _file_descriptor(schema: dict[str, list[tuple[str, str, bool]]]) -> descriptor_pb2.FileDescriptorProto:
     proto = descriptor_pb2.FileDescriptorProto(name=_FILE, package=PACKAGE, syntax="proto3")
-    for name, fields in SCHEMA.items():
+    for name, fields in schema.items():
         message = proto.message_type.add(name=name)
         for number, (field_name, type_, repeated) in enumerate(fields, start=1):
             message.field.add(
@@ -117,16 +178,19 @@ def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:
 
 
 _POOL = descriptor_pool.DescriptorPool()
-_POOL.Add(_file_descriptor())
-#: Message name -> generated protobuf class.
+_POOL.Add(_file_descriptor(SCHEMA | WIRE_SCHEMA))
+#: Message name -> generated protobuf class (log and wire-only messages).
 CLASSES: dict[str, type[Message]] = {
     name: message_factory.GetMessageClass(_POOL.FindMessageTypeByName(f"{PACKAGE}.{name}"))
-    for name in SCHEMA
+    for name in SCHEMA | WIRE_SCHEMA
 }
 PlantState = CLASSES["PlantState"]
 Control = CLASSES["Control"]
 HorizonSolution = CLASSES["HorizonSolution"]
 EndOfRun = CLASSES["EndOfRun"]
+LogBatch = CLASSES["LogBatch"]
+Hello = CLASSES["Hello"]
+Estimate = CLASSES["Estimate"]
 
 
 def full_name(message_type: str) -> str:
@@ -135,8 +199,8 @@ def full_name(message_type: str) -> str:
 
 
 def file_descriptor_set() -> bytes:
-    """Serialized ``FileDescriptorSet`` of all messages (MCAP ``protobuf`` schema data)."""
-    return descriptor_pb2.FileDescriptorSet(file=[_file_descriptor()]).SerializeToString()
+    """Serialized ``FileDescriptorSet`` of the log's messages (MCAP ``protobuf`` schema data)."""
+    return descriptor_pb2.FileDescriptorSet(file=[_file_descriptor(SCHEMA)]).SerializeToString()
 
 
 def check_run_id(run_id: str) -> str:
@@ -180,13 +244,21 @@ def sample_time_ns(k: int, Ts: float) -> int:
 
 
 def plant_state(run_id: str, k: int, Ts: float, x: np.ndarray, *, held_control: np.ndarray | None = None,
-                deadline_miss: bool = False, status: str = "ok"):
-    """The PlantState message of sample ``k``: measured state ``x`` (nx,)."""
+                deadline_miss: bool = False, status: str = "ok", y: np.ndarray | None = None):
+    """The PlantState message of sample ``k``: true state ``x`` (nx,), measurement ``y`` (ny,) if any."""
     return PlantState(
         run_id=run_id, k=k, t_ns=sample_time_ns(k, Ts), wall_time_ns=time.time_ns(),
         x=np.asarray(x, dtype=float).tolist(), deadline_miss=deadline_miss,
         held_control=[] if held_control is None else np.asarray(held_control, dtype=float).tolist(),
-        status=status,
+        status=status, y=[] if y is None else np.asarray(y, dtype=float).tolist(),
+    )
+
+
+def estimate(run_id: str, k: int, Ts: float, est):
+    """The Estimate message of sample ``k`` (``est``: a ``controller.estimator.Estimate``)."""
+    return Estimate(
+        run_id=run_id, k=k, t_ns=sample_time_ns(k, Ts), x=est.x.tolist(), p_diag=est.p_diag.tolist(),
+        innovation=est.innovation.tolist(), time_ns=int(est.time_ns),
     )
 
 
@@ -198,7 +270,17 @@ def control(run_id: str, k: int, Ts: float, result: ControlResult):
         status=result.status, message=result.message, residual=float(result.residual),
         fallback=bool(result.fallback), cost=float(result.cost), x_ref=result.x_ref.tolist(),
         constraint=result.constraint.tolist(), candidate=result.candidate,
+        predicted_margin=[] if np.isnan(result.predicted_margin) else [float(result.predicted_margin)],
     )
+
+
+def command(run_id: str, k: int, Ts: float, u: np.ndarray) -> bytes:
+    """The Control the plant needs for sample ``k``: ``run_id``, ``k``, ``t_ns`` and ``u`` (nu,) only.
+
+    What travels on the critical path; the full :func:`control`, with the solver's counters,
+    travels to the log in a :class:`LogBatch`.
+    """
+    return Control(run_id=run_id, k=k, t_ns=sample_time_ns(k, Ts), u=u.tolist()).SerializeToString()
 
 
 def horizon(run_id: str, k: int, Ts: float, result: ControlResult):
@@ -210,9 +292,85 @@ def horizon(run_id: str, k: int, Ts: float, result: ControlResult):
     )
 
 
+def horizon_bytes(run_id: str, k: int, Ts: float, result: ControlResult) -> bytes:
+    """``horizon(...).SerializeToString()``, the same bytes, without a Python float per value.
+
+    The four arrays are proto3 packed doubles (tag, length, little-endian IEEE 754 values),
+    appended from numpy in field order after the scalar fields that protobuf encodes;
+    ``tests/test_logbatch.py`` checks the bytes are identical. ~4x cheaper at N = 10.
+    """
+    head = HorizonSolution(run_id=run_id, k=k, t_ns=sample_time_ns(k, Ts), nx=result.x.shape[1],
+                           nu=result.u_hat.shape[1]).SerializeToString()
+    return b"".join((head, _packed_doubles(6, result.t), _packed_doubles(7, result.x),
+                     _packed_doubles(8, result.lam), _packed_doubles(9, result.u_hat)))
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while value > 0x7F:
+        out.append(value & 0x7F | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def _packed_doubles(number: int, values: np.ndarray) -> bytes:
+    """Field ``number`` as a packed repeated double (wire type 2); empty when there are no values."""
+    data = np.ascontiguousarray(values, dtype="<f8").tobytes()
+    return _varint(number << 3 | 2) + _varint(len(data)) + data if data else b""
+
+
 def end_of_run(run_id: str, samples: int, ok: bool, code: str, reason: str, node: str):
     """The EndOfRun message: ``node`` ended the run after ``samples`` samples, ``code`` says why."""
     return EndOfRun(run_id=run_id, samples=samples, ok=ok, code=code, reason=reason, node=node)
+
+
+class Record(NamedTuple):
+    """One log record carried by a :class:`LogBatch`: an MCAP message of the run, as bytes."""
+
+    message_type: str
+    t_ns: int
+    payload: bytes
+
+    def decode(self) -> Message:
+        """The record as its protobuf message."""
+        return decode(self.message_type, self.payload)
+
+
+def log_batch(run_id: str, node: str, seq: int, records: Sequence[Record], *, final: bool = False,
+              chunk_end: bool = True, solve_time_ns: Iterable[int] = (), fallbacks: int = 0,
+              deadline_misses: int = 0, last_k: int = -1) -> bytes:
+    """A serialized LogBatch of ``records`` (in log order), batch ``seq`` of ``node``."""
+    return LogBatch(
+        run_id=run_id, node=node, seq=seq, final=final, types=[r.message_type for r in records],
+        t_ns=[r.t_ns for r in records], records=[r.payload for r in records], solve_time_ns=list(solve_time_ns),
+        fallbacks=fallbacks, deadline_misses=deadline_misses, last_k=last_k, chunk_end=chunk_end,
+    ).SerializeToString()
+
+
+def decode_batch(payload: bytes, *, run_id: str | None = None) -> tuple[Message, list[Record]]:
+    """A LogBatch and its records, checked: one call for the recorder and any live viewer.
+
+    Raises
+    ------
+    MessageError
+        Not a LogBatch (of this run), lists of unequal lengths, or a record type that is no
+        log channel.
+    """
+    batch = decode("LogBatch", payload, run_id=run_id)
+    types, times, payloads = batch.types, batch.t_ns, batch.records
+    if not len(types) == len(times) == len(payloads):
+        raise MessageError(f"LogBatch {batch.seq} of {batch.node!r} has {len(types)} types, {len(times)} times "
+                           f"and {len(payloads)} records; they must be equal")
+    unknown = set(types) - set(LOGGED)
+    if unknown:
+        raise MessageError(f"LogBatch {batch.seq} carries unknown record types {sorted(unknown)}; known: {LOGGED}")
+    return batch, [Record(t, n, p) for t, n, p in zip(types, times, payloads)]
+
+
+def hello(run_id: str, node: str, heard: Iterable[str]) -> bytes:
+    """A serialized Hello of ``node``, naming the nodes it has heard."""
+    return Hello(run_id=run_id, node=node, heard=sorted(heard)).SerializeToString()
 
 
 def end_precedence(end: Message) -> int:

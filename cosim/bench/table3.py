@@ -3,17 +3,30 @@
 Each method runs the closed loop of each reading of the example (feed-forward ``u_ref`` /
 ``u_ref = 0`` as printed), with and without the disk penalty. Every run is written to MCAP
 (``<out>/<scenario>/<method>.mcap``: what ``cosim replay`` and ``cosim plot`` read), and the
-paper's Figures 2-6 are drawn from those logs.
+paper's Figures 2-6 are drawn from those logs. The runs are tasks of the sweep engine
+(:func:`cosim.sweep.parallel_map`): one at a time by default, ``--workers N`` at once.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
+import tempfile
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
-from cosim.bench.common import BASELINE, PMP_METHODS, LoadWatch, Machine, MethodRow, fmt, ratio, run_method
+from cosim.bench.common import (
+    BASELINE,
+    PMP_METHODS,
+    LoadWatch,
+    Machine,
+    MethodRow,
+    bench_map,
+    fmt,
+    ratio,
+    run_method,
+)
 from cosim.errors import ConfigError
 from cosim.scenario import load_scenario
 from plants.spec import open_plant
@@ -37,8 +50,12 @@ PAPER = {
 }
 #: Default duration caps [s] of the slowest methods (tens to hundreds of ms per sample).
 SLOW_CAPS = {"IP-10": 1.0, "NM-10": 0.2}
+#: Keep-out rows: our PMP on the scenario that holds the reading's disk with the keep-out rule
+#: (controller/keepout.py; feasible-first roots), beside the paper's formulation.
+KEEPOUT = {"paper": "paper_keepout"}
+KEEPOUT_METHOD = "pmp-keepout"
 #: Methods overlaid in Fig. 5 (the paper's: PMP, SQP-1, SQP-10), when they ran.
-FIG5_METHODS = ("pmp", "pmp-feasible", "solve_bvp", "SQP-1", "SQP-10", "casadi-sqp-ms10", "do-mpc")
+FIG5_METHODS = ("pmp", "pmp-feasible", "pmp-keepout", "solve_bvp", "SQP-1", "SQP-10", "casadi-sqp-ms10", "do-mpc")
 
 
 def table3_methods(horizon_steps: int = 10) -> tuple[str, ...]:
@@ -50,7 +67,7 @@ def table3_methods(horizon_steps: int = 10) -> tuple[str, ...]:
 
 def paper_column(method: str) -> str | None:
     """The column of the paper's Table 3 a method is compared with (its PMP is bvp5c)."""
-    if method in PMP_METHODS:
+    if method in PMP_METHODS or method == KEEPOUT_METHOD:
         return "PMP"
     return method if method in PAPER else None
 
@@ -99,7 +116,8 @@ class Table3Report:
 
 def run_table3(out: str | os.PathLike[str], figures: str | os.PathLike[str] | None, *,
                duration: float | None = None, slow_duration: float | None = None,
-               methods: Sequence[str] | None = None, scenarios: Sequence[str] | None = None) -> Table3Report:
+               methods: Sequence[str] | None = None, scenarios: Sequence[str] | None = None,
+               workers: int | None = None) -> Table3Report:
     """Run every method on every reading, log each run, draw the figures.
 
     Parameters
@@ -116,8 +134,9 @@ def run_table3(out: str | os.PathLike[str], figures: str | os.PathLike[str] | No
         Subset of :func:`table3_methods`; our PMP is always run (every ratio is to it).
     scenarios : sequence of str, optional
         Subset of :data:`VARIANTS`' scenario names.
+    workers : int, optional
+        Runs at once, on the sweep engine (default 1: one at a time, timings as committed).
     """
-    from cosim.log.writer import run_metadata, write_closed_loop
 
     known = dict(VARIANTS)
     chosen_scenarios = list(scenarios or known)
@@ -125,38 +144,60 @@ def run_table3(out: str | os.PathLike[str], figures: str | os.PathLike[str] | No
     if unknown:
         raise ConfigError(f"unknown table3 scenario(s) {', '.join(unknown)}; choose from {', '.join(known)}")
     watch = LoadWatch()
-    tables = []
+    plans = []
     for name in chosen_scenarios:
         scenario = load_scenario(name)
         allowed = table3_methods(scenario.problem.horizon_steps)
-        chosen = list(methods or allowed)
+        keepout = KEEPOUT.get(name)
+        chosen = list(methods or (*allowed[:len(PMP_METHODS)], *([KEEPOUT_METHOD] if keepout else ()),
+                                  *allowed[len(PMP_METHODS):]))
+        allowed = (*allowed, *([KEEPOUT_METHOD] if keepout else ()))
         bad = [m for m in chosen if m not in allowed]
         if bad:
             raise ConfigError(f"unknown table3 method(s) {', '.join(bad)}; choose from {', '.join(allowed)}")
         if BASELINE not in chosen:
             chosen.insert(0, BASELINE)
+        lengths = [min(duration or scenario.duration, slow_duration or SLOW_CAPS[m]) if m in SLOW_CAPS
+                   else duration or scenario.duration for m in chosen]
+        plans.append((name, list(zip(chosen, lengths))))
+    jobs = [(name, method, length) for name, cases in plans for method, length in cases]
+    done = iter(bench_map(table3_run, jobs, workers, watch))
+    tables = []
+    for name, cases in plans:
         folder = Path(out) / name
         folder.mkdir(parents=True, exist_ok=True)
-        rows, base = [], math.nan
-        for method in chosen:
-            length = duration or scenario.duration
-            if method in SLOW_CAPS:
-                length = min(length, slow_duration or SLOW_CAPS[method])
-            timed = run_method(method, scenario.problem, scenario.solver,
-                               lambda: open_plant(scenario.plant, scenario.base_dir), scenario.x0, length)
-            watch.sample()
-            if method == BASELINE:
-                base = timed.result.metrics.solve_time.mean
-            path = folder / f"{method}.mcap"
-            write_closed_loop(path, method, scenario.Ts, timed.result,
-                            metadata=run_metadata(scenario, "inprocess", bench="table3", method=method),
-                            scenario_toml=scenario.source_text, scenario_resolved=scenario.resolved())
-            column = paper_column(method)
+        made = [next(done) for _ in cases]
+        base_ms = next(row.mean_ms for row, _ in made if row.method == BASELINE)
+        rows = []
+        for row, log in made:
+            path = folder / f"{row.method}.mcap"
+            path.write_bytes(log)
+            column = paper_column(row.method)
             paper = PAPER.get(column or "", (math.nan,) * 4)
-            rows.append(Table3Row(MethodRow.of(timed, base), column, *paper, str(path)))
+            mean_ratio = row.mean_ms / base_ms if base_ms > 0 else math.nan
+            rows.append(Table3Row(replace(row, mean_ratio=mean_ratio), column, *paper, str(path)))
         tables.append(VariantTable(name, known[name], rows))
     drawn = draw_figures(tables, figures) if figures is not None else []
     return Table3Report(watch.machine(), tables, drawn)
+
+
+def table3_run(job: tuple[str, str, float]) -> tuple[MethodRow, bytes]:
+    """One case of the table on a worker: ``(scenario, method, duration)`` -> its row (ratio
+    unset: the driver takes it against the baseline) and its MCAP log's bytes."""
+    from cosim.log.writer import run_metadata, write_closed_loop
+
+    name, method, length = job
+    # The keep-out row: the keep-out scenario's problem and solver, feasible-first.
+    scenario = load_scenario(KEEPOUT[name] if method == KEEPOUT_METHOD else name)
+    timed = run_method("pmp-feasible" if method == KEEPOUT_METHOD else method, scenario.problem, scenario.solver,
+                       lambda: open_plant(scenario.plant, scenario.base_dir), scenario.x0, length)
+    timed = dataclasses.replace(timed, method=method)
+    with tempfile.TemporaryDirectory(prefix="cosim-table3-") as tmp:
+        path = Path(tmp) / f"{method}.mcap"
+        write_closed_loop(path, method, scenario.Ts, timed.result,
+                          metadata=run_metadata(scenario, "inprocess", bench="table3", method=method),
+                          scenario_toml=scenario.source_text, scenario_resolved=scenario.resolved())
+        return MethodRow.of(timed, math.nan), path.read_bytes()
 
 
 def draw_figures(tables: Sequence[VariantTable], folder: str | os.PathLike[str]) -> list[str]:

@@ -33,7 +33,7 @@ def labels(runs: Sequence[RunLog]) -> list[str]:
 def layout(runs: Sequence[RunLog]) -> Blueprint:
     """The shared layout, its phase plane fitted to the states and references of ``runs``."""
     xy = [a[:, :2] for r in runs for a in (r.x, r.x_ref) if a.shape[1] >= 2]
-    return blueprint(labels(runs), phase_bounds(xy))
+    return blueprint(labels(runs), phase_bounds(xy), estimation=any(r.x_est.shape[1] for r in runs))
 
 
 def recording(runs: Sequence[RunLog]) -> tuple[RecordingStream, Blueprint]:
@@ -66,7 +66,10 @@ def save(runs: Sequence[RunLog], path: str | os.PathLike[str]) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``cosim replay``."""
-    parser.add_argument("logs", nargs="+", metavar="LOG.mcap", help="one or more cosim MCAP logs (overlaid)")
+    parser.add_argument("logs", nargs="+", metavar="LOG.mcap",
+                        help="one or more cosim MCAP logs or sweep folders (overlaid)")
+    parser.add_argument("--where", action="append", default=[], metavar="KEY=VALUE",
+                        help="of a sweep folder, only the runs where KEY=VALUE (also !=, <, >; repeatable)")
     parser.add_argument("--save", metavar="OUT.rrd", help="write a .rrd file instead of opening a viewer")
     parser.add_argument("--serve", action="store_true", help="serve the recording for a remote viewer (gRPC + web)")
     parser.add_argument("--bind", default=LOOPBACK, metavar="ADDRESS",
@@ -78,7 +81,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Run ``cosim replay``."""
-    runs = [read_log(path) for path in args.logs]
+    from cosim.sweep.select import expand_logs
+
+    runs = [read_log(path) for path in expand_logs(args.logs, args.where)]
     if args.png:
         from cosim.log.plot import write_figures
 

@@ -7,8 +7,9 @@ zenoh. Log times are integer ns from ``k * Ts`` (simulated time, not wall clock)
 
 Crash safety: chunks are closed every ``chunk_duration_ns`` of simulated time (0.1 s
 by default, i.e. <= 100 samples of each channel at Ts = 1 ms) and pushed to the OS, so a
-writer killed with ``-9`` loses at most the chunk in progress; :func:`cosim.log.recover.recover`
-turns the rest into a valid file.
+writer killed with ``-9`` loses at most the chunk in progress (the recorder closes each
+chunk with :meth:`LogWriter.end_chunk` as soon as its last batch is written);
+:func:`cosim.log.recover.recover` turns the rest into a valid file.
 
 Metadata records written at open (``name: keys``):
 
@@ -120,7 +121,7 @@ class LogWriter:
         schema_data = messages.file_descriptor_set()
         self._channels: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
-        for message_type in messages.SCHEMA:
+        for message_type in messages.LOGGED:
             schema_id = self._writer.register_schema(
                 name=messages.full_name(message_type), encoding="protobuf", data=schema_data
             )
@@ -133,7 +134,7 @@ class LogWriter:
         self._writer.add_metadata(VERSIONS_RECORD, package_versions())
         self._writer.flush()
         self._bucket: int | None = None
-        self.counts: dict[str, int] = dict.fromkeys(messages.SCHEMA, 0)
+        self.counts: dict[str, int] = dict.fromkeys(messages.LOGGED, 0)
 
     def write(
         self, message_type: str, log_time_ns: int, payload: bytes, publish_time_ns: int | None = None
@@ -143,7 +144,7 @@ class LogWriter:
         Parameters
         ----------
         message_type : str
-            A key of :data:`cosim.messages.SCHEMA`, e.g. ``"Control"``.
+            One of :data:`cosim.messages.LOGGED`, e.g. ``"Control"``.
         log_time_ns : int
             ``k * Ts`` of the sample [ns], >= 0.
         payload : bytes
@@ -175,6 +176,14 @@ class LogWriter:
         )
         self.counts[message_type] += 1
 
+    def end_chunk(self) -> None:
+        """Close the chunk in progress now and push it to the OS (the recorder, after each batch).
+
+        A writer killed afterwards loses nothing written so far.
+        """
+        if self._file is not None:
+            self._writer.flush()
+
     def finish(self) -> None:
         """Write the summary and footer and close the file; later calls do nothing."""
         if self._file is None:
@@ -199,10 +208,14 @@ class LogWriter:
 def run_metadata(scenario: Scenario, mode: str, **extra: str) -> dict[str, str]:
     """The ``cosim.run`` items every log of ``scenario`` carries (``mode``: how it ran).
 
-    ``constraint_names`` (JSON) names the columns of the logged constraint values.
+    ``constraint_names`` (JSON) names the columns of the logged constraint values,
+    ``output_names`` (JSON) those of the measurements; ``schema_version`` is
+    :data:`cosim.messages.SCHEMA_VERSION`.
     """
     return {"scenario": scenario.name, "mode": mode, "Ts": repr(scenario.Ts),
-            "constraint_names": jsonable.dumps(scenario.constraint_names), **extra}
+            "constraint_names": jsonable.dumps(scenario.constraint_names),
+            "schema_version": str(messages.SCHEMA_VERSION), "output_names": jsonable.dumps(scenario.output_names),
+            **extra}
 
 
 def _run_record(run_id: str, metadata: Mapping[str, str] | None) -> dict[str, str]:
@@ -244,17 +257,24 @@ def write_closed_loop(path, run_id: str, Ts: float, result, *, metadata=None, sc
 
     The messages are those a zenoh run would carry for the same samples: states 0..K
     (the final state x_K too, uncontrolled), controls and horizons 0..K-1, one end-of-run;
-    so ``cosim replay`` and ``cosim inspect`` treat both alike.
+    so ``cosim replay`` and ``cosim inspect`` treat both alike; with measurements and an
+    estimator, the same ``PlantState.y`` and ``Estimate`` messages as the nodes send.
     """
     samples = len(result.results)
+    y = getattr(result, "y", None)
+    estimates = getattr(result, "estimates", [])
     with LogWriter(path, run_id, metadata, scenario_toml=scenario_toml, scenario_resolved=scenario_resolved) as log:
         for k in range(samples + 1):
             t_ns = messages.sample_time_ns(k, Ts)
             held = None if k == 0 else result.u[k - 1]
-            log.write("PlantState", t_ns, messages.plant_state(run_id, k, Ts, result.x[k], held_control=held).SerializeToString())
+            measured = None if y is None else y[k]
+            log.write("PlantState", t_ns, messages.plant_state(run_id, k, Ts, result.x[k], held_control=held,
+                                                               y=measured).SerializeToString())
             if k < samples:
                 step = result.results[k]
                 log.write("Control", t_ns, messages.control(run_id, k, Ts, step).SerializeToString())
+                if estimates:
+                    log.write("Estimate", t_ns, messages.estimate(run_id, k, Ts, estimates[k]).SerializeToString())
                 log.write("HorizonSolution", t_ns, messages.horizon(run_id, k, Ts, step).SerializeToString())
         log.write("EndOfRun", messages.sample_time_ns(samples, Ts),
                   messages.end_of_run(run_id, samples, True, "completed", f"completed {samples} samples", "closed_loop").SerializeToString())

@@ -32,7 +32,8 @@ def phase_bounds(xy: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray] | No
     return lo - pad, hi + pad
 
 
-def blueprint(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None = None) -> rrb.Blueprint:
+def blueprint(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None = None, *,
+              estimation: bool = False) -> rrb.Blueprint:
     """The layout for runs under ``/<name>/`` for each of ``names``.
 
     Parameters
@@ -41,6 +42,8 @@ def blueprint(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None
         Entity-path roots of the runs (overlaid in every view).
     bounds : (lower (2,), upper (2,)), optional
         The phase plane's visible range; None lets Rerun fit it to the data as it comes (live).
+    estimation : bool
+        Add the view of the estimation error (runs with a state estimator).
     """
 
     def under(*suffixes: str) -> list[str]:
@@ -58,13 +61,17 @@ def blueprint(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None
                               visual_bounds=visual)
     histogram = rrb.BarChartView(name="solve-time histogram [ms]", origin="/", contents=under("solve_time_histogram"))
     series = [
-        rrb.TimeSeriesView(name="states vs reference", origin="/", contents=under("state", "reference")),
+        rrb.TimeSeriesView(name="states vs reference", origin="/",
+                           contents=under("state", "reference", "measured", "estimate")),
         rrb.TimeSeriesView(name="tracking error", origin="/", contents=under("error")),
         rrb.TimeSeriesView(name="controls", origin="/", contents=under("control")),
         rrb.TimeSeriesView(name="co-states (horizon start)", origin="/", contents=under("costate")),
         rrb.TimeSeriesView(name="solve time vs Ts [ms]", origin="/", contents=under("solve_time", "Ts")),
         rrb.TextLogView(name="solver status", origin="/", contents=[*under("status"), f"+ /{VIEWER_NOTES}"]),
     ]
+    if estimation:
+        series.append(rrb.TimeSeriesView(name="estimation error (x_est - x, 2 sigma)", origin="/",
+                                         contents=under("estimation_error")))
     scenario = rrb.TextDocumentView(name="scenario", origin="/", contents=under("scenario"))
     return rrb.Blueprint(
         rrb.Horizontal(

@@ -45,8 +45,10 @@ NAME = "viewer"
 #: the end-of-run where the run batches them (then the lockstep pair sends the viewer
 #: nothing per sample), else every key of the run.
 SUBSCRIBE = ("LogBatch", "EndOfRun") if "LogBatch" in messages.TOPICS else ("**",)
-#: The per-sample message types a row is made of (a row is released once each is in).
+#: The per-sample message types a row is made of (a row is released once each is in) ...
 ROW_TYPES = ("PlantState", "Control", "HorizonSolution")
+#: ... and those it has when the controller estimates the state (they come with its Control).
+OPTIONAL_TYPES = ("Estimate",)
 #: Wall time between two batches sent to Rerun [s] ...
 FLUSH_S = 0.04
 #: ... and the longest it grows to when Rerun is slow, before the viewer thins out [s].
@@ -99,7 +101,7 @@ class _Pending:
     """Decoded messages of the run by type and sample k, released in sample order."""
 
     def __init__(self) -> None:
-        self.by_type: dict[str, dict[int, Any]] = {t: {} for t in ROW_TYPES}
+        self.by_type: dict[str, dict[int, Any]] = {t: {} for t in (*ROW_TYPES, *OPTIONAL_TYPES)}
         self.first: dict[str, int] = {}  # the first k seen of each type
         self.top: dict[str, int] = {}  # the newest k seen of each type (each stream is in order)
         self.ends: list[Any] = []
@@ -111,22 +113,22 @@ class _Pending:
         """The end-of-run that names the run's end, if one came."""
         return max(self.ends, key=messages.end_precedence) if self.ends else None
 
-    def release(self, final: bool) -> tuple[dict[int, Any], dict[int, Any], dict[int, Any]]:
-        """The rows whose messages are all in (``final``: every row held), removed from here."""
-        if len(self.first) < len(ROW_TYPES) and not final:
-            return {}, {}, {}
+    def release(self, final: bool) -> dict[str, dict[int, Any]]:
+        """The rows whose messages are all in (``final``: every row held) by type, removed from here."""
+        if len([t for t in ROW_TYPES if t in self.first]) < len(ROW_TYPES) and not final:
+            return {}
         if self.next_k is None:
             # Attached mid-run: rows start where every stream is seen.
-            self.next_k = max(self.first.values(), default=0)
-        last = max(self.top.values(), default=-1) if final else min(self.top.values())
-        out = []
-        for t in ROW_TYPES:
-            held = self.by_type[t]
-            out.append({k: held.pop(k) for k in sorted(held) if self.next_k <= k <= last})
+            self.next_k = max((self.first[t] for t in ROW_TYPES if t in self.first), default=0)
+        tops = [self.top[t] for t in ROW_TYPES if t in self.top]
+        last = max(self.top.values(), default=-1) if final else min(tops)
+        out = {}
+        for t, held in self.by_type.items():
+            out[t] = {k: held.pop(k) for k in sorted(held) if self.next_k <= k <= last}
             for k in [k for k in held if k < self.next_k]:
                 del held[k]
         self.next_k = max(self.next_k, last + 1)
-        return out[0], out[1], out[2]
+        return out
 
 
 def take(pending: _Pending, received: Received, run_id: str) -> None:
@@ -140,7 +142,7 @@ def take(pending: _Pending, received: Received, run_id: str) -> None:
     try:
         if kind == "LogBatch":
             found = [(r.message_type, r.decode()) for r in messages.decode_batch(received.payload, run_id=run_id)[1]]
-        elif kind in ROW_TYPES or kind == "EndOfRun":
+        elif kind in (*ROW_TYPES, *OPTIONAL_TYPES, "EndOfRun"):
             found = [(kind, messages.decode(kind, received.payload, run_id=run_id))]
         else:
             found = []
@@ -151,7 +153,7 @@ def take(pending: _Pending, received: Received, run_id: str) -> None:
     for kind, message in found:
         if kind == "EndOfRun":
             pending.ends.append(message)
-        elif kind in ROW_TYPES:
+        elif kind in pending.by_type:
             k = int(message.k)
             pending.by_type[kind][k] = message
             pending.first.setdefault(kind, k)
@@ -311,7 +313,7 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
                     take(pending, received, run_id)
                 if done == "nodes_gone" and pending.end is not None:
                     done = "run_ended"  # its end-of-run was still queued when the nodes left
-                batch = from_messages(*pending.release(final), run_id, metadata or {})
+                batch = from_messages(pending.release(final), run_id, metadata or {})
                 if from_start and result.first_k < 0 and batch.samples and batch.k[0] != 0:
                     say(f"viewer: the run was already at sample {batch.k[0]} when the viewer joined; start the "
                         "nodes with --wait-for-viewer to see it from sample 0")

@@ -10,6 +10,9 @@ integer ns) and ``sample`` (``k``), one row per sample unless noted:
 - ``L/state``, ``L/reference``, ``L/error`` (``x - x_ref`` per state, then the norm),
   ``L/control``, ``L/costate`` (``lam`` at the horizon start), ``L/solve_time`` [ms],
   ``L/iterations``, ``L/status`` (text log); ``L/Ts`` [ms] (two rows: first and last sample);
+- with measurements and an estimator: ``L/measured`` (what the controller received),
+  ``L/estimate``, ``L/estimation_error`` (``x_est - x`` and ``2 sqrt(P_ii)``),
+  ``L/phase/estimate``, ``L/phase/measured``;
 - ``L/phase/trajectory`` (one segment per sample, shown from the start to the cursor),
   ``L/phase/state``, ``L/phase/reference_point``, ``L/phase/horizon`` (``x_hat`` at the
   cursor), ``L/phase/fan`` (one row every :data:`FAN_EVERY` samples: the last
@@ -128,6 +131,7 @@ class RunSeries:
                 zip(run.k.tolist(), status, run.iterations.tolist(), run.fallback.tolist(), strict=True)]
         rr.send_columns(f"{label}/status", indexes=index, columns=rr.TextLog.columns(text=text, level=levels),
                         recording=rec)
+        self._send_estimation(run, index)
         if run.x.shape[1] >= 2:
             self._send_phase(run, index)
         if self._first is None:
@@ -135,6 +139,25 @@ class RunSeries:
         self._last = (int(run.k[-1]), int(run.t_ns[-1]))
         self._solve.append(run.solve_time)
         self._reference.append(run.x_ref[:, :2])
+
+    def _send_estimation(self, run: RunLog, index: list[rr.TimeColumn]) -> None:
+        """What the controller measured and estimated, beside the true state."""
+        label, rec = self.label, self.rec
+
+        def send(path: str, column: rr.ComponentColumnList) -> None:
+            rr.send_columns(f"{label}/{path}", indexes=index, columns=column, recording=rec)
+
+        if run.y.shape[1]:
+            send("measured", rr.Scalars.columns(scalars=run.y))
+        if not run.x_est.shape[1]:
+            return
+        send("estimate", rr.Scalars.columns(scalars=run.x_est))
+        sigma2 = 2.0 * np.sqrt(np.maximum(run.p_diag, 0.0))
+        send("estimation_error", rr.Scalars.columns(scalars=np.hstack([run.x_est - run.x, sigma2])))
+        if run.x_est.shape[1] >= 2:
+            send("phase/estimate", rr.Points2D.columns(positions=run.x_est[:, :2]))
+        if run.y.shape[1] >= 2 and run.output_names[:2] == tuple(run.state_names[:2]):
+            send("phase/measured", rr.Points2D.columns(positions=run.y[:, :2]))
 
     def _send_phase(self, run: RunLog, index: list[rr.TimeColumn]) -> None:
         label, rec = self.label, self.rec
@@ -207,6 +230,20 @@ class RunSeries:
         rec.log(f"{label}/phase/horizon", rr.LineStrips2D.from_fields(colors=[shade(color, 1, 2)], radii=[0.3]),
                 static=True)
         rec.log(f"{label}/phase/fan", rr.LineStrips2D.from_fields(radii=[0.15]), static=True)
+        ny = run.y.shape[1]
+        if ny:
+            # Dots, not a line: a noisy measurement drawn as a line hides the true state under it.
+            rec.log(f"{label}/measured", rr.SeriesPoints(
+                names=[f"{label}: {s} measured" for s in run.output_names], colors=[shade(color, 3, 4)] * ny,
+                marker_sizes=[1.0] * ny), static=True)
+        if run.x_est.shape[1]:
+            style("estimate", [f"{s} estimate" for s in names_x])
+            style("estimation_error", [f"{s} estimate - true" for s in names_x] + [f"2 sigma {s}" for s in names_x],
+                  1.0)
+            rec.log(f"{label}/phase/estimate", rr.Points2D.from_fields(colors=[shade(color, 2, 3)], radii=[0.5]),
+                    static=True)
+            rec.log(f"{label}/phase/measured", rr.Points2D.from_fields(colors=[[120, 120, 120]], radii=[0.3]),
+                    static=True)
         found = [(c, r) for c, r in disks(run) if c.size >= 2]
         if found:
             rec.log(f"{label}/phase/forbidden", rr.Ellipses2D(
