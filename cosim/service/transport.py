@@ -193,7 +193,11 @@ class InfoRequest:
     def poll(self) -> bytes | None:
         """The first answer, if one came; never waits."""
         while True:
-            reply = self._replies.try_recv()
+            try:
+                reply = self._replies.try_recv()
+            except zenoh.ZError:  # "empty and closed": the query is over, no answer will come
+                self.deadline = min(self.deadline, time.monotonic())
+                return None
             if reply is None:
                 return None
             if reply.ok is not None:
