@@ -309,10 +309,11 @@ def test_rerun_mcap_convert_decodes_our_fields(tmp_path, log300):
     assert len(horizons) == 300 and len(horizons[0]["lam"]) == 22
 
 
-def test_names_and_disk_come_from_the_shipped_scenario(tmp_path, run300):
+@pytest.mark.parametrize("name", ["paper", "paper_keepout"])  # a Gaussian penalty; a keep-out constraint
+def test_names_and_disk_come_from_the_shipped_scenario(tmp_path, run300, name):
     from cosim.scenario import load_scenario
 
-    scenario = load_scenario("paper")  # the paper's example
+    scenario = load_scenario(name)  # the paper's example
     path = tmp_path / "paper.mcap"
     with LogWriter(path, "paper", scenario_toml="x0 = [40, 40]", scenario_resolved=scenario.resolved()) as log:
         for k in range(5):

@@ -33,7 +33,7 @@ def disks(run: RunLog) -> list[tuple[np.ndarray, float]]:
     """Disk-shaped forbidden regions ``C(x) = r - ||x - c|| > 0`` of the resolved scenario.
 
     Recognises constraint texts ``"r - sqrt((x1 - a)^2 + (x2 - b)^2)"`` (state names or
-    ``x1, x2``) and objects with a ``center`` and a positive ``radius``, anywhere in the
+    ``x1, x2``; a penalty's ``constraint`` or a keep-out constraint's ``expr``) and objects with a ``center`` and a positive ``radius``, anywhere in the
     resolved scenario. Returns ``[(center (2,) or (nx,), radius)]``, possibly empty: other
     constraint shapes are not drawn.
     """
@@ -48,9 +48,9 @@ def disks(run: RunLog) -> list[tuple[np.ndarray, float]]:
                 and isinstance(radius, int | float) and radius > 0
             ):
                 found.append((np.asarray(center, dtype=float), float(radius)))
-            text = node.get("constraint")
-            if isinstance(text, str):
-                disk = _disk_from_text(text, run.state_names)
+            for key in ("constraint", "expr"):  # [[controller.penalty]] and [[controller.constraint]]
+                text = node.get(key)
+                disk = _disk_from_text(text, run.state_names) if isinstance(text, str) else None
                 if disk is not None:
                     found.append(disk)
             queue.extend(node.values())
