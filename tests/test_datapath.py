@@ -242,17 +242,26 @@ def test_chunks_of_a_run_hold_one_chunk_of_simulated_time_each_and_never_overlap
 
 
 def test_node_processes_import_neither_rerun_nor_matplotlib(tmp_path):
-    """What a node imports at start-up (everything up to its start barrier, which times out alone)."""
+    """What a node imports at start-up: everything up to its start barrier, where it waits alone
+    and says so; then it is stopped."""
     for verb in ("plant", "controller", "record"):
-        proc = subprocess.run(
+        proc = subprocess.Popen(
             [sys.executable, "-X", "importtime", "-m", "cosim.cli", verb, "--run-id", "alone" + secrets.token_hex(3),
-             "--set", "transport.timeout_s=0.2", *(["--log", str(tmp_path / "alone.mcap")] if verb == "record" else [])],
-            capture_output=True, text=True, timeout=300, check=False,
+             *(["--log", str(tmp_path / "alone.mcap")] if verb == "record" else [])],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )
-        assert proc.returncode != 0 and "appeared within" in proc.stderr, proc.stderr[-2000:]
-        imported = {line.rsplit("|", 1)[-1].strip().split(".")[0] for line in proc.stderr.splitlines()
-                    if line.startswith("import time:")}
-        assert "numpy" in imported  # the listing is there
+        imported, waiting = set(), ""
+        try:
+            for line in proc.stderr:
+                if line.startswith("import time:"):
+                    imported.add(line.rsplit("|", 1)[-1].strip().split(".")[0])
+                elif "waiting for the" in line:
+                    waiting = line
+                    break
+        finally:
+            proc.kill()
+            proc.wait()
+        assert "node" in waiting and "numpy" in imported, (verb, waiting)  # at the barrier, the listing is there
         assert not imported & {"rerun", "rerun_bindings", "matplotlib"}, (verb, imported & {"rerun", "matplotlib"})
 
 

@@ -5,7 +5,7 @@ needs; everything the log wants (the state as received, the full control with it
 counters, the horizon solution) is kept as serialized records and published as
 :class:`cosim.messages.LogBatch` messages, one per MCAP chunk (0.1 s of simulated time by
 default, 100 samples at Ts = 1 ms), or a few when the chunk's records exceed
-:data:`MAX_BATCH_BYTES` (zenoh's low-latency transport does not fragment: a message must fit
+:data:`MAX_BATCH_BYTES` or take longer than :data:`MAX_BATCH_AGE_S` to collect (zenoh's low-latency transport does not fragment: a message must fit
 in one 64 KiB transport batch, and a larger one closes the link). The recorder writes each
 record's bytes unchanged, so the log is the same as if every message had travelled alone,
 and each chunk of batches becomes exactly one MCAP chunk.
@@ -15,12 +15,18 @@ chunk of simulated time; a node that ends any other way sends it, marked ``final
 """
 from __future__ import annotations
 
+import time
+
 from cosim import messages
 from cosim.messages import Record
 from cosim.service.transport import Publisher
 
 #: Records of one LogBatch at most [bytes]: its framing and zenoh's headers fit in 64 KiB.
 MAX_BATCH_BYTES = 48 * 1024
+#: A batch is sent once its first record is this old [s] of wall time, chunk complete or not:
+#: on a slow run the recorder (and a live viewer) still hear from the controller, so their
+#: silence timeout keeps its meaning.
+MAX_BATCH_AGE_S = 0.25
 
 
 class LogBatcher:
@@ -53,9 +59,12 @@ class LogBatcher:
         self._misses = 0
         self._last_k = -1
         self._chunk: int | None = None
+        self._opened = 0.0  # time.monotonic() of the batch's first record
 
     def _add(self, message_type: str, t_ns: int, payload: bytes) -> None:
         chunk = t_ns // self._chunk_ns
+        if not self._records:
+            self._opened = time.monotonic()
         if self._chunk is None:
             self._chunk = chunk
         elif chunk > self._chunk:
@@ -87,14 +96,16 @@ class LogBatcher:
     def send_if_due(self, next_t_ns: int) -> None:
         """Publish now, after a sample's command and off the next one's path, if it is time.
 
-        It is when the next sample (at ``next_t_ns`` [ns]) starts a new chunk, or when the
-        next two samples' records might not fit in this batch.
+        It is when the next sample (at ``next_t_ns`` [ns]) starts a new chunk, when the
+        next two samples' records might not fit in this batch, or when the batch is
+        :data:`MAX_BATCH_AGE_S` old.
         """
         if self._chunk is None:
             return
         if next_t_ns // self._chunk_ns > self._chunk:
             self.flush()
-        elif self._bytes + 2 * (self._bytes - self._mark) > MAX_BATCH_BYTES:
+        elif (self._bytes + 2 * (self._bytes - self._mark) > MAX_BATCH_BYTES
+              or time.monotonic() - self._opened >= MAX_BATCH_AGE_S):
             self._publish(final=False, chunk_end=False)
         self._mark = self._bytes
 

@@ -34,7 +34,7 @@ import os
 import socket
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -332,14 +332,18 @@ class NodeSession:
                 f"{self.name}: the {lost[0]} node of run {self.run_id} vanished (liveliness lost)"
             )
 
-    def start_barrier(self, timeout_s: float | None = None) -> float:
+    def start_barrier(
+        self, timeout_s: float | None = None, *, report: Callable[[list[str], float], None] | None = None,
+        report_every_s: float = 2.0,
+    ) -> float:
         """Announce this node and wait until every needed peer is up, has heard it, and is matched.
 
         This node repeats its ``Hello`` (every :data:`HELLO_S`) until each peer's ``Hello``
         names it, each required publisher has a subscriber and each peer's liveliness token
         is seen (asked for directly when its announcement has not arrived), then sends one
         more so that peers still waiting hear that it has heard them. Nodes may start in any
-        order and at any delay within the timeout.
+        order and at any delay within the timeout. ``report(absent, waited_s)`` is called
+        every ``report_every_s`` [s] while peers are awaited.
 
         Returns
         -------
@@ -358,6 +362,7 @@ class NodeSession:
         start = time.monotonic()
         deadline = start + timeout_s
         next_hello = next_query = start
+        next_report = start + report_every_s
         while True:
             self.check_peers()
             with self._hello_lock:
@@ -374,6 +379,9 @@ class NodeSession:
             if unseen and not missing and now >= next_query:
                 self._query_liveliness()
                 next_query = now + 5 * HELLO_S
+            if report is not None and now >= next_report and (missing or unseen):
+                report([p for p in self.peers if p in missing or p in unseen], now - start)
+                next_report = now + report_every_s
             if now >= deadline:
                 if missing or unseen:
                     absent = [p for p in self.peers if p in missing or p in unseen]

@@ -23,6 +23,10 @@ from cosim.service.transport import NODES, NodeSession
 RESULT_PREFIX = "cosim-node-result "
 #: How long a node that has finished waits for the others to leave [s].
 LINGER_S = 2.0
+#: The start barrier waits at least this long for the peers [s].
+MIN_START_S = 30.0
+#: A node waiting at the start barrier says whom it awaits after this long, then as often [s].
+AWAIT_REPORT_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -55,8 +59,12 @@ class NodeConfig:
 
     @property
     def start_timeout_s(self) -> float:
-        """The start barrier's timeout [s]: three times ``timeout_s``, since peers compile and import first."""
-        return 3.0 * self.scenario.transport.timeout_s
+        """The start barrier's timeout [s]: three times ``timeout_s`` and at least :data:`MIN_START_S`.
+
+        Peers import and compile first, and on a loaded machine nodes started together reach
+        the barrier seconds apart: a short wire timeout must not make the start fail.
+        """
+        return max(3.0 * self.scenario.transport.timeout_s, MIN_START_S)
 
 
 #: Why a node's part of a run ended: code -> meaning. Codes travel in ``EndOfRun.code`` and
@@ -181,6 +189,16 @@ def open_session(config: NodeConfig, name: str, subscribe: Sequence[str]) -> Nod
         config.run_id, name, config.scenario.transport, config.listen, config.connect,
         peers=config.peers, subscribe=subscribe,
     )
+
+
+def start_barrier(session: NodeSession, config: NodeConfig) -> float:
+    """The start barrier of a node, saying on stderr whom it awaits while it waits; seconds waited."""
+
+    def awaiting(absent: Sequence[str], waited_s: float) -> None:
+        print(f"cosim {session.name}: waiting for the {', '.join(absent)} node{'s' if len(absent) > 1 else ''} "
+              f"of run {config.run_id} ({waited_s:.0f} s of {config.start_timeout_s:.0f} s)", file=sys.stderr, flush=True)
+
+    return session.start_barrier(config.start_timeout_s, report=awaiting, report_every_s=AWAIT_REPORT_S)
 
 
 def add_arguments(parser: argparse.ArgumentParser, *, optional_recorder: bool = True) -> None:

@@ -47,7 +47,7 @@ def run(config: NodeConfig) -> NodeResult:
                              common.chunk_ns(scenario))
         end_pub = session.publisher("EndOfRun", required=False)
         common.settle(scenario.mode == "realtime")  # before the barrier: peers may start at once
-        session.start_barrier(config.start_timeout_s)
+        common.start_barrier(session, config)
         start = time.monotonic()
         run_id, Ts, timeout = config.run_id, scenario.Ts, scenario.transport.timeout_s
         realtime = scenario.mode == "realtime"

@@ -113,7 +113,7 @@ def run(config: NodeConfig) -> NodeResult:
         with common.open_session(config, NAME, ["Control", "EndOfRun"]) as session:
             loop = _Plant(config, session, len(scenario.input_names))
             common.settle(scenario.mode == "realtime")  # before the barrier: peers may start at once
-            session.start_barrier(config.start_timeout_s)
+            common.start_barrier(session, config)
             start = time.monotonic()
             origin = ""
             try:

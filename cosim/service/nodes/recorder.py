@@ -108,7 +108,7 @@ def run(config: NodeConfig, progress: bool = False) -> NodeResult:
     start = time.monotonic()
     try:
         with common.open_session(config, NAME, SUBSCRIBE) as session:
-            session.start_barrier(config.start_timeout_s)
+            common.start_barrier(session, config)
             start = time.monotonic()
             cpu0, main0 = time.process_time(), time.thread_time()
             code, reason, origin = _record(config, session, writer, stats, progress, start)
