@@ -141,7 +141,7 @@ TOPICS: dict[str, str] = {
     "Hello": "run/hello",
 }
 
-_RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+_RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}\Z")
 
 
 def _file_descriptor(schema: dict[str, list[tuple[str, str, bool]]]) -> descriptor_pb2.FileDescriptorProto:
