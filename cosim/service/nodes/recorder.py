@@ -30,8 +30,9 @@ NAME = "recorder"
 #: Prefix of a progress line on stdout (JSON follows).
 PROGRESS_PREFIX = "cosim-progress "
 #: The recorder is off the critical path: it sleeps this long when nothing is pending [s],
-#: then drains everything that came meanwhile.
-POLL_S = 0.002
+#: then drains everything that came meanwhile. A batch comes every 0.1 s of simulated time
+#: (or 0.25 s of wall time), so a longer sleep costs no latency that matters, only wake-ups.
+POLL_S = 0.01
 #: What the recorder subscribes to.
 SUBSCRIBE = ("LogBatch", "EndOfRun")
 
