@@ -4,7 +4,7 @@ The paper's scenario over 20 s (20 000 samples at Ts = 1 ms), lockstep:
 
 - **in process**: ``controller.step`` and ``plant.step`` in one process, no messages;
 - **zenoh floor**: two processes, pinned as ``cosim run`` pins the plant and the controller
-  (``cosim.service.launch.node_cpus``), with the same compute and the same sessions and
+  (``cosim.service.launch.node_cpus``; also unpinned, to show what pinning buys), with the same compute and the same sessions and
   waits (:class:`cosim.service.transport.NodeSession`), exchanging only raw ``(k, x)`` and
   ``(k, u)`` bytes: what zenoh and the compute cost, with no message encoding and no log;
 - **cosim run**: the three node processes with logging, as a user starts them.
@@ -101,8 +101,8 @@ def floor_node(role: str, duration: float, run_id: str, listen: str, connect: st
                 pub.put(_HEADER.pack(k) + result.u.tobytes())
 
 
-def zenoh_floor(duration: float) -> float:
-    """Samples/s of the floor's ping-pong (two pinned processes)."""
+def zenoh_floor(duration: float, pinned: bool = True) -> float:
+    """Samples/s of the floor's ping-pong (two processes, pinned as ``cosim run`` pins the pair)."""
     from cosim.service.launch import new_run_id, node_cpus
     from cosim.service.transport import free_port
 
@@ -113,7 +113,7 @@ def zenoh_floor(duration: float) -> float:
         command = [sys.executable, __file__, "--floor-node", role, "--duration", repr(duration), "--run-id", run_id,
                    "--listen", f"tcp/127.0.0.1:{ports[role]}", "--connect", f"tcp/127.0.0.1:{ports[other]}"]
         procs[role] = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                       preexec_fn=_pin(role, node_cpus), process_group=0)
+                                       preexec_fn=_pin(role, node_cpus) if pinned else None, process_group=0)
     outs = {role: proc.communicate(timeout=600) for role, proc in procs.items()}
     for role, proc in procs.items():
         if proc.returncode != 0:
@@ -168,8 +168,9 @@ def main() -> None:
         for _ in range(args.repeat):
             rate_ip = in_process(args.duration)
             rate_floor = zenoh_floor(args.duration)
+            rate_free = zenoh_floor(args.duration, pinned=False)
             summary, per, total = over_zenoh(args.duration, Path(tmp))
-            rows.append((rate_ip, rate_floor, summary, per, total))
+            rows.append((rate_ip, rate_floor, summary, per, total, rate_free))
     load_after = os.getloadavg()
     K = int(round(args.duration / 1e-3))
     print(f"# cosim throughput: paper scenario, {args.duration:g} s = {K} samples, lockstep; cosim run with logging")
@@ -177,14 +178,16 @@ def main() -> None:
     print(f"# load average (1, 5, 15 min) before {tuple(round(v, 2) for v in load_before)}, "
           f"after {tuple(round(v, 2) for v in load_after)} (a shared machine: compare ratios of one run)")
     print()
-    print("| run | in process [samples/s] | zenoh floor [samples/s] | cosim run [samples/s] | cosim run / floor "
+    print("| run | in process [samples/s] | zenoh floor [samples/s] | floor unpinned [samples/s] | cosim run [samples/s] "
+          "| cosim run / floor "
           "| cosim run / in process | median per sample [us] | p99 per sample [us] | cosim run wall [s] "
           "| start-up overhead [s] |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for i, (rate_ip, rate_floor, summary, per, total) in enumerate(rows):
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for i, (rate_ip, rate_floor, summary, per, total, rate_free) in enumerate(rows):
         rate = summary["samples_per_s"]
         startup = summary["total_s"] - summary["wall_s"]
-        print(f"| {i} | {rate_ip:.0f} | {rate_floor:.0f} | {rate:.0f} | {rate / rate_floor:.2f} | {rate / rate_ip:.2f} "
+        print(f"| {i} | {rate_ip:.0f} | {rate_floor:.0f} | {rate_free:.0f} | {rate:.0f} | {rate / rate_floor:.2f} "
+              f"| {rate / rate_ip:.2f} "
               f"| {np.median(per) * 1e6:.1f} | {np.percentile(per, 99) * 1e6:.1f} | {total:.2f} | {startup:.2f} |")
     print()
     best = max(rows, key=lambda r: r[2]["samples_per_s"] / r[1])
