@@ -5,8 +5,9 @@ needs; everything the log wants (the state as received, the full control with it
 counters, the horizon solution) is kept as serialized records and published as
 :class:`cosim.messages.LogBatch` messages, one per MCAP chunk (0.1 s of simulated time by
 default, 100 samples at Ts = 1 ms), or a few when the chunk's records exceed
-:data:`MAX_BATCH_BYTES` or take longer than :data:`MAX_BATCH_AGE_S` to collect (zenoh's low-latency transport does not fragment: a message must fit
-in one 64 KiB transport batch, and a larger one closes the link). The recorder writes each
+:data:`MAX_BATCH_BYTES` (zenoh's low-latency transport does not fragment: a message must
+fit in one 64 KiB transport batch, and a larger one closes the link) or take longer than
+:data:`MAX_BATCH_AGE_S` of wall time to collect. The recorder writes each
 record's bytes unchanged, so the log is the same as if every message had travelled alone,
 and each chunk of batches becomes exactly one MCAP chunk.
 
