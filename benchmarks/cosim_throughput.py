@@ -32,7 +32,7 @@ from plants.spec import open_plant
 
 def in_process(duration: float) -> tuple[float, np.ndarray]:
     """(wall [s], per-sample wall [s] (K,)) of the closed loop in one process."""
-    scenario = load_scenario(None).with_overrides({"run.duration": duration})
+    scenario = load_scenario("paper").with_overrides({"run.duration": duration})
     controller = make_controller(scenario.problem, scenario.solver)
     plant = open_plant(scenario.plant, scenario.base_dir)
     samples = int(round(duration / scenario.Ts))

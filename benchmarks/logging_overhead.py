@@ -44,7 +44,7 @@ def run_once(duration: float, folder: Path, logging: bool) -> tuple[float, float
     ports: dict[str, int] = {}
     while len(set(ports.values())) < 3:
         ports = {node: free_port() for node in ("plant", "controller", "recorder")}
-    commands = node_commands(load_scenario(None, {"run.duration": duration}), run_id, folder / f"{run_id}.mcap", ports)
+    commands = node_commands(load_scenario("paper", {"run.duration": duration}), run_id, folder / f"{run_id}.mcap", ports)
     if not logging:
         del commands["recorder"]
         for command in commands.values():
