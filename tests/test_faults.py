@@ -39,9 +39,9 @@ NODES = ("plant", "controller", "recorder")
 CHUNK_SAMPLES = 100
 
 
-def _reference(samples: int):
-    """The in-process closed loop of the paper's scenario over ``samples`` samples."""
-    scenario = load_scenario(None).with_overrides({"run.duration": samples * 1e-3})
+def _reference(samples: int, name: str | None = None):
+    """The in-process closed loop of scenario ``name`` (default: the default) over ``samples`` samples."""
+    scenario = load_scenario(name).with_overrides({"run.duration": samples * 1e-3})
     plant = open_plant(scenario.plant, scenario.base_dir)
     return simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration, scenario.Ts)
 
@@ -78,11 +78,11 @@ def _reap(procs: dict[str, subprocess.Popen]) -> None:
         proc.wait()
 
 
-def _check_prefix(run, n_controls: int) -> None:
-    """Rows 0..n are consecutive samples and equal the in-process loop bit for bit."""
+def _check_prefix(run, n_controls: int, name: str | None = None) -> None:
+    """Rows 0..n are consecutive samples and equal the in-process loop of scenario ``name`` bit for bit."""
     assert np.array_equal(run.k, np.arange(run.samples))
     assert not np.isnan(run.x[:n_controls]).any() and not np.isnan(run.u[:n_controls]).any()
-    ref = _reference(n_controls)
+    ref = _reference(n_controls, name)
     assert np.array_equal(run.x[:n_controls], ref.x[:n_controls])
     assert np.array_equal(run.u[:n_controls], ref.u[:n_controls])
 
@@ -212,7 +212,7 @@ def test_frozen_controller_in_lockstep_ends_the_run_with_a_clear_message(tmp_pat
         _reap(procs)
     run = read_log(log)
     n = run.counts[f"cosim/{run_id}/controller/control"]
-    _check_prefix(run, n)
+    _check_prefix(run, n, "paper")
     assert run.end is not None and run.end.node == "plant" and "does not answer" in run.end.reason
 
 
