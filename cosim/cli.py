@@ -18,12 +18,14 @@ VERBS: dict[str, tuple[str, str]] = {
     "plant": ("cosim.service.nodes.plant", "run the plant node alone"),
     "controller": ("cosim.service.nodes.controller", "run the controller node alone"),
     "record": ("cosim.service.nodes.recorder", "run the recorder node alone"),
+    "view": ("cosim.view.live", "follow a running run live in Rerun (this host or another)"),
     "replay": ("cosim.log.replay", "open MCAP logs in the Rerun viewer (or save .rrd / PNG)"),
     "plot": ("cosim.log.plot", "write the paper's figures as PNG from MCAP logs"),
     "inspect": ("cosim.log.inspect", "print what an MCAP log holds"),
     "recover": ("cosim.log.recover", "salvage an MCAP log whose writer was killed"),
     "check": ("cosim.check", "check a scenario, its plant and its derived co-state against finite differences"),
     "scenarios": ("cosim.scenario.catalogue", "list the shipped scenarios (or print one with --show NAME)"),
+    "sweep": ("cosim.sweep.command", "run a sweep of a scenario on Ray (local cores or a cluster)"),
     "bench": ("cosim.bench.command", "run the benchmarks (solver, table3, ...)"),
 }
 
