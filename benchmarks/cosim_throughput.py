@@ -43,7 +43,7 @@ _HEADER = struct.Struct("<q")
 
 
 def _scenario(duration: float):
-    return load_scenario(None).with_overrides({"run.duration": duration})
+    return load_scenario("paper").with_overrides({"run.duration": duration})
 
 
 def in_process(duration: float) -> float:
