@@ -165,8 +165,10 @@ class Engine:
         if not ray.is_initialized():
             options: dict[str, Any] = {"log_to_driver": False, "runtime_env": self.runtime_env}
             if self.address is None:
-                options |= {"num_cpus": self.workers or os.cpu_count() or 1, "include_dashboard": False,
-                            "_node_ip_address": "127.0.0.1"}
+                # "local": a new Ray of our own, even where another one runs on this host (ray.init
+                # would join it: another sweep, a test's cluster, a second suite at once).
+                options |= {"address": "local", "num_cpus": self.workers or os.cpu_count() or 1,
+                            "include_dashboard": False, "_node_ip_address": "127.0.0.1"}
             else:
                 options["address"] = self.address
             ray.init(**options)
