@@ -249,9 +249,11 @@ def test_a_cosim_mode_sweep_runs_the_three_zenoh_processes_and_logs_the_same_tra
     assert np.array_equal(log.x, single.x)
 
 
-@pytest.mark.parametrize("foreign, room", [("ray", "cosim/sweep/engine.py"), ("pyarrow", "cosim/sweep/results.py"),
-                                           ("rich", "cosim/sweep/progress.py")])
-def test_each_foreign_library_of_sweeps_stays_in_its_module(foreign, room):
+@pytest.mark.parametrize("foreign, rooms", [
+    ("ray", ["cosim/sweep/engine.py"]), ("pyarrow", ["cosim/sweep/results.py"]),
+    ("rich", ["cosim/service/console.py", "cosim/sweep/progress.py"]),  # a run's display, a sweep's
+])
+def test_each_foreign_library_of_sweeps_stays_in_its_module(foreign, rooms):
     import ast
 
     root = Path(__file__).resolve().parents[1]
@@ -262,4 +264,4 @@ def test_each_foreign_library_of_sweeps_stays_in_its_module(foreign, room):
                 [node.module] if isinstance(node, ast.ImportFrom) and node.module and node.level == 0 else [])
             if any(name.split(".")[0] == foreign for name in names):
                 users.append(str(path.relative_to(root)))
-    assert sorted(set(users)) == [room]
+    assert sorted(set(users)) == rooms
