@@ -197,7 +197,8 @@ def test_frozen_controller_in_lockstep_ends_the_run_with_a_clear_message(tmp_pat
     scenario = _scenario_file(tmp_path, "paper", timeout_s="0.5")
     run_id, log, procs = _start_nodes(tmp_path, str(scenario))
     try:
-        _progress_until(procs["recorder"], 300)
+        # Freeze soon after the start: until then any 0.5 s stall of a loaded machine ends the run.
+        _progress_until(procs["recorder"], 20)
         procs["controller"].send_signal(signal.SIGSTOP)
         # The wait for the control gives up after timeout_s; then the plant stops (it waits up
         # to 1 s for its peers to leave; the frozen one never does). A generous cap:
