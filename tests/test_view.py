@@ -140,7 +140,7 @@ def _finish(procs: dict[str, _Proc]) -> dict[str, int]:
 
 def test_a_viewer_from_the_start_records_what_the_replay_of_the_log_shows(tmp_path):
     live, replayed, log = tmp_path / "live.rrd", tmp_path / "replay.rrd", tmp_path / "run.mcap"
-    assert cli(["run", "--duration", "0.3", "--view", str(live), "--from-start", "--log", str(log)]) == 0
+    assert cli(["run", "paper", "--duration", "0.3", "--view", str(live), "--from-start", "--log", str(log)]) == 0
     assert cli(["replay", str(log), "--save", str(replayed)]) == 0
     run = read_log(log)
     (live_t, live_s), (replay_t, replay_s) = _columns(live), _columns(replayed)
@@ -152,6 +152,7 @@ def test_a_viewer_from_the_start_records_what_the_replay_of_the_log_shows(tmp_pa
     assert ours.keys() == {e for e in replay_t if e.startswith(root)}
     for entity, columns in ours.items():  # repr: NaN (no control in the final row) equals NaN
         assert repr(columns) == repr(replay_t[entity]), entity
+    assert root + "phase/forbidden" in replay_s  # the paper's disk
     for entity in ("solve_time_histogram", "phase/reference", "phase/forbidden"):
         assert repr(live_s[root + entity]) == repr(replay_s[root + entity]), entity
     np.testing.assert_array_equal(np.array(live_t[root + "state"]["Scalars:scalars"]), run.x)

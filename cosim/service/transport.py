@@ -193,7 +193,11 @@ class InfoRequest:
     def poll(self) -> bytes | None:
         """The first answer, if one came; never waits."""
         while True:
-            reply = self._replies.try_recv()
+            try:
+                reply = self._replies.try_recv()
+            except zenoh.ZError:  # every reply in and the query over: the channel is closed
+                self.deadline = 0.0
+                return None
             if reply is None:
                 return None
             if reply.ok is not None:

@@ -57,7 +57,9 @@ MAX_FLUSH_S = 0.16
 MAX_EVERY = 64
 #: The statics that grow with the run (histogram, reference path) are re-sent this often [s].
 SUMMARY_S = 1.0
-#: How long after the first sample the viewer waits for the run's description [s].
+#: The run's description is asked for again this often until a node answers [s] ...
+ASK_EVERY_S = 0.2
+#: ... and the rows wait for it at most this long after the first sample [s].
 INFO_WAIT_S = 3.0
 
 
@@ -276,6 +278,7 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
     with NodeSession(run_id, NAME, transport, listen, connect, peers=(), subscribe=SUBSCRIBE) as session:
         session.announce()
         request = session.ask_info(1.0)
+        next_ask = time.monotonic() + ASK_EVERY_S
         started = time.monotonic()
         first_sample_at: float | None = None
         seen_nodes: set[str] = set()
@@ -297,8 +300,9 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
                 if answer is not None:
                     metadata = _records(answer)
                     _describe(rec, run_id, metadata)
-                elif request.expired:
+                elif request.expired and time.monotonic() >= next_ask:
                     request = session.ask_info(1.0)
+                    next_ask = time.monotonic() + ASK_EVERY_S
             alive = session.alive() & {"plant", "controller", "recorder"}
             seen_nodes |= alive
             done = _over(pending, alive, seen_nodes, interrupted)
