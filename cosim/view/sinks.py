@@ -11,6 +11,7 @@ lives as long as its :class:`Sinks`.
 """
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import socket
@@ -106,12 +107,23 @@ def off_the_loop() -> None:
         pass  # not Linux, or not allowed: it only competes harder for the CPU
 
 
+def _served_by_us() -> None:
+    """In a server's child: off the run's loop, and SIGTERM when its parent dies (even by
+    ``kill -9``), so no server outlives the command that serves (Linux)."""
+    off_the_loop()
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # not Linux: close() still stops it
+
+
 def _start(command: list[str], ports: list[tuple[str, int]], what: str, *, own_session: bool) -> subprocess.Popen:
     """Start ``command`` off the run's loop (:func:`off_the_loop`) and wait until each (host,
     port) accepts; the child is reaped on failure."""
     log = tempfile.TemporaryFile(mode="w+")
     child = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=log, stderr=log,
-                             start_new_session=own_session, preexec_fn=off_the_loop)
+                             start_new_session=own_session,
+                             preexec_fn=off_the_loop if own_session else _served_by_us)
     deadline = time.monotonic() + START_TIMEOUT_S
     waiting = list(ports)
     try:
