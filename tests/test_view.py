@@ -51,8 +51,8 @@ def _columns(path) -> tuple[dict[str, dict[str, list]], dict[str, dict[str, list
             if pa.types.is_duration(column.type):
                 column = column.cast(pa.int64())
             values[name] = column.to_pylist()
-        if chunk.is_static:
-            static.setdefault(chunk.entity_path, {}).update(values)
+        if chunk.is_static:  # the last write wins (a live view re-sends the growing statics)
+            static.setdefault(chunk.entity_path, {}).update({name: column[-1:] for name, column in values.items()})
             continue
         target = temporal.setdefault(chunk.entity_path, {})
         for name, column in values.items():
