@@ -195,8 +195,8 @@ class InfoRequest:
         while True:
             try:
                 reply = self._replies.try_recv()
-            except zenoh.ZError:  # "empty and closed": the query is over, no answer will come
-                self.deadline = min(self.deadline, time.monotonic())
+            except zenoh.ZError:  # every reply in and the query over: the channel is closed
+                self.deadline = 0.0
                 return None
             if reply is None:
                 return None
