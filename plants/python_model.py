@@ -5,7 +5,6 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
-from scipy.integrate import ode, solve_ivp
 
 from plants.base import PlantBase
 from plants.errors import ModelError, SimulationError
@@ -103,10 +102,19 @@ class PythonModelPlant(PlantBase):
         self._t = 0.0
         self._solver = None
         if method in PERSISTENT_METHODS:
+            from scipy.integrate import ode  # here: ~1 s of imports that only a plant needs
+
             u = self._u
             self._solver = ode(lambda t, x: self._rhs(t, x, u)).set_integrator(
                 method, rtol=self.rtol, atol=self.atol, nsteps=max_steps
             )
+            # scipy 1.17's C Runge-Kutta runner leaks ~64 B each time it is handed new work
+            # arrays, which set_initial_value allocates: 61 MiB in a 10^6-sample soak. Each
+            # step restarts the integrator by restoring the arrays' initial content instead
+            # (the same restart, bit for bit: tests/test_plants_accuracy.py).
+            self._solver.set_initial_value(np.zeros(self._nx), 0.0)
+            integrator = self._solver._integrator
+            self._fresh_work = (integrator.work.copy(), integrator.iwork.copy())
 
     @property
     def t(self) -> float:
@@ -129,13 +137,23 @@ class PythonModelPlant(PlantBase):
         self._x, self._t = x, float(t0)
         return x.copy()
 
+    def _restart(self, t0: float) -> None:
+        """``self._solver.set_initial_value(self._x, t0)`` on the integrator's own work arrays."""
+        solver, (work, iwork) = self._solver, self._fresh_work
+        integrator = solver._integrator
+        solver._y = np.array(self._x, dtype=float)  # the runner overwrites y in place
+        solver.t = t0
+        integrator.work[:] = work
+        integrator.iwork[:] = iwork
+        integrator.success = 1
+
     def step(self, u: np.ndarray, dt: float) -> np.ndarray:
         """Hold ``u`` (nu,) over ``dt`` [s]; return the state (nx,) at ``t + dt``."""
         self._u[:] = u
         t0, t1 = self._t, self._t + dt
         if self._solver is not None:
             solver = self._solver
-            solver.set_initial_value(self._x, t0)
+            self._restart(t0)
             x = solver.integrate(t1)
             if not solver.successful():
                 raise SimulationError(
@@ -143,6 +161,8 @@ class PythonModelPlant(PlantBase):
                     f"from x = {self._x.tolist()}, u = {self._u.tolist()}"
                 )
         else:
+            from scipy.integrate import solve_ivp
+
             u_held = self._u.copy()
             sol = solve_ivp(
                 lambda t, x: self._rhs(t, x, u_held), (t0, t1), self._x,

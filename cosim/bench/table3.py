@@ -8,6 +8,7 @@ paper's Figures 2-6 are drawn from those logs. The runs are tasks of the sweep e
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import tempfile
@@ -49,8 +50,12 @@ PAPER = {
 }
 #: Default duration caps [s] of the slowest methods (tens to hundreds of ms per sample).
 SLOW_CAPS = {"IP-10": 1.0, "NM-10": 0.2}
+#: Keep-out rows: our PMP on the scenario that holds the reading's disk with the keep-out rule
+#: (controller/keepout.py; feasible-first roots), beside the paper's formulation.
+KEEPOUT = {"paper": "paper_keepout"}
+KEEPOUT_METHOD = "pmp-keepout"
 #: Methods overlaid in Fig. 5 (the paper's: PMP, SQP-1, SQP-10), when they ran.
-FIG5_METHODS = ("pmp", "pmp-feasible", "solve_bvp", "SQP-1", "SQP-10", "casadi-sqp-ms10", "do-mpc")
+FIG5_METHODS = ("pmp", "pmp-feasible", "pmp-keepout", "solve_bvp", "SQP-1", "SQP-10", "casadi-sqp-ms10", "do-mpc")
 
 
 def table3_methods(horizon_steps: int = 10) -> tuple[str, ...]:
@@ -62,7 +67,7 @@ def table3_methods(horizon_steps: int = 10) -> tuple[str, ...]:
 
 def paper_column(method: str) -> str | None:
     """The column of the paper's Table 3 a method is compared with (its PMP is bvp5c)."""
-    if method in PMP_METHODS:
+    if method in PMP_METHODS or method == KEEPOUT_METHOD:
         return "PMP"
     return method if method in PAPER else None
 
@@ -143,7 +148,10 @@ def run_table3(out: str | os.PathLike[str], figures: str | os.PathLike[str] | No
     for name in chosen_scenarios:
         scenario = load_scenario(name)
         allowed = table3_methods(scenario.problem.horizon_steps)
-        chosen = list(methods or allowed)
+        keepout = KEEPOUT.get(name)
+        chosen = list(methods or (*allowed[:len(PMP_METHODS)], *([KEEPOUT_METHOD] if keepout else ()),
+                                  *allowed[len(PMP_METHODS):]))
+        allowed = (*allowed, *([KEEPOUT_METHOD] if keepout else ()))
         bad = [m for m in chosen if m not in allowed]
         if bad:
             raise ConfigError(f"unknown table3 method(s) {', '.join(bad)}; choose from {', '.join(allowed)}")
@@ -179,9 +187,11 @@ def table3_run(job: tuple[str, str, float]) -> tuple[MethodRow, bytes]:
     from cosim.log.writer import run_metadata, write_closed_loop
 
     name, method, length = job
-    scenario = load_scenario(name)
-    timed = run_method(method, scenario.problem, scenario.solver,
+    # The keep-out row: the keep-out scenario's problem and solver, feasible-first.
+    scenario = load_scenario(KEEPOUT[name] if method == KEEPOUT_METHOD else name)
+    timed = run_method("pmp-feasible" if method == KEEPOUT_METHOD else method, scenario.problem, scenario.solver,
                        lambda: open_plant(scenario.plant, scenario.base_dir), scenario.x0, length)
+    timed = dataclasses.replace(timed, method=method)
     with tempfile.TemporaryDirectory(prefix="cosim-table3-") as tmp:
         path = Path(tmp) / f"{method}.mcap"
         write_closed_loop(path, method, scenario.Ts, timed.result,

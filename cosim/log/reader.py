@@ -12,7 +12,7 @@ import json
 import math
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -66,6 +66,8 @@ class RunLog:
         Of the solution behind the control; NaN where the control is a fallback (the shifted
         previous plan: no root was accepted that sample, so it has no residual or cost of its own).
     fallback, deadline_miss : ndarray of bool, shape (K,)
+    predicted_margin : ndarray, shape (K,)
+        Margin of each predicted path, finely evaluated (NaN where not logged).
     horizon_t : ndarray, shape (K, N+1)
         Horizon grid [s].
     x_hat, lam : ndarray, shape (K, N+1, nx)
@@ -82,6 +84,15 @@ class RunLog:
         Wall clock [ns] at which the plant published each state (0 where none was logged).
     truncated : bool
         Read with ``salvage`` from a file whose end is missing or damaged.
+    y : ndarray, shape (K, ny)
+        What the controller received (schema version 2; no columns when the plant sent its
+        state, and in older logs).
+    x_est, p_diag : ndarray, shape (K, nx)
+        The estimate the solve started from and its covariance's diagonal (no columns
+        without an estimator, and in older logs).
+    innovation : ndarray, shape (K, ny)
+    estimate_time : ndarray, shape (K,)
+        Wall time of the estimator's step [s] (NaN where none).
     """
 
     k: np.ndarray
@@ -111,6 +122,13 @@ class RunLog:
     end: RunEnd | None
     wall_time_ns: np.ndarray
     truncated: bool = False
+    y: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
+    x_est: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
+    p_diag: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
+    innovation: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
+    estimate_time: np.ndarray = field(default_factory=lambda: np.empty(0))
+
+    predicted_margin: np.ndarray | None = None
 
     @property
     def samples(self) -> int:
@@ -127,7 +145,24 @@ class RunLog:
         """The run's metrics over its controlled rows (:class:`controller.metrics.RunMetrics`)."""
         rows = self.controlled
         return RunMetrics.of(self.x[rows], self.x_ref[rows], self.constraint[rows], self.solve_time[rows],
-                             self.fallback[rows], self.status[rows], self.deadline_miss, self.constraint_names)
+                             self.fallback[rows], self.status[rows], self.deadline_miss, self.constraint_names,
+                             None if self.predicted_margin is None else self.predicted_margin[rows])
+
+    @property
+    def schema_version(self) -> int:
+        """The message schema's version the log was written with (1 for logs that do not say)."""
+        text = self.metadata.get(RUN_RECORD, {}).get("schema_version", "1")
+        return int(text) if text.isdigit() else 1
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        """Names of the measurement columns ``y`` (``y1 ... yny`` for a log that does not name them)."""
+        try:
+            names = json.loads(self.metadata.get(RUN_RECORD, {}).get("output_names", "[]"))
+        except json.JSONDecodeError:
+            names = []
+        valid = isinstance(names, list) and len(names) == self.y.shape[1] and all(isinstance(n, str) for n in names)
+        return tuple(names) if valid else tuple(f"y{i + 1}" for i in range(self.y.shape[1]))
 
     @property
     def constraint_names(self) -> tuple[str, ...]:
@@ -245,9 +280,21 @@ class _Columns:
         self.state: dict[int, Any] = {}
         self.control: dict[int, Any] = {}
         self.horizon: dict[int, Any] = {}
+        self.estimate: dict[int, Any] = {}
         self.end: Any = None
         self.counts: dict[str, int] = {}
         self.run_ids: set[str] = set()
+
+
+def from_messages(by_type: dict[str, dict[int, Any]], run_id: str, metadata: dict[str, dict[str, str]],
+                  end: Any = None) -> RunLog:
+    """A :class:`RunLog` of decoded messages by type (``PlantState``, ``Control``,
+    ``HorizonSolution``, ``Estimate``), each keyed by ``k``, assembled as :func:`read_log`
+    assembles a file (the live view's batches)."""
+    cols = _Columns()
+    cols.state, cols.control = by_type.get("PlantState", {}), by_type.get("Control", {})
+    cols.horizon, cols.estimate, cols.end = by_type.get("HorizonSolution", {}), by_type.get("Estimate", {}), end
+    return _assemble(cols, run_id, metadata)
 
 
 def read_log(path: str | os.PathLike[str], *, salvage: bool = False) -> RunLog:
@@ -281,7 +328,8 @@ def _read(path: str | os.PathLike[str], salvage: bool) -> RunLog:
     cols = _Columns()
     prefix = messages.PACKAGE + "."
     kinds: dict[int, str] = {}  # channel id -> message type
-    targets = {"PlantState": cols.state, "Control": cols.control, "HorizonSolution": cols.horizon}
+    targets = {"PlantState": cols.state, "Control": cols.control, "HorizonSolution": cols.horizon,
+               "Estimate": cols.estimate}
     for schema, channel, _message, decoded in iter_decoded(name, salvage):
         if decoded is None:
             continue
@@ -310,15 +358,17 @@ def _assemble(cols: _Columns, run_id: str, metadata: dict[str, dict[str, str]]) 
     states = [cols.state.get(int(k)) for k in ks]
     controls = [cols.control.get(int(k)) for k in ks]
     horizons = [cols.horizon.get(int(k)) for k in ks]
+    estimates = [cols.estimate.get(int(k)) for k in ks]
 
     def width(rows: list[Any], field: str) -> int:
-        return max((len(getattr(r, field)) for r in rows if r is not None), default=0)
+        # getattr with a default: a log of an older schema decodes without the newer fields
+        return max((len(getattr(r, field, ())) for r in rows if r is not None), default=0)
 
     def matrix(rows: list[Any], field: str, n: int, per_row: int = 1) -> np.ndarray:
         """(K, per_row * n) from a repeated field; short or missing rows are NaN-padded."""
         width_ = per_row * n
         # [:] copies a protobuf repeated field into a list far faster than iterating it
-        values = [getattr(row, field)[:] if row is not None else [] for row in rows]
+        values = [getattr(row, field, [])[:] if row is not None else [] for row in rows]
         if all(len(v) == width_ for v in values):
             return np.array(values, dtype=float).reshape(K, width_)
         out = np.full((K, width_), np.nan)
@@ -341,6 +391,8 @@ def _assemble(cols: _Columns, run_id: str, metadata: dict[str, dict[str, str]]) 
     x_hat = matrix(horizons, "x", nx, n1).reshape(K, n1, nx)
     lam = matrix(horizons, "lam", nx, n1).reshape(K, n1, nx)
     u_hat = matrix(horizons, "u", nu, n1).reshape(K, n1, nu)
+    ny = width(states, "y")
+    nx_est = width(estimates, "x")
     state_names, input_names = _names(metadata, nx, nu)
     end = None
     if cols.end is not None:
@@ -362,6 +414,7 @@ def _assemble(cols: _Columns, run_id: str, metadata: dict[str, dict[str, str]]) 
         cost=scalar(controls, "cost", np.nan, float),
         deadline_miss=scalar(states, "deadline_miss", False, bool),
         wall_time_ns=scalar(states, "wall_time_ns", 0, np.int64),
+        predicted_margin=matrix(controls, "predicted_margin", 1)[:, 0],
         horizon_t=horizon_t,
         x_hat=x_hat,
         lam=lam,
@@ -372,6 +425,11 @@ def _assemble(cols: _Columns, run_id: str, metadata: dict[str, dict[str, str]]) 
         input_names=input_names,
         counts=cols.counts,
         end=end,
+        y=matrix(states, "y", ny),
+        x_est=matrix(estimates, "x", nx_est),
+        p_diag=matrix(estimates, "p_diag", nx_est),
+        innovation=matrix(estimates, "innovation", ny),
+        estimate_time=scalar(estimates, "time_ns", np.nan, float) * 1e-9,
     )
 
 

@@ -3,7 +3,7 @@
 The scenario is validated first (nothing starts on bad input). Then a fresh run id and
 free loopback ports are picked and the plant, controller and recorder start as
 ``python -m cosim.cli <verb>`` subprocesses, fully meshed over ``tcp/127.0.0.1``. The
-recorder's progress lines drive a plain-text progress bar on stderr; at the end the log is
+recorder's progress lines drive the progress shown on stderr (:mod:`.console`); at the end the log is
 read back for the summary. Ctrl-C or SIGTERM stops every child cleanly (each sends its
 end-of-run, the recorder finishes the file); a child that does not stop in time is killed.
 
@@ -29,6 +29,7 @@ from types import FrameType
 from cosim.errors import ConfigError
 from cosim.scenario import Scenario, format_override, load_source
 from cosim.scenario.build import check_plant
+from cosim.service.console import RunConsole
 from cosim.service.nodes import common
 from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
 from cosim.service.nodes.recorder import PROGRESS_PREFIX
@@ -49,9 +50,11 @@ def new_run_id() -> str:
     return time.strftime("%Y%m%d-%H%M%S", time.gmtime()) + "-" + secrets.token_hex(3)
 
 
-def node_commands(scenario: Scenario, run_id: str, log_path: Path, ports: dict[str, int]) -> dict[str, list[str]]:
+def node_commands(scenario: Scenario, run_id: str, log_path: Path, ports: dict[str, int],
+                  wait_for_viewer: bool = False) -> dict[str, list[str]]:
     """The command line of each node: the scenario's source and its overrides (``--set``), its
-    own listening port and a connection to each other node's."""
+    own listening port and a connection to each other node's (``wait_for_viewer``: the start
+    barrier also waits for a live viewer)."""
     commands = {}
     settings = [arg for key, value in scenario.overrides for arg in ("--set", format_override(key, value))]
     for verb in VERBS:
@@ -63,6 +66,8 @@ def node_commands(scenario: Scenario, run_id: str, log_path: Path, ports: dict[s
                 command += ["--connect", f"tcp/127.0.0.1:{port}"]
         if verb == "record":
             command += ["--log", str(log_path), "--progress"]
+        if wait_for_viewer:
+            command += ["--wait-for-viewer"]
         commands[node] = command
     return commands
 
@@ -78,8 +83,8 @@ def _die_with_parent() -> None:
 def node_cpus(node: str, cpus: Sequence[int]) -> set[int] | None:
     """The CPUs ``cosim run`` pins ``node`` to, given the usable ``cpus``; None: not pinned.
 
-    On exactly two CPUs the plant and the controller share the first and the recorder gets
-    the second. The lockstep pair never computes at the same time, so the waiting node's
+    On exactly two CPUs the plant and the controller share the first and the recorder (and a
+    live viewer) get the second. The lockstep pair never computes at the same time, so the waiting node's
     ``sched_yield`` hands its CPU straight to the working one, and the recorder's work no
     longer preempts either. Measured on a shared 2-core machine, interleaved 4 s runs at load
     5-10: 2.2-2.4k samples/s pinned vs 1.2-1.8k unpinned (recorder alone pinned: 1.0-1.3k).
@@ -88,7 +93,7 @@ def node_cpus(node: str, cpus: Sequence[int]) -> set[int] | None:
     ordered = sorted(cpus)
     if len(ordered) != 2:
         return None
-    return {ordered[1]} if node == "recorder" else {ordered[0]}
+    return {ordered[1]} if node in ("recorder", "viewer") else {ordered[0]}
 
 
 def _start_child(node: str) -> None:
@@ -103,7 +108,7 @@ def _start_child(node: str) -> None:
 class _Child:
     """One node process and what it printed."""
 
-    def __init__(self, node: str, command: list[str], out: _Console) -> None:
+    def __init__(self, node: str, command: list[str], out: RunConsole) -> None:
         self.node = node
         self.result: NodeResult | None = None
         self.stderr: list[str] = []
@@ -128,7 +133,7 @@ class _Child:
             if line.startswith(RESULT_PREFIX):
                 self.result = NodeResult.from_json(line[len(RESULT_PREFIX):])
             elif line.startswith(PROGRESS_PREFIX):
-                self._out.progress = json.loads(line[len(PROGRESS_PREFIX):])
+                self._out.update(json.loads(line[len(PROGRESS_PREFIX):]))
             else:
                 self._out.message(f"[{self.node}] {line.rstrip()}")
 
@@ -146,53 +151,8 @@ class _Child:
         return self.process.poll() is None
 
 
-class _Console:
-    """The progress bar and the children's messages on stderr, one writer at a time."""
-
-    def __init__(self, samples: int, Ts: float, enabled: bool) -> None:
-        self.samples, self.Ts, self.enabled = samples, Ts, enabled
-        self.progress: dict[str, float] | None = None
-        self._lock = threading.Lock()
-        self._tty = sys.stderr.isatty()
-        self._shown = False
-        self._last_line = 0.0
-
-    def message(self, text: str) -> None:
-        with self._lock:
-            if self._shown and self._tty:
-                sys.stderr.write("\r\033[K")
-            sys.stderr.write(text + "\n")
-            sys.stderr.flush()
-            self._shown = False
-
-    def refresh(self) -> None:
-        p = self.progress
-        if not self.enabled or p is None:
-            return
-        now = time.monotonic()
-        if not self._tty and now - self._last_line < 2.0:
-            return  # a log file gets a line every 2 s, not a stream of carriage returns
-        self._last_line = now
-        done = min(1.0, max(0.0, (p["k"]) / self.samples)) if self.samples else 1.0
-        bar = "#" * int(30 * done) + "-" * (30 - int(30 * done))
-        text = (
-            f"[{bar}] t {p['t']:.3f}/{self.samples * self.Ts:.3f} s | {p['samples_per_s']:.0f} samples/s | "
-            f"solve p50 {p['solve_p50_us']:.0f} us max {p['solve_max_us']:.0f} us | misses {p['deadline_misses']}"
-        )
-        with self._lock:
-            sys.stderr.write(("\r\033[K" + text) if self._tty else text + "\n")
-            sys.stderr.flush()
-            self._shown = True
-
-    def done(self) -> None:
-        with self._lock:
-            if self._shown and self._tty:
-                sys.stderr.write("\n")
-                sys.stderr.flush()
-            self._shown = False
-
-
-def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = True) -> RunSummary:
+def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = True,
+        viewer: Sequence[str] | None = None, from_start: bool = False) -> RunSummary:
     """Run ``scenario`` as three zenoh processes on this host and return the summary.
 
     The nodes are started as ``cosim plant | controller | record`` processes, each loading
@@ -206,6 +166,12 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
         The MCAP file; default ``[log] path``, else ``<[log] dir>/<run-id>.mcap``.
     progress : bool
         Show the progress bar on stderr.
+    viewer : sequence of str, optional
+        Also start a live viewer, ``cosim view <run-id>`` connected to every node, with these
+        arguments (e.g. ``["--to", URL]``); it is no node of the run (it may fail or be killed
+        without effect on the run) and gets until :data:`KILL_GRACE_S` after the run to finish.
+    from_start : bool
+        The nodes' start barrier also waits for the viewer, so it shows sample 0.
 
     Raises
     ------
@@ -232,7 +198,7 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
     while len(set(ports.values())) < 3:
         ports = {node: free_port() for node in ("plant", "controller", "recorder")}
     samples = int(round(scenario.duration / scenario.Ts))
-    console = _Console(samples, scenario.Ts, progress)
+    console = RunConsole(samples, scenario.Ts, progress)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -240,9 +206,15 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     children: list[_Child] = []
+    watcher: list[_Child] = []
     interrupted = False
     try:
-        for node, command in node_commands(scenario, run_id, log_path, ports).items():
+        if viewer is not None:
+            command = [sys.executable, "-m", "cosim.cli", "view", run_id, *viewer, "--timeout",
+                       f"{3 * scenario.transport.timeout_s:g}"]
+            command += [arg for port in ports.values() for arg in ("--connect", f"tcp/127.0.0.1:{port}")]
+            watcher.append(_Child("viewer", command, console))
+        for node, command in node_commands(scenario, run_id, log_path, ports, viewer is not None and from_start).items():
             children.append(_Child(node, command, console))
         failed_at: float | None = None
         while any(c.running for c in children):
@@ -257,13 +229,18 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
                 failed_at = float("inf")
             console.refresh()
             time.sleep(0.05)
+        if watcher and watcher[0].running:
+            try:  # the viewer sends its last rows, then leaves on its own
+                watcher[0].process.wait(timeout=KILL_GRACE_S)
+            except subprocess.TimeoutExpired:
+                pass
     finally:
-        _terminate([c for c in children if c.running])
-        for child in children:
+        _terminate([c for c in children + watcher if c.running])
+        for child in children + watcher:
             child.join()
         for s, handler in previous.items():
             signal.signal(s, handler)
-        console.done()
+        console.close()
     return summarize(
         run_id, plant, log_path, {c.node: c.result for c in children}, {c.node: c.process.returncode for c in children},
         {c.node: c.stderr[-1] if c.stderr else "" for c in children}, time.monotonic() - start, interrupted,
@@ -305,10 +282,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     common.add_scenario_arguments(parser)
     parser.add_argument("--log", default=None, metavar="PATH", help="MCAP file to write (default: logs/<run-id>.mcap)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout (times in s)")
+    parser.add_argument("--view", nargs="?", const="window", metavar="window|serve|LIVE.rrd",
+                        help="follow the run live in Rerun: a viewer window (the default), a web viewer "
+                             "(serve; its URL printed) or a recording of the live view (a .rrd path)")
+    parser.add_argument("--from-start", action="store_true",
+                        help="with --view: the nodes wait for the viewer, so it shows sample 0")
+    parser.add_argument("--bind", default="127.0.0.1", metavar="ADDRESS",
+                        help="address the --view serve web viewer listens on (default 127.0.0.1)")
 
 
 def main(args: argparse.Namespace) -> int:
     """``cosim run``: exit status 0 if every node completed and the log is whole."""
-    summary = run(common.scenario_from_args(args, log_path=args.log), log=args.log)
-    print(summary.to_json() if args.json else summary.to_text(), flush=True)
+    scenario = common.scenario_from_args(args, log_path=args.log)
+    if args.view is None:
+        summary = run(scenario, log=args.log)
+        print(summary.to_json() if args.json else summary.to_text(), flush=True)
+        return 0 if summary.ok else 1
+    from cosim.view.sinks import view_sinks, wait_for_interrupt
+
+    # Before any node starts: no display, no rerun, a port taken is one line and nothing to clean up.
+    with view_sinks(args.view, args.bind) as (sinks, viewer):
+        if "web" in sinks.urls:
+            print(f"cosim run: web viewer at {sinks.urls['web']}", file=sys.stderr, flush=True)
+        summary = run(scenario, log=args.log, viewer=viewer, from_start=args.from_start)
+        print(summary.to_json() if args.json else summary.to_text(), flush=True)
+        if "web" in sinks.urls and sys.stdin.isatty():
+            print(f"cosim run: still serving {sinks.urls['web']} - Ctrl-C to stop", file=sys.stderr, flush=True)
+            wait_for_interrupt()
     return 0 if summary.ok else 1

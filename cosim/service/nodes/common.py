@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
+import os
 import signal
 import sys
 import threading
@@ -38,6 +40,9 @@ class NodeConfig:
         zenoh endpoints replacing the scenario's ``[transport]`` ones.
     peers : tuple of str
         The nodes this one waits for at the start and whose loss ends it.
+    watchers : tuple of str
+        Nodes the start barrier also waits for, whose loss ends nothing (``("viewer",)``:
+        a live view from the first sample).
     """
 
     scenario: Scenario
@@ -45,6 +50,7 @@ class NodeConfig:
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     peers: tuple[str, ...] = NODES
+    watchers: tuple[str, ...] = ()
 
     @property
     def samples(self) -> int:
@@ -137,12 +143,68 @@ class NodeResult:
         return cls(**json.loads(text))
 
 
+def chunk_ns(scenario: Scenario) -> int:
+    """Simulated time of one log chunk, and so of one log batch [ns] (0.1 s for a log chunked by size)."""
+    duration = scenario.log.chunk_duration
+    return max(1, int(round((0.1 if duration is None else duration) * 1e9)))
+
+
+#: Garbage-collection thresholds inside a node's loop. Per sample a node allocates a handful
+#: of short-lived objects (messages, small arrays) freed by reference counting; with the
+#: start-up heap frozen a young collection is cheap and an old one finds nothing new.
+LOOP_GC_THRESHOLDS = (20_000, 50, 1000)
+
+
+def settle(realtime: bool = False) -> None:
+    """After start-up, before the first sample: keep the collector off the critical path.
+
+    Everything allocated so far (modules, the compiled solver, the plant) is collected once
+    and frozen (:func:`gc.freeze`), so later collections never walk it, and collections
+    become rarer (:data:`LOOP_GC_THRESHOLDS`). In real-time mode the node also asks for a
+    higher scheduling priority (``nice -5``) where it is allowed (root or CAP_SYS_NICE).
+    """
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(*LOOP_GC_THRESHOLDS)
+    if realtime:
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, -5)
+        except (OSError, AttributeError):
+            pass  # not allowed here: the run goes on at the normal priority
+
+
+def unsettle() -> None:
+    """After the loop: the collector's defaults again (its shutdown work is off the clock)."""
+    gc.set_threshold(700, 10, 10)
+    gc.unfreeze()
+
+
 def open_session(config: NodeConfig, name: str, subscribe: Sequence[str]) -> NodeSession:
-    """The node's zenoh session, with the run's peers and the given subscriptions."""
-    return NodeSession(
+    """The node's zenoh session, with the run's peers and the given subscriptions; it answers
+    queries for the run's description (:func:`run_info`), which a live viewer asks for."""
+    session = NodeSession(
         config.run_id, name, config.scenario.transport, config.listen, config.connect,
-        peers=config.peers, subscribe=subscribe,
+        peers=config.peers, subscribe=subscribe, await_also=config.watchers,
     )
+    try:
+        session.serve_info(run_info(config))
+    except BaseException:
+        session.close()
+        raise
+    return session
+
+
+def run_info(config: NodeConfig) -> bytes:
+    """The run's description as JSON: the MCAP metadata records a log of it carries (those the
+    scenario fixes), ``{record name: {key: str}}``."""
+    from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD, run_metadata
+
+    scenario = config.scenario
+    records = {
+        RUN_RECORD: {"run_id": config.run_id, **run_metadata(scenario, scenario.mode)},
+        SCENARIO_RECORD: {"toml": scenario.source_text, "resolved": jsonable.dumps(scenario.resolved(), sort_keys=True)},
+    }
+    return jsonable.dumps(records).encode()
 
 
 def add_arguments(parser: argparse.ArgumentParser, *, optional_recorder: bool = True) -> None:
@@ -154,6 +216,9 @@ def add_arguments(parser: argparse.ArgumentParser, *, optional_recorder: bool = 
                              "scenario's, else loopback with a free port)")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="zenoh endpoint of a peer, e.g. tcp/10.0.0.2:7447 (repeatable)")
+    parser.add_argument("--wait-for-viewer", action="store_true",
+                        help="the start barrier also waits for a live viewer (cosim view --from-start); "
+                             "its loss still ends nothing")
     if optional_recorder:
         parser.add_argument("--without", action="append", default=[], choices=("recorder",),
                             help="run without this node (no log)")
@@ -163,7 +228,8 @@ def config_from_args(args: argparse.Namespace, log_path: str | Path | None = Non
     """The node's configuration from its command line."""
     scenario = scenario_from_args(args, log_path)
     peers = tuple(p for p in NODES if p not in getattr(args, "without", ()))
-    return NodeConfig(scenario, args.run_id, tuple(args.listen), tuple(args.connect), peers)
+    watchers = ("viewer",) if args.wait_for_viewer else ()
+    return NodeConfig(scenario, args.run_id, tuple(args.listen), tuple(args.connect), peers, watchers)
 
 
 def report(result: NodeResult) -> int:
