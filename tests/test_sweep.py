@@ -9,6 +9,7 @@ import os
 
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # Ray on 127.0.0.1 only; read when Ray is imported
 
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 import re  # noqa: E402
@@ -22,11 +23,12 @@ import ray  # noqa: E402
 import cosim  # noqa: E402
 import cosim.sweep.select as select  # noqa: E402
 import cosim.sweep.worker as worker  # noqa: E402
+from controller.metrics import RunMetrics  # noqa: E402
 from cosim.cli import main as cli_main  # noqa: E402
 from cosim.errors import ConfigError  # noqa: E402
 from cosim.log.reader import read_log  # noqa: E402
 from cosim.sweep import make_plan, open_sweep, parse_sweep, run_sweep  # noqa: E402
-from cosim.sweep.results import read_table  # noqa: E402
+from cosim.sweep.results import metric_fields, read_table  # noqa: E402
 from cosim.sweep.worker import RunTask, make_run  # noqa: E402
 
 #: Columns that do not depend on timing or placement.
@@ -133,9 +135,10 @@ def test_a_grid_sweeps_rows_and_logs_are_the_single_runs_bit_for_bit(grid):
         log = read_log(result.folder / row["log"])
         assert row["status"] == "ok" and row["attempts"] == 1 and row["node_ip"] == "127.0.0.1"
         assert np.array_equal(log.x, single.x) and np.array_equal(log.u[:-1], single.u)
-        m = single.metrics
-        assert (row["samples"], row["tracking_error"], row["constraint_margin"], row["violations"],
-                row["fallbacks"]) == (m.samples, m.tracking_error, m.constraint_margin, m.violations, m.fallbacks)
+        expected = {k: v for k, v in metric_fields(single.metrics).items() if not k.startswith("solve_time")}
+        assert len(expected) == len(dataclasses.fields(RunMetrics)) - 1  # every metric but the timing
+        for key, value in expected.items():  # NaN (a metric this run has not) equals NaN here
+            assert row[key] == value or (value != value and row[key] != row[key]), key
     table = read_table(result.folder)  # the Parquet file holds the same rows
     assert table.num_rows == 4 and table.column("tracking_error").to_pylist() == [r["tracking_error"]
                                                                                  for r in result.rows]

@@ -8,7 +8,8 @@ this run), ``log`` (the MCAP file relative to the sweep folder, or ``""``), then
 :class:`controller.metrics.RunMetrics` field: ``samples``, ``tracking_error``,
 ``constraint_margin``, ``violations``, ``solve_time_mean`` .. ``solve_time_sd`` [s],
 ``fallbacks``, ``not_converged``, ``deadline_misses``, ``statuses`` and ``constraints``
-(JSON text: samples per solver status; each constraint's name, margin and violations).
+(JSON text: samples per solver status; each constraint's name, margin and violations),
+``predicted_margin``, ``predicted_violations``: the columns follow the class's fields.
 
 Rows go to ``parts/part-NNNNN.parquet`` as they arrive (a part at least every
 :data:`FLUSH_S` or :data:`FLUSH_ROWS` rows), so an interrupted or killed sweep keeps every
@@ -18,7 +19,6 @@ order. pyarrow is imported here only.
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -27,7 +27,7 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from controller.metrics import RunMetrics
+from controller.metrics import RunMetrics, SolveTimeStats
 from cosim import jsonable
 from cosim.scenario.overrides import toml_value
 
@@ -41,13 +41,27 @@ _RUN_COLUMNS = [
     ("node_id", pa.string()), ("node_ip", pa.string()), ("pid", pa.int64()), ("built", pa.bool_()),
     ("log", pa.string()),
 ]
-_METRIC_COLUMNS = [
-    ("samples", pa.int64()), ("tracking_error", pa.float64()), ("constraint_margin", pa.float64()),
-    ("violations", pa.int64()), ("solve_time_mean", pa.float64()), ("solve_time_median", pa.float64()),
-    ("solve_time_p99", pa.float64()), ("solve_time_max", pa.float64()), ("solve_time_sd", pa.float64()),
-    ("fallbacks", pa.int64()), ("not_converged", pa.int64()), ("deadline_misses", pa.int64()),
-    ("statuses", pa.string()), ("constraints", pa.string()),
-]
+_SOLVE_TIME = tuple(f.name for f in dataclasses.fields(SolveTimeStats))
+
+
+def _metric_columns() -> list[tuple[str, pa.DataType]]:
+    """One column per :class:`RunMetrics` field, found from the class: the solve-time statistics
+    flattened (``solve_time_p99``), counts as integers, tables (statuses, constraints) as JSON."""
+    columns = []
+    for f in dataclasses.fields(RunMetrics):
+        kind = str(f.type)
+        if kind == "SolveTimeStats":
+            columns += [(f"solve_time_{name}", pa.float64()) for name in _SOLVE_TIME]
+        elif kind == "int":
+            columns.append((f.name, pa.int64()))
+        elif kind == "float":
+            columns.append((f.name, pa.float64()))
+        else:
+            columns.append((f.name, pa.string()))
+    return columns
+
+
+_METRIC_COLUMNS = _metric_columns()
 #: Metric columns, as the end summary and ``--where`` know them.
 METRICS = tuple(name for name, _ in _METRIC_COLUMNS)
 
@@ -76,15 +90,16 @@ def schema(value_types: Mapping[str, pa.DataType]) -> pa.Schema:
 
 def metric_fields(metrics: RunMetrics) -> dict[str, Any]:
     """``metrics`` as the table's metric columns."""
-    s = metrics.solve_time
-    return {
-        "samples": metrics.samples, "tracking_error": metrics.tracking_error,
-        "constraint_margin": metrics.constraint_margin, "violations": metrics.violations,
-        "solve_time_mean": s.mean, "solve_time_median": s.median, "solve_time_p99": s.p99, "solve_time_max": s.max,
-        "solve_time_sd": s.sd, "fallbacks": metrics.fallbacks, "not_converged": metrics.not_converged,
-        "deadline_misses": metrics.deadline_misses, "statuses": json.dumps(metrics.statuses, sort_keys=True),
-        "constraints": jsonable.dumps([dataclasses.asdict(c) for c in metrics.constraints]),
-    }
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(RunMetrics):
+        value = getattr(metrics, f.name)
+        if isinstance(value, SolveTimeStats):
+            out |= {f"solve_time_{name}": getattr(value, name) for name in _SOLVE_TIME}
+        elif isinstance(value, (dict, tuple, list)):
+            out[f.name] = jsonable.dumps(dataclasses.asdict(metrics)[f.name])
+        else:
+            out[f.name] = value
+    return out
 
 
 def cell(value: Any, kind: pa.DataType) -> Any:
