@@ -186,6 +186,20 @@ def test_a_worker_reuses_its_solver_and_plant_and_the_run_is_unchanged(tmp_path,
     assert again.metrics.tracking_error == first.metrics.tracking_error == fresh.metrics.tracking_error
 
 
+def test_noise_seeds_with_an_estimator_reuse_the_worker_and_equal_cosim_simulate(tmp_path):
+    sc = cosim.load_scenario("paper_noise_ekf", {"run.duration": 0.02})
+    for seed in (0, 1, 0):  # the plant (its noise streams) and the EKF reset between runs
+        overrides = sc.overrides + (("plant.noise.seed", seed),)
+        outcome = make_run(RunTask(f"s{seed}", "paper_noise_ekf", sc.source_text, str(sc.base_dir), overrides,
+                                   "inprocess", "all"))
+        path = tmp_path / f"s{seed}.mcap"
+        path.write_bytes(outcome.log)
+        single = cosim.simulate(cosim.load_scenario("paper_noise_ekf", dict(overrides)))
+        log = read_log(path)
+        assert np.array_equal(log.x, read_log(single.save(tmp_path / "single.mcap")).x)
+        assert outcome.metrics.tracking_error == single.metrics.tracking_error
+
+
 def test_a_random_sweep_with_the_same_seed_gives_the_same_table(local_ray, tmp_path):
     file = sweep_file(tmp_path, """
         scenario = "paper"

@@ -1,11 +1,12 @@
 """One run of a sweep, as a worker makes it, with what the worker keeps between runs.
 
 A worker process lives for many runs. It keeps the controllers it built, by a hash of the
-controller's resolved settings (problem, weights, horizon, penalties, solver options), and
-the plants it opened, by a hash of the resolved plant: a solver is derived and compiled once
-per problem and an FMU is unpacked once per worker; each run only resets them (the
-controller's warm start, the plant's state). A run that raised drops both, so a half-stepped
-object is never reused. The first run of a problem pays the build, later ones do not; the
+controller's resolved settings (problem, weights, horizon, penalties, solver options), the
+plants it opened (with their noise and disturbances), by a hash of the resolved plant, and
+the state estimators, by both: a solver is derived and compiled once per problem and an FMU
+is unpacked once per worker; each run only resets them (the controller's warm start, the
+plant's state and noise streams, the estimate). A run that raised drops all three, so a
+half-stepped object is never reused. The run is the one :func:`cosim.simulate` makes. The first run of a problem pays the build, later ones do not; the
 trajectory is the same either way, bit for bit (``tests/test_sweep.py``).
 
 Nothing here knows Ray: :mod:`.engine` calls :func:`make_run` inside its tasks.
@@ -101,6 +102,7 @@ class RunOutcome:
 
 _CONTROLLERS: OrderedDict[str, Any] = OrderedDict()
 _PLANTS: OrderedDict[str, Any] = OrderedDict()
+_ESTIMATORS: OrderedDict[str, Any] = OrderedDict()
 
 
 @atexit.register
@@ -140,20 +142,24 @@ def _keep(task: RunTask, status: str) -> bool:
 def _inprocess(scenario: Scenario, task: RunTask) -> tuple[str, str, RunMetrics, bytes | None, bool]:
     from controller import make_controller
     from controller.closed_loop import simulate
-    from cosim.inprocess import SimulationResult
-    from plants.spec import open_plant
+    from cosim.inprocess import SimulationResult, make_estimator, open_scenario_plant
 
     resolved = scenario.resolved()
-    controller_key, plant_key = _digest(resolved["controller"]), _digest([resolved["plant"], str(scenario.base_dir)])
+    controller_key = _digest(resolved["controller"])
+    plant_key = _digest([resolved["plant"], str(scenario.base_dir), scenario.Ts])
+    estimator_key = _digest([resolved["controller"], resolved["plant"]])  # its outputs are the plant's measurement
     built = controller_key not in _CONTROLLERS
     try:
         controller = _cached(_CONTROLLERS, controller_key, lambda: make_controller(scenario.problem, scenario.solver))
-        plant = _cached(_PLANTS, plant_key, lambda: open_plant(scenario.plant, scenario.base_dir))
+        plant = _cached(_PLANTS, plant_key, lambda: open_scenario_plant(scenario))
+        estimator = _cached(_ESTIMATORS, estimator_key, lambda: make_estimator(scenario))
         controller.reset()
-        loop = simulate(controller, plant, scenario.x0, scenario.duration, scenario.Ts)
+        if estimator is not None:
+            estimator.reset()
+        loop = simulate(controller, plant, scenario.x0, scenario.duration, scenario.Ts, estimator=estimator)
     except BaseException:
-        _drop(_CONTROLLERS, controller_key)
-        _drop(_PLANTS, plant_key)
+        for cache, key in ((_CONTROLLERS, controller_key), (_PLANTS, plant_key), (_ESTIMATORS, estimator_key)):
+            _drop(cache, key)
         raise
     result = SimulationResult(scenario, loop)
     log = None
