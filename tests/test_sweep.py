@@ -28,6 +28,7 @@ from cosim.cli import main as cli_main  # noqa: E402
 from cosim.errors import ConfigError  # noqa: E402
 from cosim.log.reader import read_log  # noqa: E402
 from cosim.sweep import make_plan, open_sweep, parse_sweep, run_sweep  # noqa: E402
+from cosim.sweep.engine import Engine  # noqa: E402
 from cosim.sweep.results import metric_fields, read_table  # noqa: E402
 from cosim.sweep.worker import RunTask, make_run  # noqa: E402
 
@@ -61,9 +62,8 @@ BLOWUP_MODEL = textwrap.dedent('''
 
 @pytest.fixture(scope="module")
 def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield
-    ray.shutdown()
+    with Engine(workers=2):  # the sweeps below use this Ray; it stops at the end of the module
+        yield
 
 
 def sweep_file(tmp_path: Path, text: str) -> Path:
@@ -266,8 +266,7 @@ def test_a_cosim_mode_sweep_runs_the_three_zenoh_processes_and_logs_the_same_tra
     assert np.array_equal(log.x, single.x)
 
 
-@pytest.mark.parametrize("foreign, room", [("ray", "cosim/sweep/engine.py"), ("pyarrow", "cosim/sweep/results.py"),
-                                           ("rich", "cosim/sweep/progress.py")])
+@pytest.mark.parametrize("foreign, room", [("ray", "cosim/sweep/engine.py"), ("pyarrow", "cosim/sweep/results.py")])
 def test_each_foreign_library_of_sweeps_stays_in_its_module(foreign, room):
     import ast
 

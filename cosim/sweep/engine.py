@@ -33,6 +33,8 @@ from typing import Any
 
 #: How long one wait for a finished task lasts before Ctrl-C is looked at again [s].
 POLL_S = 0.2
+#: Tries to start a local Ray: on a loaded machine its raylet can miss Ray's fixed 30 s start.
+LOCAL_STARTS = 3
 #: The resource Ray gives the head node alone.
 HEAD = "node:__internal_head__"
 
@@ -169,7 +171,14 @@ class Engine:
                             "_node_ip_address": "127.0.0.1"}
             else:
                 options["address"] = self.address
-            ray.init(**options)
+            for start in range(LOCAL_STARTS if self.address is None else 1):
+                try:
+                    ray.init(**options)
+                    break
+                except Exception as exc:  # Ray raises a bare Exception when its node misses its 30 s start
+                    if "timed out during startup" not in str(exc) or start == LOCAL_STARTS - 1:
+                        raise
+                    ray.shutdown()
             self._started = True
         self._attempts = _attempt_counter(ray)
         return self

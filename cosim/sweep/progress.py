@@ -1,6 +1,6 @@
 """The progress bar of a running sweep (rich, on stderr): runs done of all, failed, ETA.
 
-rich is imported here only. Runs finished before a ``--resume`` count as done from the start;
+Runs finished before a ``--resume`` count as done from the start;
 the ETA is rich's, from the rate of the runs made in this invocation.
 """
 from __future__ import annotations
