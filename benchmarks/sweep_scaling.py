@@ -56,7 +56,7 @@ def timed_sweep(spec, workers: int, root: Path) -> tuple[float, float, float, li
     """Ray's start [s]; the sweep's wall time on fresh workers and again on the same, warm
     workers (package imported, solver built) [s]; the rows of the first."""
     start = time.perf_counter()
-    ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False)
     started = time.perf_counter()
     try:
         rows = open_sweep(spec, root=root).run().rows
@@ -75,7 +75,7 @@ def noop(item: int) -> int:
 
 def task_overhead(tasks: int) -> float:
     """Mean wall time per trivial task once the workers are warm [s] (1 worker, tasks in sequence)."""
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=1, include_dashboard=False, log_to_driver=False)
     try:
         with Engine() as engine:
             list(engine.map_unordered(noop, [[0]] * 20))  # warm the worker
@@ -100,7 +100,7 @@ def memory_sweep(runs: int, duration: float, root: Path) -> tuple[list[tuple[flo
             stop.wait(0.5)
 
     sampler = threading.Thread(target=sample, daemon=True)
-    ray.init(num_cpus=os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
     try:
         start = time.perf_counter()
         sweep = open_sweep(spec, root=root)

@@ -167,8 +167,9 @@ class Engine:
         if not ray.is_initialized():
             options: dict[str, Any] = {"log_to_driver": False, "runtime_env": self.runtime_env}
             if self.address is None:
-                options |= {"num_cpus": self.workers or os.cpu_count() or 1, "include_dashboard": False,
-                            "_node_ip_address": "127.0.0.1"}
+                # "local": a new Ray of its own, never another one running on this machine.
+                options |= {"address": "local", "num_cpus": self.workers or os.cpu_count() or 1,
+                            "include_dashboard": False, "_node_ip_address": "127.0.0.1"}
             else:
                 options["address"] = self.address
             for start in range(LOCAL_STARTS if self.address is None else 1):
