@@ -134,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         spec = sweep_spec("paper", {"run.x0": grid_x0(args.runs)}, duration=args.duration, logs="none")
         sweep = open_sweep(spec, root=root / "plain")
         tasks = [sweep.task(run) for run in sweep.plan.runs]  # the tasks the sweep sends its workers
+        [make_run(task) for task in tasks]  # warm, as the warm workers are: package imported, solver built
         start = time.perf_counter()
         plain = [make_run(task) for task in tasks]
         plain_s = time.perf_counter() - start
@@ -154,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
             f"({round(args.duration / 0.001)} samples), x0 on a grid, logs none, batch 1")
         say()
         ok = all(r["status"] == "ok" for r in rows1 + rows2) and all(o.status == "ok" for o in plain)
-        say(f"plain in-process loop (make_run, solver reused): {plain_s:8.2f} s  ({plain_s / args.runs * 1e3:.1f} ms/run)")
+        say(f"plain in-process loop (make_run, warm, solver reused): {plain_s:8.2f} s  "
+            f"({plain_s / args.runs * 1e3:.1f} ms/run)")
         for n, init, wall, warm in ((1, init1, wall1, warm1), (2, init2, wall2, warm2)):
             say(f"sweep, {n} worker(s): Ray start {init:5.1f} s; sweep on fresh workers {wall:8.2f} s "
                 f"({wall / args.runs * 1e3:.1f} ms/run), again on warm workers {warm:8.2f} s "
