@@ -9,6 +9,7 @@ import os
 
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # Ray on 127.0.0.1 only; read when Ray is imported
 
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 import re  # noqa: E402
@@ -22,11 +23,13 @@ import ray  # noqa: E402
 import cosim  # noqa: E402
 import cosim.sweep.select as select  # noqa: E402
 import cosim.sweep.worker as worker  # noqa: E402
+from controller.metrics import RunMetrics  # noqa: E402
 from cosim.cli import main as cli_main  # noqa: E402
 from cosim.errors import ConfigError  # noqa: E402
 from cosim.log.reader import read_log  # noqa: E402
 from cosim.sweep import make_plan, open_sweep, parse_sweep, run_sweep  # noqa: E402
-from cosim.sweep.results import read_table  # noqa: E402
+from cosim.sweep.engine import Engine  # noqa: E402
+from cosim.sweep.results import metric_fields, read_table  # noqa: E402
 from cosim.sweep.worker import RunTask, make_run  # noqa: E402
 
 #: Columns that do not depend on timing or placement.
@@ -59,9 +62,8 @@ BLOWUP_MODEL = textwrap.dedent('''
 
 @pytest.fixture(scope="module")
 def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield
-    ray.shutdown()
+    with Engine(workers=2):  # the sweeps below use this Ray; it stops at the end of the module
+        yield
 
 
 def sweep_file(tmp_path: Path, text: str) -> Path:
@@ -133,9 +135,10 @@ def test_a_grid_sweeps_rows_and_logs_are_the_single_runs_bit_for_bit(grid):
         log = read_log(result.folder / row["log"])
         assert row["status"] == "ok" and row["attempts"] == 1 and row["node_ip"] == "127.0.0.1"
         assert np.array_equal(log.x, single.x) and np.array_equal(log.u[:-1], single.u)
-        m = single.metrics
-        assert (row["samples"], row["tracking_error"], row["constraint_margin"], row["violations"],
-                row["fallbacks"]) == (m.samples, m.tracking_error, m.constraint_margin, m.violations, m.fallbacks)
+        expected = {k: v for k, v in metric_fields(single.metrics).items() if not k.startswith("solve_time")}
+        assert len(expected) == len(dataclasses.fields(RunMetrics)) - 1  # every metric but the timing
+        for key, value in expected.items():  # NaN (a metric this run has not) equals NaN here
+            assert row[key] == value or (value != value and row[key] != row[key]), key
     table = read_table(result.folder)  # the Parquet file holds the same rows
     assert table.num_rows == 4 and table.column("tracking_error").to_pylist() == [r["tracking_error"]
                                                                                  for r in result.rows]
@@ -181,6 +184,20 @@ def test_a_worker_reuses_its_solver_and_plant_and_the_run_is_unchanged(tmp_path,
     fresh = cosim.simulate(sc)
     assert np.array_equal(read_log(path).x, fresh.x)
     assert again.metrics.tracking_error == first.metrics.tracking_error == fresh.metrics.tracking_error
+
+
+def test_noise_seeds_with_an_estimator_reuse_the_worker_and_equal_cosim_simulate(tmp_path):
+    sc = cosim.load_scenario("paper_noise_ekf", {"run.duration": 0.02})
+    for seed in (0, 1, 0):  # the plant (its noise streams) and the EKF reset between runs
+        overrides = sc.overrides + (("plant.noise.seed", seed),)
+        outcome = make_run(RunTask(f"s{seed}", "paper_noise_ekf", sc.source_text, str(sc.base_dir), overrides,
+                                   "inprocess", "all"))
+        path = tmp_path / f"s{seed}.mcap"
+        path.write_bytes(outcome.log)
+        single = cosim.simulate(cosim.load_scenario("paper_noise_ekf", dict(overrides)))
+        log = read_log(path)
+        assert np.array_equal(log.x, read_log(single.save(tmp_path / "single.mcap")).x)
+        assert outcome.metrics.tracking_error == single.metrics.tracking_error
 
 
 def test_a_random_sweep_with_the_same_seed_gives_the_same_table(local_ray, tmp_path):
