@@ -228,6 +228,7 @@ class ExtendedKalmanFilter:
             IKH = ca.DM.eye(nx) - K @ Hp
             return [x_prior + K @ e, IKH @ P_prior @ IKH.T + K @ Rv @ K.T, e, K]
 
+        self._jacobians = ca.Function("ekf_jacobians", [x, u], [x_next, A, h, H], ["x", "u"], ["x_next", "A", "h", "H"])
         P_prior = A @ P @ A.T + Qw
         names_out = ["x_post", "P_post", "e", "K"]
         step = ca.Function("ekf_step", [x, P, u, y], [ca.densify(o) for o in update(x_next, P_prior)],
@@ -238,6 +239,27 @@ class ExtendedKalmanFilter:
         self.implementation = implementation
         self._call = (_Compiled if implementation == "compiled" else _Virtual)(step, first, nx, nu, ny)
         self.reset()
+
+    def linearization(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(Phi(x, u), A, h(x), H)`` at ``x`` (nx,), ``u`` (nu,): shapes (nx,), (nx, nx), (ny,), (ny, nx)."""
+        x_next, A, h, H = self._jacobians(np.asarray(x, dtype=float), np.asarray(u, dtype=float))
+        return (np.array(x_next, dtype=float).ravel(), np.array(A, dtype=float), np.array(h, dtype=float).ravel(),
+                np.array(H, dtype=float).reshape(self.ny, self.nx))
+
+    def check_jacobians(self, x: np.ndarray, u: np.ndarray, step: float = 1e-6) -> float:
+        """Relative error of the derived ``A = dPhi/dx`` and ``H = dh/dx`` at ``x`` (nx,), ``u`` (nu,)
+        against central differences of ``Phi`` and ``h`` (``step`` relative to ``max(1, |x_i|)``)."""
+        x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
+        _, A, _, H = self.linearization(x, u)
+        A_fd, H_fd = np.empty_like(A), np.empty_like(H)
+        for i in range(self.nx):
+            dx = np.zeros(self.nx)
+            dx[i] = step * max(1.0, abs(x[i]))
+            plus, minus = self.linearization(x + dx, u), self.linearization(x - dx, u)
+            A_fd[:, i] = (plus[0] - minus[0]) / (2 * dx[i])
+            H_fd[:, i] = (plus[2] - minus[2]) / (2 * dx[i])
+        derived, differences = np.concatenate([A.ravel(), H.ravel()]), np.concatenate([A_fd.ravel(), H_fd.ravel()])
+        return float(np.max(np.abs(derived - differences)) / max(1.0, float(np.max(np.abs(derived)))))
 
     def reset(self) -> None:
         """Back to ``x0``, ``P0``: the next :meth:`step` is sample 0."""

@@ -4,7 +4,8 @@ Runs before any process starts and on any user model: the scenario is loaded (ev
 checked), its plant is opened once (an FMU's mapping checked against the controller's states
 and inputs: ``cosim check --plant fmu:X.fmu`` checks a plant swap), the PMP equations are derived, the field is compared with finite differences
 of the Hamiltonian and the co-state with finite differences of the optimal cost, both at
-the scenario's initial state.
+the scenario's initial state; with an EKF, its Jacobians with finite differences of its
+discrete model and outputs.
 """
 from __future__ import annotations
 
@@ -39,6 +40,8 @@ def main(args: argparse.Namespace) -> int:
     costate = check_costate(problem, 0.0, scenario.x0, scenario.solver)
     field = check_field(derive(problem, scenario.solver), 0.0, scenario.x0, costate.lam0)
     ok = costate.relative_error < THRESHOLD and field.relative_error < THRESHOLD
+    ekf = _check_estimator(scenario)
+    ok = ok and (ekf is None or ekf < THRESHOLD)
     report = {
         "scenario": scenario.name,
         "plant": plant,
@@ -48,6 +51,7 @@ def main(args: argparse.Namespace) -> int:
         "lam0": costate.lam0.tolist(),
         "dJ_dx0": costate.gradient.tolist(),
         "solver_status": costate.status,
+        "ekf_jacobians_vs_differences": ekf,
         "ok": ok,
     }
     if args.json:
@@ -60,5 +64,15 @@ def main(args: argparse.Namespace) -> int:
         print(f"field vs dH       {field.relative_error:.2e} relative (derived x', lam' vs differences of H)")
         print(f"co-state vs dJ*   {costate.relative_error:.2e} relative (lam(t0) {costate.lam0} "
               f"vs dJ*/dx0 {costate.gradient})")
+        if ekf is not None:
+            print(f"EKF Jacobians     {ekf:.2e} relative (dPhi/dx, dh/dx vs differences of the RK4 step and h)")
         print("result            " + ("ok" if ok else f"FAILED (threshold {THRESHOLD:g})"))
     return 0 if ok else 1
+
+
+def _check_estimator(scenario) -> float | None:
+    """The EKF's derived Jacobians against finite differences at x0 and u = 0; None without an EKF."""
+    from cosim.inprocess import make_estimator
+
+    ekf = make_estimator(scenario)
+    return None if ekf is None else ekf.check_jacobians(scenario.x0, np.zeros(len(scenario.input_names)))

@@ -128,3 +128,16 @@ def test_with_the_predator_alone_measured_the_estimate_finds_the_prey():
 def test_a_covariance_that_is_not_one_is_refused(value, definite, message):
     with pytest.raises(ProblemError, match=message.replace("(", r"\(").replace(")", r"\)")):
         covariance(value, "Qw", definite=definite)
+
+
+def test_the_derived_jacobians_equal_finite_differences_and_cosim_check_says_so():
+    sc = cosim.load_scenario("paper_predator_ekf")
+    from cosim.inprocess import make_estimator
+
+    ekf = make_estimator(sc)
+    assert ekf.check_jacobians(sc.x0, np.array([0.1, -0.2])) < 1e-7
+    F, _ = rk4_matrices()
+    linear = ExtendedKalmanFilter(problem(), EKFSpec(**SPEC), [lambda x: x[0] + 0.5 * x[1]], SUBSTEPS)
+    _, A_derived, _, H_derived = linear.linearization(np.array([0.3, -1.0]), np.array([0.5]))
+    np.testing.assert_allclose(A_derived, F, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(H_derived, C, rtol=0, atol=0)
