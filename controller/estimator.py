@@ -346,11 +346,15 @@ class _Compiled:
         self._v = views
         double_p = ctypes.POINTER(ctypes.c_double)
         address = self._buffer.ctypes.data
-        pointer = lambda name: ctypes.cast(views[name].ctypes.data, double_p)  # noqa: E731
+
+        def pointers(names: tuple[str, ...], size: int):
+            return (double_p * max(size, len(names)))(*[ctypes.cast(views[n].ctypes.data, double_p) for n in names])
+
+        # (function, arg, res, iw, w, and the pointer arrays kept alive) for sample 0, then the rest
         self._calls = []
         for function in (first, step):
-            arg = (double_p * max(function.sz_arg(), 4))(*[pointer(n) for n in ("x", "P", "u", "y")])
-            res = (double_p * max(function.sz_res(), 4))(*[pointer(n) for n in ("x_post", "P_post", "e", "K")])
+            arg = pointers(("x", "P", "u", "y"), function.sz_arg())
+            res = pointers(("x_post", "P_post", "e", "K"), function.sz_res())
             c_function = getattr(lib, function.name())
             c_function.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
             c_function.restype = ctypes.c_int
