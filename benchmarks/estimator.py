@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import tempfile
 import time
 
@@ -26,6 +25,7 @@ from controller import make_controller
 from controller.closed_loop import simulate
 from controller.estimator import EKFSpec, ExtendedKalmanFilter
 from controller.options import SolverOptions
+from cosim.bench.common import LoadWatch
 from cosim.bench.solver import chain_problem, chain_x0
 from plants.base import PlantBase
 from plants.spec import PlantSpec, open_plant
@@ -96,21 +96,23 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=3000, help="closed-loop samples per case (default 3000)")
     args = parser.parse_args()
     os.environ.setdefault("COSIM_CACHE_DIR", tempfile.mkdtemp(prefix="cosim-bench-"))
-    load = os.getloadavg()
-    print(f"EKF step and measurement noise vs the PMP solve, {args.samples} samples per case, "
-          f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-          f"load {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}")
-    print(f"{'nx':>3s} {'ny':>3s} {'EKF':>9s} {'EKF median us':>14s} {'p99 us':>8s} {'solve median us':>16s} "
-          f"{'EKF / solve':>12s} {'noise us/sample':>16s} {'noise / solve':>14s}")
+    watch = LoadWatch()
+    rows = []
     for nx, problem, spec, outputs, plant, x0 in cases(args.samples):
         noise = noise_cost(nx, 10 * args.samples, problem.Ts)
         for implementation in ("compiled", "casadi"):
             ekf, solve = loop_times(problem, EKFSpec(**spec, implementation=implementation), outputs, plant, x0,
                                     args.samples, 0.5)
-            solve_median = float(np.median(solve))
-            print(f"{nx:3d} {len(outputs):3d} {implementation:>9s} {np.median(ekf) * 1e6:14.1f} "
-                  f"{np.percentile(ekf, 99) * 1e6:8.1f} {solve_median * 1e6:16.1f} {np.median(ekf) / solve_median:11.2f}x "
-                  f"{noise * 1e6:16.2f} {noise / solve_median:13.3f}x")
+            rows.append((nx, len(outputs), implementation, ekf, float(np.median(solve)), noise))
+            watch.sample()
+    print(f"EKF step and measurement noise vs the PMP solve, {args.samples} closed-loop samples per case")
+    print("\n".join(watch.machine().header()))
+    print(f"{'nx':>3s} {'ny':>3s} {'EKF':>9s} {'EKF median us':>14s} {'p99 us':>8s} {'solve median us':>16s} "
+          f"{'EKF / solve':>12s} {'noise us/sample':>16s} {'noise / solve':>14s}")
+    for nx, ny, implementation, ekf, solve_median, noise in rows:
+        print(f"{nx:3d} {ny:3d} {implementation:>9s} {np.median(ekf) * 1e6:14.1f} "
+              f"{np.percentile(ekf, 99) * 1e6:8.1f} {solve_median * 1e6:16.1f} {np.median(ekf) / solve_median:11.2f}x "
+              f"{noise * 1e6:16.2f} {noise / solve_median:13.3f}x")
 
 
 if __name__ == "__main__":

@@ -36,11 +36,7 @@ identical results; :data:`DEFAULT_IMPLEMENTATION` is the compiled one.
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
-import shutil
-import subprocess
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -50,7 +46,6 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from controller.compiled import cache_root
 from controller.errors import BuildError, ProblemError
 from controller.problem import OptimalControlProblem
 
@@ -300,6 +295,13 @@ CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")  # never -ffast-math (see contr
 
 def _build(functions: Sequence[ca.Function]) -> Path:
     """Generate the functions as C, compile and cache the library (by a hash of its source); its path."""
+    import hashlib
+    import shutil
+    import subprocess
+    import tempfile
+
+    from controller.compiled import cache_root  # here: every node validates scenarios, one builds
+
     compiler = os.environ.get("CC", "gcc")
     if shutil.which(compiler) is None:
         raise BuildError(f"C compiler {compiler!r} not found; install gcc or set CC, or use implementation='casadi'")

@@ -72,7 +72,7 @@ def main(args: argparse.Namespace) -> int:
 
 def _check_estimator(scenario) -> float | None:
     """The EKF's derived Jacobians against finite differences at x0 and u = 0; None without an EKF."""
-    from cosim.inprocess import make_estimator
+    from cosim.uncertainty import make_estimator
 
     ekf = make_estimator(scenario)
     return None if ekf is None else ekf.check_jacobians(scenario.x0, np.zeros(len(scenario.input_names)))

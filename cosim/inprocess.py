@@ -16,13 +16,10 @@ import numpy as np
 from controller import make_controller
 from controller.closed_loop import ClosedLoopResult
 from controller.closed_loop import simulate as closed_loop
-from controller.estimator import ExtendedKalmanFilter
 from controller.metrics import RunMetrics
 from cosim.log.writer import run_metadata, write_closed_loop
 from cosim.scenario import Scenario
-from plants.base import Plant
-from plants.spec import open_plant
-from plants.uncertainty import open_uncertain_plant
+from cosim.uncertainty import make_estimator, open_scenario_plant
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,20 +115,3 @@ def simulate(scenario: Scenario) -> SimulationResult:
                            estimator=make_estimator(scenario))
     return SimulationResult(scenario, loop)
 
-
-def open_scenario_plant(scenario: Scenario) -> Plant:
-    """The scenario's plant, with its ``[plant]`` noise, disturbances and measurement applied if any.
-
-    The plant node opens its plant here too, so both loops apply the same uncertainty.
-    """
-    if not scenario.uncertainty.active:
-        return open_plant(scenario.plant, scenario.base_dir)
-    return open_uncertain_plant(scenario.plant, scenario.uncertainty, scenario.Ts, scenario.base_dir)
-
-
-def make_estimator(scenario: Scenario) -> ExtendedKalmanFilter | None:
-    """The scenario's ``[controller.estimator]`` (derived and compiled now), or None."""
-    if scenario.estimator is None:
-        return None
-    outputs = scenario.uncertainty.measurement.output_functions(scenario.state_names)
-    return ExtendedKalmanFilter(scenario.problem, scenario.estimator, outputs, scenario.solver.substeps)

@@ -132,7 +132,7 @@ def test_a_covariance_that_is_not_one_is_refused(value, definite, message):
 
 def test_the_derived_jacobians_equal_finite_differences_and_cosim_check_says_so():
     sc = cosim.load_scenario("paper_predator_ekf")
-    from cosim.inprocess import make_estimator
+    from cosim.uncertainty import make_estimator
 
     ekf = make_estimator(sc)
     assert ekf.check_jacobians(sc.x0, np.array([0.1, -0.2])) < 1e-7

@@ -36,7 +36,7 @@ def run(config: NodeConfig) -> NodeResult:
         ``samples`` is the number of controls sent.
     """
     from controller import make_controller
-    from cosim.inprocess import make_estimator
+    from cosim.uncertainty import make_estimator
 
     scenario = config.scenario
     controller = make_controller(scenario.problem, scenario.solver)

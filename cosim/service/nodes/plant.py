@@ -107,7 +107,7 @@ def run(config: NodeConfig) -> NodeResult:
     NodeResult
         ``samples`` is the number of controls applied.
     """
-    from cosim.inprocess import open_scenario_plant
+    from cosim.uncertainty import open_scenario_plant
 
     scenario = config.scenario
     plant = open_scenario_plant(scenario)
