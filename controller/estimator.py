@@ -29,8 +29,8 @@ gain against the steady state of the discrete algebraic Riccati equation).
 Which evaluation: CasADi's virtual machine called from Python, or the same function
 generated as C, compiled with gcc (cached by hash, as the solver) and called through ctypes
 on one preallocated buffer. Measured by ``benchmarks/estimator.py``
-(``benchmarks/estimator.txt``): a CasADi call costs hundreds of microseconds from Python
-(argument conversion), the compiled call tens at nx = 2 and 16 on the same states, with
+(``benchmarks/estimator.txt``): from Python a CasADi call pays for converting its arguments,
+and the compiled call was ~10x cheaper at nx = 2 and ~3x at nx = 16 on the same states, with
 identical results; :data:`DEFAULT_IMPLEMENTATION` is the compiled one.
 """
 from __future__ import annotations
