@@ -29,18 +29,14 @@ gain against the steady state of the discrete algebraic Riccati equation).
 Which evaluation: CasADi's virtual machine called from Python, or the same function
 generated as C, compiled with gcc (cached by hash, as the solver) and called through ctypes
 on one preallocated buffer. Measured by ``benchmarks/estimator.py``
-(``benchmarks/estimator.txt``): a CasADi call costs hundreds of microseconds from Python
-(argument conversion), the compiled call tens at nx = 2 and 16 on the same states, with
+(``benchmarks/estimator.txt``): from Python a CasADi call pays for converting its arguments,
+and the compiled call was ~10x cheaper at nx = 2 and ~3x at nx = 16 on the same states, with
 identical results; :data:`DEFAULT_IMPLEMENTATION` is the compiled one.
 """
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
-import shutil
-import subprocess
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -50,7 +46,6 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from controller.compiled import cache_root
 from controller.errors import BuildError, ProblemError
 from controller.problem import OptimalControlProblem
 
@@ -228,6 +223,7 @@ class ExtendedKalmanFilter:
             IKH = ca.DM.eye(nx) - K @ Hp
             return [x_prior + K @ e, IKH @ P_prior @ IKH.T + K @ Rv @ K.T, e, K]
 
+        self._jacobians = ca.Function("ekf_jacobians", [x, u], [x_next, A, h, H], ["x", "u"], ["x_next", "A", "h", "H"])
         P_prior = A @ P @ A.T + Qw
         names_out = ["x_post", "P_post", "e", "K"]
         step = ca.Function("ekf_step", [x, P, u, y], [ca.densify(o) for o in update(x_next, P_prior)],
@@ -238,6 +234,27 @@ class ExtendedKalmanFilter:
         self.implementation = implementation
         self._call = (_Compiled if implementation == "compiled" else _Virtual)(step, first, nx, nu, ny)
         self.reset()
+
+    def linearization(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(Phi(x, u), A, h(x), H)`` at ``x`` (nx,), ``u`` (nu,): shapes (nx,), (nx, nx), (ny,), (ny, nx)."""
+        x_next, A, h, H = self._jacobians(np.asarray(x, dtype=float), np.asarray(u, dtype=float))
+        return (np.array(x_next, dtype=float).ravel(), np.array(A, dtype=float), np.array(h, dtype=float).ravel(),
+                np.array(H, dtype=float).reshape(self.ny, self.nx))
+
+    def check_jacobians(self, x: np.ndarray, u: np.ndarray, step: float = 1e-6) -> float:
+        """Relative error of the derived ``A = dPhi/dx`` and ``H = dh/dx`` at ``x`` (nx,), ``u`` (nu,)
+        against central differences of ``Phi`` and ``h`` (``step`` relative to ``max(1, |x_i|)``)."""
+        x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
+        _, A, _, H = self.linearization(x, u)
+        A_fd, H_fd = np.empty_like(A), np.empty_like(H)
+        for i in range(self.nx):
+            dx = np.zeros(self.nx)
+            dx[i] = step * max(1.0, abs(x[i]))
+            plus, minus = self.linearization(x + dx, u), self.linearization(x - dx, u)
+            A_fd[:, i] = (plus[0] - minus[0]) / (2 * dx[i])
+            H_fd[:, i] = (plus[2] - minus[2]) / (2 * dx[i])
+        derived, differences = np.concatenate([A.ravel(), H.ravel()]), np.concatenate([A_fd.ravel(), H_fd.ravel()])
+        return float(np.max(np.abs(derived - differences)) / max(1.0, float(np.max(np.abs(derived)))))
 
     def reset(self) -> None:
         """Back to ``x0``, ``P0``: the next :meth:`step` is sample 0."""
@@ -278,6 +295,13 @@ CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")  # never -ffast-math (see contr
 
 def _build(functions: Sequence[ca.Function]) -> Path:
     """Generate the functions as C, compile and cache the library (by a hash of its source); its path."""
+    import hashlib
+    import shutil
+    import subprocess
+    import tempfile
+
+    from controller.compiled import cache_root  # here: every node validates scenarios, one builds
+
     compiler = os.environ.get("CC", "gcc")
     if shutil.which(compiler) is None:
         raise BuildError(f"C compiler {compiler!r} not found; install gcc or set CC, or use implementation='casadi'")
@@ -324,11 +348,15 @@ class _Compiled:
         self._v = views
         double_p = ctypes.POINTER(ctypes.c_double)
         address = self._buffer.ctypes.data
-        pointer = lambda name: ctypes.cast(views[name].ctypes.data, double_p)  # noqa: E731
+
+        def pointers(names: tuple[str, ...], size: int):
+            return (double_p * max(size, len(names)))(*[ctypes.cast(views[n].ctypes.data, double_p) for n in names])
+
+        # (function, arg, res, iw, w, and the pointer arrays kept alive) for sample 0, then the rest
         self._calls = []
         for function in (first, step):
-            arg = (double_p * max(function.sz_arg(), 4))(*[pointer(n) for n in ("x", "P", "u", "y")])
-            res = (double_p * max(function.sz_res(), 4))(*[pointer(n) for n in ("x_post", "P_post", "e", "K")])
+            arg = pointers(("x", "P", "u", "y"), function.sz_arg())
+            res = pointers(("x_post", "P_post", "e", "K"), function.sz_res())
             c_function = getattr(lib, function.name())
             c_function.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
             c_function.restype = ctypes.c_int

@@ -4,8 +4,9 @@ Runs before any process starts and on any user model: the scenario is loaded (ev
 checked), its plant is opened once (an FMU's mapping checked against the controller's states
 and inputs: ``cosim check --plant fmu:X.fmu`` checks a plant swap), the PMP equations are derived, the field is compared with finite differences
 of the Hamiltonian and the co-state with finite differences of the optimal cost, both at
-the scenario's initial state. For each keep-out constraint (``hold = "hard"``) it reports
-the penalty the keep-out rule chose, its parameters and why (controller/keepout.py).
+the scenario's initial state; with an EKF, its Jacobians with finite differences of its
+discrete model and outputs. For each keep-out constraint (``hold = "hard"``) it reports the
+penalty the keep-out rule chose, its parameters and why (controller/keepout.py).
 """
 from __future__ import annotations
 
@@ -40,6 +41,8 @@ def main(args: argparse.Namespace) -> int:
     costate = check_costate(problem, 0.0, scenario.x0, scenario.solver)
     field = check_field(derive(problem, scenario.solver), 0.0, scenario.x0, costate.lam0)
     ok = costate.relative_error < THRESHOLD and field.relative_error < THRESHOLD
+    ekf = _check_estimator(scenario)
+    ok = ok and (ekf is None or ekf < THRESHOLD)
     report = {
         "scenario": scenario.name,
         "plant": plant,
@@ -55,6 +58,8 @@ def main(args: argparse.Namespace) -> int:
             for c in scenario.constraints
         ],
         "solver_mode": scenario.solver.mode,
+
+        "ekf_jacobians_vs_differences": ekf,
         "ok": ok,
     }
     if args.json:
@@ -72,5 +77,16 @@ def main(args: argparse.Namespace) -> int:
             print(f"keep out {c.name:<8} {c.choice.formulation}: {parameters} (solver mode {scenario.solver.mode}, "
                   f"roots compete within {scenario.solver.candidate_margin:.3g} C-units)")
             print("\n".join(f"  because         {reason}" for reason in c.choice.reasons))
+
+        if ekf is not None:
+            print(f"EKF Jacobians     {ekf:.2e} relative (dPhi/dx, dh/dx vs differences of the RK4 step and h)")
         print("result            " + ("ok" if ok else f"FAILED (threshold {THRESHOLD:g})"))
     return 0 if ok else 1
+
+
+def _check_estimator(scenario) -> float | None:
+    """The EKF's derived Jacobians against finite differences at x0 and u = 0; None without an EKF."""
+    from cosim.uncertainty import make_estimator
+
+    ekf = make_estimator(scenario)
+    return None if ekf is None else ekf.check_jacobians(scenario.x0, np.zeros(len(scenario.input_names)))

@@ -5,8 +5,6 @@ from __future__ import annotations
 import io
 import subprocess
 import sys
-import types
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +14,6 @@ import cosim
 from cosim import messages
 from cosim.log.reader import read_log
 
-ROOT = Path(__file__).resolve().parents[1]
 OVERRIDES = {
     "run.duration": 0.05,
     "plant.measurement": {"outputs": ["predator"], "delay": 2},
@@ -71,28 +68,20 @@ def test_the_controller_receives_the_measurement_of_d_samples_before(reference):
     assert np.array_equal(y[:2], np.repeat(y[:1], 2, axis=0))
 
 
-def version_1_messages() -> types.ModuleType:
-    """cosim.messages as it was before the schema's version 2: its SCHEMA without the additions."""
-    module = types.ModuleType("messages_v1")
-    source = (ROOT / "cosim" / "messages.py").read_text(encoding="utf-8")
-    exec(compile(source, "messages_v1", "exec"), module.__dict__)  # noqa: S102 - our own module, re-built
-    return module
-
-
 def test_a_log_of_schema_version_1_still_reads(tmp_path):
+    # The schema before version 2: today's without PlantState.y and the Estimate message.
     schema = {name: [f for f in fields if f[0] != "y"] for name, fields in messages.SCHEMA.items() if name != "Estimate"}
-    v1 = version_1_messages()
-    v1.SCHEMA.clear()
-    v1.SCHEMA.update(schema)
-    from google.protobuf import descriptor_pool, message_factory
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
+    proto = messages._file_descriptor(schema)
     pool = descriptor_pool.DescriptorPool()
-    pool.Add(v1._file_descriptor(v1.SCHEMA))
+    pool.Add(proto)
     state_class = message_factory.GetMessageClass(pool.FindMessageTypeByName("cosim.PlantState"))
     buffer = io.BytesIO()
     writer = Writer(buffer)
     writer.start()
-    schema_id = writer.register_schema("cosim.PlantState", "protobuf", v1.file_descriptor_set())
+    schema_data = descriptor_pb2.FileDescriptorSet(file=[proto]).SerializeToString()
+    schema_id = writer.register_schema("cosim.PlantState", "protobuf", schema_data)
     channel = writer.register_channel("cosim/old/plant/state", "protobuf", schema_id)
     for k in range(3):
         state = state_class(run_id="old", k=k, t_ns=k * 1_000_000, x=[40.0 + k, 41.0])

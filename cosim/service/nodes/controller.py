@@ -36,7 +36,7 @@ def run(config: NodeConfig) -> NodeResult:
         ``samples`` is the number of controls sent.
     """
     from controller import make_controller
-    from cosim.inprocess import make_estimator
+    from cosim.uncertainty import make_estimator
 
     scenario = config.scenario
     controller = make_controller(scenario.problem, scenario.solver)
@@ -92,9 +92,9 @@ def run(config: NodeConfig) -> NodeResult:
                 if k >= config.samples:
                     continue  # the final state: logged, not controlled
                 # The same calls as controller.closed_loop.simulate, so the run is bit for bit the same.
-                estimate = None
                 # The EKF predicts one Ts from the control it sent last: in lockstep that is what the
                 # plant held; a real-time sample skipped or a control held late is not modelled.
+                estimate = None
                 if estimator is not None:
                     estimate = estimator.step(x, u_previous)
                     x = estimate.x
