@@ -99,6 +99,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     constraints.add_argument("--own-duration", type=positive_duration,
                              help="closed-loop time of each scenario's own run [s] (scenario's: 2 pi s for the disk)")
     constraints.add_argument("--models", type=_names, help="comma-separated subset of lotka_volterra,vehicle,crane")
+    constraints.add_argument("--workers", type=_positive_int, help="starts at once on the sweep engine (Ray; default 1)")
     constraints.add_argument("--json", action="store_true", help="print JSON instead of the table")
     constraints.add_argument("--save-json", metavar="FILE", help="also write the JSON to FILE")
 
@@ -123,7 +124,8 @@ def main(args: argparse.Namespace) -> int:
     elif args.bench == "constraints":
         from cosim.bench.constraints import format_constraints, run_constraints
 
-        report = run_constraints(max(args.starts, 1), args.seed, args.duration, args.models, args.own_duration)
+        report = run_constraints(max(args.starts, 1), args.seed, args.duration, args.models, args.own_duration,
+                                 workers=args.workers)
         text = format_constraints(report)
     else:
         from cosim.bench.stability import format_stability, run_stability

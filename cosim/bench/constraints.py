@@ -9,8 +9,9 @@ median / p99 / max solve time over every sample of every start, fallbacks, track
 Plus each formulation's run of the scenario itself (for the disk: the paper's 2 pi s from
 (40, 40)).
 
-The work per start is one function, :func:`start_row` (scenario + overrides -> row); the loop
-over starts is :func:`run_starts`, a few lines that a sweep engine can replace.
+The work per start is one function, :func:`start_row` (scenario + overrides -> row); the
+starts run as tasks of the sweep engine (:func:`cosim.bench.common.bench_map`, Ray), each
+worker building a formulation's scenario and controller once (:func:`start_job`).
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ import numpy as np
 from controller import make_controller
 from controller.closed_loop import simulate
 from controller.result import Controller
-from cosim.bench.common import LoadWatch, Machine
+from cosim.bench.common import LoadWatch, Machine, bench_map
 from cosim.scenario import Scenario, load_scenario
 from cosim.scenario.load import scenario_from_mapping
 from plants.spec import open_plant
@@ -142,11 +143,24 @@ def with_choices(scenario: Scenario) -> Scenario:
                                  source_text=scenario.source_text)
 
 
-def run_starts(scenario: Scenario, starts: Sequence[list[float]], duration: float | None) -> list[StartRow]:
-    """:func:`start_row` for each start, one controller reused (the loop a sweep engine replaces)."""
-    controller = make_controller(scenario.problem, scenario.solver)
-    extra = {} if duration is None else {"run.duration": duration}
-    return [start_row(scenario, {"run.x0": x0, **extra}, controller) for x0 in starts]
+#: Per worker process: each formulation's scenario (keep-out choices fixed) and its controller.
+_BUILT: dict[str, tuple[Scenario, Controller]] = {}
+
+
+def start_job(job: tuple[str, dict[str, Any], list[float] | None, float | None]) -> StartRow:
+    """One start on a worker: ``(scenario name, its overrides, x0 or None for its own, duration or None)``.
+
+    The formulation's scenario and controller are built on the worker's first start of it and
+    reused (reset) for the others.
+    """
+    name, overrides, x0, duration = job
+    key = repr((name, sorted(overrides.items())))
+    if key not in _BUILT:
+        scenario = with_choices(load_scenario(name, overrides))
+        _BUILT[key] = scenario, make_controller(scenario.problem, scenario.solver)
+    scenario, controller = _BUILT[key]
+    start = {} if x0 is None else {"run.x0": x0}
+    return start_row(scenario, start | ({} if duration is None else {"run.duration": duration}), controller)
 
 
 @dataclass(frozen=True)
@@ -218,7 +232,8 @@ def _parameters(scenario: Scenario) -> list[dict[str, Any]]:
 
 
 def run_constraints(starts: int = STARTS, seed: int = SEED, duration: float | None = None,
-                    models: Sequence[str] | None = None, own_duration: float | None = None) -> ConstraintsReport:
+                    models: Sequence[str] | None = None, own_duration: float | None = None,
+                    workers: int | None = None) -> ConstraintsReport:
     """Every formulation of every model over ``starts`` seeded random starts, and its own run.
 
     Parameters
@@ -232,33 +247,39 @@ def run_constraints(starts: int = STARTS, seed: int = SEED, duration: float | No
         Subset of :data:`MODELS`.
     own_duration : float, optional
         Closed-loop time of the scenario's own run [s]; default the scenario's (the disk: 2 pi s).
+    workers : int, optional
+        Starts at once on the sweep engine (default 1: solve times compare across runs).
     """
     watch = LoadWatch()
-    rows = []
+    plans = []
     for model in models or MODELS:
         formulations, sampler = MODELS[model]
         rng = np.random.default_rng(seed)
         points = [sampler(rng) for _ in range(starts)]
-        for formulation in formulations:
-            scenario = with_choices(load_scenario(formulation.scenario, formulation.overrides))
-            results = run_starts(scenario, points, duration)
-            own = start_row(scenario, {} if own_duration is None else {"run.duration": own_duration})
-            watch.sample()
-            times = np.concatenate([r.solve_time for r in results]) if results else np.zeros(0)
-            median, p99, worst = _times_us(times) if times.size else (math.nan,) * 3
-            own_median, own_p99, own_max = _times_us(own.solve_time)
-            rows.append(FormulationRow(
-                model=model, formulation=formulation.name, scenario=formulation.scenario,
-                parameters=_parameters(scenario), starts=len(results), entered=sum(r.entered for r in results),
-                worst_margin=min((r.margin for r in results), default=math.nan),
-                worst_predicted_margin=min((r.predicted_margin for r in results), default=math.nan),
-                entered_starts=[r.x0 for r in results if r.entered],
-                median_us=median, p99_us=p99, max_us=worst, fallbacks=sum(r.fallbacks for r in results),
-                tracking_error=float(np.mean([r.tracking_error for r in results])) if results else math.nan,
-                own={"x0": own.x0, "tracking_error": own.tracking_error, "margin": own.margin,
-                     "predicted_margin": own.predicted_margin, "median_us": own_median, "p99_us": own_p99,
-                     "max_us": own_max, "fallbacks": own.fallbacks},
-            ))  # fmt: skip
+        plans += [(model, formulation, points) for formulation in formulations]
+    jobs = [(f.scenario, dict(f.overrides), x0, length) for _, f, points in plans
+            for x0, length in [*((p, duration) for p in points), (None, own_duration)]]
+    done = iter(bench_map(start_job, jobs, workers, watch))
+    rows = []
+    for model, formulation, points in plans:
+        scenario = load_scenario(formulation.scenario, formulation.overrides)
+        results = [next(done) for _ in points]
+        own = next(done)
+        times = np.concatenate([r.solve_time for r in results]) if results else np.zeros(0)
+        median, p99, worst = _times_us(times) if times.size else (math.nan,) * 3
+        own_median, own_p99, own_max = _times_us(own.solve_time)
+        rows.append(FormulationRow(
+            model=model, formulation=formulation.name, scenario=formulation.scenario,
+            parameters=_parameters(scenario), starts=len(results), entered=sum(r.entered for r in results),
+            worst_margin=min((r.margin for r in results), default=math.nan),
+            worst_predicted_margin=min((r.predicted_margin for r in results), default=math.nan),
+            entered_starts=[r.x0 for r in results if r.entered],
+            median_us=median, p99_us=p99, max_us=worst, fallbacks=sum(r.fallbacks for r in results),
+            tracking_error=float(np.mean([r.tracking_error for r in results])) if results else math.nan,
+            own={"x0": own.x0, "tracking_error": own.tracking_error, "margin": own.margin,
+                 "predicted_margin": own.predicted_margin, "median_us": own_median, "p99_us": own_p99,
+                 "max_us": own_max, "fallbacks": own.fallbacks},
+        ))  # fmt: skip
     return ConstraintsReport(watch.machine(), seed, duration, rows)
 
 
