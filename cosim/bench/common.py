@@ -234,14 +234,20 @@ def cpu_name() -> str:
 
 def bench_map(fn: Callable[[Any], Any], jobs: Sequence[Any], workers: int | None, watch: LoadWatch) -> list[Any]:
     """``[fn(job) for job in jobs]`` on the sweep engine (:func:`cosim.sweep.parallel_map`), the
-    load sampled as each result arrives.
+    load sampled and a progress bar advanced on stderr as each result arrives.
 
     ``workers`` defaults to 1: one run at a time, so that solve times compare with the
     committed tables; more runs the jobs in parallel (the numbers then share the cores).
     """
     from cosim.sweep.parallel import parallel_map
+    from cosim.sweep.progress import SweepProgress
 
-    return parallel_map(fn, jobs, workers=workers or 1, on_result=lambda index, result: watch.sample())
+    with SweepProgress(len(jobs), {}, enabled=True) as bar:  # the runs done, on stderr
+        def done(index: int, result: Any) -> None:
+            watch.sample()
+            bar.advance("completed")
+
+        return parallel_map(fn, jobs, workers=workers or 1, on_result=done)
 
 
 def to_json(report: Any) -> str:
