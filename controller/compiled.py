@@ -194,11 +194,16 @@ def build(equations: PMPEquations, layout: Layout) -> Path:
         done = subprocess.run(cmd, capture_output=True, text=True)
         if done.returncode != 0:
             raise BuildError(f"compiling the PMP solver failed:\n{done.stderr.strip()}")
-        target.parent.mkdir(parents=True, exist_ok=True)
-        staging = target.with_name(f".{os.getpid()}.so")
-        shutil.copyfile(out, staging)
-        os.replace(staging, target)  # atomic: concurrent builders never see half a file
+        install(out, target)
     return target
+
+
+def install(built: Path, target: Path) -> None:
+    """Copy the library ``built`` to ``target`` atomically: concurrent builders never see half a file."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    staging = target.with_name(f".{os.getpid()}.so")
+    shutil.copyfile(built, staging)
+    os.replace(staging, target)
 
 
 class CompiledSolver:

@@ -300,7 +300,7 @@ def _build(functions: Sequence[ca.Function]) -> Path:
     import subprocess
     import tempfile
 
-    from controller.compiled import cache_root  # here: every node validates scenarios, one builds
+    from controller.compiled import cache_root, install  # here: every node validates scenarios, one builds
 
     compiler = os.environ.get("CC", "gcc")
     if shutil.which(compiler) is None:
@@ -319,10 +319,7 @@ def _build(functions: Sequence[ca.Function]) -> Path:
         done = subprocess.run([compiler, *CFLAGS, "-o", str(out), str(source), "-lm"], capture_output=True, text=True)
         if done.returncode != 0:
             raise BuildError(f"compiling the EKF failed:\n{done.stderr.strip()}")
-        target.parent.mkdir(parents=True, exist_ok=True)
-        staging = target.with_name(f".{os.getpid()}.so")
-        shutil.copyfile(out, staging)
-        os.replace(staging, target)  # atomic: concurrent builders never see half a file
+        install(out, target)
     return target
 
 

@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 from cosim.bench.common import positive_duration, to_json
+from cosim.sweep.command import positive_int
 
 
 def _write_json(path: str | None, text: str) -> None:
@@ -27,16 +28,6 @@ def _ints(text: str) -> list[int]:
     if not values or min(values) < 1:
         raise argparse.ArgumentTypeError(f"must be comma-separated integers >= 1, got {text!r}")
     return values
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
-    return value
 
 
 def _floats(text: str) -> list[float]:
@@ -77,7 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "paper_literal,paper_literal_unconstrained")
     table3.add_argument("--out", default=os.path.join("logs", "bench"), help="folder of the MCAP logs (logs/bench)")
     table3.add_argument("--figures", help="folder of the PNG figures (<out>/figures)")
-    table3.add_argument("--workers", type=_positive_int, help="runs at once on the sweep engine (Ray; default 1)")
+    table3.add_argument("--workers", type=positive_int, help="runs at once on the sweep engine (Ray; default 1)")
     table3.add_argument("--json", action="store_true", help="print JSON instead of the table")
     table3.add_argument("--save-json", metavar="FILE", help="also write the JSON to FILE")
 
@@ -87,7 +78,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     stability.add_argument("--duration", type=positive_duration, help="closed-loop time [s] (scenario's, 10)")
     stability.add_argument("--plot", default=os.path.join("logs", "bench", "stability.png"),
                            help="PNG of the sweep (logs/bench/stability.png)")
-    stability.add_argument("--workers", type=_positive_int, help="runs at once on the sweep engine (Ray; default 1)")
+    stability.add_argument("--workers", type=positive_int, help="runs at once on the sweep engine (Ray; default 1)")
     stability.add_argument("--json", action="store_true", help="print JSON instead of the table")
     stability.add_argument("--save-json", metavar="FILE", help="also write the JSON to FILE")
 
@@ -99,7 +90,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     constraints.add_argument("--own-duration", type=positive_duration,
                              help="closed-loop time of each scenario's own run [s] (scenario's: 2 pi s for the disk)")
     constraints.add_argument("--models", type=_names, help="comma-separated subset of lotka_volterra,vehicle,crane")
-    constraints.add_argument("--workers", type=_positive_int, help="starts at once on the sweep engine (Ray; default 1)")
+    constraints.add_argument("--workers", type=positive_int, help="starts at once on the sweep engine (Ray; default 1)")
     constraints.add_argument("--json", action="store_true", help="print JSON instead of the table")
     constraints.add_argument("--save-json", metavar="FILE", help="also write the JSON to FILE")
 

@@ -15,7 +15,8 @@ from pathlib import Path
 from cosim.errors import ConfigError
 
 
-def _workers(text: str) -> int:
+def positive_int(text: str) -> int:
+    """An argparse type: a whole number >= 1."""
     try:
         value = int(text)
     except ValueError:
@@ -31,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "the one in DIR)")
     parser.add_argument("--address", metavar="ADDR", help="an existing Ray cluster: HOST:6379, or ray://HOST:10001 "
                         "through Ray Client (default: a local Ray started here, loopback only)")
-    parser.add_argument("--workers", type=_workers, metavar="N", help="local: CPUs of the Ray started here "
+    parser.add_argument("--workers", type=positive_int, metavar="N", help="local: CPUs of the Ray started here "
                         "(default: every core); cluster: at most N runs at once")
     parser.add_argument("--resume", metavar="DIR", help="finish the sweep in DIR (logs/sweeps/<id>): run only "
                         "the runs without a row")
