@@ -15,6 +15,7 @@ publishing it to its batch going to Rerun (median and max over the run).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -27,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.scenario import load_scenario
-from cosim.service.launch import new_run_id, node_commands, node_cpus
+from cosim.service.launch import new_run_id, node_commands, pin_node
 from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
 from cosim.service.transport import free_port
 from cosim.view.sinks import Sinks
@@ -36,14 +37,6 @@ from cosim.view.sinks import Sinks
 TARGET = 0.05
 #: Target of issue 14: the viewer's lag behind the plant [s].
 LAG_TARGET_S = 0.25
-
-
-def _pin(node: str):
-    def pin() -> None:
-        cpus = node_cpus(node, os.sched_getaffinity(0))
-        if cpus is not None:
-            os.sched_setaffinity(0, cpus)
-    return pin
 
 
 def _result(out: str) -> NodeResult:
@@ -63,7 +56,7 @@ def run_once(duration: float, folder: Path, grpc_url: str | None) -> tuple[float
         commands["viewer"] = [sys.executable, "-m", "cosim.cli", "view", run_id, "--to", grpc_url, "--timeout", "120",
                               *[a for p in ports.values() for a in ("--connect", f"tcp/127.0.0.1:{p}")]]
     procs = {node: subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                    preexec_fn=_pin(node), process_group=0)
+                                    preexec_fn=functools.partial(pin_node, node), process_group=0)
              for node, command in commands.items()}
     results: dict[str, NodeResult] = {}
     for node, proc in procs.items():

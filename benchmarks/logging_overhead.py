@@ -12,6 +12,7 @@ catching up and finishing the file, not only the plant's loop.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -23,19 +24,11 @@ from pathlib import Path
 import numpy as np
 
 from cosim.scenario import load_scenario
-from cosim.service.launch import new_run_id, node_commands, node_cpus
+from cosim.service.launch import new_run_id, node_commands, pin_node
 from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
 from cosim.service.transport import free_port
 
 TARGET = 0.10
-
-
-def _pin(node: str):
-    def pin() -> None:
-        cpus = node_cpus(node, os.sched_getaffinity(0))
-        if cpus is not None:
-            os.sched_setaffinity(0, cpus)
-    return pin
 
 
 def run_once(duration: float, folder: Path, logging: bool) -> tuple[float, float, NodeResult | None]:
@@ -55,7 +48,7 @@ def run_once(duration: float, folder: Path, logging: bool) -> tuple[float, float
             del command[i - 1:i + 1]  # the "--connect <recorder>" pair
     start = time.perf_counter()
     procs = {node: subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                    preexec_fn=_pin(node), process_group=0)
+                                    preexec_fn=functools.partial(pin_node, node), process_group=0)
              for node, command in commands.items()}
     results: dict[str, NodeResult] = {}
     for node, proc in procs.items():

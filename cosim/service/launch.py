@@ -96,13 +96,18 @@ def node_cpus(node: str, cpus: Sequence[int]) -> set[int] | None:
     return {ordered[1]} if node in ("recorder", "viewer") else {ordered[0]}
 
 
-def _start_child(node: str) -> None:
-    """In the child, before exec: die with the parent; pin the node's CPUs (Linux)."""
-    _die_with_parent()
+def pin_node(node: str) -> None:
+    """Pin this process to ``node``'s CPUs (:func:`node_cpus`; Linux, else nothing)."""
     if hasattr(os, "sched_setaffinity"):
         cpus = node_cpus(node, os.sched_getaffinity(0))
         if cpus is not None:
             os.sched_setaffinity(0, cpus)
+
+
+def _start_child(node: str) -> None:
+    """In the child, before exec: die with the parent; pin the node's CPUs."""
+    _die_with_parent()
+    pin_node(node)
 
 
 class _Child:
