@@ -33,8 +33,9 @@ from typing import Any
 
 #: How long one wait for a finished task lasts before Ctrl-C is looked at again [s].
 POLL_S = 0.2
-#: Tries to start a local Ray: on a loaded machine its raylet can miss Ray's fixed 30 s start.
-LOCAL_STARTS = 3
+#: Tries to start or join Ray. On a loaded machine a local raylet can miss Ray's fixed 30 s
+#: start, and a Ray Client server can die starting (its proxier then aborts the connection).
+STARTS = 3
 #: The resource Ray gives the head node alone.
 HEAD = "node:__internal_head__"
 
@@ -72,6 +73,18 @@ def _import_ray(local: bool) -> Any:
     import ray
 
     return ray
+
+
+def _passing(exc: Exception, address: str | None) -> bool:
+    """Whether a failed ``ray.init`` is worth another try: a start or a connection lost to load.
+
+    A local node that missed Ray's start; a Ray Client connection the server aborted (its
+    per-client server died starting, seen at load 10 on 2 cores). A wrong address or a
+    version mismatch fails the same way every time and is raised at once.
+    """
+    if address is None:
+        return "timed out during startup" in str(exc)
+    return address.startswith("ray://") and isinstance(exc, ConnectionAbortedError)
 
 
 class _Attempts:
@@ -173,14 +186,14 @@ class Engine:
                             "include_dashboard": False, "_node_ip_address": "127.0.0.1"}
             else:
                 options["address"] = self.address
-            for start in range(LOCAL_STARTS if self.address is None else 1):
+            for start in range(STARTS):
                 try:
                     ray.init(**options)
                     break
-                except Exception as exc:  # Ray raises a bare Exception when its node misses its 30 s start
-                    if "timed out during startup" not in str(exc) or start == LOCAL_STARTS - 1:
+                except Exception as exc:  # noqa: BLE001 - Ray raises a bare Exception when its node misses its start
+                    ray.shutdown()  # a failed start or connection leaves no half-made session behind
+                    if not _passing(exc, self.address) or start == STARTS - 1:
                         raise
-                    ray.shutdown()
             self._started = True
         self._attempts = _attempt_counter(ray)
         return self
