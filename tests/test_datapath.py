@@ -243,7 +243,7 @@ def test_chunks_of_a_run_hold_one_chunk_of_simulated_time_each_and_never_overlap
 
 def test_node_processes_import_neither_rerun_nor_matplotlib(tmp_path):
     """What a node imports at start-up: everything up to its start barrier, where it waits alone
-    and says so; then it is stopped."""
+    and says so; then it is stopped. Nor fmpy, for the default scenario's Python plant."""
     for verb in ("plant", "controller", "record"):
         proc = subprocess.Popen(
             [sys.executable, "-X", "importtime", "-m", "cosim.cli", verb, "--run-id", "alone" + secrets.token_hex(3),
@@ -262,7 +262,8 @@ def test_node_processes_import_neither_rerun_nor_matplotlib(tmp_path):
             proc.kill()
             proc.wait()
         assert "node" in waiting and "numpy" in imported, (verb, waiting)  # at the barrier, the listing is there
-        assert not imported & {"rerun", "rerun_bindings", "matplotlib"}, (verb, imported & {"rerun", "matplotlib"})
+        unwanted = {"rerun", "rerun_bindings", "matplotlib", "fmpy"}
+        assert not imported & unwanted, (verb, imported & unwanted)
 
 
 _BARRIER_NODE = """

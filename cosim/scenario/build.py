@@ -37,7 +37,6 @@ from cosim.scenario.scenario import (
     TransportConfig,
 )
 from plants.errors import FMUError, ModelError, PlantConfigError
-from plants.fmu import map_by_name
 from plants.loading import construct, load_class
 from plants.python_model import model_names
 from plants.spec import BUILTIN_MAPPINGS, BUILTIN_PREFIX, PlantSpec
@@ -337,6 +336,8 @@ def _mapped(spec: PlantSpec, state_names: tuple[str, ...], input_names: tuple[st
         if spec.path.startswith(BUILTIN_PREFIX):
             default_states, default_inputs = BUILTIN_MAPPINGS[spec.path[len(BUILTIN_PREFIX):]]
         else:
+            from plants.fmu import map_by_name  # fmpy: imported by FMU scenarios only (0.3 s a process)
+
             default_states, default_inputs = map_by_name(spec.path, spec.interface, state_names, input_names)
         states, inputs = states or default_states, inputs or default_inputs
     for key, mapping, names, what in (("states", states, state_names, "state"), ("inputs", inputs, input_names, "input")):
