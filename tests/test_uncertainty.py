@@ -238,7 +238,7 @@ def test_the_resolved_scenario_reads_back_with_its_uncertainty_and_estimator():
     assert back.estimator is not None and np.array_equal(back.estimator.P0, np.diag([100.0, 100.0]))
 
 
-@pytest.mark.parametrize("name", ["noise_seeds", "noise_seeds_no_ekf", "noise_seeds_predator"])
+@pytest.mark.parametrize("name", ["noise_seeds", "noise_seeds_no_ekf", "noise_seeds_predator", "noise_seeds_keepout"])
 def test_the_noise_seed_sweeps_name_a_shipped_scenario_and_keys_it_takes(name):
     import tomllib
     from pathlib import Path
