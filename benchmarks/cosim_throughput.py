@@ -4,14 +4,15 @@ The paper's scenario over 20 s (20 000 samples at Ts = 1 ms), lockstep:
 
 - **in process**: ``controller.step`` and ``plant.step`` in one process, no messages;
 - **zenoh floor**: two processes, pinned as ``cosim run`` pins the plant and the controller
-  (``cosim.service.launch.node_cpus``; also unpinned, to show what pinning buys), with the same compute and the same sessions and
+  (``cosim.service.cpus.node_cpus``; also unpinned, to show what pinning buys), with the same compute and the same sessions and
   waits (:class:`cosim.service.transport.NodeSession`), exchanging only raw ``(k, x)`` and
   ``(k, u)`` bytes: what zenoh and the compute cost, with no message encoding and no log;
 - **cosim run**: the three node processes with logging, as a user starts them.
 
 Reported: the rates, the ratios (cosim run / floor, cosim run / in process), the per-sample
 wall time of the lockstep loop (from the logged ``PlantState.wall_time_ns``), the start-up
-overhead of ``cosim run`` (its wall time less the sample loop's) and the load average.
+overhead of ``cosim run`` (its wall time less the sample loop's; for the default scenario, with
+the nodes forked from ``cosim run`` against new interpreters, alternating) and the load average.
 The machine is shared: compare the ratios measured in the same run.
 
     python benchmarks/cosim_throughput.py [--duration 20] [--repeat 1]
@@ -103,7 +104,8 @@ def floor_node(role: str, duration: float, run_id: str, listen: str, connect: st
 
 def zenoh_floor(duration: float, pinned: bool = True) -> float:
     """Samples/s of the floor's ping-pong (two processes, pinned as ``cosim run`` pins the pair)."""
-    from cosim.service.launch import new_run_id, node_cpus
+    from cosim.service.cpus import node_cpus
+    from cosim.service.launch import new_run_id
     from cosim.service.transport import free_port
 
     run_id = new_run_id()
@@ -150,10 +152,35 @@ def over_zenoh(duration: float, folder: Path) -> tuple[dict, np.ndarray, float]:
     return summary, per, total
 
 
+_START = """
+import json, sys
+from cosim.scenario import load_scenario
+from cosim.service.launch import run
+summary = run(load_scenario(None, {"run.duration": 0.2}), log=sys.argv[1], progress=False, fork=sys.argv[2] == "fork")
+print(json.dumps({"ok": summary.ok, "total_s": summary.total_s, "wall_s": summary.wall_s}))
+"""
+
+
+def start_up(fork: bool, folder: Path) -> tuple[float, float]:
+    """(start-up overhead [s], wall of the whole command [s]) of a 0.2 s run of the default scenario,
+    its nodes forked from ``cosim run`` or each started in a new interpreter."""
+    log = folder / f"start-{time.time_ns()}.mcap"
+    start = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", _START, str(log), "fork" if fork else "spawn"],
+                          capture_output=True, text=True, check=False)
+    total = time.perf_counter() - start
+    summary = json.loads(proc.stdout.strip().splitlines()[-1]) if proc.returncode == 0 else {"ok": False}
+    if not summary["ok"]:
+        raise SystemExit(f"cosim run failed: {proc.stderr}")
+    log.unlink()
+    return summary["total_s"] - summary["wall_s"], total
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--repeat", type=int, default=1)
+    parser.add_argument("--start-ups", type=int, default=7, help="start-up pairs (forked, new interpreters)")
     parser.add_argument("--floor-node", choices=("plant", "controller"), help=argparse.SUPPRESS)
     parser.add_argument("--run-id", help=argparse.SUPPRESS)
     parser.add_argument("--listen", help=argparse.SUPPRESS)
@@ -171,6 +198,10 @@ def main() -> None:
             rate_free = zenoh_floor(args.duration, pinned=False)
             summary, per, total = over_zenoh(args.duration, Path(tmp))
             rows.append((rate_ip, rate_floor, summary, per, total, rate_free))
+        starts = {fork: [] for fork in (True, False)}
+        for _ in range(args.start_ups):  # alternating, so both see the same load
+            for fork in (True, False):
+                starts[fork].append(start_up(fork, Path(tmp)))
     load_after = os.getloadavg()
     K = int(round(args.duration / 1e-3))
     print(f"# cosim throughput: paper scenario, {args.duration:g} s = {K} samples, lockstep; cosim run with logging")
@@ -190,9 +221,18 @@ def main() -> None:
               f"| {rate / rate_ip:.2f} "
               f"| {np.median(per) * 1e6:.1f} | {np.percentile(per, 99) * 1e6:.1f} | {total:.2f} | {startup:.2f} |")
     print()
+    print(f"start-up of the default scenario (`cosim run`, 0.2 s simulated), {args.start_ups} alternating pairs, medians:")
+    print()
+    print("| nodes | start-up overhead [s] | whole command [s] |")
+    print("|---|---|---|")
+    medians = {fork: np.median(np.array(starts[fork]), axis=0) for fork in starts}
+    for fork, label in ((True, "forked from cosim run"), (False, "new interpreters (before)")):
+        print(f"| {label} | {medians[fork][0]:.2f} | {medians[fork][1]:.2f} |")
+    print(f"| ratio forked / new | {medians[True][0] / medians[False][0]:.2f} | {medians[True][1] / medians[False][1]:.2f} |")
+    print()
     best = max(rows, key=lambda r: r[2]["samples_per_s"] / r[1])
     ratio, rate = best[2]["samples_per_s"] / best[1], best[2]["samples_per_s"]
-    startup = min(r[2]["total_s"] - r[2]["wall_s"] for r in rows)
+    startup = medians[True][0]
     print(f"targets: cosim run >= {TARGET_FLOOR_RATIO:.0%} of the floor -> {ratio:.0%} "
           f"({'met' if ratio >= TARGET_FLOOR_RATIO else 'MISSED'}); >= {TARGET_RATE:.0f} samples/s -> {rate:.0f} "
           f"({'met' if rate >= TARGET_RATE else 'MISSED'}); start-up overhead <= {TARGET_STARTUP_S} s -> "

@@ -1,7 +1,7 @@
 """What a live viewer costs a run, and how far it lags: the paper's scenario with and without ``cosim view``.
 
 Both variants start the three nodes exactly as ``cosim run`` does (same command lines, same
-CPU pinning from ``cosim.service.launch.node_cpus``; the viewer is pinned as ``cosim run
+CPU pinning from ``cosim.service.cpus.node_cpus``, each node pinning itself at its barrier; the viewer is pinned as ``cosim run
 --view`` pins it, beside the recorder). "with" adds a ``cosim view`` process sending to a
 ``rerun --serve-web`` server on loopback (what ``cosim run --view serve`` starts; no browser
 is attached, the machine has no display), and starts the nodes with ``--wait-for-viewer`` so
@@ -15,7 +15,6 @@ publishing it to its batch going to Rerun (median and max over the run).
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import os
 import platform
@@ -28,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.scenario import load_scenario
-from cosim.service.launch import new_run_id, node_commands, pin_node
+from cosim.service.launch import new_run_id, node_commands
 from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
 from cosim.service.transport import free_port
 from cosim.view.sinks import Sinks
@@ -51,12 +50,13 @@ def run_once(duration: float, folder: Path, grpc_url: str | None) -> tuple[float
     while len(set(ports.values())) < 3:
         ports = {node: free_port() for node in ("plant", "controller", "recorder")}
     scenario = load_scenario(None, {"run.duration": duration})
-    commands = node_commands(scenario, run_id, folder / f"{run_id}.mcap", ports, wait_for_viewer=grpc_url is not None)
+    commands = node_commands(scenario, run_id, folder / f"{run_id}.mcap", ports, wait_for_viewer=grpc_url is not None,
+                             pin=True)
     if grpc_url is not None:
         commands["viewer"] = [sys.executable, "-m", "cosim.cli", "view", run_id, "--to", grpc_url, "--timeout", "120",
                               *[a for p in ports.values() for a in ("--connect", f"tcp/127.0.0.1:{p}")]]
     procs = {node: subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                    preexec_fn=functools.partial(pin_node, node), process_group=0)
+                                    process_group=0)
              for node, command in commands.items()}
     results: dict[str, NodeResult] = {}
     for node, proc in procs.items():

@@ -1,7 +1,7 @@
 """What logging costs a run: the paper's scenario over zenoh with the recorder vs without it, same run.
 
 Both variants start the nodes exactly as ``cosim run`` does (same command lines, same CPU
-pinning from ``cosim.service.launch.node_cpus``); "off" runs the plant and the controller with
+pinning from ``cosim.service.cpus.node_cpus``, each node pinning itself at its barrier); "off" runs the plant and the controller with
 ``--without recorder`` and no link to a recorder. The runs alternate (on, off, on, off, ...)
 so both see the same machine load. The run's wall time is the longest of the nodes' own
 (each from its start barrier until it ends), so with logging on it includes the recorder
@@ -12,7 +12,6 @@ catching up and finishing the file, not only the plant's loop.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import os
 import platform
@@ -24,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.scenario import load_scenario
-from cosim.service.launch import new_run_id, node_commands, pin_node
+from cosim.service.launch import new_run_id, node_commands
 from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
 from cosim.service.transport import free_port
 
@@ -37,7 +36,8 @@ def run_once(duration: float, folder: Path, logging: bool) -> tuple[float, float
     ports: dict[str, int] = {}
     while len(set(ports.values())) < 3:
         ports = {node: free_port() for node in ("plant", "controller", "recorder")}
-    commands = node_commands(load_scenario("paper", {"run.duration": duration}), run_id, folder / f"{run_id}.mcap", ports)
+    commands = node_commands(load_scenario("paper", {"run.duration": duration}), run_id, folder / f"{run_id}.mcap", ports,
+                             pin=True)
     if not logging:
         del commands["recorder"]
         for command in commands.values():
@@ -48,7 +48,7 @@ def run_once(duration: float, folder: Path, logging: bool) -> tuple[float, float
             del command[i - 1:i + 1]  # the "--connect <recorder>" pair
     start = time.perf_counter()
     procs = {node: subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                    preexec_fn=functools.partial(pin_node, node), process_group=0)
+                                    process_group=0)
              for node, command in commands.items()}
     results: dict[str, NodeResult] = {}
     for node, proc in procs.items():

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import secrets
 import signal
 import subprocess
@@ -25,6 +26,7 @@ from cosim import messages
 from cosim.errors import MessageError
 from cosim.log.reader import read_log
 from cosim.scenario import load_scenario
+from cosim.service.cpus import node_cpus
 from cosim.service.launch import node_commands
 from cosim.service.logbatch import MAX_BATCH_BYTES, LogBatcher
 from cosim.service.nodes import recorder as recorder_node
@@ -264,6 +266,26 @@ def test_node_processes_import_neither_rerun_nor_matplotlib(tmp_path):
         assert "node" in waiting and "numpy" in imported, (verb, waiting)  # at the barrier, the listing is there
         unwanted = {"rerun", "rerun_bindings", "matplotlib", "fmpy"}
         assert not imported & unwanted, (verb, imported & unwanted)
+
+
+def test_a_node_pins_its_cpus_at_its_barrier_only_when_asked(tmp_path):
+    """``--pin`` (what ``cosim run`` passes): at the barrier the node computes where
+    :func:`node_cpus` says; without it, on every CPU it was given."""
+    given = os.sched_getaffinity(0)
+    for verb, node, pin in (("plant", "plant", True), ("record", "recorder", True), ("controller", "controller", False)):
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "cosim.cli", verb, "--run-id", "pin" + secrets.token_hex(3),
+             *(["--log", str(tmp_path / "alone.mcap")] if verb == "record" else []), *(["--pin"] if pin else [])],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )
+        try:
+            waiting = next((line for line in proc.stderr if "waiting for the" in line), "")
+            cpus = os.sched_getaffinity(proc.pid)
+        finally:
+            proc.kill()
+            proc.wait()
+        assert "node" in waiting, (verb, waiting)
+        assert cpus == ((node_cpus(node, given) or given) if pin else given), (verb, cpus, given)
 
 
 _BARRIER_NODE = """

@@ -268,7 +268,8 @@ def _cosim_run_killing(tmp_path: Path, victim: str) -> tuple[dict, Path]:
         children = _run_children(psutil.Process(proc.pid))
         _wait_for_chunks(log)
         verb = {"recorder": "record", "plant": "plant", "controller": "controller"}[victim]
-        (target,) = [c for c in children if c.cmdline()[3:4] == [verb]]  # python -m cosim.cli VERB ...
+        # Forked from cosim run: named cosim-VERB; a new interpreter: python -m cosim.cli VERB ...
+        (target,) = [c for c in children if c.name() == f"cosim-{verb}" or c.cmdline()[3:4] == [verb]]
         target.send_signal(signal.SIGKILL)
         out, _ = proc.communicate(timeout=60)
     finally:

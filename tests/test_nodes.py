@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import dataclasses
 import secrets
+import signal
+import subprocess
+import sys
 import threading
 
 import numpy as np
@@ -139,3 +142,22 @@ def test_garbage_on_the_control_key_is_rejected(bad):
         _states_until_end(standin, run_id, answer)
     thread.join(10.0)
     assert box["result"].ok and box["result"].rejected == config.samples
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("verb", ["plant", "controller", "record"])
+def test_a_node_waiting_at_its_barrier_stops_on_ctrl_c_or_sigterm_without_waiting_out_the_timeout(tmp_path, verb, signum):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", verb, "paper", "--run-id", "alone" + secrets.token_hex(3),
+         *(["--log", str(tmp_path / "alone.mcap")] if verb == "record" else [])],
+        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        next(line for line in proc.stderr if "waiting for the" in line)  # at the barrier, alone
+        proc.send_signal(signum)
+        _, rest = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert "appeared within" not in rest and rest.strip().splitlines()[-1].endswith("interrupted"), rest[-1000:]
+    assert proc.returncode in (1, 130)

@@ -14,7 +14,7 @@ from cosim import messages
 from cosim.log.reader import read_log
 from cosim.log.writer import write_closed_loop
 from cosim.scenario import load_scenario
-from cosim.service.launch import node_cpus
+from cosim.service.cpus import node_cpus
 from plants.spec import open_plant
 
 DURATION = 0.05

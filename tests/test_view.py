@@ -64,7 +64,9 @@ def _columns(path) -> tuple[dict[str, dict[str, list]], dict[str, dict[str, list
 
 
 def _scenario(duration: float):
-    return load_scenario("paper", overrides={"run.duration": duration})
+    # A start barrier of 2 min (3 x timeout_s): a viewer importing Rerun on a loaded machine, in
+    # another network namespace, has been seen to take more than the default 30 s to arrive.
+    return load_scenario("paper", overrides={"run.duration": duration, "transport.timeout_s": 40.0})
 
 
 def _reference(duration: float):

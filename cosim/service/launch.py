@@ -1,21 +1,20 @@
 """``cosim run``: one command that runs a scenario as three zenoh processes and sums it up.
 
 The scenario is validated first (nothing starts on bad input). Then a fresh run id and
-free loopback ports are picked and the plant, controller and recorder start as
-``python -m cosim.cli <verb>`` subprocesses, fully meshed over ``tcp/127.0.0.1``. The
+free loopback ports are picked and the plant, controller and recorder start, each as
+``cosim <verb>`` with the command line a user would type (forked from this process where that
+is safe, :mod:`.spawn`), fully meshed over ``tcp/127.0.0.1``. The
 recorder's progress lines drive the progress shown on stderr (:mod:`.console`); at the end the log is
 read back for the summary. Ctrl-C or SIGTERM stops every child cleanly (each sends its
 end-of-run, the recorder finishes the file); a child that does not stop in time is killed.
 
-Subprocesses rather than ``multiprocessing``: each node is then exactly what a user starts
-by hand on another host, and a spawn start costs the same imports either way.
+Processes rather than ``multiprocessing``: each node is then exactly what a user starts by
+hand on another host.
 """
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
-import os
 import secrets
 import signal
 import subprocess
@@ -33,6 +32,7 @@ from cosim.service.console import RunConsole
 from cosim.service.nodes import common
 from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
 from cosim.service.nodes.recorder import PROGRESS_PREFIX
+from cosim.service.spawn import ForkedNode, can_fork, start_node
 from cosim.service.summary import RunSummary, summarize
 from cosim.service.transport import free_port
 
@@ -51,10 +51,11 @@ def new_run_id() -> str:
 
 
 def node_commands(scenario: Scenario, run_id: str, log_path: Path, ports: dict[str, int],
-                  wait_for_viewer: bool = False) -> dict[str, list[str]]:
+                  wait_for_viewer: bool = False, pin: bool = False) -> dict[str, list[str]]:
     """The command line of each node: the scenario's source and its overrides (``--set``), its
     own listening port and a connection to each other node's (``wait_for_viewer``: the start
-    barrier also waits for a live viewer)."""
+    barrier also waits for a live viewer; ``pin``: each node pins its CPUs at the barrier,
+    :mod:`cosim.service.cpus`)."""
     commands = {}
     settings = [arg for key, value in scenario.overrides for arg in ("--set", format_override(key, value))]
     for verb in VERBS:
@@ -68,64 +69,21 @@ def node_commands(scenario: Scenario, run_id: str, log_path: Path, ports: dict[s
             command += ["--log", str(log_path), "--progress"]
         if wait_for_viewer:
             command += ["--wait-for-viewer"]
+        if pin:
+            command += ["--pin"]
         commands[node] = command
     return commands
-
-
-def _die_with_parent() -> None:
-    """In the child: get SIGTERM if ``cosim run`` dies, so no node outlives it (Linux)."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass  # not Linux: the nodes still stop when their peers vanish
-
-
-def node_cpus(node: str, cpus: Sequence[int]) -> set[int] | None:
-    """The CPUs ``cosim run`` pins ``node`` to, given the usable ``cpus``; None: not pinned.
-
-    On exactly two CPUs the plant and the controller share the first and the recorder (and a
-    live viewer) get the second. The lockstep pair never computes at the same time, so the waiting node's
-    ``sched_yield`` hands its CPU straight to the working one, and the recorder's work no
-    longer preempts either. Measured on a shared 2-core machine, interleaved 4 s runs at load
-    5-10: 2.2-2.4k samples/s pinned vs 1.2-1.8k unpinned (recorder alone pinned: 1.0-1.3k).
-    With one CPU there is no choice; with three or more every node can have its own.
-    """
-    ordered = sorted(cpus)
-    if len(ordered) != 2:
-        return None
-    return {ordered[1]} if node in ("recorder", "viewer") else {ordered[0]}
-
-
-def pin_node(node: str) -> None:
-    """Pin this process to ``node``'s CPUs (:func:`node_cpus`; Linux, else nothing)."""
-    if hasattr(os, "sched_setaffinity"):
-        cpus = node_cpus(node, os.sched_getaffinity(0))
-        if cpus is not None:
-            os.sched_setaffinity(0, cpus)
-
-
-def _start_child(node: str) -> None:
-    """In the child, before exec: die with the parent; pin the node's CPUs."""
-    _die_with_parent()
-    pin_node(node)
 
 
 class _Child:
     """One node process and what it printed."""
 
-    def __init__(self, node: str, command: list[str], out: RunConsole) -> None:
+    def __init__(self, node: str, process: subprocess.Popen[str] | ForkedNode, out: RunConsole) -> None:
         self.node = node
+        self.process = process
         self.result: NodeResult | None = None
         self.stderr: list[str] = []
         self._out = out
-        self.process = subprocess.Popen(
-            command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-            text=True, bufsize=1, preexec_fn=lambda: _start_child(node),
-            # Own process group (Ctrl-C reaches only `cosim run`, which stops the nodes in
-            # order) but the same session: a new session is a new scheduler autogroup, across
-            # which the waiting nodes' sched_yield does not hand the CPU to a working peer.
-            process_group=0,
-        )
         self._threads = [
             threading.Thread(target=self._read_stdout, daemon=True),
             threading.Thread(target=self._read_stderr, daemon=True),
@@ -157,11 +115,12 @@ class _Child:
 
 
 def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = True,
-        viewer: Sequence[str] | None = None, from_start: bool = False) -> RunSummary:
+        viewer: Sequence[str] | None = None, from_start: bool = False, fork: bool | None = None) -> RunSummary:
     """Run ``scenario`` as three zenoh processes on this host and return the summary.
 
-    The nodes are started as ``cosim plant | controller | record`` processes, each loading
-    the scenario from its source with its overrides, so they run exactly what ``scenario`` is.
+    The nodes run ``cosim plant | controller | record`` with the command lines a user would
+    type, each loading the scenario from its source with its overrides, so they run exactly
+    what ``scenario`` is; forked from this process where that is safe (:mod:`.spawn`).
 
     Parameters
     ----------
@@ -177,6 +136,9 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
         without effect on the run) and gets until :data:`KILL_GRACE_S` after the run to finish.
     from_start : bool
         The nodes' start barrier also waits for the viewer, so it shows sample 0.
+    fork : bool, optional
+        Fork the nodes from this process (True) or start each in a new interpreter (False);
+        default: fork when :func:`cosim.service.spawn.can_fork` (no thread running here).
 
     Raises
     ------
@@ -203,14 +165,19 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
     while len(set(ports.values())) < 3:
         ports = {node: free_port() for node in ("plant", "controller", "recorder")}
     samples = int(round(scenario.duration / scenario.Ts))
-    console = RunConsole(samples, scenario.Ts, progress)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    children: list[_Child] = []
+    commands = node_commands(scenario, run_id, log_path, ports, viewer is not None and from_start, pin=True)
+    # Every node is started before this process starts a thread (the console's, the pipes'
+    # readers): then each may be forked from it (cosim.service.spawn).
+    fork = can_fork() if fork is None else fork
+    processes = {node: start_node(command, fork=fork) for node, command in commands.items()}
+    console = RunConsole(samples, scenario.Ts, progress)
+    children = [_Child(node, process, console) for node, process in processes.items()]
     watcher: list[_Child] = []
     interrupted = False
     try:
@@ -218,9 +185,7 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
             command = [sys.executable, "-m", "cosim.cli", "view", run_id, *viewer, "--timeout",
                        f"{3 * scenario.transport.timeout_s:g}"]
             command += [arg for port in ports.values() for arg in ("--connect", f"tcp/127.0.0.1:{port}")]
-            watcher.append(_Child("viewer", command, console))
-        for node, command in node_commands(scenario, run_id, log_path, ports, viewer is not None and from_start).items():
-            children.append(_Child(node, command, console))
+            watcher.append(_Child("viewer", start_node(command, fork=False), console))
         failed_at: float | None = None
         while any(c.running for c in children):
             if stop.is_set() and not interrupted:

@@ -391,7 +391,7 @@ class NodeSession:
 
     def start_barrier(
         self, timeout_s: float | None = None, *, report: Callable[[list[str], float], None] | None = None,
-        report_every_s: float = 2.0,
+        report_every_s: float = 2.0, poll: Callable[[], None] | None = None,
     ) -> float:
         """Announce this node and wait until every needed peer is up, has heard it, and is matched.
 
@@ -400,7 +400,8 @@ class NodeSession:
         is seen (asked for directly when its announcement has not arrived), then sends one
         more so that peers still waiting hear that it has heard them. Nodes may start in any
         order and at any delay within the timeout. ``report(absent, waited_s)`` is called
-        every ``report_every_s`` [s] while peers are awaited.
+        every ``report_every_s`` [s] while peers are awaited; ``poll()`` on every round of the
+        wait (it may raise to abandon it, e.g. on Ctrl-C).
 
         Returns
         -------
@@ -421,6 +422,8 @@ class NodeSession:
         next_hello = next_query = start
         next_report = start + report_every_s
         while True:
+            if poll is not None:
+                poll()
             self.check_peers()
             awaited = (*self.peers, *self.await_also)
             with self._hello_lock:

@@ -174,7 +174,7 @@ def _cosim(scenario: Scenario, task: RunTask) -> tuple[str, str, RunMetrics, byt
 
     with tempfile.TemporaryDirectory(prefix="cosim-sweep-") as tmp:
         path = Path(tmp) / f"{task.run_id}.mcap"
-        summary = run(scenario, log=path, progress=False)
+        summary = run(scenario, log=path, progress=False, fork=False)  # a Ray worker runs threads: no fork
         status = "ok" if summary.ok else "failed"
         log = path.read_bytes() if _keep(task, status) and path.exists() else None
     return status, summary.reason, summary.metrics, log, True

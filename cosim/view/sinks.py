@@ -96,7 +96,7 @@ def _connect_host(bind: str) -> str:
 def off_the_loop() -> None:
     """Make this process yield to the run's nodes: a lower priority (nice +10) and, on two
     CPUs, the recorder's CPU rather than the one of the lockstep pair (Linux)."""
-    from cosim.service.launch import node_cpus
+    from cosim.service.cpus import node_cpus
 
     try:
         os.nice(10)

@@ -17,6 +17,7 @@ from cosim import jsonable
 from cosim.errors import PeerLostError, TransportError, WaitTimeout
 from cosim.scenario import Scenario
 from cosim.scenario.arguments import add_scenario_arguments, scenario_from_args
+from cosim.service.cpus import pin_node
 from cosim.service.transport import NODES, NodeSession
 
 #: Prefix of the one line of JSON a node prints on stdout when it ends (read by ``cosim run``).
@@ -47,6 +48,8 @@ class NodeConfig:
     watchers : tuple of str
         Nodes the start barrier also waits for, whose loss ends nothing (``("viewer",)``:
         a live view from the first sample).
+    pin : bool
+        Pin the node to its CPUs at the start barrier (:mod:`cosim.service.cpus`).
     """
 
     scenario: Scenario
@@ -55,6 +58,7 @@ class NodeConfig:
     connect: tuple[str, ...] = ()
     peers: tuple[str, ...] = NODES
     watchers: tuple[str, ...] = ()
+    pin: bool = False
 
     @property
     def samples(self) -> int:
@@ -216,13 +220,20 @@ def run_info(config: NodeConfig) -> bytes:
 
 
 def start_barrier(session: NodeSession, config: NodeConfig) -> float:
-    """The start barrier of a node, saying on stderr whom it awaits while it waits; seconds waited."""
+    """The start barrier of a node, saying on stderr whom it awaits while it waits, and left at
+    once on a stop request (:func:`check_stop`); seconds waited.
+
+    Started and loaded, the node first moves to its CPUs if asked (``config.pin``).
+    """
+    if config.pin:
+        pin_node(session.name)
 
     def awaiting(absent: Sequence[str], waited_s: float) -> None:
         print(f"cosim {session.name}: waiting for the {', '.join(absent)} node{'s' if len(absent) > 1 else ''} "
               f"of run {config.run_id} ({waited_s:.0f} s of {config.start_timeout_s:.0f} s)", file=sys.stderr, flush=True)
 
-    return session.start_barrier(config.start_timeout_s, report=awaiting, report_every_s=AWAIT_REPORT_S)
+    return session.start_barrier(config.start_timeout_s, report=awaiting, report_every_s=AWAIT_REPORT_S,
+                                 poll=check_stop)
 
 
 def add_arguments(parser: argparse.ArgumentParser, *, optional_recorder: bool = True) -> None:
@@ -237,6 +248,9 @@ def add_arguments(parser: argparse.ArgumentParser, *, optional_recorder: bool = 
     parser.add_argument("--wait-for-viewer", action="store_true",
                         help="the start barrier also waits for a live viewer (cosim view --from-start); "
                              "its loss still ends nothing")
+    parser.add_argument("--pin", action="store_true",
+                        help="once started, compute on the CPUs cosim run gives this node (on two CPUs: the "
+                             "plant and the controller share the first, the recorder gets the second)")
     if optional_recorder:
         parser.add_argument("--without", action="append", default=[], choices=("recorder",),
                             help="run without this node (no log)")
@@ -247,7 +261,7 @@ def config_from_args(args: argparse.Namespace, log_path: str | Path | None = Non
     scenario = scenario_from_args(args, log_path)
     peers = tuple(p for p in NODES if p not in getattr(args, "without", ()))
     watchers = ("viewer",) if args.wait_for_viewer else ()
-    return NodeConfig(scenario, args.run_id, tuple(args.listen), tuple(args.connect), peers, watchers)
+    return NodeConfig(scenario, args.run_id, tuple(args.listen), tuple(args.connect), peers, watchers, args.pin)
 
 
 def report(result: NodeResult) -> int:

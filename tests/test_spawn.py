@@ -1,0 +1,96 @@
+"""How cosim run starts its nodes (cosim.service.spawn): forked where that is safe, the same run
+either way, bit for bit; never forked beside a thread. Each case runs in a fresh interpreter:
+this test process has zenoh's runtime threads, beside which a fork is exactly what is refused."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import psutil
+
+from cosim.log.reader import read_log
+
+_RUN = """
+import json, sys
+from cosim.scenario import load_scenario
+from cosim.service.launch import run
+summary = run(load_scenario("paper_keepout", {"run.duration": 0.3}), log=sys.argv[1], progress=False,
+              fork={"fork": True, "spawn": False}[sys.argv[2]])
+print(json.dumps({"ok": summary.ok, "samples": summary.metrics.samples}))
+"""
+
+
+def _run(how: str, log) -> tuple[dict, set[str]]:
+    """The summary of a run whose nodes start ``how``, and the names of its node processes."""
+    proc = subprocess.Popen([sys.executable, "-c", _RUN, str(log), how], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    names: set[str] = set()
+    parent = psutil.Process(proc.pid)
+    deadline = time.monotonic() + 300
+    while proc.poll() is None and time.monotonic() < deadline and len(names) < 3:
+        try:
+            names |= {c.name() for c in parent.children()}
+        except psutil.Error:  # a child came or went while it was listed
+            pass
+        time.sleep(0.01)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err[-2000:]
+    return json.loads(out.strip().splitlines()[-1]), names
+
+
+def test_forked_and_new_interpreter_nodes_run_the_same_lockstep_bit_for_bit(tmp_path):
+    forked, forked_names = _run("fork", tmp_path / "fork.mcap")
+    spawned, spawned_names = _run("spawn", tmp_path / "spawn.mcap")
+    assert forked == spawned == {"ok": True, "samples": 300}
+    assert forked_names == {"cosim-plant", "cosim-controlle", "cosim-record"}  # a process name has 15 characters
+    assert spawned_names and not spawned_names & forked_names  # python -m cosim.cli ...
+    one, two = read_log(tmp_path / "fork.mcap"), read_log(tmp_path / "spawn.mcap")
+    for field in ("x", "u", "x_hat", "residual", "cost"):
+        np.testing.assert_array_equal(getattr(one, field), getattr(two, field))
+
+
+_CAN_FORK = """
+import threading, zenoh
+from cosim.service.spawn import can_fork
+seen = [can_fork()]
+stop = threading.Event()
+thread = threading.Thread(target=stop.wait)
+thread.start()
+seen.append(can_fork())
+stop.set(); thread.join()
+seen.append(can_fork())
+session = zenoh.open(zenoh.Config())
+seen.append(can_fork())
+session.close()
+print(seen)
+"""
+
+
+def test_no_fork_beside_a_python_thread_or_zenohs_runtime():
+    out = subprocess.run([sys.executable, "-c", _CAN_FORK], capture_output=True, text=True, timeout=300)
+    assert out.stdout.strip() == "[True, False, True, False]", out.stderr[-2000:]
+
+
+_FORKED = """
+import signal, time
+from cosim.service.spawn import ForkedNode
+bad = ForkedNode(["plant", "no_such_scenario", "--run-id", "x"])
+waiting = ForkedNode(["plant", "paper", "--run-id", "alone"])
+next(line for line in waiting.stderr if "waiting for the" in line)
+waiting.terminate()
+print(bad.wait(timeout=300), bad.stderr.read().strip().splitlines()[-1])
+print(waiting.wait(timeout=300), waiting.poll())
+"""
+
+
+def test_a_forked_node_reports_its_exit_status_and_stderr_as_a_process_would():
+    out = subprocess.run([sys.executable, "-c", _FORKED], capture_output=True, text=True, timeout=300)
+    lines = out.stdout.strip().splitlines()
+    assert len(lines) == 2, out.stderr[-2000:]
+    status, message = lines[0].split(" ", 1)
+    assert status == "2" and message.startswith("cosim plant: error:") and "no_such_scenario" in message
+    # SIGTERM at the barrier: the node stops as a plant does on SIGTERM, with the status of an interrupt.
+    assert lines[1] == "130 130", lines[1]
