@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import logging
 import os
 import shutil
 import subprocess
@@ -160,6 +161,10 @@ def _generate(equations: PMPEquations, folder: Path) -> None:
     generator.generate(str(folder) + os.sep)
 
 
+#: Says when a solver is compiled (INFO): the seconds a problem's first run spends on it.
+_log = logging.getLogger(__name__)
+
+
 def cache_root() -> Path:
     """Where built solvers are cached: ``$COSIM_CACHE_DIR`` or ``~/.cache/cosim``."""
     return Path(os.environ.get("COSIM_CACHE_DIR") or Path.home() / ".cache" / "cosim")
@@ -186,6 +191,7 @@ def build(equations: PMPEquations, layout: Layout) -> Path:
         target = cache_root() / "solvers" / digest / "libpmp.so"
         if target.exists():
             return target
+        _log.info("compiling the solver of this problem (its first run; cached in %s)", target.parent)
         (tmp_path / "pmp_config.h").write_text(header)
         (tmp_path / _DRIVER).write_text(driver)
         out = tmp_path / "libpmp.so"

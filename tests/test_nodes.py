@@ -6,6 +6,7 @@ test's thread; the plant node runs in another thread of the same process.
 from __future__ import annotations
 
 import dataclasses
+import os
 import secrets
 import signal
 import subprocess
@@ -161,3 +162,27 @@ def test_a_node_waiting_at_its_barrier_stops_on_ctrl_c_or_sigterm_without_waitin
         proc.wait()
     assert "appeared within" not in rest and rest.strip().splitlines()[-1].endswith("interrupted"), rest[-1000:]
     assert proc.returncode in (1, 130)
+
+
+def test_the_controller_says_when_it_compiles_the_solver_and_only_then(tmp_path):
+    """A problem's first run compiles its solver while the peers wait: the controller says so; from the cache, not."""
+    seen = []
+    for _ in range(2):
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "cosim.cli", "controller", "paper", "--run-id", "alone" + secrets.token_hex(3)],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+            env={**os.environ, "COSIM_CACHE_DIR": str(tmp_path / "cache")},
+        )
+        try:
+            lines = []
+            for line in proc.stderr:
+                lines.append(line)
+                if "waiting for the" in line:
+                    break
+        finally:
+            proc.kill()
+            proc.wait()
+        seen.append([line for line in lines if "compiling the solver" in line])
+    first, second = seen
+    assert len(first) == 1 and first[0].startswith("cosim controller: compiling the solver of this problem"), first
+    assert str(tmp_path / "cache") in first[0] and second == []

@@ -10,6 +10,8 @@ built after the command is sent.
 from __future__ import annotations
 
 import argparse
+import logging
+import sys
 import time
 
 import numpy as np
@@ -132,4 +134,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     """``cosim controller``: run the controller node; exit status 0 if the run completed."""
     common.stop_on_sigterm()
+    _tell_when_compiling()
     return common.report(run(common.config_from_args(args)))
+
+
+def _tell_when_compiling() -> None:
+    """Print on stderr when the solver is compiled (a problem's first run): its peers wait meanwhile."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"cosim {NAME}: %(message)s"))
+    log = logging.getLogger("controller.compiled")
+    log.addHandler(handler)
+    log.setLevel(logging.INFO)
