@@ -95,10 +95,11 @@ def test_bad_scenario_is_refused_before_any_process_starts(outcomes, name):
 
 
 def test_the_audit_hook_sees_a_process_start(tmp_path):
-    """The check above would notice a start: a good scenario's run is seen spawning its nodes."""
+    """The check above would notice a start: a good scenario's run is seen starting its nodes."""
     good = tmp_path / "good.toml"
     good.write_text(PAPER)
     proc = subprocess.run([sys.executable, "-c", _CHILD, json.dumps([("good", str(good), str(tmp_path / "g.mcap"))])],
                           capture_output=True, text=True, timeout=120)
     result = json.loads(proc.stdout.splitlines()[-1])["good"]
-    assert result["code"] == 0 and result["log"] and result["spawned"].count("subprocess.Popen") == 3
+    # Three node starts: forked from cosim run ("os.fork") or new interpreters ("subprocess.Popen").
+    assert result["code"] == 0 and result["log"] and len(result["spawned"]) == 3, result["spawned"]
