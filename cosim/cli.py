@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 from importlib import metadata
 
 from cosim.errors import LIBRARY_ERRORS
@@ -42,6 +44,10 @@ def main(argv: list[str] | None = None) -> int:
         if verb == chosen:
             importlib.import_module(module).add_arguments(sub)
     args = parser.parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        # Ctrl-C stops every verb cleanly, also when it was started in the background by a
+        # script, which leaves SIGINT ignored in the child (so Python would ignore it too).
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return int(importlib.import_module(VERBS[args.verb][0]).main(args) or 0)
     except LIBRARY_ERRORS as exc:

@@ -148,10 +148,12 @@ def test_garbage_on_the_control_key_is_rejected(bad):
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 @pytest.mark.parametrize("verb", ["plant", "controller", "record"])
 def test_a_node_waiting_at_its_barrier_stops_on_ctrl_c_or_sigterm_without_waiting_out_the_timeout(tmp_path, verb, signum):
+    """Also when started with SIGINT ignored, as a script's background job (``cmd &``) is."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "cosim.cli", verb, "paper", "--run-id", "alone" + secrets.token_hex(3),
          *(["--log", str(tmp_path / "alone.mcap")] if verb == "record" else [])],
         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
     )
     try:
         next(line for line in proc.stderr if "waiting for the" in line)  # at the barrier, alone

@@ -30,9 +30,9 @@ def _run(how: str, log) -> tuple[dict, set[str]]:
     names: set[str] = set()
     parent = psutil.Process(proc.pid)
     deadline = time.monotonic() + 300
-    while proc.poll() is None and time.monotonic() < deadline and len(names) < 3:
+    while proc.poll() is None and time.monotonic() < deadline and len(names - {"python"}) < 3:
         try:
-            names |= {c.name() for c in parent.children()}
+            names |= {c.name() for c in parent.children()}  # a fork is "python" until it names itself
         except psutil.Error:  # a child came or went while it was listed
             pass
         time.sleep(0.01)
@@ -45,8 +45,8 @@ def test_forked_and_new_interpreter_nodes_run_the_same_lockstep_bit_for_bit(tmp_
     forked, forked_names = _run("fork", tmp_path / "fork.mcap")
     spawned, spawned_names = _run("spawn", tmp_path / "spawn.mcap")
     assert forked == spawned == {"ok": True, "samples": 300}
-    assert forked_names == {"cosim-plant", "cosim-controlle", "cosim-record"}  # a process name has 15 characters
-    assert spawned_names and not spawned_names & forked_names  # python -m cosim.cli ...
+    assert forked_names - {"python"} == {"cosim-plant", "cosim-controlle", "cosim-record"}  # 15 characters a name
+    assert spawned_names == {"python"}  # python -m cosim.cli ...
     one, two = read_log(tmp_path / "fork.mcap"), read_log(tmp_path / "spawn.mcap")
     for field in ("x", "u", "x_hat", "residual", "cost"):
         np.testing.assert_array_equal(getattr(one, field), getattr(two, field))
