@@ -269,8 +269,8 @@ def test_node_processes_import_neither_rerun_nor_matplotlib(tmp_path):
 
 
 def test_a_node_pins_its_cpus_at_its_barrier_only_when_asked(tmp_path):
-    """``--pin`` (what ``cosim run`` passes): at the barrier the node computes where
-    :func:`node_cpus` says; without it, on every CPU it was given."""
+    """``--pin`` (what ``cosim run`` passes): at the barrier every thread of the node computes
+    where :func:`node_cpus` says; without it, on every CPU it was given."""
     given = os.sched_getaffinity(0)
     for verb, node, pin in (("plant", "plant", True), ("record", "recorder", True), ("controller", "controller", False)):
         proc = subprocess.Popen(
@@ -280,12 +280,13 @@ def test_a_node_pins_its_cpus_at_its_barrier_only_when_asked(tmp_path):
         )
         try:
             waiting = next((line for line in proc.stderr if "waiting for the" in line), "")
-            cpus = os.sched_getaffinity(proc.pid)
+            # Every thread, zenoh's and the BLAS pool's too: an affinity is per thread.
+            cpus = [os.sched_getaffinity(int(tid)) for tid in os.listdir(f"/proc/{proc.pid}/task")]
         finally:
             proc.kill()
             proc.wait()
         assert "node" in waiting, (verb, waiting)
-        assert cpus == ((node_cpus(node, given) or given) if pin else given), (verb, cpus, given)
+        assert len(cpus) > 1 and all(c == ((node_cpus(node, given) or given) if pin else given) for c in cpus), (verb, cpus)
 
 
 _BARRIER_NODE = """

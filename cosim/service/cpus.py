@@ -27,8 +27,23 @@ def node_cpus(node: str, cpus: Sequence[int]) -> set[int] | None:
 
 
 def pin_node(node: str) -> None:
-    """Pin this process to ``node``'s CPUs (:func:`node_cpus`; Linux, else nothing)."""
-    if hasattr(os, "sched_setaffinity"):
-        cpus = node_cpus(node, os.sched_getaffinity(0))
-        if cpus is not None:
-            os.sched_setaffinity(0, cpus)
+    """Pin every thread of this process to ``node``'s CPUs (:func:`node_cpus`; Linux, else nothing).
+
+    Every thread, not only the caller: an affinity is per thread, and by the barrier zenoh's
+    runtime and the BLAS pool run threads of their own; left free, their wake-ups cross CPUs.
+    Threads started later inherit the affinity of the thread that starts them.
+    """
+    if not hasattr(os, "sched_setaffinity"):
+        return
+    cpus = node_cpus(node, os.sched_getaffinity(0))
+    if cpus is None:
+        return
+    try:
+        threads = [int(tid) for tid in os.listdir("/proc/self/task")]
+    except OSError:
+        threads = [0]
+    for tid in threads:
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except ProcessLookupError:
+            pass  # the thread has ended meanwhile
