@@ -33,16 +33,15 @@ def in_process(duration: float) -> np.ndarray:
     return np.asarray(result.solve_time, dtype=float)
 
 
-def realtime(duration: float, folder: Path) -> tuple[np.ndarray, np.ndarray, float]:
-    """(deadline-miss flag per sample, solve time per sample [s], controlled samples/s) of one run."""
+def realtime(duration: float, folder: Path) -> tuple[np.ndarray, np.ndarray, float, str]:
+    """(deadline-miss flag per sample, solve time per sample [s], controlled samples/s, how the run
+    ended) of one run; a run that failed (the plant diverging on held controls) counts up to there."""
     log = folder / "realtime.mcap"
     summary = run(cosim.load_scenario(None, {"run.duration": duration, "run.mode": "realtime"}), log=log,
                   progress=False)
-    if not summary.ok:
-        raise SystemExit(f"cosim run failed: {summary.reason}")
-    recorded = read_log(log)
+    recorded = read_log(log, salvage=True)
     log.unlink()
-    return recorded.deadline_miss, recorded.solve_time, summary.samples_per_s
+    return recorded.deadline_miss, recorded.solve_time, summary.samples_per_s, summary.reason
 
 
 def main() -> None:
@@ -63,14 +62,16 @@ def main() -> None:
     print(f"# load average (1, 5, 15 min) before {tuple(round(v, 2) for v in load_before)}, "
           f"after {tuple(round(v, 2) for v in load_after)} (a shared machine: compare within one run)")
     print()
-    print("| run | samples/s | deadline misses | misses after 0.1 s | solve median [us] | solve p99 [us] | solve max [us] |")
-    print("|---|---|---|---|---|---|---|")
-    print(f"| in process (baseline) | - | - | - | {us(baseline)} |")
-    for i, (miss, solve, rate) in enumerate(runs):
-        print(f"| {i} | {rate:.0f} | {int(miss.sum())} | {int(miss[settle:].sum())} | {us(solve)} |")
+    print("| run | samples/s | deadline misses | misses after 0.1 s | solve median [us] | solve p99 [us] | solve max [us] "
+          "| ended |")
+    print("|---|---|---|---|---|---|---|---|")
+    print(f"| in process (baseline) | - | - | - | {us(baseline)} | - |")
+    for i, (miss, solve, rate, ended) in enumerate(runs):
+        print(f"| {i} | {rate:.0f} | {int(miss.sum())} of {miss.size} | {int(miss[settle:].sum())} | {us(solve)} "
+              f"| {ended[:120]} |")
     print()
-    late = [int(miss[settle:].sum()) for miss, _, _ in runs]
-    worst = max(float(np.nanmax(solve)) for _, solve, _ in runs)
+    late = [int(miss[settle:].sum()) for miss, _, _, _ in runs]
+    worst = max(float(np.nanmax(solve)) for _, solve, _, _ in runs)
     print(f"targets: 0 misses after {SETTLE_S:g} s -> {late} ({'met' if max(late) == 0 else 'MISSED'}, at load "
           f"{load_before[0]:.1f}-{load_after[0]:.1f}; the target is stated for load <= 1); solve max < 1 ms inside the "
           f"run -> {worst * 1e3:.2f} ms ({'met' if worst < 1e-3 else 'MISSED'}; in process {np.nanmax(baseline) * 1e3:.2f} ms)")
