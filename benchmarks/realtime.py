@@ -5,21 +5,20 @@ in real-time mode: the plant keeps the wall-clock pace and holds the last contro
 controller's answer is late (a deadline miss). Reported per run: misses in all and after the
 first 0.1 s (the issue's target: 0 after 0.1 s in 20 s at load <= 1), the solve time's median,
 p99 and maximum inside the run, against the same scenario's solve times in process (the
-baseline, measured in the same run), and the load average before and after.
+baseline, measured in the same run), and the machine's header (load average at the start, the end and the highest).
 
     python benchmarks/realtime.py [--duration 20] [--repeat 3]
 """
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
 import cosim
+from cosim.bench.common import LoadWatch
 from cosim.log.reader import read_log
 from cosim.service.launch import run
 
@@ -49,18 +48,19 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
-    load_before = os.getloadavg()
+    watch = LoadWatch()
     baseline = in_process(args.duration)
+    runs = []
     with tempfile.TemporaryDirectory() as tmp:
-        runs = [realtime(args.duration, Path(tmp)) for _ in range(args.repeat)]
-    load_after = os.getloadavg()
+        for _ in range(args.repeat):
+            watch.sample()
+            runs.append(realtime(args.duration, Path(tmp)))
+    machine = watch.machine()
     Ts = 1e-3
     settle = int(round(SETTLE_S / Ts))
     us = lambda a: f"{np.nanmedian(a) * 1e6:.1f} | {np.nanpercentile(a, 99) * 1e6:.1f} | {np.nanmax(a) * 1e6:.1f}"  # noqa: E731
     print(f"# real time: default scenario (paper_keepout), Ts = 1 ms, {args.duration:g} s per run, cosim run --mode realtime")
-    print(f"# machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}, Python {platform.python_version()}")
-    print(f"# load average (1, 5, 15 min) before {tuple(round(v, 2) for v in load_before)}, "
-          f"after {tuple(round(v, 2) for v in load_after)} (a shared machine: compare within one run)")
+    print("\n".join(f"# {line}" for line in machine.header()))
     print()
     print("| run | samples/s | deadline misses | misses after 0.1 s | solve median [us] | solve p99 [us] | solve max [us] "
           "| ended |")
@@ -73,7 +73,7 @@ def main() -> None:
     late = [int(miss[settle:].sum()) for miss, _, _, _ in runs]
     worst = max(float(np.nanmax(solve)) for _, solve, _, _ in runs)
     print(f"targets: 0 misses after {SETTLE_S:g} s -> {late} ({'met' if max(late) == 0 else 'MISSED'}, at load "
-          f"{load_before[0]:.1f}-{load_after[0]:.1f}; the target is stated for load <= 1); solve max < 1 ms inside the "
+          f"{machine.load_start:.1f}-{machine.load_max:.1f}; the target is stated for load <= 1); solve max < 1 ms inside the "
           f"run -> {worst * 1e3:.2f} ms ({'met' if worst < 1e-3 else 'MISSED'}; in process {np.nanmax(baseline) * 1e3:.2f} ms)")
 
 
