@@ -170,12 +170,21 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stop.set()
 
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     commands = node_commands(scenario, run_id, log_path, ports, viewer is not None and from_start, pin=True)
     # Every node is started before this process starts a thread (the console's, the pipes'
-    # readers): then each may be forked from it (cosim.service.spawn).
+    # readers): then each may be forked from it (cosim.service.spawn). A start that fails
+    # (or Ctrl-C meanwhile) takes the nodes already started with it.
     fork = can_fork() if fork is None else fork
-    processes = {node: start_node(command, fork=fork) for node, command in commands.items()}
+    processes: dict[str, subprocess.Popen[str] | ForkedNode] = {}
+    try:
+        for node, command in commands.items():
+            processes[node] = start_node(command, fork=fork)
+    except BaseException:
+        for process in processes.values():
+            process.kill()
+            process.wait()
+        raise
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     console = RunConsole(samples, scenario.Ts, progress)
     children = [_Child(node, process, console) for node, process in processes.items()]
     watcher: list[_Child] = []

@@ -78,7 +78,13 @@ class ForkedNode:
         sys.stdout.flush()
         sys.stderr.flush()
         gc.freeze()  # the parent's objects stay shared with the child, not copied by its collections
-        pid = os.fork()
+        try:
+            pid = os.fork()
+        except OSError:  # no process left (EAGAIN) or no memory: nothing started, nothing kept
+            gc.unfreeze()
+            for fd in (out_r, out_w, err_r, err_w):
+                os.close(fd)
+            raise
         if pid == 0:  # pragma: no cover - the child; it never returns
             os.close(out_r)
             os.close(err_r)
