@@ -36,10 +36,16 @@ def _named_threads() -> list[str] | None:
     runtime ("app-0", "net-0", ...), gRPC's and Ray's threads name themselves."""
     try:
         own = Path("/proc/self/comm").read_text().strip()
-        tasks = Path("/proc/self/task")
-        return [name for name in ((t / "comm").read_text().strip() for t in tasks.iterdir()) if name != own]
+        tasks = list(Path("/proc/self/task").iterdir())
     except OSError:
         return None
+    names = []
+    for task in tasks:
+        try:
+            names.append((task / "comm").read_text().strip())
+        except OSError:
+            pass  # a thread that ended while it was listed (one just joined, say)
+    return [name for name in names if name != own]
 
 
 def can_fork() -> bool:
