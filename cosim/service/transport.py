@@ -58,6 +58,10 @@ SPIN_S = 0.002
 HELLO_S = 0.02
 #: A waiting node looks at its peers' liveliness this often [s].
 PEER_CHECK_S = 0.001
+#: After a peer's loss is noticed, how long its last messages still get to arrive before the
+#: loss is reported [s]: zenoh can deliver the token's undeclaration ahead of the data sent
+#: before it (a controller's end-of-run naming why it left was overtaken so, at load 5).
+LOSS_GRACE_S = 0.25
 #: Sleep step of a wait after the spin [s].
 SLEEP_S = 100e-6
 #: Capacity of each receive channel [samples]; full channels make zenoh push back.
@@ -284,6 +288,7 @@ class NodeSession:
         self._closed = False
         self._alive: set[str] = set()
         self._lost: list[str] = []
+        self._lost_noticed: float | None = None
         self._publishers: list[Publisher] = []
         self._heard: set[str] = set()  # peers whose Hello reached this node
         self._answered: set[str] = set()  # peers whose Hello names this node
@@ -515,15 +520,17 @@ class NodeSession:
     ) -> Received | None:
         """The next sample of the subscribed keys, or None when ``timeout_s`` [s] passed.
 
-        Samples already received are returned before a lost peer is reported, so a node
-        handles everything its peer sent before it vanished.
+        Samples already received, and those arriving within :data:`LOSS_GRACE_S` of the loss
+        being noticed, are returned before a lost peer is reported, so a node handles everything
+        its peer sent before it vanished.
 
         Parameters
         ----------
         timeout_s : float
             Longest wait [s]; 0 polls once.
         check_peers : bool
-            Raise :class:`PeerLostError` when a needed peer vanished and nothing is pending.
+            Raise :class:`PeerLostError` when a needed peer vanished and nothing more came
+            within :data:`LOSS_GRACE_S`.
         spin_s, sleep_s : float
             Spin this long [s] before sleeping in steps of ``sleep_s`` [s]. A node off the
             critical path (the recorder) spins 0 and sleeps longer, leaving the CPU to the
@@ -544,7 +551,10 @@ class NodeSession:
         while True:
             if check_peers and now >= next_check:
                 # Liveliness changes are rare: a look every PEER_CHECK_S keeps the spin tight.
-                self.check_peers()
+                if self.lost:
+                    self._lost_noticed = self._lost_noticed if self._lost_noticed is not None else now
+                    if now - self._lost_noticed >= LOSS_GRACE_S:
+                        self.check_peers()
                 next_check = now + PEER_CHECK_S
             received = self._try_receive()
             if received is not None:
