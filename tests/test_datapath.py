@@ -310,10 +310,15 @@ print("ok", name, flush=True)
 """
 
 
-def test_the_start_barrier_holds_for_every_start_order_with_delays():
-    """Nodes started in each of the 6 orders, 0.4 s apart: each passes, and its first put reaches both peers."""
+#: A port picked free may be taken by another process before the node binds it (a second
+#: suite on the machine): such an order is run again on new ports, this many times at most.
+PORT_TAKEN_RETRIES = 3
+
+
+def _barrier_runs(orders: list[tuple[str, ...]]) -> list[tuple[tuple[str, ...], str]]:
+    """Start each order's three nodes, 0.4 s apart step by step; (order, stderr) of each node that failed."""
     runs = []
-    for order in itertools.permutations(NODES):
+    for order in orders:
         run_id, ports = "b" + secrets.token_hex(4), {n: free_port() for n in NODES}
         runs.append((order, run_id, ports, []))
     for step in range(3):
@@ -329,8 +334,19 @@ def test_the_start_barrier_holds_for_every_start_order_with_delays():
         for proc in procs:
             out, err = proc.communicate(timeout=300)
             if proc.returncode != 0 or not out.startswith("ok"):
-                failures.append((order, err[-1000:]))
-    assert not failures, failures
+                failures.append((order, err))
+    return failures
+
+
+def test_the_start_barrier_holds_for_every_start_order_with_delays():
+    """Nodes started in each of the 6 orders, 0.4 s apart: each passes, and its first put reaches both peers."""
+    failures = _barrier_runs(list(itertools.permutations(NODES)))
+    for _ in range(PORT_TAKEN_RETRIES):
+        taken = sorted({order for order, err in failures if "Address already in use" in err})
+        if not taken:
+            break
+        failures = [f for f in failures if f[0] not in taken] + _barrier_runs(taken)
+    assert not failures, [(order, err[-1000:]) for order, err in failures]
 
 
 def test_kill_9_of_the_controller_loses_at_most_one_chunk_and_the_log_reads(tmp_path):
