@@ -20,6 +20,7 @@ The machine is shared: compare the ratios measured in the same run.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -104,7 +105,7 @@ def floor_node(role: str, duration: float, run_id: str, listen: str, connect: st
 
 def zenoh_floor(duration: float, pinned: bool = True) -> float:
     """Samples/s of the floor's ping-pong (two processes, pinned as ``cosim run`` pins the pair)."""
-    from cosim.service.cpus import node_cpus
+    from cosim.service.cpus import pin_node
     from cosim.service.launch import new_run_id
     from cosim.service.transport import free_port
 
@@ -115,20 +116,12 @@ def zenoh_floor(duration: float, pinned: bool = True) -> float:
         command = [sys.executable, __file__, "--floor-node", role, "--duration", repr(duration), "--run-id", run_id,
                    "--listen", f"tcp/127.0.0.1:{ports[role]}", "--connect", f"tcp/127.0.0.1:{ports[other]}"]
         procs[role] = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                       preexec_fn=_pin(role, node_cpus) if pinned else None, process_group=0)
+                                       preexec_fn=functools.partial(pin_node, role) if pinned else None, process_group=0)
     outs = {role: proc.communicate(timeout=600) for role, proc in procs.items()}
     for role, proc in procs.items():
         if proc.returncode != 0:
             raise SystemExit(f"floor {role} failed: {outs[role][1][-2000:]}")
     return float(json.loads(outs["plant"][0].strip().splitlines()[-1])["samples_per_s"])
-
-
-def _pin(node: str, node_cpus):
-    def pin() -> None:
-        cpus = node_cpus(node, os.sched_getaffinity(0))
-        if cpus is not None:
-            os.sched_setaffinity(0, cpus)
-    return pin
 
 
 def over_zenoh(duration: float, folder: Path) -> tuple[dict, np.ndarray, float]:
