@@ -245,16 +245,19 @@ def test_frozen_controller_in_real_time_is_ridden_out_on_held_controls(tmp_path)
     assert run.samples == 301 and np.array_equal(run.k, np.arange(301))
     misses = np.flatnonzero(run.deadline_miss)
     assert misses.size == plant["deadline_misses"]
-    # A missed sample k was reached with u_{k-1} held: the state at k+1 came from the same input.
-    states = {}
+    # Through the freeze no control came: the samples missed then were reached holding one and
+    # the same control (each state's held_control is what was applied over the sample before it).
+    held = {}
     with open(log, "rb") as f:
         for _, channel, message in make_reader(f).iter_messages(topics=[messages.key(run_id, "PlantState")]):
             state = messages.decode("PlantState", message.data, run_id=run_id)
-            states[state.k] = list(state.held_control)
-    longest = max(np.split(misses, np.flatnonzero(np.diff(misses) != 1) + 1), key=len)
-    assert longest.size >= 0.6 * freeze_s / 0.01 - 1
-    held = [states[int(k)] for k in [longest[0] - 1, *longest]]
-    assert held[1:] == held[:-1]
+            held[state.k] = tuple(state.held_control)
+    stretches = np.split(misses, np.flatnonzero((np.diff(misses) != 1)
+                                                | [held[a] != held[b] for a, b in zip(misses[:-1], misses[1:])]) + 1)
+    assert max(map(len, stretches)) >= 0.6 * freeze_s / 0.01 - 1
+    # Woken, the controller found the states queued during the freeze and solved the newest.
+    controller = results["controller"]
+    assert controller["skipped"] >= 1 and controller["samples"] + controller["skipped"] == 300
 
 
 def _cosim_run_killing(tmp_path: Path, victim: str) -> tuple[dict, Path]:

@@ -120,11 +120,41 @@ def test_realtime_holds_the_previous_control_and_counts_misses():
     thread.join(10.0)
     result = box["result"]
     assert result.ok and end.ok and result.samples == config.samples == 30
-    # Control 0 may itself miss its 1 ms deadline on a busy machine; all later ones never come.
+    # Control 0 may itself miss its 1 ms deadline on a busy machine (then it is applied at the
+    # first tick after it came); all later ones never come, so control 0 is held to the end.
     misses = [s.deadline_miss for s in states[1:]]
     assert all(misses[1:]) and result.deadline_misses == sum(misses) >= config.samples - 1
-    held = [list(s.held_control) for s in states[2:]]
-    assert held == [held[0]] * len(held) and held[0] in (u, [0.0, 0.0])
+    held = [list(s.held_control) for s in states[1:]]
+    first = held.index(u) if u in held else len(held)  # (it may come after the 30 ms run)
+    assert held[:first] == [[0.0, 0.0]] * first and held[first:] == [u] * (len(held) - first)
+    assert result.late == (0 < first < len(held))
+
+
+def test_realtime_applies_a_late_control_at_the_next_tick_rather_than_holding_an_older_one():
+    # Ts = 50 ms; the stand-in answers state k only when state k+1 has come: every control is late.
+    scenario = _scenario(1.0, mode="realtime").with_overrides({"controller.Ts": 0.05})
+    run_id, config, standin, thread, box = _start_plant(scenario)
+    controls = {k: [0.01 * (k + 1), -0.02 * (k + 1)] for k in range(config.samples)}
+    with standin:
+        pub = standin.publisher("Control")
+        standin.start_barrier(30.0)
+
+        def answer_the_previous_state(state):
+            if 0 < state.k <= config.samples:
+                pub.put(_control(run_id, state.k - 1, controls[state.k - 1]))
+
+        states, end = _states_until_end(standin, run_id, answer_the_previous_state)
+    thread.join(10.0)
+    result = box["result"]
+    assert result.ok and end.ok and result.samples == config.samples == 20
+    assert all(s.deadline_miss for s in states[1:]) and result.deadline_misses == config.samples
+    # What each state says was applied over the last sample: the newest late control there was
+    # (control k-2 when the stand-in answered within a sample, an older one if it was slower),
+    # never zero once one had come: a plant that discarded late controls would hold 0 throughout.
+    applied = [next((j for j, u in controls.items() if list(s.held_control) == u), None) for s in states[2:]]
+    assert None not in applied, [list(s.held_control) for s in states[2:]]
+    assert all(j <= k for j, k in zip(applied, range(len(applied)))) and applied == sorted(applied)
+    assert applied[-1] > applied[0] and result.late >= len(set(applied))  # newer late ones replace older
 
 
 @pytest.mark.parametrize("bad", [b"\xff\xff\xff", messages.EndOfRun(run_id="x").SerializeToString()])

@@ -61,6 +61,9 @@ SUMMARY_S = 1.0
 ASK_EVERY_S = 0.2
 #: ... and the rows wait for it at most this long after the first sample [s].
 INFO_WAIT_S = 3.0
+#: A viewer that sees nodes of the run but not the controller (whose batches it shows) says so
+#: after this long [s]: zenoh's gossip was seen not to link a late peer on a loaded machine.
+UNLINKED_HINT_S = 10.0
 
 
 @dataclass
@@ -248,7 +251,10 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
     ----------
     run_id : str
     connect, listen : tuple of str
-        zenoh endpoints (one node of the run is enough: zenoh's gossip finds the others).
+        zenoh endpoints: the controller's (it publishes the log batches shown), best every
+        node's. With one node's, zenoh's gossip finds the others, but was seen not to link
+        a late peer on a loaded machine; the viewer then says so after
+        :data:`UNLINKED_HINT_S`.
     transport : TransportConfig, optional
         Timeouts, TLS and user/password of the run's ``[transport]`` (default: plain TCP).
     sinks : Sinks
@@ -284,6 +290,7 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
         seen_nodes: set[str] = set()
         next_flush = time.monotonic() + FLUSH_S
         interrupted = interrupt_flag()
+        hinted = False
         done = ""
         while not done:
             drain_until = time.monotonic() + stream.interval / 2
@@ -309,6 +316,12 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
             if not done and not pending.top and not seen_nodes and time.monotonic() - started > timeout_s:
                 raise TransportError(f"viewer: no node of run {run_id} seen within {timeout_s:g} s; check the run "
                                      "id and --connect (an endpoint of one of the run's nodes)")
+            if (not done and not hinted and seen_nodes and "controller" not in seen_nodes and not pending.top
+                    and time.monotonic() - started > UNLINKED_HINT_S):
+                hinted = True
+                nodes = " and ".join(sorted(seen_nodes)) + (" nodes" if len(seen_nodes) > 1 else " node")
+                say(f"viewer: linked to the {nodes} of run {run_id} but not to its controller, whose log "
+                    "batches it shows; give the controller's endpoint with --connect")
             waiting_info = metadata is None and (first_sample_at is None
                                                  or time.monotonic() - first_sample_at < INFO_WAIT_S)
             if (done or time.monotonic() >= next_flush) and not (waiting_info and not done):

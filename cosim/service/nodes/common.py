@@ -119,7 +119,11 @@ class NodeResult:
     rejected : int
         Messages rejected: another run, an unexpected k, or undecodable.
     late : int
-        Real-time mode: controls that arrived after their deadline (discarded).
+        Real-time mode: controls that arrived after their deadline (applied at the next tick
+        if no newer one came in time).
+    skipped : int
+        Real-time mode: plant states the controller logged but did not solve, a newer one
+        having arrived meanwhile.
     deadline_misses : int
         Real-time mode: samples over which the previous control was held.
     wall_s : float
@@ -137,6 +141,7 @@ class NodeResult:
     log: str = ""
     rejected: int = 0
     late: int = 0
+    skipped: int = 0
     deadline_misses: int = 0
     wall_s: float = 0.0
     extra: dict[str, float] = field(default_factory=dict)

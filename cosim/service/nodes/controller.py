@@ -6,6 +6,10 @@ what its next step needs (``k``, ``u``: :func:`cosim.messages.command`); the sta
 received, the full control with its solver counters and the horizon solution go to the
 recorder in one :class:`cosim.messages.LogBatch` per log chunk (:mod:`cosim.service.logbatch`),
 built after the command is sent.
+
+In real time the controller solves the newest state it has: a state that waited while the
+previous solve ran is logged but skipped when a newer one is already queued, so a controller
+that fell behind once catches up at the next solve instead of staying behind.
 """
 from __future__ import annotations
 
@@ -13,6 +17,7 @@ import argparse
 import logging
 import sys
 import time
+from collections import deque
 
 import numpy as np
 
@@ -57,11 +62,12 @@ def run(config: NodeConfig) -> NodeResult:
         start = time.monotonic()
         run_id, Ts, timeout = config.run_id, scenario.Ts, scenario.transport.timeout_s
         realtime = scenario.mode == "realtime"
-        expected, sent, rejected = 0, 0, 0
+        expected, sent, rejected, skipped = 0, 0, 0, 0
         code, reason, origin = "", "", ""
+        queued: deque = deque()  # real time: messages taken off the bus while looking for a newer state
         try:
             while True:
-                received = session.receive(timeout)
+                received = queued.popleft() if queued else session.receive(timeout)
                 if received is None:
                     raise WaitTimeout(f"no plant state for sample {expected} within {timeout:g} s")
                 if received.message_type == "EndOfRun":
@@ -93,6 +99,9 @@ def run(config: NodeConfig) -> NodeResult:
                 expected = k + 1
                 if k >= config.samples:
                     continue  # the final state: logged, not controlled
+                if realtime and _newer_state_queued(session, queued):
+                    skipped += 1
+                    continue
                 # The same calls as controller.closed_loop.simulate, so the run is bit for bit the same.
                 # The EKF predicts one Ts from the control it sent last: in lockstep that is what the
                 # plant held; a real-time sample skipped or a control held late is not modelled.
@@ -122,8 +131,15 @@ def run(config: NodeConfig) -> NodeResult:
             session.wait_gone(("recorder",), common.LINGER_S if ok else 1.0)
         except CosimError:
             pass  # the peers are gone already
-        return NodeResult(NAME, ok, code, reason, sent, origin=origin, rejected=rejected,
+        return NodeResult(NAME, ok, code, reason, sent, origin=origin, rejected=rejected, skipped=skipped,
                           wall_s=time.monotonic() - start)
+
+
+def _newer_state_queued(session, queued: deque) -> bool:
+    """Move every message that has arrived into ``queued``; True if one of them is a plant state."""
+    while (received := session.receive(0.0, check_peers=False)) is not None:
+        queued.append(received)
+    return any(received.message_type == "PlantState" for received in queued)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

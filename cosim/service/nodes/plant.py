@@ -2,8 +2,9 @@
 
 Lockstep: it waits for control k before stepping to sample k+1 (deterministic). Real time:
 it is paced by the wall clock at ``Ts``; a control that is not there by the next tick is
-not waited for, the previous one is held, and the miss is counted and flagged in the next
-``PlantState`` (``deadline_miss``, ``held_control``).
+not waited for: the newest control that came late since is applied, else the previous one
+is held, and the miss is counted and flagged in the next ``PlantState`` (``deadline_miss``,
+``held_control``: what was applied).
 """
 from __future__ import annotations
 
@@ -40,6 +41,7 @@ class _Plant:
         self.nu = nu
         self.rejected = 0
         self.late = 0
+        self.late_control: np.ndarray | None = None  # real time: the newest control that came late
         self.misses = 0
         self.applied = 0
         self.state_pub = session.publisher("PlantState")
@@ -85,12 +87,14 @@ class _Plant:
             except MessageError:
                 self.rejected += 1
                 continue
-            if realtime and control.k < k:
-                self.late += 1
-                continue
             u = np.array(control.u, dtype=float)
-            if control.k != k or u.shape != (self.nu,) or not np.all(np.isfinite(u)):
+            if (control.k != k and not (realtime and control.k < k)) or u.shape != (self.nu,) \
+                    or not np.all(np.isfinite(u)):
                 self.rejected += 1
+                continue
+            if control.k < k:  # after its deadline: applied at this tick unless control k comes
+                self.late += 1
+                self.late_control = u
                 continue
             return u
 
@@ -185,9 +189,10 @@ def _realtime(loop: _Plant, plant, start: float) -> None:
         tick = start + (k + 1) * Ts
         u = loop.wait_control(k, tick)
         miss = u is None
-        if miss:
+        if miss:  # the newest control there is: one that came late, else the one held
             loop.misses += 1
-            u = held
+            u = held if loop.late_control is None else loop.late_control
+        loop.late_control = None
         x = plant.step(u, Ts)
         held = last = u
         loop.applied = k + 1

@@ -168,7 +168,7 @@ def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progr
     give_up = None  # once the run is over: the latest moment to stop waiting for stragglers
 
     def over() -> bool:
-        if end is not None and end.ok and _complete(stats, end):
+        if end is not None and end.ok and _complete(stats, end, config.scenario.mode == "realtime"):
             return True
         return not (others - ended) & session.alive()
 
@@ -226,7 +226,7 @@ def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progr
         writer.write("EndOfRun", state["last_t_ns"], payload)
         stats.counts["EndOfRun"] += 1
     if end is not None and end.ok and end.node == "plant":
-        if not _complete(stats, end):
+        if not _complete(stats, end, config.scenario.mode == "realtime"):
             return "log_incomplete", f"the run ended but samples are missing from the log: {stats.counts}", ""
         return "completed", f"completed {end.samples} samples", ""
     if end is not None:
@@ -234,9 +234,15 @@ def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progr
     return "peer_lost", lost, ""
 
 
-def _complete(stats: _Stats, end) -> bool:
-    """True once every sample the plant's end-of-run announces is logged."""
+def _complete(stats: _Stats, end, realtime: bool) -> bool:
+    """True once every sample the plant's end-of-run announces is logged.
+
+    In real time the controller may skip a state (a newer one had come): every state is then
+    logged, and every control with its horizon, but not a control for every state.
+    """
     n = stats.counts
+    if realtime:
+        return n["PlantState"] >= end.samples + 1 and n["HorizonSolution"] >= n["Control"]
     return n["PlantState"] >= end.samples + 1 and n["Control"] >= end.samples and n["HorizonSolution"] >= end.samples
 
 
