@@ -140,12 +140,13 @@ def _transport(creds: Credentials, *, tls: bool = True, auth: bool = True, mtls:
 
 
 def _secured_pair(run_id: str, transport: TransportConfig, proto: str = "tls"):
-    port = free_port()
-    plant = NodeSession(run_id, "plant", transport, [f"{proto}/127.0.0.1:{port}"], peers=["controller"],
+    """The plant and controller sessions and their two ports."""
+    ports = (free_port(), free_port())
+    plant = NodeSession(run_id, "plant", transport, [f"{proto}/127.0.0.1:{ports[0]}"], peers=["controller"],
                         subscribe=["Control"])
-    controller = NodeSession(run_id, "controller", transport, [f"{proto}/127.0.0.1:{free_port()}"],
-                             [f"{proto}/127.0.0.1:{port}"], peers=["plant"], subscribe=["PlantState"])
-    return port, plant, controller
+    controller = NodeSession(run_id, "controller", transport, [f"{proto}/127.0.0.1:{ports[1]}"],
+                             [f"{proto}/127.0.0.1:{ports[0]}"], peers=["plant"], subscribe=["PlantState"])
+    return ports, plant, controller
 
 
 #: (server side, intruder's settings, protocol the intruder connects with)
@@ -165,15 +166,16 @@ def test_a_peer_without_credentials_never_sees_the_run(creds, case):
     server, settings, proto = CASES[case]
     run_id = "sec" + secrets.token_hex(3)
     # mTLS alone authenticates in the mtls cases: the intruders there know the password.
-    port, plant, controller = _secured_pair(run_id, _transport(creds, mtls=server == "mtls"))
+    ports, plant, controller = _secured_pair(run_id, _transport(creds, mtls=server == "mtls"))
     with plant, controller:
         state = plant.publisher("PlantState")
         controller.publisher("Control")
         controller.announce()
         plant.start_barrier(10.0)
-        # The intruder listens on plain tcp (it may have no certificate to listen with).
+        # The intruder listens on plain tcp (it may have no certificate to listen with) and knocks
+        # at both nodes (given one, zenoh's gossip was seen not to link the other on a loaded machine).
         peer = NodeSession(run_id, "recorder", _transport(creds, **settings), [f"tcp/127.0.0.1:{free_port()}"],
-                           [f"{proto}/127.0.0.1:{port}"], subscribe=["PlantState"])
+                           [f"{proto}/127.0.0.1:{port}" for port in ports], subscribe=["PlantState"])
         with peer:
             if case.endswith("(control)"):
                 # A legitimate peer gets in: wait for it (a generous cap), then for a sample.

@@ -167,7 +167,9 @@ def test_a_viewer_attached_mid_run_holds_every_sample_from_its_attach_point_on(t
     viewer = None
     try:
         procs["recorder"].wait_line('"k": 5')  # the run is going
-        viewer = _viewer(run_id, [f"tcp/127.0.0.1:{ports['recorder']}"], out)  # gossip finds the others
+        # Every node's endpoint: with one, zenoh's gossip did not link the controller 1 run in 7
+        # beside a test suite (the hint for that case: the next test).
+        viewer = _viewer(run_id, [f"tcp/127.0.0.1:{port}" for port in ports.values()], out)
         first = int(viewer.wait_line("viewer: showing run").rsplit(" ", 1)[1])
         assert first > 0
         time.sleep(0.5)
@@ -185,6 +187,23 @@ def test_a_viewer_attached_mid_run_holds_every_sample_from_its_attach_point_on(t
     np.testing.assert_array_equal(np.array(temporal[f"/{run_id}/state"]["Scalars:scalars"]), run.x[first:])
     controls = np.array(temporal[f"/{run_id}/control"]["Scalars:scalars"])
     np.testing.assert_array_equal(controls[:-1], run.u[first:-1])  # the last row (final state) has no control
+
+
+def test_a_viewer_linked_to_the_run_but_not_to_its_controller_says_whose_endpoint_to_give(tmp_path):
+    run_id = "nolink" + os.urandom(3).hex()
+    port = free_port()
+    recorder = _Proc([sys.executable, "-m", "cosim.cli", "record", "paper", "--run-id", run_id, "--listen",
+                      f"tcp/127.0.0.1:{port}", "--log", str(tmp_path / "run.mcap"),
+                      "--set", "transport.timeout_s=60"])  # waits for the others (3 x 60 s)
+    viewer = None
+    try:
+        recorder.wait_line("waiting for the")
+        viewer = _viewer(run_id, [f"tcp/127.0.0.1:{port}"], tmp_path / "live.rrd")
+        hint = viewer.wait_line("but not to its controller")
+        assert f"linked to the recorder node of run {run_id}" in hint and "--connect" in hint
+    finally:
+        for proc in [recorder, *([viewer] if viewer else [])]:
+            proc.kill()
 
 
 def test_kill_9_of_the_viewer_changes_nothing_for_the_run(tmp_path):

@@ -2,8 +2,9 @@
 
 Uses the two-hosts fixture of ``tests/test_two_hosts.py`` (two namespaces joined by a veth
 pair; skipped with its reason where namespaces cannot be made). The run's three nodes
-listen on host B's address; the viewer on host A is given one of them and finds the others
-through zenoh's gossip. The nodes wait for the viewer, so it must show every sample.
+listen on host B's address; the viewer on host A is given their endpoints (with one, zenoh's
+gossip was seen not to link the others on a loaded machine). The nodes wait for the viewer,
+so it must show every sample.
 """
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ def test_a_viewer_on_another_host_shows_every_sample_of_the_run(tmp_path, hosts)
     a, b = hosts["plant"], hosts["recorder"]
     run_id = "viewhosts" + a[-6:]
     procs, ports = _start_run(tmp_path, 0.3, True, run_id, prefix=["ip", "netns", "exec", b], host=HOST_B)
-    viewer = _viewer(run_id, [f"tcp/{HOST_B}:{ports['recorder']}"], tmp_path / "live.rrd",
+    viewer = _viewer(run_id, [f"tcp/{HOST_B}:{port}" for port in ports.values()], tmp_path / "live.rrd",
                      prefix=["ip", "netns", "exec", a])
     try:
         codes = _finish(procs)
