@@ -2,8 +2,9 @@
 
 The default scenario (``paper_keepout``, the paper's Ts = 1 ms) run as ``cosim run`` runs it,
 in real-time mode: the plant keeps the wall-clock pace and holds the last control when the
-controller's answer is late (a deadline miss). Reported per run: misses in all and after the
-first 0.1 s (the issue's target: 0 after 0.1 s in 20 s at load <= 1), the solve time's median,
+controller's answer is late (a deadline miss; a control that comes late is applied at the
+next tick, and the controller solves the newest state it has, skipping the ones that waited).
+Reported per run: misses in all and after the first 0.1 s, states skipped, the tracking error (the issue's target: 0 after 0.1 s in 20 s at load <= 1), the solve time's median,
 p99 and maximum inside the run, against the same scenario's solve times in process (the
 baseline, measured in the same run), and the machine's header (load average at the start, the end and the highest).
 
@@ -26,21 +27,24 @@ from cosim.service.launch import run
 SETTLE_S = 0.1
 
 
-def in_process(duration: float) -> np.ndarray:
-    """Solve times [s] of the closed loop in process (no messages, no deadline)."""
+def in_process(duration: float) -> tuple[np.ndarray, float]:
+    """Solve times [s] and tracking error of the closed loop in process (no messages, no deadline)."""
     result = cosim.simulate(cosim.load_scenario(None, {"run.duration": duration}))
-    return np.asarray(result.solve_time, dtype=float)
+    return np.asarray(result.solve_time, dtype=float), result.metrics.tracking_error
 
 
-def realtime(duration: float, folder: Path) -> tuple[np.ndarray, np.ndarray, float, str]:
+def realtime(duration: float, folder: Path) -> tuple[np.ndarray, np.ndarray, float, str, int, float]:
     """(deadline-miss flag per sample, solve time per sample [s], controlled samples/s, how the run
-    ended) of one run; a run that failed (the plant diverging on held controls) counts up to there."""
+    ended, states the controller skipped, tracking error) of one run; a run that failed (the plant
+    diverging on held controls) counts up to there."""
     log = folder / "realtime.mcap"
     summary = run(cosim.load_scenario(None, {"run.duration": duration, "run.mode": "realtime"}), log=log,
                   progress=False)
     recorded = read_log(log, salvage=True)
     log.unlink()
-    return recorded.deadline_miss, recorded.solve_time, summary.samples_per_s, summary.reason
+    skipped = int((~recorded.controlled[:-1]).sum())  # the final row carries no control by design
+    return (recorded.deadline_miss, recorded.solve_time, summary.samples_per_s, summary.reason, skipped,
+            recorded.metrics.tracking_error)
 
 
 def main() -> None:
@@ -49,7 +53,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
     watch = LoadWatch()
-    baseline = in_process(args.duration)
+    baseline, tracking = in_process(args.duration)
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.repeat):
@@ -62,16 +66,16 @@ def main() -> None:
     print(f"# real time: default scenario (paper_keepout), Ts = 1 ms, {args.duration:g} s per run, cosim run --mode realtime")
     print("\n".join(f"# {line}" for line in machine.header()))
     print()
-    print("| run | samples/s | deadline misses | misses after 0.1 s | solve median [us] | solve p99 [us] | solve max [us] "
-          "| ended |")
-    print("|---|---|---|---|---|---|---|---|")
-    print(f"| in process (baseline) | - | - | - | {us(baseline)} | - |")
-    for i, (miss, solve, rate, ended) in enumerate(runs):
-        print(f"| {i} | {rate:.0f} | {int(miss.sum())} of {miss.size} | {int(miss[settle:].sum())} | {us(solve)} "
-              f"| {ended[:120]} |")
+    print("| run | samples/s | deadline misses | misses after 0.1 s | states skipped | tracking error "
+          "| solve median [us] | solve p99 [us] | solve max [us] | ended |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    print(f"| in process (baseline) | - | - | - | - | {tracking:.4g} | {us(baseline)} | - |")
+    for i, (miss, solve, rate, ended, skipped, error) in enumerate(runs):
+        print(f"| {i} | {rate:.0f} | {int(miss.sum())} of {miss.size} | {int(miss[settle:].sum())} | {skipped} "
+              f"| {error:.4g} | {us(solve)} | {ended[:120]} |")
     print()
-    late = [int(miss[settle:].sum()) for miss, _, _, _ in runs]
-    worst = max(float(np.nanmax(solve)) for _, solve, _, _ in runs)
+    late = [int(miss[settle:].sum()) for miss, *_ in runs]
+    worst = max(float(np.nanmax(solve)) for _, solve, *_ in runs)
     print(f"targets: 0 misses after {SETTLE_S:g} s -> {late} ({'met' if max(late) == 0 else 'MISSED'}, at load "
           f"{machine.load_start:.1f}-{machine.load_max:.1f}; the target is stated for load <= 1); solve max < 1 ms inside the "
           f"run -> {worst * 1e3:.2f} ms ({'met' if worst < 1e-3 else 'MISSED'}; in process {np.nanmax(baseline) * 1e3:.2f} ms)")
