@@ -17,16 +17,18 @@ import numpy as np
 import psutil
 import pyarrow as pa
 import pytest
+import rerun as rr
 import rerun.chunk as rrc
 from synthetic_log import synth, write_run
 
 from controller import make_controller
 from controller.closed_loop import simulate
 from cosim.cli import main as cli
-from cosim.log.reader import read_log
+from cosim.log.reader import from_messages, iter_decoded, read_log
 from cosim.scenario import load_scenario
 from cosim.service.launch import node_commands
 from cosim.service.transport import free_port
+from cosim.view.series import RunSeries, new_recording
 from cosim.view.sinks import Sinks
 from plants.spec import open_plant
 
@@ -158,6 +160,40 @@ def test_a_viewer_from_the_start_records_what_the_replay_of_the_log_shows(tmp_pa
     for entity in ("solve_time_histogram", "phase/reference", "phase/forbidden"):
         assert repr(live_s[root + entity]) == repr(replay_s[root + entity]), entity
     np.testing.assert_array_equal(np.array(live_t[root + "state"]["Scalars:scalars"]), run.x)
+
+
+def _costates_sent(path, by_type: dict[str, dict], batches: list[range], metadata) -> dict[str, list]:
+    """The costate columns of a recording fed ``batches`` of rows of ``by_type``, as a live view feeds it."""
+    rec = new_recording(f"batches-{path.stem}")
+    rec.set_sinks(rr.FileSink(str(path)))
+    series = RunSeries(rec, "run", np.array([200, 50, 50], dtype=np.uint8))
+    for rows in batches:
+        series.send(from_messages({t: {k: m for k, m in msgs.items() if k in rows} for t, msgs in by_type.items()},
+                                  "synth", metadata))
+    rec.flush()
+    rec.disconnect()
+    return _columns(path)[0]["/run/costate"]
+
+
+def test_costates_in_a_live_view_do_not_depend_on_how_the_rows_were_batched(tmp_path):
+    # Seen once in a suite at load 7: the final row (no control, so no costate) came alone in the
+    # viewer's last batch and was left out of the costate entity the replay has it in.
+    write_run(str(tmp_path / "synth.mcap"), synth(40), "synth")
+    by_type: dict[str, dict] = {}
+    for _, _, _, decoded in iter_decoded(tmp_path / "synth.mcap"):
+        if type(decoded).__name__ in ("PlantState", "Control", "HorizonSolution"):
+            by_type.setdefault(type(decoded).__name__, {})[decoded.k] = decoded
+    last = max(by_type["PlantState"])
+    # The last row carries no control, as a run's final state; rows 0-1 neither: a first batch of
+    # rows without costates, as a run whose first solves fell back would give.
+    for kind in ("Control", "HorizonSolution"):
+        by_type[kind] = {k: m for k, m in by_type[kind].items() if 2 <= k < last}
+    metadata = read_log(tmp_path / "synth.mcap").metadata
+    whole = _costates_sent(tmp_path / "whole.rrd", by_type, [range(last + 1)], metadata)
+    batched = _costates_sent(tmp_path / "batched.rrd", by_type, [range(2), range(2, last), range(last, last + 1)],
+                             metadata)
+    assert whole["sample"] == batched["sample"] == list(range(last + 1))
+    assert repr(whole) == repr(batched)
 
 
 def test_a_viewer_attached_mid_run_holds_every_sample_from_its_attach_point_on(tmp_path):

@@ -95,8 +95,30 @@ class RunSeries:
         self._Ts = float("nan")
         self._solve: list[np.ndarray] = []
         self._reference: list[np.ndarray] = []
+        # A run has costates once a row carries a finite one (PMP; a direct solver's rows have
+        # none). Rows sent before that (a live view's first batch may hold only NaN rows, e.g.
+        # just the final state) get NaN costates then, as a replay of the whole log has them.
+        self._costates = False
+        self._rows_without_costate: list[tuple[np.ndarray, np.ndarray]] = []  # (t_ns, k) per batch
 
     # --- per-row entities ---------------------------------------------------------------
+
+    def _send_costate(self, t_ns: np.ndarray, k: np.ndarray, lam: np.ndarray) -> None:
+        """``L/costate``: ``lam`` (rows, nx) at the horizon start, from the first finite row on."""
+        if not self._costates and np.isfinite(lam).any():
+            self._costates = True
+            for held_t, held_k in self._rows_without_costate:
+                self._costate_columns(held_t, held_k, np.full((held_k.size, lam.shape[1]), np.nan))
+            self._rows_without_costate.clear()
+        if self._costates:
+            self._costate_columns(t_ns, k, lam)
+        else:
+            self._rows_without_costate.append((t_ns, k))
+
+    def _costate_columns(self, t_ns: np.ndarray, k: np.ndarray, lam: np.ndarray) -> None:
+        index = [rr.TimeColumn(TIMELINE, duration=t_ns.astype("timedelta64[ns]")), rr.TimeColumn("sample", sequence=k)]
+        rr.send_columns(f"{self.label}/costate", indexes=index, columns=rr.Scalars.columns(scalars=lam),
+                        recording=self.rec)
 
     def send(self, run: RunLog) -> None:
         """Send the rows of ``run`` (any number, after every row sent before)."""
@@ -121,8 +143,8 @@ class RunSeries:
         error = run.x - run.x_ref
         scalars("error", np.hstack([error, np.linalg.norm(error, axis=1)[:, None]]))
         scalars("control", run.u)
-        if run.lam.shape[1] and np.isfinite(run.lam[:, 0, :]).any():
-            scalars("costate", run.lam[:, 0, :])
+        # A batch without any horizon has no costate columns at all (width 0): NaN rows then.
+        self._send_costate(run.t_ns, run.k, run.lam[:, 0, :] if run.lam.shape[1] else np.full(run.x.shape, np.nan))
         scalars("solve_time", run.solve_time[:, None] * 1e3)
         scalars("iterations", run.iterations[:, None].astype(float))
         status = [s or "missing" for s in run.status.tolist()]
