@@ -10,6 +10,8 @@ import textwrap  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 
+import psutil  # noqa: E402
+from ray._private import ray_constants  # noqa: E402
 from ray.cluster_utils import Cluster  # noqa: E402
 
 import cosim  # noqa: E402
@@ -19,13 +21,32 @@ from cosim.sweep import run_sweep  # noqa: E402
 FIRST_ROW_CAP_S, SWEEP_CAP_S = 300.0, 600.0
 
 
-def test_a_run_on_a_lost_node_is_retried_elsewhere_and_its_row_counts_two_attempts(tmp_path):
+#: A run takes the node down with it only if it is in flight when the node goes: a run can end
+#: in the moment between seeing it busy and removing the node; then the sweep is made again.
+ATTEMPTS = 3
+
+
+def _executing_a_run(node) -> bool:
+    """True while a Ray worker of ``node`` executes a task (Ray titles it ``ray::_call``, the
+    sweep's task function; an idle worker ``ray::IDLE``)."""
+    raylet = psutil.Process(node.all_processes[ray_constants.PROCESS_TYPE_RAYLET][0].process.pid)
+    for worker in raylet.children(recursive=True):
+        try:
+            if worker.cmdline()[:1] and worker.cmdline()[0].startswith("ray::_call"):
+                return True
+        except psutil.Error:
+            continue
+    return False
+
+
+def _sweep_losing_a_node(folder) -> tuple[list[dict], str]:
+    """The rows of a 6-run sweep over two 1-CPU nodes, one of which is killed while it runs one; and its id."""
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "include_dashboard": False})
     try:
         doomed = cluster.add_node(num_cpus=1)
         cluster.add_node(num_cpus=1)
         cluster.wait_for_nodes()
-        file = tmp_path / "sweep.toml"
+        file = folder / "sweep.toml"
         file.write_text(textwrap.dedent("""
             scenario = "paper"
             [grid]
@@ -34,23 +55,33 @@ def test_a_run_on_a_lost_node_is_retried_elsewhere_and_its_row_counts_two_attemp
             duration = 1.0
             logs = "none"
         """))
-        root = tmp_path / "sweeps"
+        root = folder / "sweeps"
         results = []
         sweep = threading.Thread(target=lambda: results.append(run_sweep(file, address=cluster.address, root=root)))
         sweep.start()
         deadline = time.monotonic() + FIRST_ROW_CAP_S
-        while not list(root.glob("*/parts/part-*.parquet")):  # a run has finished: the next one is running
+        # A run has finished (its part is written), and the doomed node is in the middle of one.
+        while not (list(root.glob("*/parts/part-*.parquet")) and _executing_a_run(doomed)):
             assert sweep.is_alive() and time.monotonic() < deadline
-            time.sleep(0.05)
+            time.sleep(0.01)
         cluster.remove_node(doomed, allow_graceful=False)
         sweep.join(timeout=SWEEP_CAP_S)
         (result,) = results
-        rows = result.rows
-        assert [row["status"] for row in rows] == ["ok"] * 6, [(row["run_id"], row["message"]) for row in rows]
-        retried = [row for row in rows if row["attempts"] > 1]
-        assert retried and all(row["node_id"] != doomed.node_id for row in retried)
-        for row in retried:
-            single = cosim.simulate(cosim.load_scenario("paper", {"run.duration": 1.0, "run.x0": row["run.x0"]}))
-            assert (row["samples"], row["tracking_error"]) == (single.metrics.samples, single.metrics.tracking_error)
+        return result.rows, doomed.node_id
     finally:
         cluster.shutdown()
+
+
+def test_a_run_on_a_lost_node_is_retried_elsewhere_and_its_row_counts_two_attempts(tmp_path):
+    for attempt in range(ATTEMPTS):
+        folder = tmp_path / f"attempt-{attempt}"
+        folder.mkdir()
+        rows, doomed = _sweep_losing_a_node(folder)
+        assert [row["status"] for row in rows] == ["ok"] * 6, [(row["run_id"], row["message"]) for row in rows]
+        retried = [row for row in rows if row["attempts"] > 1]
+        if retried:
+            break
+    assert retried and all(row["node_id"] != doomed for row in retried)
+    for row in retried:
+        single = cosim.simulate(cosim.load_scenario("paper", {"run.duration": 1.0, "run.x0": row["run.x0"]}))
+        assert (row["samples"], row["tracking_error"]) == (single.metrics.samples, single.metrics.tracking_error)
