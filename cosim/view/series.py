@@ -74,6 +74,11 @@ def rows(run: RunLog, keep: np.ndarray) -> RunLog:
     return dataclasses.replace(run, **sliced)
 
 
+def _index(t_ns: np.ndarray, k: np.ndarray) -> list[rr.TimeColumn]:
+    """The two timelines of a batch of rows: simulated time ``t_ns`` [ns] and sample ``k``, shape (rows,)."""
+    return [rr.TimeColumn(TIMELINE, duration=t_ns.astype("timedelta64[ns]")), rr.TimeColumn("sample", sequence=k)]
+
+
 class RunSeries:
     """The entities of one run in a recording, fed rows in sample order.
 
@@ -116,8 +121,7 @@ class RunSeries:
             self._rows_without_costate.append((t_ns, k))
 
     def _costate_columns(self, t_ns: np.ndarray, k: np.ndarray, lam: np.ndarray) -> None:
-        index = [rr.TimeColumn(TIMELINE, duration=t_ns.astype("timedelta64[ns]")), rr.TimeColumn("sample", sequence=k)]
-        rr.send_columns(f"{self.label}/costate", indexes=index, columns=rr.Scalars.columns(scalars=lam),
+        rr.send_columns(f"{self.label}/costate", indexes=_index(t_ns, k), columns=rr.Scalars.columns(scalars=lam),
                         recording=self.rec)
 
     def send(self, run: RunLog) -> None:
@@ -129,10 +133,7 @@ class RunSeries:
         if not np.isfinite(self._Ts):
             self._Ts = run.Ts
         label, rec = self.label, self.rec
-        index = [
-            rr.TimeColumn(TIMELINE, duration=run.t_ns.astype("timedelta64[ns]")),
-            rr.TimeColumn("sample", sequence=run.k),
-        ]
+        index = _index(run.t_ns, run.k)
 
         def scalars(path: str, values: np.ndarray) -> None:
             rr.send_columns(f"{label}/{path}", indexes=index, columns=rr.Scalars.columns(scalars=values),
@@ -215,8 +216,7 @@ class RunSeries:
         counts = np.asarray(counts, dtype=np.int64)
         rr.send_columns(
             f"{self.label}/phase/fan",
-            indexes=[rr.TimeColumn(TIMELINE, duration=run.t_ns[at].astype("timedelta64[ns]")),
-                     rr.TimeColumn("sample", sequence=run.k[at])],
+            indexes=_index(run.t_ns[at], run.k[at]),
             columns=rr.LineStrips2D.columns(strips=strips, colors=colors).partition(counts),
             recording=self.rec,
         )
@@ -307,8 +307,7 @@ class RunSeries:
         (k0, t0), (k1, t1) = self._first, self._last
         rr.send_columns(
             f"{self.label}/Ts",
-            indexes=[rr.TimeColumn(TIMELINE, duration=np.array([t0, t1]).astype("timedelta64[ns]")),
-                     rr.TimeColumn("sample", sequence=[k0, k1])],
+            indexes=_index(np.array([t0, t1]), np.array([k0, k1])),
             columns=rr.Scalars.columns(scalars=np.full(2, self._Ts * 1e3)),
             recording=self.rec,
         )
