@@ -118,6 +118,10 @@ def test_other_runs_are_invisible():
     other = NodeSession(run_b, "plant", TransportConfig(), connect=[f"tcp/127.0.0.1:{port}"])
     with listener, other:
         pub = other.publisher("PlantState", required=False)
-        time.sleep(0.3)
+        # Linked first, so that nothing arriving means the run kept it out, not a missing link.
+        other_zid, deadline = str(other._session.info.zid()), time.monotonic() + 30
+        while other_zid not in {str(z) for z in listener._session.info.peers_zid()}:
+            assert time.monotonic() < deadline, "the two sessions never linked"
+            time.sleep(0.02)
         pub.put(messages.PlantState(run_id=run_b, k=0).SerializeToString())
         assert listener.receive(0.5) is None
