@@ -44,6 +44,13 @@ class SolveTimeStats:
             return cls(*(np.nan,) * 5)
         return cls(float(s.mean()), float(np.median(s)), float(np.percentile(s, 99)), float(s.max()), float(s.std()))
 
+    @property
+    def in_words(self) -> str:
+        """The statistics as ``cosim run`` and ``cosim inspect`` print them, in microseconds."""
+        us = 1e6
+        return (f"median {self.median * us:.1f} us, p99 {self.p99 * us:.1f} us, max {self.max * us:.1f} us "
+                f"(mean {self.mean * us:.1f} us)")
+
 
 def tracking_errors(x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
     """``||x_k - x_ref(t_k)||`` per sample, shape (K,), from ``x`` and ``x_ref`` (K, nx)."""

@@ -14,6 +14,7 @@ import pytest
 import cosim
 from controller import make_controller
 from controller.closed_loop import simulate
+from cosim.cli import main as cli
 from cosim.log.reader import read_log
 from cosim.scenario import load_scenario
 from cosim.service.launch import node_commands
@@ -126,10 +127,23 @@ def test_kill_9_of_the_controller_stops_the_others(tmp_path):
     assert np.array_equal(run.x[: n], ref.x[: n]) and np.array_equal(run.u[:n], ref.u[:n])
 
 
+def test_a_real_time_summary_counts_every_state_as_solved_or_skipped(tmp_path):
+    # At Ts = 1 ms on a loaded machine the controller often finds a newer state queued; whether
+    # or not it did here, the states it solved and those it skipped add up to the run's samples.
+    scenario = load_scenario(None, {"run.duration": 0.2, "run.mode": "realtime"})
+    summary = cosim.run(scenario, log=tmp_path / "run.mcap", progress=False)
+    assert summary.ok, summary.reason
+    assert summary.samples + summary.skipped == 200
+    assert summary.samples == int(np.count_nonzero(read_log(summary.log).controlled))
+    line = f"skipped states    {summary.skipped} (real time: the controller solved a newer state instead)"
+    assert (line in summary.to_text()) == (summary.skipped > 0)
+    assert json.loads(summary.to_json())["skipped"] == summary.skipped
+
+
 # The paper's Gaussian penalty in fast mode cuts through the disk from (40, 40); from the
 # reference's start (110, 50) the path never comes near it.
 @pytest.mark.parametrize("x0, enters", [([40.0, 40.0], True), ([110.0, 50.0], False)], ids=["through", "clear"])
-def test_the_summary_says_in_words_which_constraint_was_entered_and_for_how_long(tmp_path, x0, enters):
+def test_the_summary_says_in_words_which_constraint_was_entered_and_for_how_long(tmp_path, capsys, x0, enters):
     scenario = load_scenario("paper", {"run.duration": 0.2, "run.x0": x0, "controller.solver.mode": "fast"})
     summary = cosim.run(scenario, log=tmp_path / "run.mcap", progress=False)
     log = read_log(summary.log)
@@ -142,4 +156,10 @@ def test_the_summary_says_in_words_which_constraint_was_entered_and_for_how_long
     else:
         assert f"disk              kept out: min margin {disk.margin:.3g}" in text
     assert "plant             Python model plants.lotka_volterra:LotkaVolterra" in text
+    # `cosim inspect` of the log says the same, in the same words and units.
+    assert cli(["inspect", str(summary.log)]) == 0
+    inspected = capsys.readouterr().out.splitlines()
+    for label in ("disk", "solve time"):
+        (line,) = [line.strip() for line in text.splitlines() if line.strip().startswith(label)]
+        assert line in [printed.strip() for printed in inspected], (line, inspected)
     assert json.loads(summary.to_json())["constraints"] == [{"name": "disk", "margin": disk.margin, "violations": inside}]

@@ -109,7 +109,6 @@ def _uncertainty(run: RunLog, resolved: dict[str, Any]) -> dict[str, Any]:
 def format_summary(summary: LogSummary, given: bool = False) -> str:
     """The text ``cosim inspect`` prints."""
     ms, m = 1e3, summary.metrics
-    s = m.solve_time
     lines = [
         f"run id            {summary.run_id}",
         f"started           {summary.start_time} on {summary.host}",
@@ -121,7 +120,7 @@ def format_summary(summary: LogSummary, given: bool = False) -> str:
         f"tracking error    {m.tracking_error:.6g} (mean |x - x_ref|)",
         *(f"{c.name:<17} {c.verdict}" for c in m.constraints),
         *([f"predicted paths   {m.predicted_verdict}"] if m.constraints and m.predicted_verdict else []),
-        f"solve time [ms]   mean {s.mean * ms:.4g}  median {s.median * ms:.4g}  p99 {s.p99 * ms:.4g}  max {s.max * ms:.4g}",
+        f"solve time        {m.solve_time.in_words}",
         f"solver status     {', '.join(f'{k}: {v}' for k, v in m.statuses.items())}",
         f"fallbacks         {m.fallbacks}",
         f"deadline misses   {m.deadline_misses}",

@@ -36,6 +36,8 @@ class RunSummary:
         Tracking error, constraint margin, solve times [s], fallbacks, misses, from the log.
     rejected : int
         Messages rejected by all nodes (another run, an unexpected k, undecodable).
+    skipped : int
+        Real time: states the controller logged but did not solve, a newer one being queued.
     reason : str
         How it ended, in words: each failing node's own cause once, or the plant's "completed".
     """
@@ -50,6 +52,7 @@ class RunSummary:
     samples_per_s: float
     metrics: RunMetrics
     rejected: int
+    skipped: int
     reason: str
 
     @property
@@ -64,8 +67,7 @@ class RunSummary:
 
     def to_text(self) -> str:
         """The summary as a few lines for a terminal."""
-        m, us = self.metrics, 1e6
-        s = m.solve_time
+        m = self.metrics
         lines = [
             f"run {self.run_id} completed" if self.ok else f"run {self.run_id} FAILED: {self.reason}",
             f"  plant             {self.plant}",
@@ -74,11 +76,12 @@ class RunSummary:
             f"  tracking error    {m.tracking_error:.6g} (mean |x - x_ref|)",
             *(f"  {c.name:<17} {c.verdict}" for c in m.constraints),
             *([f"  predicted paths   {m.predicted_verdict}"] if m.constraints and m.predicted_verdict else []),
-            f"  solve time        median {s.median * us:.1f} us, p99 {s.p99 * us:.1f} us, max {s.max * us:.1f} us "
-            f"(mean {s.mean * us:.1f} us)",
+            f"  solve time        {m.solve_time.in_words}",
             f"  fallbacks         {m.fallbacks}",
             f"  deadline misses   {m.deadline_misses}",
             f"  rejected messages {self.rejected}",
+            *([f"  skipped states    {self.skipped} (real time: the controller solved a newer state instead)"]
+              if self.skipped else []),
             f"  log               {self.log}",
             f"  replay with       {self.replay}",
         ]
@@ -136,5 +139,6 @@ def summarize(run_id: str, plant: str, log_path: Path, results: dict[str, NodeRe
     return RunSummary(
         ok=ok, run_id=run_id, plant=plant, log=str(log_path), replay=f"cosim replay {log_path}", wall_s=wall, total_s=total_s,
         samples_per_s=metrics.samples / wall if wall > 0 else 0.0, metrics=metrics,
-        rejected=sum(r.rejected for r in results.values() if r is not None), reason=reason,
+        rejected=sum(r.rejected for r in results.values() if r is not None),
+        skipped=sum(r.skipped for r in results.values() if r is not None), reason=reason,
     )
