@@ -7,11 +7,8 @@ import os
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # Ray on 127.0.0.1 only; read when Ray is imported
 
 import textwrap  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
 
 import numpy as np  # noqa: E402
-import psutil  # noqa: E402
 import pytest  # noqa: E402
 from ray.cluster_utils import Cluster  # noqa: E402
 
@@ -63,41 +60,3 @@ def test_a_sweep_through_ray_client(cluster, tmp_path):
         '"run.x0" = [[40, 40], [30, 45], [60, 50], [50, 60], [45, 35], [35, 55]]', '"run.x0" = [[40, 40], [30, 45]]'))
     result = run_sweep(tmp_path / "sweep.toml", address=f"ray://127.0.0.1:{port}", root=tmp_path / "sweeps")
     check_rows_and_logs(result, 2)
-
-
-def _kill_client_server_once_a_run_executes(gcs_address: str, killed: list[int]) -> None:
-    """Kill this cluster's per-client Ray Client server while one of its workers runs a task."""
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline:
-        mine = [p for p in psutil.process_iter(["name", "cmdline"]) if gcs_address in " ".join(p.info["cmdline"] or [])]
-        running = False
-        for raylet in (p for p in mine if p.info["name"] == "raylet"):
-            try:
-                running |= any("ray::_call" in child.name() for child in raylet.children(recursive=True))
-            except psutil.Error:  # a worker came or went while it was listed
-                pass
-        servers = [p for p in mine if "specific-server" in " ".join(p.info["cmdline"] or [])]
-        if running and servers:
-            for server in servers:
-                server.kill()
-                killed.append(server.pid)
-            return
-        time.sleep(0.05)
-
-
-def test_a_sweep_through_ray_client_reconnects_when_its_connection_is_lost(cluster, tmp_path, capfd):
-    two, port = cluster
-    (tmp_path / "sweep.toml").write_text(textwrap.dedent(SWEEP).replace("duration = 0.05", "duration = 0.5")
-                                         .replace(", [45, 35], [35, 55]]", "]"))
-    killed: list[int] = []
-    killer = threading.Thread(target=_kill_client_server_once_a_run_executes, args=(two.address, killed), daemon=True)
-    killer.start()
-    result = run_sweep(tmp_path / "sweep.toml", address=f"ray://127.0.0.1:{port}", root=tmp_path / "sweeps")
-    killer.join(timeout=60)
-    assert killed, "the client server was never killed"
-    err = capfd.readouterr().err
-    assert f"the Ray Client connection to ray://127.0.0.1:{port} was lost" in err, err[-2000:]
-    assert [row["status"] for row in result.rows] == ["ok"] * 4
-    for row in result.rows:
-        log = read_log(result.folder / row["log"])
-        assert log.run_id == row["run_id"] and log.samples == 501 and np.array_equal(log.x[0], row["run.x0"])

@@ -27,7 +27,6 @@ import importlib
 import os
 import pickle
 import secrets
-import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -39,9 +38,6 @@ POLL_S = 0.2
 STARTS = 3
 #: The resource Ray gives the head node alone.
 HEAD = "node:__internal_head__"
-#: Times a sweep through Ray Client reconnects after its connection was lost mid-sweep (seen
-#: at load 10 on 2 cores: the proxy's socket to the per-client server closed, 1 suite in 16).
-RECONNECTS = 3
 
 
 @dataclass(frozen=True)
@@ -180,32 +176,27 @@ class Engine:
         self._attempts: Any = None
 
     def __enter__(self) -> Engine:
-        self._ray = _import_ray(self.address is None)
-        if not self._ray.is_initialized():
-            self._connect()
+        ray = self._ray = _import_ray(self.address is None)
+        if not ray.is_initialized():
+            options: dict[str, Any] = {"log_to_driver": False, "runtime_env": self.runtime_env}
+            if self.address is None:
+                # "local": a new Ray of our own, even where another one runs on this host (ray.init
+                # would join it: another sweep, a test's cluster, a second suite at once).
+                options |= {"address": "local", "num_cpus": self.workers or os.cpu_count() or 1,
+                            "include_dashboard": False, "_node_ip_address": "127.0.0.1"}
+            else:
+                options["address"] = self.address
+            for start in range(STARTS):
+                try:
+                    ray.init(**options)
+                    break
+                except Exception as exc:  # noqa: BLE001 - Ray raises a bare Exception when its node misses its start
+                    ray.shutdown()  # a failed start or connection leaves no half-made session behind
+                    if not _passing(exc, self.address) or start == STARTS - 1:
+                        raise
             self._started = True
-        self._attempts = _attempt_counter(self._ray)
+        self._attempts = _attempt_counter(ray)
         return self
-
-    def _connect(self) -> None:
-        """Start or join Ray, trying again where a failure may pass (:func:`_passing`)."""
-        ray = self._ray
-        options: dict[str, Any] = {"log_to_driver": False, "runtime_env": self.runtime_env}
-        if self.address is None:
-            # "local": a new Ray of our own, even where another one runs on this host (ray.init
-            # would join it: another sweep, a test's cluster, a second suite at once).
-            options |= {"address": "local", "num_cpus": self.workers or os.cpu_count() or 1,
-                        "include_dashboard": False, "_node_ip_address": "127.0.0.1"}
-        else:
-            options["address"] = self.address
-        for start in range(STARTS):
-            try:
-                ray.init(**options)
-                break
-            except Exception as exc:  # noqa: BLE001 - Ray raises a bare Exception when its node misses its start
-                ray.shutdown()  # a failed start or connection leaves no half-made session behind
-                if not _passing(exc, self.address) or start == STARTS - 1:
-                    raise
 
     def __exit__(self, *exc: object) -> None:
         self.cancel()
@@ -237,68 +228,41 @@ class Engine:
         ``results`` has one entry per item, in the batch's order: ``fn``'s return value, or
         :class:`Lost` for every item when Ray gave up on the task (placement None). With
         ``raise_errors``, an exception raised by ``fn`` propagates instead (Ray's error is
-        an instance of the original exception's class). Through Ray Client (``ray://``) a
-        connection lost mid-sweep is made again, at most :data:`RECONNECTS` times, and the
-        batches not yet done are submitted again (a batch's runs are seeded: the same rows).
+        an instance of the original exception's class).
         """
-        import grpc  # Ray's dependency: a Ray Client connection lost mid-call raises its RpcError
-
-        name, token = function_name(fn), secrets.token_hex(8)
-        remote = self._ray.remote(num_cpus=1)(_call).options(max_retries=retries, retry_exceptions=False)
+        ray, name, token = self._ray, function_name(fn), secrets.token_hex(8)
+        remote = ray.remote(num_cpus=1)(_call).options(max_retries=retries, retry_exceptions=False)
         # More in flight than run at once keeps every worker fed; a cluster capped by
         # --workers gets exactly that many.
         limit = self.concurrency if self.address is not None and self.workers is not None else 2 * self.concurrency
         queue = iter(enumerate(batches))
         sizes: dict[int, int] = {}
-        payloads: dict[int, bytes] = {}  # the pickled items of each batch not yet done
-        again: list[int] = []  # batches to submit again after a reconnection
-        reconnects, exhausted = 0, False
-        while again or not exhausted or self._pending:
-            done = []
-            try:
-                while again or (not exhausted and len(self._pending) < limit):
-                    if again:
-                        index = again.pop()
-                    elif (item := next(queue, None)) is None:
-                        exhausted = True
-                        break
-                    else:
-                        index, batch = item
-                        sizes[index] = len(batch)
-                        payloads[index] = pickle.dumps(list(batch), protocol=pickle.HIGHEST_PROTOCOL)
-                    self._pending[remote.remote(name, payloads[index], self._attempts, (token, index))] = index
-                if not self._pending:
+        exhausted = False
+        while not exhausted or self._pending:
+            while not exhausted and len(self._pending) < limit:
+                item = next(queue, None)
+                if item is None:
+                    exhausted = True
                     break
-                ready, _ = self._ray.wait(list(self._pending), num_returns=1, timeout=POLL_S)
-                for ref in ready:
-                    index = self._pending.pop(ref)
-                    try:
-                        placement, results = self._ray.get(ref)
-                    except self._ray.exceptions.RayError as exc:
-                        if raise_errors and isinstance(exc, self._ray.exceptions.RayTaskError):
-                            raise
-                        message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-                        done.append((index, None, [Lost(f"{type(exc).__name__}: {message}")] * sizes[index]))
-                    else:
-                        done.append((index, placement, results))
-            except (ConnectionError, grpc.RpcError) as exc:
-                lost = (self.address or "").startswith("ray://") and not isinstance(exc, self._ray.exceptions.RayError)
-                if not lost or reconnects == RECONNECTS:  # a task's own ConnectionError is a RayError too
-                    raise
-                reconnects += 1
-                again = sorted({*again, *self._pending.values()}, reverse=True)
-                self._pending = {}
-                why = exc.details() if isinstance(exc, grpc.Call) else str(exc).strip().splitlines()[0]
-                print(f"cosim sweep: the Ray Client connection to {self.address} was lost ({why[:200]}); "
-                      f"reconnecting, {len(again)} batches of runs not done are submitted again",
-                      file=sys.stderr, flush=True)
-                self._ray.shutdown()
-                self._connect()
-                self._attempts = _attempt_counter(self._ray)
-                remote = self._ray.remote(num_cpus=1)(_call).options(max_retries=retries, retry_exceptions=False)
-            for index, placement, results in done:
-                del sizes[index], payloads[index]
-                yield index, placement, results
+                index, batch = item
+                sizes[index] = len(batch)
+                items = pickle.dumps(list(batch), protocol=pickle.HIGHEST_PROTOCOL)
+                self._pending[remote.remote(name, items, self._attempts, (token, index))] = index
+            if not self._pending:
+                break
+            ready, _ = ray.wait(list(self._pending), num_returns=1, timeout=POLL_S)
+            for ref in ready:
+                index = self._pending.pop(ref)
+                try:
+                    placement, results = ray.get(ref)
+                except ray.exceptions.RayError as exc:
+                    if raise_errors and isinstance(exc, ray.exceptions.RayTaskError):
+                        raise
+                    message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                    yield index, None, [Lost(f"{type(exc).__name__}: {message}")] * sizes.pop(index)
+                else:
+                    sizes.pop(index)
+                    yield index, placement, results
 
     def cancel(self) -> None:
         """Cancel every task still queued or running (force: their worker processes are killed)."""
