@@ -156,6 +156,18 @@ class RunMetrics:
             return f"kept out: min margin {self.predicted_margin:.3g}"
         return f"ENTERED: min margin {self.predicted_margin:.3g}, {self.predicted_violations} predictions inside"
 
+    @property
+    def in_words(self) -> list[str]:
+        """Tracking error, each constraint's verdict, the predicted paths' and the solve times, a
+        line each, as ``cosim run`` and ``cosim inspect`` print them (labels padded to 17)."""
+        labelled = [
+            ("tracking error", f"{self.tracking_error:.6g} (mean |x - x_ref|)"),
+            *((c.name, c.verdict) for c in self.constraints),
+            *([("predicted paths", self.predicted_verdict)] if self.constraints and self.predicted_verdict else []),
+            ("solve time", self.solve_time.in_words),
+        ]
+        return [f"{label:<17} {text}" for label, text in labelled]
+
     @classmethod
     def empty(cls) -> RunMetrics:
         """The metrics of a run that logged no sample (all statistics NaN)."""

@@ -73,10 +73,7 @@ class RunSummary:
             f"  plant             {self.plant}",
             f"  samples           {m.samples} in {self.wall_s:.3f} s ({self.samples_per_s:.0f} samples/s; "
             f"{self.total_s:.2f} s with process start)",
-            f"  tracking error    {m.tracking_error:.6g} (mean |x - x_ref|)",
-            *(f"  {c.name:<17} {c.verdict}" for c in m.constraints),
-            *([f"  predicted paths   {m.predicted_verdict}"] if m.constraints and m.predicted_verdict else []),
-            f"  solve time        {m.solve_time.in_words}",
+            *(f"  {line}" for line in m.in_words),
             f"  fallbacks         {m.fallbacks}",
             f"  deadline misses   {m.deadline_misses}",
             f"  rejected messages {self.rejected}",
