@@ -1,20 +1,27 @@
 """``cosim sweep`` on a two-node Ray cluster on this machine (127.0.0.1): runs land on both
-nodes and every log reaches the driver's folder; the same through Ray Client (``ray://``)."""
+nodes and every log reaches the driver's folder; the same through Ray Client (``ray://``); a sweep
+left early (Ctrl-C) ends its tasks on every node."""
 from __future__ import annotations
 
 import os
 
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # Ray on 127.0.0.1 only; read when Ray is imported
 
+import _thread  # noqa: E402
 import textwrap  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
 
 import numpy as np  # noqa: E402
+import psutil  # noqa: E402
 import pytest  # noqa: E402
+from ray._private import ray_constants  # noqa: E402
 from ray.cluster_utils import Cluster  # noqa: E402
 
 from cosim.log.reader import read_log  # noqa: E402
 from cosim.service.transport import free_port  # noqa: E402
 from cosim.sweep import run_sweep  # noqa: E402
+from cosim.sweep.engine import Engine  # noqa: E402
 
 SWEEP = """
     scenario = "paper"
@@ -60,3 +67,50 @@ def test_a_sweep_through_ray_client(cluster, tmp_path):
         '"run.x0" = [[40, 40], [30, 45], [60, 50], [50, 60], [45, 35], [35, 55]]', '"run.x0" = [[40, 40], [30, 45]]'))
     result = run_sweep(tmp_path / "sweep.toml", address=f"ray://127.0.0.1:{port}", root=tmp_path / "sweeps")
     check_rows_and_logs(result, 2)
+
+
+def running_tasks(two) -> list[psutil.Process]:
+    """The cluster's worker processes executing a sweep task (Ray titles them ``ray::_call``)."""
+    found = []
+    for node in [two.head_node, *two.worker_nodes]:
+        raylet = psutil.Process(node.all_processes[ray_constants.PROCESS_TYPE_RAYLET][0].process.pid)
+        for worker in raylet.children(recursive=True):
+            try:
+                if worker.cmdline()[:1] and worker.cmdline()[0].startswith("ray::_call"):
+                    found.append(worker)
+            except psutil.Error:  # it ended while it was listed
+                continue
+    return found
+
+
+def alive(processes: list[psutil.Process]) -> list[psutil.Process]:
+    """Those still running (a zombie has ended: only its exit status waits to be read)."""
+    def running(process: psutil.Process) -> bool:
+        try:
+            return process.is_running() and process.status() != psutil.STATUS_ZOMBIE
+        except psutil.NoSuchProcess:
+            return False
+
+    return [p for p in processes if running(p)]
+
+
+def test_a_sweep_left_early_ends_its_tasks_on_every_node(cluster):
+    two, _ = cluster
+    seen: list[list[psutil.Process]] = []
+
+    def ctrl_c_once_both_nodes_run_a_task() -> None:
+        deadline = time.monotonic() + 300
+        while len(tasks := running_tasks(two)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        seen.append(tasks)
+        _thread.interrupt_main()  # what Ctrl-C does: KeyboardInterrupt in the main thread
+
+    threading.Thread(target=ctrl_c_once_both_nodes_run_a_task, daemon=True).start()
+    with pytest.raises(KeyboardInterrupt), Engine(address=two.address) as engine:
+        for _ in engine.map_unordered(time.sleep, [[600.0], [600.0]]):  # two tasks that would run 10 min
+            pass
+    assert len(seen[0]) == 2
+    deadline = time.monotonic() + 120
+    while alive(seen[0]) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not alive(seen[0]), [p.cmdline() for p in alive(seen[0])]

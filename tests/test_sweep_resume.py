@@ -44,7 +44,7 @@ def test_ctrl_c_keeps_the_finished_rows_and_resume_runs_only_the_missing_ones(tm
     sweep.send_signal(signal.SIGINT)
     _, err = sweep.communicate(timeout=STOP_CAP_S)
     folder = next(root.iterdir())
-    assert sweep.returncode == 130 and f"cosim sweep --resume {folder}" in err
+    assert sweep.returncode == 130 and f"cosim sweep --resume {folder}" in err, err[-3000:]
     kept = {row["run_id"]: row for row in read_results(folder)}
     assert 0 < len(kept) < len(X0) and all(row["status"] == "ok" for row in kept.values())
     assert sorted(p.stem for p in (folder / "runs").glob("*.mcap")) == sorted(kept)  # each kept row's log, no more

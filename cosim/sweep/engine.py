@@ -14,7 +14,9 @@ number. Tasks in flight are bounded, so the driver's memory does not grow with t
 of runs. A task whose worker process or node died is retried by Ray (``max_retries``); an
 attempt counter (a small actor on the head node) tells which attempt succeeded. A task
 that still fails yields :class:`Lost` results. Leaving the ``with`` block early (Ctrl-C, an
-error) cancels every task still queued or running, and a local Ray is shut down.
+error) ends every task still queued or running: a session the engine started or joined is shut
+down, which ends its job, and Ray kills the job's workers; in a session that was already
+initialised (left running) the tasks are cancelled.
 
 Measured here (2 shared cores, Ray 2.61, load average 12-38 from other jobs): ``ray.init``
 12-20 s; a worker's first task seconds more (a Python process, the package imported, the
@@ -199,11 +201,17 @@ class Engine:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.cancel()
-        if self._started:
-            self._ray.shutdown()
-            self._started = False
-            _COUNTER.clear()
+        if not self._started:
+            self.cancel()
+            return
+        # No ray.cancel before the shutdown, which kills the tasks' workers anyway: in Ray 2.61
+        # a force-cancel that races a task finishing at that moment aborts the driver
+        # ("Check failed: it != submissible_tasks_.end()", ray-project/ray#54798). Seen on a
+        # Ctrl-C at load 14: the process died before the sweep's table was written.
+        self._pending = {}
+        self._ray.shutdown()
+        self._started = False
+        _COUNTER.clear()
 
     @property
     def cpus(self) -> int:
@@ -265,7 +273,10 @@ class Engine:
                     yield index, placement, results
 
     def cancel(self) -> None:
-        """Cancel every task still queued or running (force: their worker processes are killed)."""
+        """Cancel every task still queued or running (force: their worker processes are killed).
+
+        For a session this engine did not start, where a shutdown would not end the tasks.
+        """
         pending, self._pending = list(self._pending), {}
         for ref in pending:
             try:
