@@ -94,7 +94,8 @@ class _Proc:
         for line in stream:
             self.lines.append(line.rstrip())
 
-    def wait_line(self, text: str) -> str:
+    def wait_line(self, text: str, others: dict[str, _Proc] | None = None) -> str:
+        """The first line holding ``text``; a failure also shows the last lines of ``others``."""
         deadline = time.monotonic() + CAP_S
         while time.monotonic() < deadline:
             found = [line for line in self.lines if text in line]
@@ -102,7 +103,8 @@ class _Proc:
                 return found[0]
             assert self.process.poll() is None or any(text in line for line in self.lines), self.lines[-20:]
             time.sleep(0.02)
-        raise AssertionError(f"no line with {text!r} within {CAP_S} s: {self.lines[-20:]}")
+        context = {name: proc.lines[-10:] for name, proc in (others or {}).items()}
+        raise AssertionError(f"no line with {text!r} within {CAP_S} s: {self.lines[-20:]}; the others said {context}")
 
     def wait(self) -> int:
         rc = self.process.wait(timeout=CAP_S)
@@ -206,7 +208,7 @@ def test_a_viewer_attached_mid_run_holds_every_sample_from_its_attach_point_on(t
         # Every node's endpoint: with one, zenoh's gossip did not link the controller 1 run in 7
         # beside a test suite (the hint for that case: the next test).
         viewer = _viewer(run_id, [f"tcp/127.0.0.1:{port}" for port in ports.values()], out)
-        first = int(viewer.wait_line("viewer: showing run").rsplit(" ", 1)[1])
+        first = int(viewer.wait_line("viewer: showing run", procs).rsplit(" ", 1)[1])
         assert first > 0
         time.sleep(0.5)
         procs["plant"].process.send_signal(signal.SIGTERM)  # end the run: a finished log
@@ -235,7 +237,7 @@ def test_a_viewer_linked_to_the_run_but_not_to_its_controller_says_whose_endpoin
     try:
         recorder.wait_line("waiting for the")
         viewer = _viewer(run_id, [f"tcp/127.0.0.1:{port}"], tmp_path / "live.rrd")
-        hint = viewer.wait_line("but not to its controller")
+        hint = viewer.wait_line("but not to its controller", {"recorder": recorder})
         assert f"linked to the recorder node of run {run_id}" in hint and "--connect" in hint
     finally:
         for proc in [recorder, *([viewer] if viewer else [])]:
@@ -248,7 +250,7 @@ def test_kill_9_of_the_viewer_changes_nothing_for_the_run(tmp_path):
     procs, ports = _start_run(tmp_path, duration, True, run_id)  # the viewer is in the barrier: it sees the run
     viewer = _viewer(run_id, [f"tcp/127.0.0.1:{p}" for p in ports.values()], tmp_path / "live.rrd")
     try:
-        viewer.wait_line("viewer: showing run")
+        viewer.wait_line("viewer: showing run", procs)
         viewer.process.send_signal(signal.SIGKILL)
         viewer.wait()
         codes = _finish(procs)
