@@ -15,8 +15,8 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 import psutil  # noqa: E402
 import pytest  # noqa: E402
-from ray._private import ray_constants  # noqa: E402
 from ray.cluster_utils import Cluster  # noqa: E402
+from ray_tasks import executing_tasks  # noqa: E402
 
 from cosim.log.reader import read_log  # noqa: E402
 from cosim.service.transport import free_port  # noqa: E402
@@ -69,20 +69,6 @@ def test_a_sweep_through_ray_client(cluster, tmp_path):
     check_rows_and_logs(result, 2)
 
 
-def running_tasks(two) -> list[psutil.Process]:
-    """The cluster's worker processes executing a sweep task (Ray titles them ``ray::_call``)."""
-    found = []
-    for node in [two.head_node, *two.worker_nodes]:
-        raylet = psutil.Process(node.all_processes[ray_constants.PROCESS_TYPE_RAYLET][0].process.pid)
-        for worker in raylet.children(recursive=True):
-            try:
-                if worker.cmdline()[:1] and worker.cmdline()[0].startswith("ray::_call"):
-                    found.append(worker)
-            except psutil.Error:  # it ended while it was listed
-                continue
-    return found
-
-
 def alive(processes: list[psutil.Process]) -> list[psutil.Process]:
     """Those still running (a zombie has ended: only its exit status waits to be read)."""
     def running(process: psutil.Process) -> bool:
@@ -100,7 +86,9 @@ def test_a_sweep_left_early_ends_its_tasks_on_every_node(cluster):
 
     def ctrl_c_once_both_nodes_run_a_task() -> None:
         deadline = time.monotonic() + 300
-        while len(tasks := running_tasks(two)) < 2 and time.monotonic() < deadline:
+        nodes = [two.head_node, *two.worker_nodes]
+        while len(tasks := [task for node in nodes for task in executing_tasks(node)]) < 2 \
+                and time.monotonic() < deadline:
             time.sleep(0.05)
         seen.append(tasks)
         _thread.interrupt_main()  # what Ctrl-C does: KeyboardInterrupt in the main thread

@@ -10,9 +10,8 @@ import textwrap  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 
-import psutil  # noqa: E402
-from ray._private import ray_constants  # noqa: E402
 from ray.cluster_utils import Cluster  # noqa: E402
+from ray_tasks import executing_tasks  # noqa: E402
 
 import cosim  # noqa: E402
 from cosim.sweep import run_sweep  # noqa: E402
@@ -24,19 +23,6 @@ FIRST_ROW_CAP_S, SWEEP_CAP_S = 300.0, 600.0
 #: A run takes the node down with it only if it is in flight when the node goes: a run can end
 #: in the moment between seeing it busy and removing the node; then the sweep is made again.
 ATTEMPTS = 3
-
-
-def _executing_a_run(node) -> bool:
-    """True while a Ray worker of ``node`` executes a task (Ray titles it ``ray::_call``, the
-    sweep's task function; an idle worker ``ray::IDLE``)."""
-    raylet = psutil.Process(node.all_processes[ray_constants.PROCESS_TYPE_RAYLET][0].process.pid)
-    for worker in raylet.children(recursive=True):
-        try:
-            if worker.cmdline()[:1] and worker.cmdline()[0].startswith("ray::_call"):
-                return True
-        except psutil.Error:
-            continue
-    return False
 
 
 def _sweep_losing_a_node(folder) -> tuple[list[dict], str]:
@@ -61,7 +47,7 @@ def _sweep_losing_a_node(folder) -> tuple[list[dict], str]:
         sweep.start()
         deadline = time.monotonic() + FIRST_ROW_CAP_S
         # A run has finished (its part is written), and the doomed node is in the middle of one.
-        while not (list(root.glob("*/parts/part-*.parquet")) and _executing_a_run(doomed)):
+        while not (list(root.glob("*/parts/part-*.parquet")) and executing_tasks(doomed)):
             assert sweep.is_alive() and time.monotonic() < deadline
             time.sleep(0.01)
         cluster.remove_node(doomed, allow_graceful=False)
