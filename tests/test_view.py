@@ -244,6 +244,17 @@ def test_a_viewer_linked_to_the_run_but_not_to_its_controller_says_whose_endpoin
             proc.kill()
 
 
+def test_nodes_waiting_only_for_the_viewer_say_so(tmp_path):
+    procs, _ = _start_run(tmp_path, 0.1, True, "awaitv" + os.urandom(3).hex())
+    try:
+        procs["recorder"].wait_line("waiting for the viewer node of run", procs)
+    finally:
+        for proc in procs.values():
+            proc.kill()
+    said = [line for proc in procs.values() for line in proc.lines if "waiting for the" in line]
+    assert not [line for line in said if "waiting for the  node" in line], said  # once: the viewer went unnamed
+
+
 def test_kill_9_of_the_viewer_changes_nothing_for_the_run(tmp_path):
     run_id = "kill9v" + os.urandom(3).hex()
     duration = 2.0

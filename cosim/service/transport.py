@@ -446,7 +446,7 @@ class NodeSession:
                 self._query_liveliness()
                 next_query = now + 5 * HELLO_S
             if report is not None and now >= next_report and (missing or unseen):
-                report([p for p in self.peers if p in missing or p in unseen], now - start)
+                report([p for p in awaited if p in missing or p in unseen], now - start)
                 next_report = now + report_every_s
             if now >= deadline:
                 if missing or unseen:
