@@ -252,7 +252,7 @@ def test_nodes_waiting_only_for_the_viewer_say_so(tmp_path):
         for proc in procs.values():
             proc.kill()
     said = [line for proc in procs.values() for line in proc.lines if "waiting for the" in line]
-    assert not [line for line in said if "waiting for the  node" in line], said  # once: the viewer went unnamed
+    assert not [line for line in said if "waiting for the  node" in line], said  # the viewer was once left unnamed
 
 
 def test_kill_9_of_the_viewer_changes_nothing_for_the_run(tmp_path):

@@ -445,12 +445,12 @@ class NodeSession:
             if unseen and not missing and now >= next_query:
                 self._query_liveliness()
                 next_query = now + 5 * HELLO_S
-            if report is not None and now >= next_report and (missing or unseen):
-                report([p for p in awaited if p in missing or p in unseen], now - start)
+            absent = [p for p in awaited if p in missing or p in unseen]
+            if report is not None and now >= next_report and absent:
+                report(absent, now - start)
                 next_report = now + report_every_s
             if now >= deadline:
-                if missing or unseen:
-                    absent = [p for p in awaited if p in missing or p in unseen]
+                if absent:
                     raise WaitTimeout(
                         f"{self.name}: no {', '.join(absent)} node of run {self.run_id} appeared within "
                         f"{timeout_s:g} s; start it with the same --run-id and check --listen/--connect"
