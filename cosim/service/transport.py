@@ -333,6 +333,11 @@ class NodeSession:
             self._publishers.append(wrapped)
         return wrapped
 
+    @property
+    def announced(self) -> bool:
+        """True once :meth:`announce` declared the liveliness token."""
+        return self._token is not None
+
     def announce(self) -> None:
         """Declare this node's liveliness token (after its subscribers and publishers)."""
         if self._token is None:

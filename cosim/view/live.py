@@ -4,7 +4,8 @@ One more subscriber on ``cosim/<run>/**``: it publishes nothing, is no peer of t
 nodes (they never wait for it, and its loss - ``kill -9`` included - ends nothing) and
 joins or leaves at any time. Only when the run's nodes are started with
 ``--wait-for-viewer`` (``cosim run --view --from-start``) does their start barrier also wait
-for its liveliness token, so it sees sample 0. It runs off the run's loop
+for its liveliness token, so it sees sample 0; the viewer declares it once it has the run's
+description (the scenario, whose constraint disks it draws). It runs off the run's loop
 (:func:`cosim.view.sinks.off_the_loop`: nice +10, the recorder's CPU).
 
 Each loop drains what zenoh received (decoded by :mod:`cosim.messages` in :func:`take`),
@@ -59,7 +60,9 @@ MAX_EVERY = 64
 SUMMARY_S = 1.0
 #: The run's description is asked for again this often until a node answers [s] ...
 ASK_EVERY_S = 0.2
-#: ... and the rows wait for it at most this long after the first sample [s].
+#: ... and the rows wait for it at most this long after the first sample, the viewer's
+#: liveliness token (which nodes started with ``--wait-for-viewer`` await) this long after
+#: the first node is seen [s].
 INFO_WAIT_S = 3.0
 #: A viewer that sees nodes of the run but not the controller (whose batches it shows) says so
 #: after this long [s]: zenoh's gossip was seen not to link a late peer on a loaded machine.
@@ -282,11 +285,11 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
     metadata: dict[str, dict[str, str]] | None = None
     transport = transport or TransportConfig()
     with NodeSession(run_id, NAME, transport, listen, connect, peers=(), subscribe=SUBSCRIBE) as session:
-        session.announce()
         request = session.ask_info(1.0)
         next_ask = time.monotonic() + ASK_EVERY_S
         started = time.monotonic()
         first_sample_at: float | None = None
+        first_node_at: float | None = None
         seen_nodes: set[str] = set()
         next_flush = time.monotonic() + FLUSH_S
         interrupted = interrupt_flag()
@@ -312,6 +315,13 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
                     next_ask = time.monotonic() + ASK_EVERY_S
             alive = session.alive() & {"plant", "controller", "recorder"}
             seen_nodes |= alive
+            if seen_nodes and first_node_at is None:
+                first_node_at = time.monotonic()
+            if not session.announced and (metadata is not None or (
+                    first_node_at is not None and time.monotonic() - first_node_at >= INFO_WAIT_S)):
+                # Nodes started with --wait-for-viewer start on this token: holding it until the
+                # description is in keeps a run shorter than a round of asking from ending unstyled.
+                session.announce()
             done = _over(pending, alive, seen_nodes, interrupted)
             if not done and not pending.top and not seen_nodes and time.monotonic() - started > timeout_s:
                 raise TransportError(f"viewer: no node of run {run_id} seen within {timeout_s:g} s; check the run "
