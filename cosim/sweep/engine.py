@@ -29,6 +29,7 @@ import importlib
 import os
 import pickle
 import secrets
+import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -36,8 +37,11 @@ from typing import Any
 #: How long one wait for a finished task lasts before Ctrl-C is looked at again [s].
 POLL_S = 0.2
 #: Tries to start or join Ray. On a loaded machine a local raylet can miss Ray's fixed 30 s
-#: start, and a Ray Client server can die starting (its proxier then aborts the connection).
-STARTS = 3
+#: start, and a Ray Client server can die starting (its proxier then aborts the connection;
+#: seen twice in a row often, three times once, at load 5 on 2 cores) ...
+STARTS = 5
+#: ... with a pause before each new try that doubles from this one [s].
+START_PAUSE_S = 1.0
 #: The resource Ray gives the head node alone.
 HEAD = "node:__internal_head__"
 
@@ -196,6 +200,7 @@ class Engine:
                     ray.shutdown()  # a failed start or connection leaves no half-made session behind
                     if not _passing(exc, self.address) or start == STARTS - 1:
                         raise
+                    time.sleep(START_PAUSE_S * 2**start)
             self._started = True
         self._attempts = _attempt_counter(ray)
         return self
