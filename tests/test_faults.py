@@ -24,7 +24,7 @@ from mcap.reader import make_reader
 from controller import make_controller
 from controller.closed_loop import simulate
 from cosim import messages
-from cosim.errors import TruncatedLogError
+from cosim.errors import LogError, TruncatedLogError
 from cosim.log.reader import read_log
 from cosim.log.recover import recover
 from cosim.scenario import load_scenario
@@ -140,12 +140,23 @@ def _run_children(proc: psutil.Process, timeout: float = 60.0) -> list[psutil.Pr
     raise AssertionError(f"cosim run started {len(proc.children(recursive=True))} nodes, not 3")
 
 
-def _wait_for_chunks(log: Path, minimum_bytes: int = 20_000, timeout: float = 60.0) -> None:
-    """Wait until the recorder has written a few chunks (the run is under way)."""
+def _wait_for_chunks(log: Path, minimum_samples: int = 100, timeout: float = 60.0) -> None:
+    """Wait until the complete chunks of the recorder's log hold ``minimum_samples`` (the run is under way).
+
+    Not a file size: the first chunk ends some 60 kB in (the schemas are in it), and a kill
+    just after a size was reached once left a log with no complete chunk (suite at load 7).
+    """
     deadline = time.monotonic() + timeout
-    while not (log.exists() and log.stat().st_size >= minimum_bytes):
-        assert time.monotonic() < deadline, "the log never grew"
+    while _salvaged_samples(log) < minimum_samples:
+        assert time.monotonic() < deadline, f"the log never held {minimum_samples} samples"
         time.sleep(0.05)
+
+
+def _salvaged_samples(log: Path) -> int:
+    try:
+        return read_log(log, salvage=True).samples
+    except LogError:  # not there yet, or no complete chunk yet
+        return 0
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
