@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from controller.budget import NS_PER_WORK
 from controller.errors import ProblemError
 
 METHODS = ("pmp", "solve_bvp")
@@ -28,8 +29,20 @@ class SolverOptions:
         Backtracking halvings per Newton iteration.
     tolerance : float
         Residual max-norm at which a solve has converged.
-    time_budget : float
-        Wall-clock budget per sample [s]; 0 disables it, which keeps runs deterministic.
+    time_budget : float or None
+        Budget per sample [s], for the whole step (solve, selection, checks); ``None``: half
+        the sampling period; 0: none. It is enforced inside the compiled solver as a work
+        budget (model evaluations weighed by their generated code,
+        :func:`controller.budget.work_budget`), which keeps lockstep runs deterministic;
+        with ``wall_clock`` the wall clock bounds it too. When it is spent the best root so
+        far is returned (feasible first), else the previous plan is held; the first sample
+        after a reset has none (the warm-up).
+    ns_per_work : float
+        Wall time of one work unit [ns] that turns ``time_budget`` into work units: the
+        machine's slow phase as ``cosim bench budget`` measured it (default
+        :data:`controller.budget.NS_PER_WORK`); re-measure on another machine.
+    wall_clock : bool
+        Also stop on the wall clock (real-time runs); not deterministic.
     mode : {"fast", "feasible"}
         ``"fast"``: keep the warm-started root. ``"feasible"``: among candidate roots
         (warm, cold, homotopy from the monotone penalty), pick the cheapest whose finely
@@ -56,7 +69,9 @@ class SolverOptions:
     max_iterations: int = 120
     max_halvings: int = 10
     tolerance: float = 1e-9
-    time_budget: float = 0.0
+    time_budget: float | None = None
+    ns_per_work: float = NS_PER_WORK
+    wall_clock: bool = False
     mode: str = "fast"
     candidate_margin: float = 10.0
     eval_substeps: int = 8
@@ -81,7 +96,13 @@ class SolverOptions:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0):
                 raise ProblemError(f"solver option {name} must be a positive number, got {value!r}")
-        for name in ("time_budget", "monotone_margin", "candidate_margin"):
+        if self.time_budget is not None and not (isinstance(self.time_budget, (int, float)) and self.time_budget >= 0):
+            raise ProblemError(f"solver option time_budget must be a number >= 0 [s] (0: none), got {self.time_budget!r}")
+        if not (isinstance(self.ns_per_work, (int, float)) and self.ns_per_work > 0):
+            raise ProblemError(f"solver option ns_per_work must be a positive number [ns], got {self.ns_per_work!r}")
+        if not isinstance(self.wall_clock, bool):
+            raise ProblemError(f"solver option wall_clock must be true or false, got {self.wall_clock!r}")
+        for name in ("monotone_margin", "candidate_margin"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value >= 0):
                 raise ProblemError(f"solver option {name} must be a number >= 0, got {value!r}")

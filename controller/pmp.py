@@ -1,9 +1,12 @@
 """The PMP-NMPC controller (Algorithm 1) on the compiled multiple-shooting solver."""
 from __future__ import annotations
 
+from time import perf_counter_ns
+
 import numpy as np
 
-from controller.compiled import HOLD, MODE_CODES, CandidateReport, CompiledSolver
+from controller.budget import STEP_OVERHEAD_NS, time_budget, work_budget
+from controller.compiled import CANDIDATE_CODES, HOLD, MODE_CODES, SCALARS, STATUS_CODES, CandidateReport, CompiledSolver
 from controller.derivation import PMPEquations, derive
 from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
@@ -14,7 +17,9 @@ class PMPController:
     """Receding-horizon control by solving the TPBVP (20) every sample.
 
     Derivation and compilation happen here, before the first sample; :meth:`step` is one
-    foreign call on a preallocated buffer.
+    foreign call on a preallocated buffer. Each step is bounded by the options' time budget
+    (half of Ts unless set), counted in the solver's work units and, with ``wall_clock``, on
+    the wall clock too; the first step after a reset is the unbounded warm-up.
 
     Parameters
     ----------
@@ -35,12 +40,19 @@ class PMPController:
         buffer[o["B_TOL"]] = self.options.tolerance
         buffer[o["B_MAX_ITER"]] = self.options.max_iterations
         buffer[o["B_MAX_HALV"]] = self.options.max_halvings
-        buffer[o["B_TIME_BUDGET"]] = self.options.time_budget
+        #: The budget of every step but the warm-up [s]; 0: none.
+        self.time_budget = time_budget(problem.Ts, self.options.time_budget)
+        buffer[o["B_WORK_BUDGET"]] = work_budget(self.time_budget, self.options.ns_per_work)
+        buffer[o["B_NS_PER_WORK"]] = self.options.ns_per_work
+        # The wall clock (real time) counts the C call only: the step's fixed cost comes off.
+        wall = max(self.time_budget - 1e-9 * STEP_OVERHEAD_NS, 1e-9) if self.time_budget > 0 else 0.0
+        buffer[o["B_TIME_BUDGET"]] = wall if self.options.wall_clock else 0.0
         buffer[o["B_MODE"]] = MODE_CODES.index(self.options.mode)
         buffer[o["B_HOM_STEPS"]] = self.options.homotopy_steps
         buffer[o["B_NEAR"]] = self.options.candidate_margin
         buffer[o["B_RESET"]] = 1.0
         self._o = o
+        self._scalars = self._solver.buffer[:len(SCALARS)]
         self._x_k = self._solver.view("O_XK", nx)
         self._u0 = self._solver.view("O_U0", nu)
         self._nodes = self._solver.view("O_S", (n + 1) * 2 * nx).reshape(n + 1, 2 * nx)
@@ -56,33 +68,53 @@ class PMPController:
         self.last = None
 
     def step(self, t: float, x: np.ndarray) -> ControlResult:
-        """Control to hold over ``[t, t + Ts)`` for the state ``x`` (nx,) measured at ``t`` [s]."""
-        buffer, o = self._solver.buffer, self._o
-        buffer[o["B_T"]] = t
+        """Control to hold over ``[t, t + Ts)`` for the state ``x`` (nx,) measured at ``t`` [s].
+
+        ``solve_time_ns`` is the whole step, from the call to the result (Python's clock);
+        ``optimizer_time_ns`` the compiled solver's call alone (its own clock).
+        """
+        start = perf_counter_ns()
+        o = self._o
+        self._solver.buffer[o["B_T"]] = t
         self._x_k[:] = x
         self._solver.solve()
+        b = self._scalars.tolist()  # the scalar slots as Python floats, in one conversion
+        status, candidate = STATUS_CODES[int(b[o["B_STATUS"]])], CANDIDATE_CODES[int(b[o["B_CANDIDATE"]])]
+        nodes = self._nodes.copy()
         nx = self.problem.nx
-        status, candidate = self._solver.status(), self._solver.candidate()
         result = ControlResult(
             u=self._u0.copy(),
             status=status,
             message=self._message(status, candidate),
-            iterations=int(buffer[o["B_ITER"]]),
-            residual=float(buffer[o["B_RESIDUAL"]]),
-            solve_time_ns=int(buffer[o["B_SOLVE_NS"]]),
-            fallback=bool(buffer[o["B_FALLBACK"]]),
-            cost=float(buffer[o["B_COST"]]),
+            iterations=int(b[o["B_ITER"]]),
+            residual=b[o["B_RESIDUAL"]],
+            solve_time_ns=0,
+            fallback=b[o["B_FALLBACK"]] != 0.0,
+            cost=b[o["B_COST"]],
             candidate=candidate,
             t=t + self._grid,
-            x=self._nodes[:, :nx].copy(),
-            lam=self._nodes[:, nx:].copy(),
+            x=nodes[:, :nx],
+            lam=nodes[:, nx:],
             u_hat=self._u_nodes.copy(),
             x_ref=self._x_ref.copy(),
             constraint=self._constraint.copy(),
-            predicted_margin=float(buffer[o["B_PRED_MARGIN"]]),
+            optimizer_time_ns=int(b[o["B_SOLVE_NS"]]),
+            predicted_margin=b[o["B_PRED_MARGIN"]],
+            predicted_fine=b[o["B_PRED_FINE"]] != 0.0,
+            work=b[o["B_WORK"]],
         )
+        result.solve_time_ns = perf_counter_ns() - start  # the clock stops once the result exists
         self.last = result
         return result
+
+    def check_plan(self) -> float:
+        """The last step's plan checked on the fine grid, off the critical path: its constraint margin.
+
+        ``ControlResult.predicted_margin`` is on the fine grid only where roots competed
+        (``predicted_fine``); this re-integrates the applied nodes with ``eval_substeps``
+        RK4 steps per interval. ``inf`` without constraints.
+        """
+        return self._solver.check_plan()
 
     def candidate_report(self) -> dict[str, CandidateReport]:
         """What the last :meth:`step` did with each candidate start, by name."""

@@ -1,4 +1,4 @@
-"""What a controller returns each sample: a frozen result with a status and counters."""
+"""What a controller returns each sample: a result with a status and counters."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -10,16 +10,21 @@ import numpy as np
 STATUSES: dict[str, str] = {
     "converged": "the TPBVP residual met the tolerance",
     "max_iterations": "the iteration budget ran out before the tolerance was met; best iterate used",
-    "time_budget": "the wall-clock budget ran out; best iterate used",
+    "time_budget": "the sample's budget ran out; best iterate used (or, with fallback, the previous plan held)",
+    "partial": "the budget stopped the continuation short of the problem as posed; its last root, "
+               "whose plan keeps every constraint on the fine grid, is used",
     "fallback": "no acceptable solution this sample; the shifted previous solution is applied",
     "non_finite": "the iterate became NaN/Inf; the shifted previous solution is applied",
     "failed": "the solver reported failure; the shifted previous solution is applied",
 }
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)
 class ControlResult:
     """The control for one sample and the horizon solution behind it.
+
+    Read-only by convention, not frozen: a frozen dataclass of this size costs 2 us more
+    per sample to build, on the controller's critical path.
 
     Attributes
     ----------
@@ -34,7 +39,8 @@ class ControlResult:
     residual : float
         Max-norm of the TPBVP residual (boundary and defects) of the returned solution.
     solve_time_ns : int
-        Wall time of the solve [ns].
+        Wall time of the controller's whole step [ns]: from receiving the state to the
+        control (solve, selection, checks, building this result).
     fallback : bool
         True if ``u`` comes from the shifted previous solution.
     cost : float
@@ -54,12 +60,19 @@ class ControlResult:
     constraint : ndarray, shape (nc,)
         ``C_i(x)`` of the measured state; ``<= 0`` is admissible.
     optimizer_time_ns : int
-        Wall time of the numerical optimizer's call alone [ns], for methods that wrap one in
-        more work (do-mpc's IPOPT inside ``make_step``); -1 where the solve is the whole call.
+        Wall time of the numerical optimizer's call alone [ns] (the compiled PMP solver's
+        call, do-mpc's IPOPT inside ``make_step``); -1 where the solve is the whole call.
     predicted_margin : float
-        ``min -max_i C_i`` along the predicted path, evaluated finely between the nodes
-        (controller.check.predicted_margin); ``>= 0``: the predicted path keeps out too.
+        ``min -max_i C_i`` along the predicted path; ``>= 0``: the predicted path keeps out
+        too. For the PMP solver, on the fine grid (``eval_substeps``) where ``predicted_fine``,
+        i.e. where roots competed or the plan was held, else at the solver grid's stage
+        points (``PMPController.check_plan`` re-checks finely, off the critical path).
         ``inf`` without constraints, NaN where the method does not check it.
+    predicted_fine : bool
+        ``predicted_margin`` is on the fine grid.
+    work : float
+        Work units the step spent (the compiled solver's budget unit,
+        :mod:`controller.budget`); NaN for other methods.
     """
 
     u: np.ndarray
@@ -79,6 +92,8 @@ class ControlResult:
     constraint: np.ndarray
     optimizer_time_ns: int = -1
     predicted_margin: float = float("nan")
+    predicted_fine: bool = True
+    work: float = float("nan")
 
     @property
     def success(self) -> bool:

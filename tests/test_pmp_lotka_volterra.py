@@ -110,7 +110,8 @@ def _closed_loop(problem, options, x0=(40.0, 40.0), duration=0.05):
 
 def test_compiled_solver_equals_solve_bvp_on_the_same_samples():
     problem = paper_problem()
-    run = _closed_loop(problem, SolverOptions(substeps=8, tolerance=1e-12), duration=0.12)
+    # An accuracy comparison, not a real-time run: no budget (8 substeps to 1e-12 need more than 0.5 Ts).
+    run = _closed_loop(problem, SolverOptions(substeps=8, tolerance=1e-12, time_budget=0), duration=0.12)
     bvp = make_controller(problem, SolverOptions(method="solve_bvp", bvp_tolerance=1e-8))
     # Lockstep on the same states (the penalty ridge makes independent loops diverge). On
     # the ridge itself (samples 14-35) solve_bvp's mesh exceeds its node limit: the
@@ -200,9 +201,12 @@ def test_non_finite_state_gets_a_finite_control_and_a_status():
 
 def test_time_budget_is_reported_and_the_control_stays_finite():
     controller = make_controller(paper_problem(), SolverOptions(time_budget=1e-9))
-    result = controller.step(0.0, np.array([40.0, 40.0]))
-    assert result.status == "time_budget"
+    first = controller.step(0.0, np.array([40.0, 40.0]))  # the warm-up: no budget
+    assert first.status == "converged"
+    result = controller.step(0.001, np.array([40.5, 40.1]))
+    assert result.status == "time_budget" and result.fallback
     assert np.all(np.isfinite(result.u))
+    np.testing.assert_array_equal(result.u, first.u_hat[1])  # the previous plan, shifted
 
 
 def test_monotone_penalty_is_offered_and_keeps_out():
@@ -240,7 +244,9 @@ def test_a_model_that_cannot_take_symbols_is_refused_clearly():
 def test_feasible_mode_keeps_out_of_the_disk_from_the_papers_initial_state():
     problem = paper_problem()
     fast = _closed_loop(problem, SolverOptions(), duration=0.1)
-    feasible = _closed_loop(problem, SolverOptions(mode="feasible"), duration=0.1)
+    # The Gaussian's feasible search needs up to 2.5e6 work units (~0.9 ms) a sample here: more
+    # than the default budget of 0.5 Ts, within which the state enters (min distance 3.06).
+    feasible = _closed_loop(problem, SolverOptions(mode="feasible", time_budget=0), duration=0.1)
     assert np.linalg.norm(fast.x - CENTRE, axis=1).min() < 5.0  # the cheapest root tunnels
     assert np.linalg.norm(feasible.x - CENTRE, axis=1).min() >= 5.0  # feasible-first goes around
     assert feasible.metrics.fallbacks == 0

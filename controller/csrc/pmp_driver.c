@@ -19,6 +19,16 @@
  * and the terminal condition r(s_N) = 0 linearised gives an nx-by-nx system for dlam_0.
  * This is exactly the full multiple-shooting Newton step (no approximation), solved in
  * O(N nx^3). Backtracking on the squared residual keeps it from diverging.
+ *
+ * The budget. Every model call adds its weight (W_*: the instructions of its generated code,
+ * from pmp_config.h) to a work counter, so a sample's work is a deterministic number. No pass
+ * starts that would end past the sample's budget less a reserve for what must follow it (the
+ * fine-grid check of the candidate being computed, applying the root): in work units
+ * (lockstep: deterministic) and, when a wall-clock budget is set (real time), in seconds,
+ * with the cost of a pass estimated at the sample's own measured speed. The search is an
+ * anytime algorithm: candidates in order of expected value, each usable root kept as it
+ * comes, the best one returned when the budget is spent (feasible first), else the shifted
+ * previous plan.
  */
 /* clock_gettime and CLOCK_MONOTONIC are POSIX, hidden by a strict -std=c99. */
 #define _POSIX_C_SOURCE 199309L
@@ -46,6 +56,11 @@ int pmpm_reference(const double** arg, double** res, casadi_int* iw, double* w, 
 static const double RK4_C[4] = {0.0, 0.5, 0.5, 1.0};
 static const double RK4_W[4] = {1.0, 2.0, 2.0, 1.0};
 
+/* Share of a sample's budget the warm start may use before the other candidates (more
+ * only while it converges fast): of 0.5, 0.8 and 1.0, 0.5 kept the state out of the disk
+ * from the most starts (24 of 24 paper_keepout starts, against 23 and 22). */
+#define WARM_SHARE 0.5
+
 /* Continuation level (theta, sigma) of the problem as posed: full penalty, full Gaussian. */
 static const double AS_POSED[2] = {1.0, 1.0};
 
@@ -58,8 +73,17 @@ typedef struct {
     const double* arg[PMP_SZ_ARG + 1];
     double* res[PMP_SZ_RES + 1];
     struct timespec start;
-    double time_budget;        /* s; <= 0: none */
-    int out_of_time;
+    double time_budget;        /* wall clock, s; <= 0: none */
+    double work_budget;        /* model-call work units; <= 0: none */
+    double ns_per_work;        /* calibrated wall time of a work unit, ns (a floor for estimates) */
+    double work;               /* work units spent this sample */
+    double share;              /* work units the running candidate may reach (its share of the budget) */
+    double share_time;         /* the same on the wall clock, s */
+    double reserve;            /* work units kept for what follows the running pass */
+    double cost_fwd, cost_jv, cost_eval;  /* work of one pass: trial, with derivatives, fine-grid check */
+    double cost_final;         /* work of applying a root or holding (without its check), and of the outputs */
+    int out_of_time;           /* the sample's own budget stopped a pass */
+    int stopped;               /* the running candidate's share stopped a pass */
     int max_halvings;
     int pass_budget;           /* forward passes allowed this sample, all candidates together */
     int budget_left;           /* of those, the ones left */
@@ -75,6 +99,7 @@ static void field_lc(Ctx* c, double t, const double* z, const double* par, doubl
     c->arg[0] = &t; c->arg[1] = z; c->arg[2] = par;
     c->res[0] = F; c->res[1] = L; c->res[2] = C;
     pmpm_field_lc(c->arg, c->res, c->iw, c->w, 0);
+    c->work += W_FIELD_LC;
 }
 
 static void field_jv(Ctx* c, double t, const double* z, const double* par, const double* V,
@@ -82,30 +107,35 @@ static void field_jv(Ctx* c, double t, const double* z, const double* par, const
     c->arg[0] = &t; c->arg[1] = z; c->arg[2] = par; c->arg[3] = V;
     c->res[0] = F; c->res[1] = JV; c->res[2] = L; c->res[3] = C;
     pmpm_field_jv(c->arg, c->res, c->iw, c->w, 0);
+    c->work += W_FIELD_JV;
 }
 
 static void control(Ctx* c, double t, const double* z, double* u) {
     c->arg[0] = &t; c->arg[1] = z;
     c->res[0] = u;
     pmpm_control(c->arg, c->res, c->iw, c->w, 0);
+    c->work += W_CONTROL;
 }
 
 static void running(Ctx* c, double t, const double* z, double* L, double* C) {
     c->arg[0] = &t; c->arg[1] = z;
     c->res[0] = L; c->res[1] = C;
     pmpm_running(c->arg, c->res, c->iw, c->w, 0);
+    c->work += W_RUNNING;
 }
 
 static void terminal(Ctx* c, double t, const double* z, double* r, double* E, double* phi) {
     c->arg[0] = &t; c->arg[1] = z;
     c->res[0] = r; c->res[1] = E; c->res[2] = phi;
     pmpm_terminal(c->arg, c->res, c->iw, c->w, 0);
+    c->work += W_TERMINAL;
 }
 
 static void reference(Ctx* c, double t, double* x_ref, double* u_ref) {
     c->arg[0] = &t;
     c->res[0] = x_ref; c->res[1] = u_ref;
     pmpm_reference(c->arg, c->res, c->iw, c->w, 0);
+    c->work += W_REFERENCE;
 }
 
 /* ---------------------------------------------------------------- helpers */
@@ -129,6 +159,45 @@ static double max_abs(const double* v, int n) {
     for (int i = 0; i < n; ++i) m = fmax(m, fabs(v[i]));
     return m;
 }
+
+/*
+ * May a pass of `cost` work units start? Only if, with the reserve, it ends within the
+ * running candidate's share and the sample's budget, in work units and on the wall clock
+ * (its time estimated at the slower of the calibrated speed and this sample's own so far).
+ * Sets out_of_time when the sample's own budget, not only the share, is what stops it.
+ */
+static int afford(Ctx* c, double cost) {
+    const double need = c->work + cost + c->reserve;
+    if (c->work_budget > 0.0 && need > c->work_budget) { c->out_of_time = 1; return 0; }
+    if (need > c->share) { c->stopped = 1; return 0; }
+    if (c->time_budget > 0.0) {
+        const double t = elapsed(c);
+        const double ns = c->work > 0.0 ? fmax(c->ns_per_work, 1e9 * t / c->work) : c->ns_per_work;
+        const double end = t + 1e-9 * ns * (cost + c->reserve);
+        if (end > c->time_budget) { c->out_of_time = 1; return 0; }
+        if (end > c->share_time) { c->stopped = 1; return 0; }
+    }
+    return 1;
+}
+
+/*
+ * The next candidate may use `fraction` of what is left of the sample's budget (in work
+ * units and on the wall clock), keeping `reserve` work units for what must follow it.
+ */
+static void give_share(Ctx* c, double fraction, double reserve) {
+    c->reserve = reserve;
+    c->stopped = 0;
+    c->share = c->work_budget > 0.0 ? c->work + fraction * fmax(0.0, c->work_budget - c->work) : INFINITY;
+    if (c->time_budget > 0.0) {
+        const double t = elapsed(c);
+        c->share_time = t + fraction * fmax(0.0, c->time_budget - t);
+    } else {
+        c->share_time = INFINITY;
+    }
+}
+
+/* The sample or the running candidate's share is spent: no further pass of it may start. */
+static int spent(const Ctx* c) { return c->out_of_time || c->stopped; }
 
 /*
  * One RK4 interval of the field from z (in place), time t, nsub steps; integrates the
@@ -270,29 +339,46 @@ static int converged(const Ctx* c, const double* S, const Pass* p) {
 }
 
 /*
+ * May a pass of `cost` start in the running candidate? As afford(), but a candidate that is
+ * converging fast (its last step cut the residual tenfold) may go past its share, up to the
+ * sample's budget: it is about to finish.
+ */
+static int may_run(Ctx* c, double cost, int converging) {
+    if (afford(c, cost)) return 1;
+    if (c->out_of_time || !converging) return 0;
+    c->share = INFINITY;
+    c->share_time = INFINITY;
+    c->stopped = 0;
+    return afford(c, cost);
+}
+
+/*
  * Newton iterations on S (in place) at continuation level par. Every forward pass beyond
  * the first (each iteration's full step and each backtracking halving) spends one unit
- * of c->budget_left. Returns a status; *iters counts Newton iterations, *final holds the
- * residual, cost and margin of the returned S.
+ * of c->budget_left, and none starts that the budget cannot afford (may_run). Returns a
+ * status; *iters counts Newton iterations, *final holds the residual, cost and margin of
+ * the returned S.
  */
 static int newton(Ctx* c, double* S, const double* par, int cap, int* iters, Pass* final) {
     double* AB = c->b + O_AB;
     double* St = c->b + O_STRIAL;
     double* dS = c->b + O_DS;
     Pass trial;
-    int spent = 0;
+    int passes = 0, converging = 0;
     *iters = 0;
+    if (!may_run(c, c->cost_jv, 0)) {
+        final->resmax = INFINITY;
+        final->cost = INFINITY;
+        final->margin = -INFINITY;
+        return ST_TIME_BUDGET;
+    }
     if (!forward(c, S, par, AB, final)) {
         final->resmax = INFINITY;
         return ST_NON_FINITE;
     }
     for (;;) {
         if (converged(c, S, final)) return ST_CONVERGED;
-        if (spent >= cap || c->budget_left <= 0) return ST_MAX_ITERATIONS;
-        if (c->time_budget > 0.0 && elapsed(c) > c->time_budget) {
-            c->out_of_time = 1;
-            return ST_TIME_BUDGET;
-        }
+        if (passes >= cap || c->budget_left <= 0) return ST_MAX_ITERATIONS;
         ++*iters;
         /* Condensed system (E A_N) dlam0 = -(r + E b_N). */
         const double* AN = AB + NSTEPS * NZ * NDIR;
@@ -317,24 +403,28 @@ static int newton(Ctx* c, double* S, const double* par, int cap, int* iters, Pas
             }
         }
         for (int j = 0; j < NX; ++j) dS[j] = 0.0;  /* x_0 stays the measurement */
+        c->work += W_NEWTON_STEP;
         double alpha = 1.0;
         int accepted = 0;
-        for (int h = 0; h <= c->max_halvings && spent < cap && c->budget_left > 0; ++h, alpha *= 0.5) {
+        for (int h = 0; h <= c->max_halvings && passes < cap && c->budget_left > 0; ++h, alpha *= 0.5) {
+            if (!may_run(c, c->cost_fwd, converging)) return ST_TIME_BUDGET;
             for (int j = 0; j < SLEN; ++j) St[j] = S[j] + alpha * dS[j];
-            ++spent;
+            ++passes;
             --c->budget_left;
             if (forward(c, St, par, NULL, &trial) && trial.merit <= (1.0 - 2e-4 * alpha) * final->merit) {
                 accepted = 1;
                 break;
             }
         }
-        if (!accepted) return spent >= cap || c->budget_left <= 0 ? ST_MAX_ITERATIONS : ST_FAILED;
+        if (!accepted) return passes >= cap || c->budget_left <= 0 ? ST_MAX_ITERATIONS : ST_FAILED;
+        converging = trial.resmax <= 0.1 * final->resmax;
         memcpy(S, St, sizeof(double) * SLEN);
         *final = trial;
         if (converged(c, S, final)) return ST_CONVERGED;
         /* Derivatives at the accepted point, for the next iteration. */
-        if (spent >= cap || c->budget_left <= 0) return ST_MAX_ITERATIONS;
-        ++spent;
+        if (passes >= cap || c->budget_left <= 0) return ST_MAX_ITERATIONS;
+        if (!may_run(c, c->cost_jv, converging)) return ST_TIME_BUDGET;
+        ++passes;
         --c->budget_left;
         if (!forward(c, S, par, AB, final)) return ST_NON_FINITE;
     }
@@ -388,9 +478,13 @@ static int usable(const Ctx* c, int status, const double* S, double res) {
     return isfinite(res) && res <= sqrt(c->tol) * (1.0 + max_abs(S, SLEN));
 }
 
-/* One start's run this sample; ok: usable() and not a root another candidate found. */
+/*
+ * One start's run this sample. ok: usable() and not a root another candidate found;
+ * partial: a continuation stopped by the budget short of the problem as posed (its root
+ * solves a milder penalty level); evaluated: cost and margin are on the fine grid.
+ */
 typedef struct {
-    int status, iters, ok, tried;
+    int status, iters, ok, tried, partial, evaluated;
     double res, cost, margin, par[2];
 } Candidate;
 
@@ -412,14 +506,14 @@ static void run_candidate(Ctx* c, Candidate* k, double* S, double theta, double 
  * Continuation on one parameter (0: theta, 1: sigma) from its level in k->par to 1,
  * each step warm started from the last root. The step starts at 1/steps, halves after a
  * failed step and doubles after a good one; sigma moves quadratically in the level, so
- * the first penalty increments are small. Only a root continued all the way to
- * par = (1, 1) solves the problem as posed.
+ * the first penalty increments are small. When the budget stops it short of par = (1, 1),
+ * the last root is kept as a partial one.
  */
 static void continuation(Ctx* c, Candidate* k, double* S, int which, int steps) {
     double* St = c->b + O_SHOMTRY;
     double level = which == 0 ? k->par[0] : sqrt(k->par[1]);
     double delta = 1.0 / steps;
-    while (k->ok && level < 1.0 && delta > 1e-3 && !c->out_of_time && c->budget_left > 0) {
+    while (k->ok && level < 1.0 && delta > 1e-3 && !spent(c) && c->budget_left > 0) {
         const double next = fmin(1.0, level + delta);
         Candidate step = *k;
         memcpy(St, S, sizeof(double) * SLEN);
@@ -435,7 +529,30 @@ static void continuation(Ctx* c, Candidate* k, double* S, int which, int steps) 
             delta *= 0.5;
         }
     }
-    k->ok = k->ok && k->par[0] == 1.0 && k->par[1] == 1.0;
+    k->partial = !(k->par[0] == 1.0 && k->par[1] == 1.0);
+}
+
+/*
+ * The fine-grid check of a usable candidate: its cost and margin replaced by their values
+ * on eval_substeps RK4 steps per interval (the solver grid can miss a constraint between
+ * its stage points), if the budget affords it; the running candidate kept a reserve for it.
+ */
+static void check_candidate(Ctx* c, Candidate* k, const double* S) {
+    if (!k->ok || k->evaluated || NC == 0) return;
+    give_share(c, 1.0, c->cost_final);
+    if (!afford(c, c->cost_eval)) return;
+    evaluate(c, S, AS_POSED, c->eval_substeps, &k->cost, &k->margin);
+    k->evaluated = 1;
+}
+
+/*
+ * A candidate's run is over: when roots compete, or when its root is partial, it is checked
+ * on the fine grid; a partial root stays usable only if that check finds its path feasible
+ * (it is then a better plan than holding the last one, though not the optimum).
+ */
+static void finish_candidate(Ctx* c, Candidate* k, const double* S, int compete) {
+    if (compete || k->partial) check_candidate(c, k, S);
+    if (k->partial) k->ok = k->ok && k->evaluated && k->margin >= 0.0;
 }
 
 /* Same root: the initial co-states agree to the solver tolerance. */
@@ -446,22 +563,36 @@ static int same_root(const Ctx* c, const double* S1, const double* S2) {
     return 1;
 }
 
-/* Feasible roots first; among feasible the cheapest, among infeasible the least violating. */
+/* Not a root that another usable candidate found already. */
+static void drop_duplicate(const Ctx* c, Candidate* cand, double** cand_S, int which) {
+    Candidate* k = &cand[which];
+    for (int i = 0; i < NCAND && k->ok; ++i)
+        if (i != which && cand[i].ok && same_root(c, cand_S[which], cand_S[i])) k->ok = 0;
+}
+
+/*
+ * Feasible roots first; among feasible the cheapest (the cost is always of the problem as
+ * posed, so partial and full roots compare), among infeasible the least violating.
+ */
 static int better(const Candidate* a, const Candidate* b) {
     const int fa = a->margin >= 0.0, fb = b->margin >= 0.0;
     if (fa != fb) return fa;
     return fa ? a->cost < b->cost : a->margin > b->margin;
 }
 
-/* Some usable candidate before index `upto` keeps every constraint on the solver grid. */
+/* Some usable candidate before index `upto` keeps every constraint (on the finest grid it was checked on). */
 static int feasible_so_far(const Candidate* cand, int upto) {
     for (int i = 0; i < upto; ++i)
         if (cand[i].ok && cand[i].margin >= 0.0) return 1;
     return 0;
 }
 
-/* Homotopy: monotone penalty (no "through" root) continued to the Gaussian. */
-static void homotopy_candidate(Ctx* c, Candidate* cand, double** cand_S) {
+/*
+ * Homotopy: monotone penalty (no "through" root) continued to the Gaussian. Generated
+ * only where theta enters the field (THETA_MATTERS): with barrier and quadratic penalties
+ * alone it would repeat the warm or cold run pass for pass.
+ */
+static void homotopy_candidate(Ctx* c, Candidate* cand, double** cand_S, int compete) {
     static const double MONOTONE[2] = {0.0, 1.0};
     double* S = cand_S[CAND_HOMOTOPY];
     double* Sh = c->b + O_SHOM;
@@ -471,19 +602,19 @@ static void homotopy_candidate(Ctx* c, Candidate* cand, double** cand_S) {
     c->b[B_HOM_VALID] = hc->ok ? 1.0 : 0.0;
     if (hc->ok) memcpy(Sh, S, sizeof(double) * SLEN);
     continuation(c, hc, S, 0, c->hom_steps);
-    for (int i = 0; i < NCAND && hc->ok; ++i)
-        if (i != CAND_HOMOTOPY && cand[i].ok && same_root(c, S, cand_S[i])) hc->ok = 0;
+    drop_duplicate(c, cand, cand_S, CAND_HOMOTOPY);
+    finish_candidate(c, hc, S, compete);
 }
 
 /* Cold start, continued from no penalty to the full one. */
-static void cold_candidate(Ctx* c, Candidate* cand, double** cand_S) {
+static void cold_candidate(Ctx* c, Candidate* cand, double** cand_S, int compete) {
     Candidate* k = &cand[CAND_COLD];
     double* S = cand_S[CAND_COLD];
     cold_start(c, S);
     run_candidate(c, k, S, 1.0, NC > 0 ? 0.0 : 1.0, c->budget_left);
     if (NC > 0) continuation(c, k, S, 1, c->hom_steps);
-    for (int i = 0; i < NCAND && k->ok; ++i)
-        if (i != CAND_COLD && cand[i].ok && same_root(c, S, cand_S[i])) k->ok = 0;
+    drop_duplicate(c, cand, cand_S, CAND_COLD);
+    finish_candidate(c, k, S, compete);
 }
 
 /* ---------------------------------------------------------------- one sample, step by step */
@@ -491,7 +622,9 @@ static void cold_candidate(Ctx* c, Candidate* cand, double** cand_S) {
 /*
  * Start the clock and read this sample's time and options from the buffer into the
  * context: the steps below take everything from there, and the time budget counts the
- * whole call.
+ * whole call. The first sample after a reset has no budget: its cold start and
+ * continuation make the warm start of every later sample (the warm-up; a real-time
+ * node runs it before the plant's clock starts).
  */
 static void start_sample(Ctx* c, double* b) {
     clock_gettime(CLOCK_MONOTONIC, &c->start);
@@ -502,7 +635,11 @@ static void start_sample(Ctx* c, double* b) {
     c->ts = b[B_TS];
     c->tol = b[B_TOL];
     c->substeps = (int)b[B_SUBSTEPS];
-    c->time_budget = b[B_TIME_BUDGET];
+    const int warm_up = b[B_RESET] != 0.0;
+    c->time_budget = warm_up ? 0.0 : b[B_TIME_BUDGET];
+    c->work_budget = warm_up ? 0.0 : b[B_WORK_BUDGET];
+    c->ns_per_work = b[B_NS_PER_WORK];
+    c->work = 0.0;
     c->out_of_time = 0;
     c->max_halvings = (int)b[B_MAX_HALV];
     c->pass_budget = (int)b[B_MAX_ITER];
@@ -511,6 +648,11 @@ static void start_sample(Ctx* c, double* b) {
     c->hom_steps = (int)b[B_HOM_STEPS];
     c->eval_substeps = (int)b[B_EVAL_SUBSTEPS];
     c->near = b[B_NEAR];
+    c->cost_fwd = NSTEPS * c->substeps * 4.0 * W_FIELD_LC + W_TERMINAL + W_RUNNING;
+    c->cost_jv = NSTEPS * c->substeps * 4.0 * W_FIELD_JV + W_TERMINAL + W_RUNNING + W_NEWTON_STEP;
+    c->cost_eval = NSTEPS * c->eval_substeps * 4.0 * W_FIELD_LC + W_TERMINAL + W_RUNNING;
+    c->cost_final = NODES * W_CONTROL + W_REFERENCE + W_RUNNING + c->substeps * 4.0 * W_FIELD_LC;
+    give_share(c, 1.0, c->cost_final);
 }
 
 /* Python asks for a reset at a new run: no warm start may carry over from the last one. */
@@ -523,11 +665,13 @@ static void reset_warm_starts(double* b) {
 }
 
 /*
- * Warm start: the previous solution shifted by Ts. It may not take the whole budget, so
- * that feasible mode keeps some for competing roots when the warm one is poor.
+ * Warm start: the previous solution shifted by Ts. It gets half the budget (more only
+ * while it converges fast) and two thirds of the passes, so that a poor warm start leaves
+ * time for the other candidates.
  */
 static void warm_candidate(Ctx* c, Candidate* cand, double** cand_S) {
     if (c->b[B_WARM_VALID] == 0.0) return;
+    give_share(c, WARM_SHARE, c->cost_final + (c->feasible_mode ? c->cost_eval : 0.0));
     shift(c, c->b + O_SWARM, cand_S[CAND_WARM], AS_POSED);
     run_candidate(c, &cand[CAND_WARM], cand_S[CAND_WARM], 1.0, 1.0, (2 * c->pass_budget + 2) / 3);
 }
@@ -543,64 +687,59 @@ static int competing(const Ctx* c, const Candidate* cand) {
 /*
  * The second branch: the runner-up root of the last sample, warm started, so that a
  * cheaper or feasible root found once is tracked rather than searched for again. It
- * counts only if it is not the warm root.
+ * counts only if it is not the warm root. It gets half of what is left.
  */
 static void alternative_candidate(Ctx* c, Candidate* cand, double** cand_S) {
     Candidate* k = &cand[CAND_ALTERNATIVE];
     if (c->b[B_ALT_VALID] == 0.0 || c->out_of_time || c->budget_left <= 0) return;
+    give_share(c, 0.5, c->cost_final + c->cost_eval);
     shift(c, c->b + O_SALT, cand_S[CAND_ALTERNATIVE], AS_POSED);
     run_candidate(c, k, cand_S[CAND_ALTERNATIVE], 1.0, 1.0, c->budget_left);
-    if (k->ok && cand[CAND_WARM].ok && same_root(c, cand_S[CAND_ALTERNATIVE], cand_S[CAND_WARM])) k->ok = 0;
+    drop_duplicate(c, cand, cand_S, CAND_ALTERNATIVE);
+    finish_candidate(c, k, cand_S[CAND_ALTERNATIVE], 1);
 }
 
 /*
- * New roots, homotopy from the monotone penalty and cold: whenever no candidate is
- * usable yet, and when competing, while no candidate so far keeps every constraint on
- * the solver grid. Homotopy goes first when a warm start existed (its root is then
- * likely near), else the cold start; the first search gets half of what is left of the
- * budget, so that the second still runs if the first does not find a root.
+ * New roots, homotopy from the monotone penalty (where theta matters) and cold: whenever
+ * no candidate is usable yet, and when competing, while no candidate so far keeps every
+ * constraint. Homotopy goes first when a warm start existed (its root is then likely
+ * near), else the cold start; the first search gets half of what is left of the budget
+ * and the passes, so that the second still runs if the first does not find a root.
  */
 static void search_new_roots(Ctx* c, Candidate* cand, double** cand_S, int compete) {
     const int search = compete && !feasible_so_far(cand, CAND_HOMOTOPY);
-    const int cold_first = !cand[CAND_WARM].tried;
+    const int cold_first = !cand[CAND_WARM].tried || !THETA_MATTERS;
     for (int pass = 0; pass < 2; ++pass) {
         const int cold_turn = (pass == 0) == cold_first;
+        if (!cold_turn && !THETA_MATTERS) continue;
         int any_ok = 0;
         for (int i = 0; i < NCAND; ++i) any_ok |= cand[i].ok;
         const int wanted = !any_ok || (search && !feasible_so_far(cand, NCAND));
         if (!wanted || c->out_of_time || c->budget_left <= 0) continue;
-        const int reserve = pass == 0 ? c->budget_left / 2 : 0;
+        const int last = pass == 1 || !THETA_MATTERS;
+        const int reserve = last ? 0 : c->budget_left / 2;
         c->budget_left -= reserve;
-        if (cold_turn) cold_candidate(c, cand, cand_S);
-        else homotopy_candidate(c, cand, cand_S);
+        give_share(c, last ? 1.0 : 0.5, c->cost_final + c->cost_eval);
+        if (cold_turn) cold_candidate(c, cand, cand_S, compete);
+        else homotopy_candidate(c, cand, cand_S, compete);
         c->budget_left += reserve;
     }
 }
 
-/*
- * The candidate to apply, or -1 if none is usable: warm, else the first root; when
- * several roots compete, each is first evaluated on the fine grid (its cost and margin
- * replaced), since the solver grid can miss a constraint between its stage points, and
- * the cheapest feasible (or least violating) one wins.
- */
-static int choose_root(Ctx* c, Candidate* cand, double** cand_S, int compete) {
-    int chosen = -1, n_ok = 0;
-    for (int i = 0; i < NCAND; ++i) n_ok += cand[i].ok;
-    for (int i = 0; i < NCAND; ++i) {
-        if (!cand[i].ok) continue;
-        if (compete && n_ok > 1)
-            evaluate(c, cand_S[i], cand[i].par, c->eval_substeps, &cand[i].cost, &cand[i].margin);
-        if (chosen < 0) { chosen = i; continue; }
-        if (better(&cand[i], &cand[chosen])) chosen = i;
-    }
+/* The candidate to apply, or -1 if none is usable: the best by better(). */
+static int choose_root(const Candidate* cand) {
+    int chosen = -1;
+    for (int i = 0; i < NCAND; ++i)
+        if (cand[i].ok && (chosen < 0 || better(&cand[i], &cand[chosen]))) chosen = i;
     return chosen;
 }
 
-/* Keep the best other root as the branch to track next sample (the alternative candidate). */
+/* Keep the best other full root as the branch to track next sample (the alternative candidate). */
 static void keep_runner_up(Ctx* c, const Candidate* cand, double** cand_S, int chosen) {
     int runner_up = -1;
     for (int i = 0; i < NCAND; ++i)
-        if (cand[i].ok && i != chosen && (runner_up < 0 || better(&cand[i], &cand[runner_up]))) runner_up = i;
+        if (cand[i].ok && !cand[i].partial && i != chosen && (runner_up < 0 || better(&cand[i], &cand[runner_up])))
+            runner_up = i;
     if (runner_up >= 0) memcpy(c->b + O_SALT, cand_S[runner_up], sizeof(double) * SLEN);
     c->b[B_ALT_VALID] = runner_up >= 0 ? 1.0 : 0.0;
 }
@@ -615,6 +754,8 @@ static void write_candidate_report(double* b, const Candidate* cand) {
         row[REPORT_COST] = cand[i].cost;
         row[REPORT_MARGIN] = cand[i].margin;
         row[REPORT_ITERATIONS] = (double)cand[i].iters;
+        row[REPORT_PARTIAL] = cand[i].partial ? 1.0 : 0.0;
+        row[REPORT_FINE] = cand[i].evaluated ? 1.0 : 0.0;
     }
 }
 
@@ -627,13 +768,14 @@ static int total_iterations(const Candidate* cand) {
 
 /* What the sample reports besides the horizon solution and its inputs. */
 typedef struct {
-    int status, candidate;
+    int status, candidate, fine;
     double cost, margin;
 } Outcome;
 
 /*
  * Apply candidate `which`: its nodes become the solution and the next warm start, and
- * the predicted inputs follow from the control law at the nodes.
+ * the predicted inputs follow from the control law at the nodes. A partial root reports
+ * the status ST_PARTIAL.
  */
 static Outcome apply_root(Ctx* c, const Candidate* k, const double* Sk, int which) {
     double* b = c->b;
@@ -645,20 +787,21 @@ static Outcome apply_root(Ctx* c, const Candidate* k, const double* Sk, int whic
     b[B_RESIDUAL] = k->res;
     b[B_FALLBACK] = 0.0;
     for (int i = 0; i < NODES; ++i) control(c, node_time(c, i), S + i * NZ, U + i * NU);
-    const Outcome out = {k->status, which, k->cost, k->margin};
+    const Outcome out = {k->partial ? ST_PARTIAL : k->status, which, k->evaluated, k->cost, k->margin};
     return out;
 }
 
 /*
  * No usable root: hold the shifted previous solution and inputs (or, at the first
- * sample, the cold guess), so that the plant still gets a finite input. The status
- * says why: a non-finite warm or cold iterate, the time budget, else plain fallback.
+ * sample, the cold guess), so that the plant still gets a finite input; its path is
+ * checked on the fine grid if the budget affords it (else its margin is NaN). The status
+ * says why: a non-finite warm or cold iterate, the budget, else plain fallback.
  */
 static Outcome hold(Ctx* c, const Candidate* cand) {
     double* b = c->b;
     double* S = b + O_S;
     double* U = b + O_U;
-    Outcome out = {ST_FALLBACK, CAND_HOLD, NAN, NAN};
+    Outcome out = {ST_FALLBACK, CAND_HOLD, 0, NAN, NAN};
     if ((cand[CAND_WARM].tried && cand[CAND_WARM].status == ST_NON_FINITE) ||
         (cand[CAND_COLD].tried && cand[CAND_COLD].status == ST_NON_FINITE)) out.status = ST_NON_FINITE;
     if (c->out_of_time) out.status = ST_TIME_BUDGET;
@@ -679,15 +822,28 @@ static Outcome hold(Ctx* c, const Candidate* cand) {
         reference(c, c->t0, xr, ur);
         for (int i = 0; i < NODES; ++i) memcpy(U + i * NU, ur, sizeof ur);
     }
-    memcpy(b + O_SWARM, S, sizeof(double) * SLEN);
-    b[B_WARM_VALID] = all_finite(S, SLEN) ? 1.0 : 0.0;
+    /* The next warm start: the warm run's iterate where the budget stopped it (its Newton
+     * progress carries over, and the held plan's shift could lead to another root), else
+     * the held plan. */
+    const double* Sw = c->b + O_SCAND + CAND_WARM * SLEN;
+    const int resume = cand[CAND_WARM].tried && cand[CAND_WARM].status == ST_TIME_BUDGET && all_finite(Sw, SLEN);
+    memcpy(b + O_SWARM, resume ? Sw : S, sizeof(double) * SLEN);
+    b[B_WARM_VALID] = all_finite(b + O_SWARM, SLEN) ? 1.0 : 0.0;
+    give_share(c, 1.0, W_REFERENCE + W_RUNNING);
+    if (NC == 0) {
+        out.margin = INFINITY;
+    } else if (afford(c, c->cost_eval)) {
+        evaluate(c, S, AS_POSED, c->eval_substeps, &out.cost, &out.margin);
+        out.fine = 1;
+    }
     return out;
 }
 
 /*
  * The sample's outputs: the control to hold (and the inputs kept for a later hold), the
- * reference and constraint values at the measurement for the log, the outcome and the
- * counters; the solve time last, so that it covers the whole call.
+ * reference and constraint values at the measurement for the log, the outcome, its plan's
+ * margin (B_PRED_MARGIN, on the fine grid where B_PRED_FINE says so, else on the solver
+ * grid's stage points) and the counters; the solve time last, so that it covers the call.
  */
 static void write_sample_outputs(Ctx* c, const Outcome* out, int iterations) {
     double* b = c->b;
@@ -704,27 +860,19 @@ static void write_sample_outputs(Ctx* c, const Outcome* out, int iterations) {
     b[B_ITER] = (double)iterations;
     b[B_COST] = out->cost;
     b[B_MARGIN] = out->margin;
+    b[B_PRED_MARGIN] = out->margin;
+    b[B_PRED_FINE] = out->fine ? 1.0 : 0.0;
     b[B_CANDIDATE] = (double)out->candidate;
+    b[B_WORK] = c->work;
     b[B_SOLVE_NS] = 1e9 * elapsed(c);
 }
 
-/*
- * The predicted path checked: the constraint margin of the applied nodes on the fine grid
- * (eval_substeps RK4 steps per interval), written to B_PRED_MARGIN. A diagnostic run after
- * the clock has stopped: it changes neither the control nor the warm starts.
- */
-static void check_predicted_path(Ctx* c) {
-    double cost, margin = INFINITY;
-    if (NC > 0) evaluate(c, c->b + O_S, AS_POSED, c->eval_substeps, &cost, &margin);
-    c->b[B_PRED_MARGIN] = margin;
-}
-
-/* ---------------------------------------------------------------- entry point */
+/* ---------------------------------------------------------------- entry points */
 
 /*
  * Solve one sample. Reads B_T, O_XK and the options from the buffer; writes the status,
- * counters, control, nodes, predicted inputs, the candidate report and the predicted
- * path's fine-grid margin; keeps the warm starts in the buffer.
+ * counters, control, nodes, predicted inputs, the candidate report and the plan's margin;
+ * keeps the warm starts in the buffer.
  */
 void pmp_solve(double* b) {
     Ctx c;
@@ -737,13 +885,28 @@ void pmp_solve(double* b) {
 
     warm_candidate(&c, cand, cand_S);
     const int compete = competing(&c, cand);
-    if (compete) alternative_candidate(&c, cand, cand_S);
+    if (compete) {
+        finish_candidate(&c, &cand[CAND_WARM], cand_S[CAND_WARM], 1);
+        alternative_candidate(&c, cand, cand_S);
+    }
     search_new_roots(&c, cand, cand_S, compete);
 
-    const int chosen = choose_root(&c, cand, cand_S, compete);
+    const int chosen = choose_root(cand);
     keep_runner_up(&c, cand, cand_S, chosen);
     write_candidate_report(b, cand);
+    give_share(&c, 1.0, 0.0);
     const Outcome out = chosen >= 0 ? apply_root(&c, &cand[chosen], cand_S[chosen], chosen) : hold(&c, cand);
     write_sample_outputs(&c, &out, total_iterations(cand));
-    check_predicted_path(&c);
+}
+
+/*
+ * The applied plan (O_S) checked on the fine grid, off the critical path: its constraint
+ * margin, written to B_CHECK_MARGIN. Changes neither the control nor the warm starts.
+ */
+void pmp_check_plan(double* b) {
+    Ctx c;
+    start_sample(&c, b);
+    double cost, margin = INFINITY;
+    if (NC > 0) evaluate(&c, b + O_S, AS_POSED, c.eval_substeps, &cost, &margin);
+    b[B_CHECK_MARGIN] = margin;
 }

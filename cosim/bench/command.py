@@ -1,4 +1,4 @@
-"""``cosim bench solver | table3 | stability | constraints``: the command line of the benchmarks, each printing a table."""
+"""``cosim bench solver | table3 | stability | constraints | budget``: the command line of the benchmarks, each printing a table."""
 from __future__ import annotations
 
 import argparse
@@ -82,6 +82,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     stability.add_argument("--json", action="store_true", help="print JSON instead of the table")
     stability.add_argument("--save-json", metavar="FILE", help="also write the JSON to FILE")
 
+    budget = subs.add_parser("budget", help="the cost of a work unit on this machine, and the budget checked")
+    budget.add_argument("--starts", type=positive_int, default=12, help="random starts per model (12)")
+    budget.add_argument("--seed", type=int, default=11, help="seed of the start sets (11)")
+    budget.add_argument("--models", type=_names, help="comma-separated subset of the constraint benchmark's models")
+    budget.add_argument("--json", action="store_true", help="print JSON instead of the table")
+    budget.add_argument("--save-json", metavar="FILE", help="also write the JSON to FILE")
 
     constraints = subs.add_parser("constraints", help="state constraints from random starts: entered, margins, times")
     constraints.add_argument("--starts", type=int, default=200, help="random starts per model (200)")
@@ -112,6 +118,11 @@ def main(args: argparse.Namespace) -> int:
         report = run_table3(args.out, figures, duration=args.duration, slow_duration=args.slow_duration,
                             methods=args.methods, scenarios=args.scenarios, workers=args.workers)
         text = format_table3(report)
+    elif args.bench == "budget":
+        from cosim.bench.budget import format_budget, run_budget
+
+        report = run_budget(args.starts, args.seed, args.models)
+        text = format_budget(report)
     elif args.bench == "constraints":
         from cosim.bench.constraints import format_constraints, run_constraints
 

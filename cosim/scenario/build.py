@@ -88,7 +88,7 @@ def build_scenario(
         description=doc.description,
         controller_model=model_ref,
         problem=problem,
-        solver=_solver(c.solver, constraints),
+        solver=_solver(c.solver, constraints, doc.run.mode),
         constraints=constraints,
         plant=plant,
         x0=x0,
@@ -271,9 +271,12 @@ def _run_as_written(document: Mapping[str, Any], x0: np.ndarray, duration: float
     return written_x0, float(written) if valid else duration
 
 
-def _solver(table: Any, constraints: Sequence[ConstraintConfig]):
-    """The solver options: the keep-out rule's settings where the scenario does not set them itself."""
-    asked = solver_settings(tuple(c.choice for c in constraints))
+def _solver(table: Any, constraints: Sequence[ConstraintConfig], mode: str):
+    """The solver options: the keep-out rule's settings where the scenario does not set them itself.
+
+    A real-time run also bounds each sample on the wall clock (``wall_clock``), unless set.
+    """
+    asked = {**solver_settings(tuple(c.choice for c in constraints)), "wall_clock": mode == "realtime"}
     unset = {k: v for k, v in asked.items() if k not in table.model_fields_set}
     return dataclasses.replace(table.options, **unset)
 
