@@ -16,6 +16,10 @@ the nodes forked from ``cosim run`` against new interpreters, alternating) and t
 The machine is shared: compare the ratios measured in the same run.
 
     python benchmarks/cosim_throughput.py [--duration 20] [--repeat 1]
+    python benchmarks/cosim_throughput.py --in-process-only [--repeat 3]
+
+``--in-process-only``: the in-process loop alone, its rate and its per-part times (controller
+step seen from outside and as logged, the compiled call, the plant step).
 """
 from __future__ import annotations
 
@@ -41,6 +45,9 @@ from cosim.scenario import load_scenario
 TARGET_FLOOR_RATIO = 0.70
 TARGET_RATE = 7000.0
 TARGET_STARTUP_S = 1.5
+#: Target of the real-time issue for the in-process loop (what the code reached before the
+#: fine-grid check went onto the critical path).
+TARGET_IN_PROCESS = 17000.0
 _HEADER = struct.Struct("<q")
 
 
@@ -63,6 +70,67 @@ def in_process(duration: float) -> float:
         result = controller.step(0.0 + k * scenario.Ts, x)
         x = plant.step(result.u, scenario.Ts)
     return samples / (time.perf_counter() - start)
+
+
+def in_process_parts(duration: float) -> dict:
+    """The in-process loop timed by part: medians and p99 [us] of the controller step seen from
+    outside, the step as it logs itself (``solve_time_ns``), the compiled call alone
+    (``optimizer_time_ns``) and the plant step, and the median ratio logged / outside."""
+    from controller import make_controller
+    from plants.spec import open_plant
+
+    scenario = _scenario(duration)
+    controller = make_controller(scenario.problem, scenario.solver)
+    plant = open_plant(scenario.plant, scenario.base_dir)
+    samples = int(round(duration / scenario.Ts))
+    parts = np.empty((samples, 4))
+    x = plant.reset(np.asarray(scenario.x0, dtype=float), 0.0)
+    clock = time.perf_counter_ns
+    for k in range(samples):
+        begin = clock()
+        result = controller.step(0.0 + k * scenario.Ts, x)
+        between = clock()
+        x = plant.step(result.u, scenario.Ts)
+        end = clock()
+        parts[k] = (between - begin, result.solve_time_ns, result.optimizer_time_ns, end - between)
+    us = parts / 1e3
+    names = ("step_outside", "step_logged", "compiled_call", "plant_step")
+    return {**{f"{n}_median_us": float(np.median(us[:, i])) for i, n in enumerate(names)},
+            **{f"{n}_p99_us": float(np.percentile(us[:, i], 99)) for i, n in enumerate(names)},
+            "logged_over_outside": float(np.median(parts[:, 1] / parts[:, 0]))}
+
+
+def report_in_process(duration: float, repeat: int) -> None:
+    """The in-process loop of ``paper``: rate (the best of ``repeat``) and per-part times, alternating."""
+    rates, parts = [], []
+    load_before = os.getloadavg()
+    for _ in range(repeat):
+        rates.append(in_process(duration))
+        parts.append(in_process_parts(duration))
+    load_after = os.getloadavg()
+    best = parts[int(np.argmax(rates))]
+    print(f"# in-process loop: paper scenario, {duration:g} s = {int(round(duration / 1e-3))} samples, {repeat} "
+          f"alternating rate / timed runs; CPU {_cpu()}, {os.cpu_count()} cores")
+    print(f"# load average (1 min) before {load_before[0]:.2f}, after {load_after[0]:.2f}")
+    print()
+    print("| run | samples/s | step outside med [us] | step logged med | compiled call med | plant step med "
+          "| step outside p99 | compiled call p99 | logged / outside |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for i, (rate, p) in enumerate(zip(rates, parts)):
+        print(f"| {i} | {rate:.0f} | {p['step_outside_median_us']:.1f} | {p['step_logged_median_us']:.1f} "
+              f"| {p['compiled_call_median_us']:.1f} | {p['plant_step_median_us']:.1f} | {p['step_outside_p99_us']:.1f} "
+              f"| {p['compiled_call_p99_us']:.1f} | {p['logged_over_outside']:.3f} |")
+    print()
+    rate, ratio = max(rates), best["logged_over_outside"]
+    print(f"targets: in-process loop >= {TARGET_IN_PROCESS:.0f} samples/s -> {rate:.0f} "
+          f"({'met' if rate >= TARGET_IN_PROCESS else 'MISSED'}); logged step >= 90% of the step seen from outside "
+          f"-> {ratio:.1%} ({'met' if ratio >= 0.9 else 'MISSED'})")
+
+
+def _cpu() -> str:
+    from cosim.bench.common import cpu_name
+
+    return cpu_name()
 
 
 def floor_node(role: str, duration: float, run_id: str, listen: str, connect: str) -> None:
@@ -174,6 +242,8 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--repeat", type=int, default=1)
     parser.add_argument("--start-ups", type=int, default=7, help="start-up pairs (forked, new interpreters)")
+    parser.add_argument("--in-process-only", action="store_true",
+                        help="only the in-process loop with its per-part times (benchmarks/inprocess_loop.txt)")
     parser.add_argument("--floor-node", choices=("plant", "controller"), help=argparse.SUPPRESS)
     parser.add_argument("--run-id", help=argparse.SUPPRESS)
     parser.add_argument("--listen", help=argparse.SUPPRESS)
@@ -181,6 +251,9 @@ def main() -> None:
     args = parser.parse_args()
     if args.floor_node:
         floor_node(args.floor_node, args.duration, args.run_id, args.listen, args.connect)
+        return
+    if args.in_process_only:
+        report_in_process(args.duration, max(args.repeat, 3))
         return
     rows = []
     load_before = os.getloadavg()

@@ -6,6 +6,7 @@ bit for bit, so the order of calls here is the protocol's order.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from time import perf_counter_ns
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -62,7 +63,11 @@ class ClosedLoopResult:
     constraint : ndarray, shape (K, nc)
         ``C_i(x_k)``.
     solve_time : ndarray, shape (K,)
-        Solver wall time per sample [s].
+        The controller's wall time per sample [s]: from the measurement to the control (the
+        estimator's update, when there is one, and the whole step).
+    optimizer_time : ndarray, shape (K,)
+        The numerical solver's call alone [s] (``ControlResult.optimizer_time_ns``; NaN where
+        the method reports none).
     iterations : ndarray, shape (K,)
     status : ndarray of str, shape (K,)
     fallback : ndarray of bool, shape (K,)
@@ -85,6 +90,7 @@ class ClosedLoopResult:
     x_ref: np.ndarray
     constraint: np.ndarray
     solve_time: np.ndarray
+    optimizer_time: np.ndarray
     iterations: np.ndarray
     status: np.ndarray
     fallback: np.ndarray
@@ -142,10 +148,13 @@ def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, dura
     # The plant and controller nodes make these calls in this order (bit for bit the same run).
     for k in range(samples):
         state = y[k] if measured else x[k]
+        begin = perf_counter_ns()
         if estimator is not None:
             estimates.append(estimator.step(state, results[-1].u if results else None))
             state = estimates[-1].x
         result = controller.step(t0 + k * Ts, state)
+        if estimator is not None:  # the controller's time covers the estimator's update too
+            result.solve_time_ns = perf_counter_ns() - begin
         results.append(result)
         x[k + 1] = plant.step(result.u, Ts)
         if measured:
@@ -157,6 +166,8 @@ def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, dura
         x_ref=_stack([r.x_ref for r in results], samples),
         constraint=_stack([r.constraint for r in results], samples),
         solve_time=np.array([r.solve_time_ns for r in results], dtype=float) * 1e-9,
+        optimizer_time=np.array([r.optimizer_time_ns if r.optimizer_time_ns >= 0 else np.nan for r in results],
+                                dtype=float) * 1e-9,
         iterations=np.array([r.iterations for r in results], dtype=int),
         status=np.array([r.status for r in results], dtype=str),
         fallback=np.array([r.fallback for r in results], dtype=bool),
