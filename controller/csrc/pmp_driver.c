@@ -81,7 +81,7 @@ typedef struct {
     double share_time;         /* the same on the wall clock, s */
     double reserve;            /* work units kept for what follows the running pass */
     double cost_fwd, cost_jv, cost_eval;  /* work of one pass: trial, with derivatives, fine-grid check */
-    double cost_final;         /* work of applying a root or holding (without its check), and of the outputs */
+    double cost_final;         /* work of applying a root, or of holding and checking the held plan, and the outputs */
     int out_of_time;           /* the sample's own budget stopped a pass */
     int stopped;               /* the running candidate's share stopped a pass */
     int max_halvings;
@@ -651,7 +651,7 @@ static void start_sample(Ctx* c, double* b) {
     c->cost_fwd = NSTEPS * c->substeps * 4.0 * W_FIELD_LC + W_TERMINAL + W_RUNNING;
     c->cost_jv = NSTEPS * c->substeps * 4.0 * W_FIELD_JV + W_TERMINAL + W_RUNNING + W_NEWTON_STEP;
     c->cost_eval = NSTEPS * c->eval_substeps * 4.0 * W_FIELD_LC + W_TERMINAL + W_RUNNING;
-    c->cost_final = NODES * W_CONTROL + W_REFERENCE + W_RUNNING + c->substeps * 4.0 * W_FIELD_LC;
+    c->cost_final = NODES * W_CONTROL + W_REFERENCE + W_RUNNING + c->substeps * 4.0 * W_FIELD_LC + c->cost_eval;
     give_share(c, 1.0, c->cost_final);
 }
 
@@ -794,7 +794,7 @@ static Outcome apply_root(Ctx* c, const Candidate* k, const double* Sk, int whic
 /*
  * No usable root: hold the shifted previous solution and inputs (or, at the first
  * sample, the cold guess), so that the plant still gets a finite input; its path is
- * checked on the fine grid if the budget affords it (else its margin is NaN). The status
+ * checked on the fine grid (every candidate kept a reserve for it). The status
  * says why: a non-finite warm or cold iterate, the budget, else plain fallback.
  */
 static Outcome hold(Ctx* c, const Candidate* cand) {
