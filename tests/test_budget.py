@@ -99,13 +99,23 @@ def test_the_fine_grid_check_off_the_critical_path_equals_its_python_twin():
         assert fine == pytest.approx(twin, rel=1e-12, abs=1e-12)
 
 
-def test_the_homotopy_runs_only_where_theta_enters_the_field():
+def test_the_homotopy_continues_only_where_theta_enters_the_field():
     keepout = make_controller(load_scenario("paper_keepout").problem, load_scenario("paper_keepout").solver)
     gaussian = make_controller(load_scenario("paper").problem)
     assert not _theta_matters(keepout.equations) and _theta_matters(gaussian.equations)
-    controller, rows = run("paper_keepout", HARD_STARTS[0], 0.05)
-    controller.step(0.05, rows[-1][2])
-    assert not controller.candidate_report()["homotopy"].tried
+    # With the barrier alone the homotopy is a third branch: it never stops partway.
+    sc = load_scenario("paper_keepout", {"run.x0": HARD_STARTS[0]})
+    controller = make_controller(sc.problem, sc.solver)
+    tried = 0
+    with open_plant(sc.plant, sc.base_dir) as plant:
+        x = plant.reset(np.asarray(sc.x0, dtype=float), 0.0)
+        for k in range(100):
+            result = controller.step(k * sc.Ts, x)
+            homotopy = controller.candidate_report()["homotopy"]
+            tried += homotopy.tried
+            assert not homotopy.partial
+            x = plant.step(result.u, sc.Ts)
+    assert tried > 0
 
 
 def test_the_logged_time_covers_the_whole_step():

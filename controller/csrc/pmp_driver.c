@@ -57,9 +57,10 @@ static const double RK4_C[4] = {0.0, 0.5, 0.5, 1.0};
 static const double RK4_W[4] = {1.0, 2.0, 2.0, 1.0};
 
 /* Share of a sample's budget the warm start may use before the other candidates (more
- * only while it converges fast): of 0.5, 0.8 and 1.0, 0.5 kept the state out of the disk
- * from the most starts (24 of 24 paper_keepout starts, against 23 and 22). */
-#define WARM_SHARE 0.5
+ * only while it converges fast). On 200 random paper_keepout starts (0.3 s each) of each of
+ * two seeds, 0.25 / 0.35 / 0.5 / 0.65 kept the state out from 396 / 399 / 397 / 399 of 400
+ * (0.65: one seed only); without a budget 399. */
+#define WARM_SHARE 0.35
 
 /* Continuation level (theta, sigma) of the problem as posed: full penalty, full Gaussian. */
 static const double AS_POSED[2] = {1.0, 1.0};
@@ -588,9 +589,12 @@ static int feasible_so_far(const Candidate* cand, int upto) {
 }
 
 /*
- * Homotopy: monotone penalty (no "through" root) continued to the Gaussian. Generated
- * only where theta enters the field (THETA_MATTERS): with barrier and quadratic penalties
- * alone it would repeat the warm or cold run pass for pass.
+ * Homotopy: the monotone penalty (no "through" root) continued to the Gaussian, from the
+ * branch it tracks, O_SHOM: its last root at theta = 0, shifted (or a cold start). Where
+ * theta does not enter the field (THETA_MATTERS: barrier and quadratic penalties alone),
+ * there is nothing to continue: it is a third branch beside warm and alternative. When the
+ * budget stops its first solve, the unfinished iterate is the branch's next start, so its
+ * Newton progress carries over to the next sample.
  */
 static void homotopy_candidate(Ctx* c, Candidate* cand, double** cand_S, int compete) {
     static const double MONOTONE[2] = {0.0, 1.0};
@@ -599,9 +603,11 @@ static void homotopy_candidate(Ctx* c, Candidate* cand, double** cand_S, int com
     Candidate* hc = &cand[CAND_HOMOTOPY];
     if (c->b[B_HOM_VALID] != 0.0) shift(c, Sh, S, MONOTONE); else cold_start(c, S);
     run_candidate(c, hc, S, 0.0, 1.0, c->budget_left);
-    c->b[B_HOM_VALID] = hc->ok ? 1.0 : 0.0;
-    if (hc->ok) memcpy(Sh, S, sizeof(double) * SLEN);
-    continuation(c, hc, S, 0, c->hom_steps);
+    const int resume = hc->status == ST_TIME_BUDGET && all_finite(S, SLEN);
+    c->b[B_HOM_VALID] = hc->ok || resume ? 1.0 : 0.0;
+    if (hc->ok || resume) memcpy(Sh, S, sizeof(double) * SLEN);
+    if (THETA_MATTERS) continuation(c, hc, S, 0, c->hom_steps);
+    else if (hc->ok) hc->par[0] = 1.0;  /* theta has no effect: the root solves the problem as posed */
     drop_duplicate(c, cand, cand_S, CAND_HOMOTOPY);
     finish_candidate(c, hc, S, compete);
 }
@@ -700,26 +706,26 @@ static void alternative_candidate(Ctx* c, Candidate* cand, double** cand_S) {
 }
 
 /*
- * New roots, homotopy from the monotone penalty (where theta matters) and cold: whenever
- * no candidate is usable yet, and when competing, while no candidate so far keeps every
- * constraint. Homotopy goes first when a warm start existed (its root is then likely
- * near), else the cold start; the first search gets half of what is left of the budget
- * and the passes, so that the second still runs if the first does not find a root.
+ * New roots, homotopy from the monotone penalty and cold: whenever no candidate is usable
+ * yet, and when competing, while no candidate so far keeps every constraint. Homotopy goes
+ * first when a warm start existed (its branch is then likely near), with all of the budget
+ * that is left: a cold continuation does not fit in what a warm sample leaves (on 200
+ * random paper_keepout starts, it rescued none of the samples it was given half of it in).
+ * Else the cold start goes first with half of the budget. The first search gets half of the
+ * passes left either way, so that the second still runs if the first fails early.
  */
 static void search_new_roots(Ctx* c, Candidate* cand, double** cand_S, int compete) {
     const int search = compete && !feasible_so_far(cand, CAND_HOMOTOPY);
-    const int cold_first = !cand[CAND_WARM].tried || !THETA_MATTERS;
+    const int cold_first = !cand[CAND_WARM].tried;
     for (int pass = 0; pass < 2; ++pass) {
         const int cold_turn = (pass == 0) == cold_first;
-        if (!cold_turn && !THETA_MATTERS) continue;
         int any_ok = 0;
         for (int i = 0; i < NCAND; ++i) any_ok |= cand[i].ok;
         const int wanted = !any_ok || (search && !feasible_so_far(cand, NCAND));
         if (!wanted || c->out_of_time || c->budget_left <= 0) continue;
-        const int last = pass == 1 || !THETA_MATTERS;
-        const int reserve = last ? 0 : c->budget_left / 2;
+        const int reserve = pass == 0 ? c->budget_left / 2 : 0;
         c->budget_left -= reserve;
-        give_share(c, last ? 1.0 : 0.5, c->cost_final + c->cost_eval);
+        give_share(c, pass == 0 && cold_first ? 0.5 : 1.0, c->cost_final + c->cost_eval);
         if (cold_turn) cold_candidate(c, cand, cand_S, compete);
         else homotopy_candidate(c, cand, cand_S, compete);
         c->budget_left += reserve;

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.budget import time_budget
 from controller.errors import ProblemError
 from controller.estimator import EKFSpec, covariance
 from controller.keepout import Choice, KeepOut, choose, solver_settings
@@ -88,7 +89,7 @@ def build_scenario(
         description=doc.description,
         controller_model=model_ref,
         problem=problem,
-        solver=_solver(c.solver, constraints, doc.run.mode),
+        solver=_solver(c.solver, constraints, doc.run.mode, problem.Ts),
         constraints=constraints,
         plant=plant,
         x0=x0,
@@ -271,12 +272,14 @@ def _run_as_written(document: Mapping[str, Any], x0: np.ndarray, duration: float
     return written_x0, float(written) if valid else duration
 
 
-def _solver(table: Any, constraints: Sequence[ConstraintConfig], mode: str):
+def _solver(table: Any, constraints: Sequence[ConstraintConfig], mode: str, Ts: float):
     """The solver options: the keep-out rule's settings where the scenario does not set them itself.
 
-    A real-time run also bounds each sample on the wall clock (``wall_clock``), unless set.
+    Unless set, the budget is written in (half of ``Ts`` [s], so that the scenario as run
+    says it) and a real-time run also bounds each sample on the wall clock (``wall_clock``).
     """
-    asked = {**solver_settings(tuple(c.choice for c in constraints)), "wall_clock": mode == "realtime"}
+    asked = {**solver_settings(tuple(c.choice for c in constraints)), "wall_clock": mode == "realtime",
+             "time_budget": time_budget(Ts, None)}
     unset = {k: v for k, v in asked.items() if k not in table.model_fields_set}
     return dataclasses.replace(table.options, **unset)
 

@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 
-from controller.budget import time_budget
 from controller.estimator import EKFSpec
 from controller.keepout import Choice
 from controller.options import SolverOptions
@@ -295,8 +294,7 @@ class Scenario:
             "u_max": p.u_max,
             "penalty": [_penalty_out(k) for k in p.penalties[: len(p.penalties) - len(self.constraints)]],
             "constraint": [_constraint_out(c) for c in self.constraints],
-            # The budget as run: None stands for half of Ts.
-            "solver": dataclasses.replace(self.solver, time_budget=time_budget(p.Ts, self.solver.time_budget)),
+            "solver": self.solver,
         }
         if self.estimator is not None:
             controller["estimator"] = _estimator_out(self.estimator)
