@@ -125,3 +125,57 @@ def test_other_runs_are_invisible():
             time.sleep(0.02)
         pub.put(messages.PlantState(run_id=run_b, k=0).SerializeToString())
         assert listener.receive(0.5) is None
+
+
+class _LookedAt:
+    """One of a session's receive channels, passed through; ``when_empty`` runs the first time it
+    is found empty (to make samples arrive at that exact point of a receive)."""
+
+    def __init__(self, channel, when_empty=None) -> None:
+        self.channel, self.when_empty, self.taken = channel, when_empty, []
+
+    def try_recv(self):
+        if self.taken:
+            return self.taken.pop(0)
+        sample = self.channel.try_recv()
+        if sample is None and self.when_empty is not None:
+            when_empty, self.when_empty = self.when_empty, None
+            when_empty()
+        return sample
+
+
+def test_a_state_put_before_the_end_of_run_is_received_before_it():
+    # The race that once lost a real-time run's last state (the recorder then reported samples
+    # missing): the controller looks at its PlantState channel (empty), the plant's last state
+    # and its end-of-run both arrive, then it looks at its EndOfRun channel. Forced here: both
+    # are put when the state channel is found empty, and the end-of-run is taken off its real
+    # channel (so both are in, zenoh keeping the link's order) before receive looks there.
+    run_id = "t" + secrets.token_hex(4)
+    port = free_port()
+    plant = NodeSession(run_id, "plant", TransportConfig(), [f"tcp/127.0.0.1:{port}"], [], peers=["controller"],
+                        subscribe=["Control"])
+    controller = NodeSession(run_id, "controller", TransportConfig(), [f"tcp/127.0.0.1:{free_port()}"],
+                             [f"tcp/127.0.0.1:{port}"], peers=["plant"], subscribe=["PlantState", "EndOfRun"])
+    with plant, controller:
+        state_pub, end_pub = plant.publisher("PlantState"), plant.publisher("EndOfRun")
+        controller.publisher("Control")
+        controller.announce()
+        plant.start_barrier(10.0)
+        controller.start_barrier(10.0)
+        state = messages.PlantState(run_id=run_id, k=7).SerializeToString()
+        end = messages.end_of_run(run_id, 7, True, "completed", "completed 7 samples", "plant").SerializeToString()
+        states, ends = controller._channels
+        ends = _LookedAt(ends)
+
+        def both_arrive() -> None:
+            state_pub.put(state)
+            end_pub.put(end)
+            deadline = time.monotonic() + 10.0
+            while (sample := ends.channel.try_recv()) is None:
+                assert time.monotonic() < deadline, "the end-of-run never arrived"
+                time.sleep(0.001)
+            ends.taken.append(sample)
+
+        controller._channels = [_LookedAt(states, both_arrive), ends]
+        got = [controller.receive(5.0), controller.receive(5.0)]
+        assert [(g.message_type, g.payload) for g in got] == [("PlantState", state), ("EndOfRun", end)]

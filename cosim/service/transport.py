@@ -22,7 +22,8 @@ zenoh's own threads without any Python callback (so nothing runs, let alone bloc
 zenoh thread, and those threads never wait for the GIL). :meth:`NodeSession.receive`
 polls the channels: it spins (yielding the CPU) for a short while, which keeps the
 lockstep round trip near the loopback latency, then sleeps in short steps; every wait has a
-deadline.
+deadline. One channel per message type, so a sample is never handed over ahead of one that
+reached an earlier-subscribed channel before it (a state before the end-of-run put after it).
 
 One concept, kept whole (a little over 400 lines): the session's configuration, its
 declarations, the barrier and the waits depend on each other's ordering guarantees.
@@ -292,6 +293,7 @@ class NodeSession:
         self._publishers: list[Publisher] = []
         self._heard: set[str] = set()  # peers whose Hello reached this node
         self._answered: set[str] = set()  # peers whose Hello names this node
+        self._held: dict[int, zenoh.Sample] = {}  # channel index -> a sample taken, returned later
         try:
             self._channels = [self._declare_subscriber(t) for t in subscribe]
             self._liveliness = self._session.liveliness().declare_subscriber(
@@ -512,13 +514,31 @@ class NodeSession:
     # --- receiving ----------------------------------------------------------------------
 
     def _try_receive(self) -> Received | None:
-        for channel in self._channels:
-            sample = channel.try_recv()
-            if sample is not None:
-                topic = str(sample.key_expr)
-                message_type = self._types.get(topic[len(self._prefix):], "") if topic.startswith(self._prefix) else ""
-                return Received(message_type, sample.payload.to_bytes())
+        """The next sample, the channels looked at in their order of subscription.
+
+        A sample found in a later channel is returned only once every earlier channel is
+        found empty after it was taken: what arrived before it there (a plant's last state,
+        put just before its end-of-run, that reached its channel after that channel was
+        looked at and before the end-of-run's was) is returned first.
+        """
+        for i, channel in enumerate(self._channels):
+            sample = self._held.pop(i, None)
+            if sample is None:
+                sample = channel.try_recv()
+            if sample is None:
+                continue
+            for earlier in self._channels[:i]:
+                first = earlier.try_recv()
+                if first is not None:
+                    self._held[i] = sample
+                    return self._received(first)
+            return self._received(sample)
         return None
+
+    def _received(self, sample: zenoh.Sample) -> Received:
+        topic = str(sample.key_expr)
+        message_type = self._types.get(topic[len(self._prefix):], "") if topic.startswith(self._prefix) else ""
+        return Received(message_type, sample.payload.to_bytes())
 
     def receive(
         self, timeout_s: float, *, check_peers: bool = True, spin_s: float = SPIN_S, sleep_s: float = SLEEP_S
