@@ -262,11 +262,17 @@ def estimate(run_id: str, k: int, Ts: float, est):
     )
 
 
-def control(run_id: str, k: int, Ts: float, result: ControlResult):
-    """The Control message answering sample ``k``."""
+def control(run_id: str, k: int, Ts: float, result: ControlResult, *, solve_time_ns: int | None = None):
+    """The Control message answering sample ``k``.
+
+    ``solve_time_ns`` is the logged solve time [ns]: by default the controller's own
+    (``result.solve_time_ns``, in process); the controller node logs its own clock instead,
+    from the state's receipt to the command's bytes (:mod:`cosim.service.nodes.controller`).
+    """
+    solve_ns = result.solve_time_ns if solve_time_ns is None else solve_time_ns
     return Control(
         run_id=run_id, k=k, t_ns=sample_time_ns(k, Ts), wall_time_ns=time.time_ns(),
-        u=result.u.tolist(), solve_time_ns=int(result.solve_time_ns), iterations=int(result.iterations),
+        u=result.u.tolist(), solve_time_ns=int(solve_ns), iterations=int(result.iterations),
         status=result.status, message=result.message, residual=float(result.residual),
         fallback=bool(result.fallback), cost=float(result.cost), x_ref=result.x_ref.tolist(),
         constraint=result.constraint.tolist(), candidate=result.candidate,

@@ -53,6 +53,20 @@ def test_lockstep_over_zenoh_equals_the_in_process_loop_bit_for_bit(scenario, re
         assert np.array_equal(getattr(saved, name), getattr(log, name), equal_nan=True), name
 
 
+def test_the_controller_nodes_logged_solve_time_covers_the_estimators_update(scenario, tmp_path):
+    # The node's clock runs from the state's receipt to the command: the EKF's update is inside it.
+    # Called through CasADi the EKF takes several times the solve (benchmarks/estimator.txt), so
+    # a solve time that left the estimator out would fall below the estimator's own time.
+    slow = scenario.with_overrides({"controller.estimator.implementation": "casadi",
+                                    "log.path": str(tmp_path / "run.mcap")})
+    summary = cosim.run(slow)
+    assert summary.ok, summary
+    log = read_log(summary.log)
+    K = len(log.k) - 1
+    assert np.all(log.estimate_time[:K] > 0)
+    assert np.all(log.solve_time[:K] > log.estimate_time[:K]), np.flatnonzero(log.solve_time[:K] <= log.estimate_time[:K])
+
+
 def test_one_seed_twice_is_identical_and_another_seed_differs(scenario, reference):
     again = cosim.simulate(scenario)
     other = cosim.simulate(scenario.with_overrides({"plant.noise.seed": 4}))

@@ -179,10 +179,12 @@ def _password(path: Path) -> str:
 
 @dataclass(frozen=True)
 class Received:
-    """One sample as received: its message type and the payload bytes, untouched."""
+    """One sample as received: its message type, the payload bytes, untouched, and when this
+    node took it off its channel (``time.perf_counter_ns()``) [ns]."""
 
     message_type: str
     payload: bytes
+    received_ns: int = 0
 
 
 #: Key suffix of the run's description (scenario and metadata), answered by every node.
@@ -538,7 +540,7 @@ class NodeSession:
     def _received(self, sample: zenoh.Sample) -> Received:
         topic = str(sample.key_expr)
         message_type = self._types.get(topic[len(self._prefix):], "") if topic.startswith(self._prefix) else ""
-        return Received(message_type, sample.payload.to_bytes())
+        return Received(message_type, sample.payload.to_bytes(), time.perf_counter_ns())
 
     def receive(
         self, timeout_s: float, *, check_peers: bool = True, spin_s: float = SPIN_S, sleep_s: float = SLEEP_S

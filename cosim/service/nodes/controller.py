@@ -7,6 +7,12 @@ received, the full control with its solver counters and the horizon solution go 
 recorder in one :class:`cosim.messages.LogBatch` per log chunk (:mod:`cosim.service.logbatch`),
 built after the command is sent.
 
+The logged solve time (``Control.solve_time_ns``) is the node's clock: from the moment it
+took the state off its channel to the command's bytes, the state's decoding, the log's
+record of it, the estimator's update, the solve and the command's encoding included (the
+estimator's own time is also logged apart, ``Estimate.time_ns``); the publication is not.
+Only timing differs from the in-process log, where it is the controller's own time.
+
 In real time the controller solves the newest state it has: a state that waited while the
 previous solve ran is logged but skipped when a newer one is already queued, so a controller
 that fell behind once catches up at the next solve instead of staying behind.
@@ -111,11 +117,14 @@ def run(config: NodeConfig) -> NodeResult:
                     x = estimate.x
                 result = controller.step(0.0 + k * Ts, x)
                 u_previous = result.u
-                control_pub.put(messages.command(run_id, k, Ts, result.u))
+                command = messages.command(run_id, k, Ts, result.u)
+                step_ns = time.perf_counter_ns() - received.received_ns
+                control_pub.put(command)
                 sent += 1
                 estimated = None if estimate is None else messages.estimate(run_id, k, Ts, estimate).SerializeToString()
-                batcher.control(state.t_ns, messages.control(run_id, k, Ts, result).SerializeToString(),
-                                messages.horizon_bytes(run_id, k, Ts, result), result.solve_time_ns, result.fallback,
+                batcher.control(state.t_ns,
+                                messages.control(run_id, k, Ts, result, solve_time_ns=step_ns).SerializeToString(),
+                                messages.horizon_bytes(run_id, k, Ts, result), step_ns, result.fallback,
                                 estimate=estimated)
                 batcher.send_if_due(messages.sample_time_ns(k + 1, Ts))
         except TransportError as exc:
