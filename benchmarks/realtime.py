@@ -1,30 +1,47 @@
-"""Real time at Ts = 1 ms: deadline misses and solve times of `cosim run --mode realtime`.
+"""Real time at Ts = 1 ms: deadline misses of `cosim run --mode realtime`, their causes and the machine's own stalls.
 
 The default scenario (``paper_keepout``, the paper's Ts = 1 ms) run as ``cosim run`` runs it,
 in real-time mode: the plant keeps the wall-clock pace and holds the last control when the
 controller's answer is late (a deadline miss; a control that comes late is applied at the
 next tick, and the controller solves the newest state it has, skipping the ones that waited).
-Reported per run: misses in all and after the first 0.1 s, states skipped, the tracking error (the issue's target: 0 after 0.1 s in 20 s at load <= 1), the solve time's median,
-p99 and maximum inside the run, against the same scenario's solve times in process (the
-baseline, measured in the same run), and the machine's header (load average at the start, the end and the highest).
+
+Per run, from its log: misses in all and after the first 0.1 s (the issue's target: 0 after
+0.1 s in 20 s at load < 1), states skipped, the tracking error, the controller node's logged
+time (state taken off the wire to command ready: decoding, estimator, solve) and the plant's
+lateness (each state's publication against its tick; the clock starts at control 0), and
+the cause of each miss after 0.1 s:
+
+- ``skipped``: no control for the sample: the controller was behind and solved a newer state;
+- ``plant late``: the state went out more than Ts/4 after its tick;
+- ``controller slow``: the node took more than Ts/2 from the state to the command;
+- ``wire / wake-up``: neither: the time went between the nodes (zenoh, the waits' wake-ups).
+
+Before the runs, the machine's own stalls: a thread at real-time priority that sleeps 20 us
+at a time, alone on each CPU for 5 s (root only); a gap over 1 ms there is time the machine
+(other processes' interrupts, the hypervisor) took from any real-time thread, ours included.
 
     python benchmarks/realtime.py [--duration 20] [--repeat 3]
 """
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 
 import cosim
 from cosim.bench.common import LoadWatch
-from cosim.log.reader import read_log
+from cosim.log.reader import iter_decoded, read_log
+from cosim.service.cpus import REALTIME_PRIORITY
 from cosim.service.launch import run
 
 #: The issue's target: no miss after this much simulated time [s].
 SETTLE_S = 0.1
+TS_NS = 1_000_000
+CAUSES = ("skipped", "plant late", "controller slow", "wire / wake-up")
 
 
 def in_process(duration: float) -> tuple[np.ndarray, float]:
@@ -33,18 +50,73 @@ def in_process(duration: float) -> tuple[np.ndarray, float]:
     return np.asarray(result.solve_time, dtype=float), result.metrics.tracking_error
 
 
-def realtime(duration: float, folder: Path) -> tuple[np.ndarray, np.ndarray, float, str, int, float]:
-    """(deadline-miss flag per sample, solve time per sample [s], controlled samples/s, how the run
-    ended, states the controller skipped, tracking error) of one run; a run that failed (the plant
-    diverging on held controls) counts up to there."""
+def machine_stalls(seconds: float = 5.0) -> dict[int, tuple[int, float]]:
+    """Per CPU: (gaps over 1 ms, longest gap [us]) of a SCHED_FIFO thread sleeping 20 us at a
+    time; empty where real-time scheduling is not allowed."""
+    stalls = {}
+    affinity = os.sched_getaffinity(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+    except (OSError, AttributeError):
+        return stalls
+    try:
+        for cpu in sorted(affinity):
+            os.sched_setaffinity(0, {cpu})
+            gaps, t = [], time.perf_counter_ns()
+            end = t + int(seconds * 1e9)
+            while t < end:
+                time.sleep(20e-6)
+                now = time.perf_counter_ns()
+                gaps.append(now - t)
+                t = now
+            g = np.asarray(gaps)
+            stalls[cpu] = (int((g > 1_000_000).sum()), float(g.max()) * 1e-3)
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setaffinity(0, affinity)
+    return stalls
+
+
+def realtime(duration: float, folder: Path) -> dict:
+    """One real-time run: its summary and, from its log, the numbers of the table."""
     log = folder / "realtime.mcap"
     summary = run(cosim.load_scenario(None, {"run.duration": duration, "run.mode": "realtime"}), log=log,
                   progress=False)
     recorded = read_log(log, salvage=True)
+    states, controls = {}, {}
+    for schema, _, _, decoded in iter_decoded(log, salvage=True):
+        if schema is not None and schema.name == "cosim.PlantState":
+            states[decoded.k] = (decoded.wall_time_ns, decoded.deadline_miss)
+        elif schema is not None and schema.name == "cosim.Control":
+            controls[decoded.k] = (decoded.wall_time_ns, decoded.solve_time_ns)
     log.unlink()
-    skipped = int((~recorded.controlled[:-1]).sum())  # the final row carries no control by design
-    return (recorded.deadline_miss, recorded.solve_time, summary.samples_per_s, summary.reason, skipped,
-            recorded.metrics.tracking_error)
+    K = max(states)
+    wall = np.array([states[k][0] for k in range(K + 1)], dtype=np.int64)
+    miss = np.array([states[k][1] for k in range(K + 1)], dtype=bool)
+    ks = np.arange(1, K + 1)
+    origin = np.min(wall[1:] - ks * TS_NS)  # the clock starts at control 0: states 1.. are on its ticks
+    late = np.r_[0, wall[1:] - origin - ks * TS_NS]
+    settle = int(round(SETTLE_S * 1e9 / TS_NS))
+    causes = dict.fromkeys(CAUSES, 0)
+    for k in np.flatnonzero(miss[settle:]) + settle - 1:  # state k+1 flags control k late
+        if k not in controls:
+            causes["skipped"] += 1
+        elif late[k] > TS_NS // 4:
+            causes["plant late"] += 1
+        elif controls[k][1] > TS_NS // 2:
+            causes["controller slow"] += 1
+        else:
+            causes["wire / wake-up"] += 1
+    node = np.array([c[1] for c in controls.values()], dtype=float) * 1e-3
+    return {
+        "rate": summary.samples_per_s, "ended": summary.reason, "miss": miss, "settle": settle,
+        "skipped": int((~recorded.controlled[:-1]).sum()),  # the final row carries no control by design
+        "tracking": recorded.metrics.tracking_error, "node_us": node, "late_us": late[1:] * 1e-3, "causes": causes,
+    }
+
+
+def _quantiles(values: np.ndarray) -> str:
+    return f"{np.nanmedian(values):.1f} / {np.nanpercentile(values, 99):.1f} / {np.nanmax(values):.1f}"
 
 
 def main() -> None:
@@ -53,6 +125,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
     watch = LoadWatch()
+    stalls = machine_stalls()
     baseline, tracking = in_process(args.duration)
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -60,25 +133,27 @@ def main() -> None:
             watch.sample()
             runs.append(realtime(args.duration, Path(tmp)))
     machine = watch.machine()
-    Ts = 1e-3
-    settle = int(round(SETTLE_S / Ts))
-    us = lambda a: f"{np.nanmedian(a) * 1e6:.1f} | {np.nanpercentile(a, 99) * 1e6:.1f} | {np.nanmax(a) * 1e6:.1f}"  # noqa: E731
     print(f"# real time: default scenario (paper_keepout), Ts = 1 ms, {args.duration:g} s per run, cosim run --mode realtime")
     print("\n".join(f"# {line}" for line in machine.header()))
+    if stalls:
+        print("# the machine's own stalls before the runs (a real-time thread sleeping 20 us, 5 s per CPU): "
+              + "; ".join(f"CPU {cpu}: {n} gaps > 1 ms, longest {longest:.0f} us" for cpu, (n, longest) in stalls.items()))
     print()
-    print("| run | samples/s | deadline misses | misses after 0.1 s | states skipped | tracking error "
-          "| solve median [us] | solve p99 [us] | solve max [us] | ended |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    print(f"| in process (baseline) | - | - | - | - | {tracking:.4g} | {us(baseline)} | - |")
-    for i, (miss, solve, rate, ended, skipped, error) in enumerate(runs):
-        print(f"| {i} | {rate:.0f} | {int(miss.sum())} of {miss.size} | {int(miss[settle:].sum())} | {skipped} "
-              f"| {error:.4g} | {us(solve)} | {ended[:120]} |")
+    print("| run | samples/s | deadline misses | misses after 0.1 s | " + " | ".join(CAUSES) + " | states skipped "
+          "| tracking error | node time median / p99 / max [us] | plant lateness median / p99 / max [us] | ended |")
+    print("|---" * (9 + len(CAUSES)) + "|")
+    print(f"| in process (baseline) | - | - | - | {' | '.join('-' for _ in CAUSES)} | - | {tracking:.4g} "
+          f"| solve {_quantiles(baseline * 1e6)} | - | - |")
+    for i, r in enumerate(runs):
+        miss = r["miss"]
+        print(f"| {i} | {r['rate']:.0f} | {int(miss.sum())} of {miss.size} | {int(miss[r['settle']:].sum())} | "
+              + " | ".join(str(r["causes"][c]) for c in CAUSES)
+              + f" | {r['skipped']} | {r['tracking']:.4g} | {_quantiles(r['node_us'])} | {_quantiles(r['late_us'])} "
+              f"| {r['ended'][:120]} |")
     print()
-    late = [int(miss[settle:].sum()) for miss, *_ in runs]
-    worst = max(float(np.nanmax(solve)) for _, solve, *_ in runs)
-    print(f"targets: 0 misses after {SETTLE_S:g} s -> {late} ({'met' if max(late) == 0 else 'MISSED'}, at load "
-          f"{machine.load_start:.1f}-{machine.load_max:.1f}; the target is stated for load <= 1); solve max < 1 ms inside the "
-          f"run -> {worst * 1e3:.2f} ms ({'met' if worst < 1e-3 else 'MISSED'}; in process {np.nanmax(baseline) * 1e3:.2f} ms)")
+    late = [int(r["miss"][r["settle"]:].sum()) for r in runs]
+    print(f"target: 0 misses after {SETTLE_S:g} s -> {late} ({'met' if max(late) == 0 else 'MISSED'}, at load "
+          f"{machine.load_start:.1f}-{machine.load_max:.1f}; the target is stated for load < 1)")
 
 
 if __name__ == "__main__":

@@ -190,16 +190,19 @@ def test_the_recorder_logs_a_stream_that_ends_after_the_plant_ended(tmp_path, lo
     assert run.end is not None and run.end.ok and run.end.samples == K
 
 
-def test_a_batch_stays_within_one_zenoh_message_and_a_chunk(loop):
+@pytest.mark.parametrize("background", [False, True])
+def test_a_batch_stays_within_one_zenoh_message_and_a_chunk(loop, background):
     """Long horizons make large samples: the batcher splits a chunk rather than exceed what the
-    low-latency transport carries in one message (a larger one would close the link)."""
+    low-latency transport carries in one message (a larger one would close the link). Published
+    from a thread of its own (real time), the batches come in the same order, the last one
+    sent before the final flush returns."""
     run_id, port = "t" + secrets.token_hex(4), free_port()
     scenario = loop[0]
     sender = NodeSession(run_id, "controller", scenario.transport, [f"tcp/127.0.0.1:{port}"], [], peers=("recorder",))
     receiver = NodeSession(run_id, "recorder", scenario.transport, [f"tcp/127.0.0.1:{free_port()}"],
                            [f"tcp/127.0.0.1:{port}"], peers=("controller",), subscribe=["LogBatch"])
     with sender, receiver:
-        batcher = LogBatcher(sender.publisher("LogBatch"), run_id, "controller", CHUNK_NS)
+        batcher = LogBatcher(sender.publisher("LogBatch"), run_id, "controller", CHUNK_NS, background=background)
         receiver.announce()
         sender.start_barrier(60.0)
         receiver.start_barrier(60.0)
@@ -266,6 +269,31 @@ def test_node_processes_import_neither_rerun_nor_matplotlib(tmp_path):
         assert "node" in waiting and "numpy" in imported, (verb, waiting)  # at the barrier, the listing is there
         unwanted = {"rerun", "rerun_bindings", "matplotlib", "fmpy"}
         assert not imported & unwanted, (verb, imported & unwanted)
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getscheduler") or os.geteuid() != 0,
+                    reason="real-time scheduling needs root (CI runs as root)")
+def test_a_real_time_node_computes_in_the_real_time_class_on_its_real_time_cpus(tmp_path):
+    """In real time the plant and the controller put every thread in SCHED_FIFO before their
+    barrier and pin the real-time layout at it (:func:`node_cpus` with ``realtime``)."""
+    given = os.sched_getaffinity(0)
+    for verb, node in (("plant", "plant"), ("controller", "controller")):
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "cosim.cli", verb, "--run-id", "rt" + secrets.token_hex(3), "--pin",
+             "--set", "run.mode=realtime"],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )
+        try:
+            waiting = next((line for line in proc.stderr if "waiting for the" in line), "")
+            tids = [int(tid) for tid in os.listdir(f"/proc/{proc.pid}/task")]
+            policies = {os.sched_getscheduler(tid) for tid in tids}
+            cpus = [os.sched_getaffinity(tid) for tid in tids]
+        finally:
+            proc.kill()
+            proc.wait()
+        assert "node" in waiting, (verb, waiting)
+        assert policies == {os.SCHED_FIFO}, (verb, policies)
+        assert all(c == (node_cpus(node, given, realtime=True) or given) for c in cpus), (verb, cpus)
 
 
 def test_a_node_pins_its_cpus_at_its_barrier_only_when_asked(tmp_path):

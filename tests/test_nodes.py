@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -120,18 +121,41 @@ def test_realtime_holds_the_previous_control_and_counts_misses():
     thread.join(10.0)
     result = box["result"]
     assert result.ok and end.ok and result.samples == config.samples == 30
-    # Control 0 may itself miss its 1 ms deadline on a busy machine (then it is applied at the
-    # first tick after it came); all later ones never come, so control 0 is held to the end.
+    # Control 0 starts the plant's clock (it is waited for); all later ones never come, so
+    # control 0 is held to the end and every later sample is a miss.
     misses = [s.deadline_miss for s in states[1:]]
-    assert all(misses[1:]) and result.deadline_misses == sum(misses) >= config.samples - 1
-    held = [list(s.held_control) for s in states[1:]]
-    first = held.index(u) if u in held else len(held)  # (it may come after the 30 ms run)
-    assert held[:first] == [[0.0, 0.0]] * first and held[first:] == [u] * (len(held) - first)
-    assert result.late == (0 < first < len(held))
+    assert misses == [False] + [True] * (config.samples - 1) and result.deadline_misses == config.samples - 1
+    assert all(list(s.held_control) == u for s in states[1:]) and result.late == 0
+
+
+def test_realtime_clock_starts_at_control_0_however_late_it_comes():
+    # A controller that leaves its start barrier late, or whose first solve is slow, costs no
+    # tick: the plant waits for control 0 (here 0.3 s, six samples of 50 ms) as in lockstep.
+    scenario = _scenario(0.5, mode="realtime").with_overrides({"controller.Ts": 0.05})
+    run_id, config, standin, thread, box = _start_plant(scenario)
+    with standin:
+        pub = standin.publisher("Control")
+        standin.start_barrier(30.0)
+
+        def answer(state):
+            if state.k == 0:
+                time.sleep(0.3)
+            if state.k < config.samples:
+                pub.put(_control(run_id, state.k, [0.1, 0.0]))
+
+        states, end = _states_until_end(standin, run_id, answer)
+    thread.join(10.0)
+    result = box["result"]
+    assert result.ok and end.ok and result.samples == config.samples == 10
+    assert result.deadline_misses == 0 and not any(s.deadline_miss for s in states)
+    # State 0 went out 0.3 s before state 1; from state 1 on, one state every 50 ms.
+    wall = np.array([s.wall_time_ns for s in states]) * 1e-9
+    assert wall[1] - wall[0] >= 0.3 + 0.05
 
 
 def test_realtime_applies_a_late_control_at_the_next_tick_rather_than_holding_an_older_one():
-    # Ts = 50 ms; the stand-in answers state k only when state k+1 has come: every control is late.
+    # Ts = 50 ms; the stand-in answers state 0 at once (control 0 starts the plant's clock) and
+    # every later state k only when state k+1 has come: every later control is late.
     scenario = _scenario(1.0, mode="realtime").with_overrides({"controller.Ts": 0.05})
     run_id, config, standin, thread, box = _start_plant(scenario)
     controls = {k: [0.01 * (k + 1), -0.02 * (k + 1)] for k in range(config.samples)}
@@ -140,21 +164,25 @@ def test_realtime_applies_a_late_control_at_the_next_tick_rather_than_holding_an
         standin.start_barrier(30.0)
 
         def answer_the_previous_state(state):
-            if 0 < state.k <= config.samples:
+            if state.k == 0:
+                pub.put(_control(run_id, 0, controls[0]))
+            elif 1 < state.k <= config.samples:
                 pub.put(_control(run_id, state.k - 1, controls[state.k - 1]))
 
         states, end = _states_until_end(standin, run_id, answer_the_previous_state)
     thread.join(10.0)
     result = box["result"]
     assert result.ok and end.ok and result.samples == config.samples == 20
-    assert all(s.deadline_miss for s in states[1:]) and result.deadline_misses == config.samples
+    assert not states[1].deadline_miss and list(states[1].held_control) == controls[0]
+    assert all(s.deadline_miss for s in states[2:]) and result.deadline_misses == config.samples - 1
     # What each state says was applied over the last sample: the newest late control there was
     # (control k-2 when the stand-in answered within a sample, an older one if it was slower),
-    # never zero once one had come: a plant that discarded late controls would hold 0 throughout.
+    # control 0 before the first late one came: a plant that discarded late controls would hold
+    # control 0 throughout.
     applied = [next((j for j, u in controls.items() if list(s.held_control) == u), None) for s in states[2:]]
     assert None not in applied, [list(s.held_control) for s in states[2:]]
     assert all(j <= k for j, k in zip(applied, range(len(applied)))) and applied == sorted(applied)
-    assert applied[-1] > applied[0] and result.late >= len(set(applied))  # newer late ones replace older
+    assert applied[-1] > applied[0] and result.late >= len(set(applied)) - 1  # newer late ones replace older
 
 
 @pytest.mark.parametrize("bad", [b"\xff\xff\xff", messages.EndOfRun(run_id="x").SerializeToString()])

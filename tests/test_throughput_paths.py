@@ -70,3 +70,9 @@ def test_cpu_plan_pins_the_lockstep_pair_apart_from_the_recorder_on_two_cpus():
     assert pair == node_cpus("controller", [2, 5]) == {2} and recorder == {5}
     # One CPU, or three and more: nothing is pinned (the nodes then need not share).
     assert all(node_cpus(n, cpus) is None for n in ("plant", "controller", "recorder") for cpus in ([0], [0, 1, 2]))
+
+
+def test_cpu_plan_in_real_time_gives_the_controller_a_cpu_of_its_own_on_two_cpus():
+    assert node_cpus("controller", [2, 5], realtime=True) == {5}
+    assert all(node_cpus(n, [2, 5], realtime=True) == {2} for n in ("plant", "recorder", "viewer"))
+    assert all(node_cpus(n, [0, 1, 2], realtime=True) is None for n in ("plant", "controller", "recorder"))

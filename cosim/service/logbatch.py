@@ -11,15 +11,25 @@ fit in one 64 KiB transport batch, and a larger one closes the link) or take lon
 record's bytes unchanged, so the log is the same as if every message had travelled alone,
 and each chunk of batches becomes exactly one MCAP chunk.
 
+In real time the batches are published from a thread of their own (``background``): a put
+blocks while the recorder's link is full (congestion control BLOCK), and a recorder that
+fell behind must not hold the controller's next sample; zenoh releases the GIL while a put
+waits. The batch is encoded in the node's thread, right after the sample's command.
+
 Loss bound: a node killed with ``-9`` takes the batch it is filling with it, at most one
-chunk of simulated time; a node that ends any other way sends it, marked ``final``.
+chunk of simulated time (and in real time the batches still queued for the thread); a node
+that ends any other way sends them all, the last marked ``final``.
 """
 from __future__ import annotations
 
+import queue
+import threading
 import time
 
 from cosim import messages
+from cosim.errors import TransportError
 from cosim.messages import Record
+from cosim.service.cpus import helper_scheduling
 from cosim.service.transport import Publisher
 
 #: Records of one LogBatch at most [bytes]: its framing and zenoh's headers fit in 64 KiB.
@@ -28,6 +38,43 @@ MAX_BATCH_BYTES = 48 * 1024
 #: on a slow run the recorder (and a live viewer) still hear from the controller, so their
 #: silence timeout keeps its meaning.
 MAX_BATCH_AGE_S = 0.25
+
+
+class _Sender:
+    """Publishes payloads in order from a thread of its own, started at the first payload (after
+    the node's scheduling is set) and below the node's thread in priority
+    (:func:`cosim.service.cpus.helper_scheduling`); a failed put is raised by the next
+    :meth:`put` or by :meth:`close`."""
+
+    def __init__(self, publisher: Publisher) -> None:
+        self._publisher = publisher
+        self._queue: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        self._error: TransportError | None = None
+        self._thread = threading.Thread(target=self._run, name="cosim-logbatch", daemon=True)
+
+    def _run(self) -> None:
+        helper_scheduling()
+        while (payload := self._queue.get()) is not None:
+            if self._error is None:
+                try:
+                    self._publisher.put(payload)
+                except TransportError as exc:
+                    self._error = exc
+
+    def put(self, payload: bytes) -> None:
+        if self._error is not None:
+            raise self._error
+        if self._thread.ident is None:
+            self._thread.start()
+        self._queue.put(payload)
+
+    def close(self) -> None:
+        """Wait until every payload queued is published."""
+        if self._thread.ident is not None:
+            self._queue.put(None)
+            self._thread.join()
+        if self._error is not None:
+            raise self._error
 
 
 class LogBatcher:
@@ -40,12 +87,17 @@ class LogBatcher:
     run_id, node : str
     chunk_ns : int
         Simulated time covered by one batch [ns] (the log's chunk duration).
+    background : bool
+        Publish from a thread of its own (real time); :meth:`flush` with ``final`` waits
+        until every batch is out.
     """
 
-    def __init__(self, publisher: Publisher | None, run_id: str, node: str, chunk_ns: int) -> None:
+    def __init__(self, publisher: Publisher | None, run_id: str, node: str, chunk_ns: int, *,
+                 background: bool = False) -> None:
         if chunk_ns <= 0:
             raise ValueError(f"chunk_ns must be positive, got {chunk_ns}")
         self._publisher = publisher
+        self._sender = _Sender(publisher) if background and publisher is not None else None
         self._run_id, self._node, self._chunk_ns = run_id, node, int(chunk_ns)
         self.seq = 0
         self._final_sent = False
@@ -114,17 +166,21 @@ class LogBatcher:
         self._mark = self._bytes
 
     def flush(self, *, final: bool = False) -> None:
-        """Publish the records kept so far (``final``: and say this node's stream is over)."""
+        """Publish the records kept so far (``final``: and say this node's stream is over, once
+        every batch is out)."""
         if self._publisher is None or self._final_sent or not (self._records or final):
             return
         self._publish(final=final, chunk_end=True)
+        if final and self._sender is not None:
+            self._sender.close()
 
     def _publish(self, *, final: bool, chunk_end: bool) -> None:
-        self._publisher.put(messages.log_batch(
+        payload = messages.log_batch(
             self._run_id, self._node, self.seq, self._records, final=final, chunk_end=chunk_end,
             solve_time_ns=self._solve_ns, fallbacks=self._fallbacks, deadline_misses=self._misses,
             last_k=self._last_k,
-        ))
+        )
+        (self._publisher if self._sender is None else self._sender).put(payload)
         self.seq += 1
         self._final_sent = final
         self._reset()

@@ -17,7 +17,7 @@ from cosim import jsonable
 from cosim.errors import PeerLostError, TransportError, WaitTimeout
 from cosim.scenario import Scenario
 from cosim.scenario.arguments import add_scenario_arguments, scenario_from_args
-from cosim.service.cpus import pin_node
+from cosim.service.cpus import pin_node, realtime_scheduling
 from cosim.service.transport import NODES, NodeSession
 
 #: Prefix of the one line of JSON a node prints on stdout when it ends (read by ``cosim run``).
@@ -170,6 +170,10 @@ def chunk_ns(scenario: Scenario) -> int:
 #: of short-lived objects (messages, small arrays) freed by reference counting; with the
 #: start-up heap frozen a young collection is cheap and an old one finds nothing new.
 LOOP_GC_THRESHOLDS = (20_000, 50, 1000)
+#: A real-time wait sleeps in steps this long [s] instead of spinning: a thread that spins at
+#: real-time priority starves its CPU's other tasks (the recorder, zenoh's threads, the
+#: kernel's), and the kernel's fair server then takes the CPU from it for milliseconds.
+REALTIME_POLL_S = 20e-6
 
 
 def settle(realtime: bool = False) -> None:
@@ -177,21 +181,37 @@ def settle(realtime: bool = False) -> None:
 
     Everything allocated so far (modules, the compiled solver, the plant) is collected once
     and frozen (:func:`gc.freeze`), so later collections never walk it, and collections
-    become rarer (:data:`LOOP_GC_THRESHOLDS`). In real-time mode the node also asks for a
-    higher scheduling priority (``nice -5``) where it is allowed (root or CAP_SYS_NICE).
+    become rarer (:data:`LOOP_GC_THRESHOLDS`). In real-time mode the collector is off in the
+    loop, which collects at its safe points instead (:func:`collect_if_due`), and every thread
+    of the node goes in the real-time scheduling class where that is allowed
+    (:func:`cosim.service.cpus.realtime_scheduling`), else asks for ``nice -5``.
     """
     gc.collect()
     gc.freeze()
     gc.set_threshold(*LOOP_GC_THRESHOLDS)
     if realtime:
-        try:
-            os.setpriority(os.PRIO_PROCESS, 0, -5)
-        except (OSError, AttributeError):
-            pass  # not allowed here: the run goes on at the normal priority
+        gc.disable()
+        if not realtime_scheduling():
+            try:
+                os.setpriority(os.PRIO_PROCESS, 0, -5)
+            except (OSError, AttributeError):
+                pass  # not allowed here: the run goes on at the normal priority
 
 
-def unsettle() -> None:
-    """After the loop: the collector's defaults again (its shutdown work is off the clock)."""
+def collect_if_due() -> None:
+    """At a safe point of a real-time loop (the sample's work done, the next not yet due): the
+    young collection the disabled collector would have made by now, if it is due."""
+    young, middle, _ = gc.get_count()
+    if young >= LOOP_GC_THRESHOLDS[0]:
+        gc.collect(1 if middle >= LOOP_GC_THRESHOLDS[1] else 0)
+
+
+def unsettle(realtime: bool = False) -> None:
+    """After the loop: the collector's defaults and, after a real-time loop, the normal
+    scheduling class again (the shutdown work is off the clock)."""
+    if realtime:
+        gc.enable()
+        realtime_scheduling(False)
     gc.set_threshold(700, 10, 10)
     gc.unfreeze()
 
@@ -231,7 +251,7 @@ def start_barrier(session: NodeSession, config: NodeConfig) -> float:
     Started and loaded, the node first moves to its CPUs if asked (``config.pin``).
     """
     if config.pin:
-        pin_node(session.name)
+        pin_node(session.name, config.scenario.mode == "realtime")
 
     def awaiting(absent: Sequence[str], waited_s: float) -> None:
         print(f"cosim {session.name}: waiting for the {', '.join(absent)} node{'s' if len(absent) > 1 else ''} "

@@ -32,6 +32,7 @@ from cosim.errors import CosimError, MessageError, TransportError, WaitTimeout
 from cosim.service.logbatch import LogBatcher
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeConfig, NodeResult
+from cosim.service.transport import SLEEP_S, SPIN_S
 
 NAME = "controller"
 
@@ -60,20 +61,22 @@ def run(config: NodeConfig) -> NodeResult:
     with common.open_session(config, NAME, ["PlantState", "EndOfRun"]) as session:
         control_pub = session.publisher("Control")
         recording = "recorder" in config.peers
+        realtime = scenario.mode == "realtime"
         batcher = LogBatcher(session.publisher("LogBatch") if recording else None, config.run_id, NAME,
-                             common.chunk_ns(scenario))
+                             common.chunk_ns(scenario), background=realtime)
         end_pub = session.publisher("EndOfRun", required=False)
-        common.settle(scenario.mode == "realtime")  # before the barrier: peers may start at once
+        common.settle(realtime)  # before the barrier: peers may start at once
         common.start_barrier(session, config)
         start = time.monotonic()
         run_id, Ts, timeout = config.run_id, scenario.Ts, scenario.transport.timeout_s
-        realtime = scenario.mode == "realtime"
+        # Real time: the wait for a state sleeps in short steps rather than spins (common.REALTIME_POLL_S).
+        spin_s, sleep_s = (0.0, common.REALTIME_POLL_S) if realtime else (SPIN_S, SLEEP_S)
         expected, sent, rejected, skipped = 0, 0, 0, 0
         code, reason, origin = "", "", ""
         queued: deque = deque()  # real time: messages taken off the bus while looking for a newer state
         try:
             while True:
-                received = queued.popleft() if queued else session.receive(timeout)
+                received = queued.popleft() if queued else session.receive(timeout, spin_s=spin_s, sleep_s=sleep_s)
                 if received is None:
                     raise WaitTimeout(f"no plant state for sample {expected} within {timeout:g} s")
                 if received.message_type == "EndOfRun":
@@ -127,12 +130,14 @@ def run(config: NodeConfig) -> NodeResult:
                                 messages.horizon_bytes(run_id, k, Ts, result), step_ns, result.fallback,
                                 estimate=estimated)
                 batcher.send_if_due(messages.sample_time_ns(k + 1, Ts))
+                if realtime:
+                    common.collect_if_due()
         except TransportError as exc:
             code, reason = common.transport_code(exc), str(exc).removeprefix(f"{NAME}: ")
         except KeyboardInterrupt:
             code, reason = "interrupted", "interrupted"
         ok = code == "completed"
-        common.unsettle()
+        common.unsettle(realtime)
         try:
             batcher.flush(final=True)  # the end of this node's log stream, before any end-of-run
             if code != "completed":  # relays too: the recorder then knows this stream is over

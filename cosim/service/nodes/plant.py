@@ -17,6 +17,7 @@ from cosim import messages
 from cosim.errors import CosimError, MessageError, TransportError, WaitTimeout
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeConfig, NodeResult
+from cosim.service.transport import SLEEP_S, SPIN_S
 from plants.errors import PlantError
 
 NAME = "plant"
@@ -58,14 +59,19 @@ class _Plant:
         end = messages.end_of_run(self.config.run_id, samples, ok, code, reason, NAME)
         self.end_pub.put(end.SerializeToString())
 
-    def wait_control(self, k: int, deadline: float) -> np.ndarray | None:
-        """Control k, or None if the monotonic ``deadline`` passed first."""
+    def wait_control(self, k: int, deadline_ns: int) -> np.ndarray | None:
+        """Control k, or None if ``deadline_ns`` (``time.perf_counter_ns()``) passed first.
+
+        In real time the wait sleeps in short steps (:data:`common.REALTIME_POLL_S`) rather
+        than spins: the plant shares its CPU with the recorder.
+        """
         run_id = self.config.run_id
         realtime = self.config.scenario.mode == "realtime"
+        spin_s, sleep_s = (0.0, common.REALTIME_POLL_S) if realtime else (SPIN_S, SLEEP_S)
         while True:
             common.check_stop()
-            remaining = max(0.0, deadline - time.monotonic())
-            received = self.session.receive(min(STOP_POLL_S, remaining))
+            remaining = max(0.0, (deadline_ns - time.perf_counter_ns()) * 1e-9)
+            received = self.session.receive(min(STOP_POLL_S, remaining), spin_s=spin_s, sleep_s=sleep_s)
             if received is None:
                 if remaining <= STOP_POLL_S:
                     return None
@@ -123,7 +129,7 @@ def run(config: NodeConfig) -> NodeResult:
             start = time.monotonic()
             origin = ""
             try:
-                (_lockstep if scenario.mode == "lockstep" else _realtime)(loop, plant, start)
+                (_lockstep if scenario.mode == "lockstep" else _realtime)(loop, plant)
                 code, reason = "completed", f"completed {loop.applied} samples"
             except _EndedElsewhere as exc:
                 code, reason, origin = "ended_by_peer", exc.end.reason, exc.end.node
@@ -136,7 +142,7 @@ def run(config: NodeConfig) -> NodeResult:
             except KeyboardInterrupt:
                 code, reason = "interrupted", "interrupted"
             applied, ok = loop.applied, code == "completed"
-            common.unsettle()
+            common.unsettle(scenario.mode == "realtime")
             try:
                 loop.publish_end(applied, ok, code, reason)  # relays too: the recorder then knows we are done
                 # Stay until the recorder has the end-of-run (its token goes when the file is done).
@@ -151,7 +157,7 @@ def run(config: NodeConfig) -> NodeResult:
         plant.close()
 
 
-def _lockstep(loop: _Plant, plant, start: float) -> None:
+def _lockstep(loop: _Plant, plant) -> None:
     config = loop.config
     scenario = config.scenario
     timeout = scenario.transport.timeout_s
@@ -162,17 +168,15 @@ def _lockstep(loop: _Plant, plant, start: float) -> None:
         loop.publish_state(k, x, held, False, plant)
         if k == config.samples:
             break
-        u = loop.wait_control(k, time.monotonic() + timeout)
+        u = loop.wait_control(k, time.perf_counter_ns() + round(timeout * 1e9))
         if u is None:
-            raise WaitTimeout(
-                f"no control for sample {k} within {timeout:g} s: the controller is connected but does not answer"
-            )
+            raise _silent(k, timeout)
         x = plant.step(u, scenario.Ts)
         held = u
         loop.applied = k + 1
 
 
-def _realtime(loop: _Plant, plant, start: float) -> None:
+def _realtime(loop: _Plant, plant) -> None:
     config = loop.config
     scenario = config.scenario
     Ts = scenario.Ts
@@ -180,14 +184,25 @@ def _realtime(loop: _Plant, plant, start: float) -> None:
     held = np.zeros(len(scenario.input_names))
     last: np.ndarray | None = None
     miss = False
+    # Ticks are absolute, in integer ns from k, so pacing never drifts. The clock starts when
+    # control 0 arrives: sample 0 waits for it as in lockstep (the controller's first solve, and
+    # a controller still leaving its start barrier: seen to take 13-145 ms), so no tick passes
+    # before the controller is in its loop.
+    timeout = scenario.transport.timeout_s
+    origin_ns, Ts_ns = 0, messages.sample_time_ns(1, Ts)
     for k in range(config.samples + 1):
         common.check_stop()
         loop.publish_state(k, x, last, miss, plant)
         if k == config.samples:
             break
-        # Ticks come from k, so pacing never drifts.
-        tick = start + (k + 1) * Ts
-        u = loop.wait_control(k, tick)
+        if k == 0:
+            u = loop.wait_control(0, time.perf_counter_ns() + round(timeout * 1e9))
+            if u is None:
+                raise _silent(0, timeout)
+            origin_ns = time.perf_counter_ns()
+        else:
+            u = loop.wait_control(k, origin_ns + (k + 1) * Ts_ns)
+        tick_ns = origin_ns + (k + 1) * Ts_ns
         miss = u is None
         if miss:  # the newest control there is: one that came late, else the one held
             loop.misses += 1
@@ -196,15 +211,25 @@ def _realtime(loop: _Plant, plant, start: float) -> None:
         x = plant.step(u, Ts)
         held = last = u
         loop.applied = k + 1
-        _sleep_until(tick)
+        common.collect_if_due()
+        _sleep_until(tick_ns)
 
 
-def _sleep_until(when: float) -> None:
-    """Sleep until the monotonic time ``when``; the last 0.3 ms are spun for precision."""
-    remaining = when - time.monotonic()
-    if remaining > 3e-4:
-        time.sleep(remaining - 3e-4)
-    while time.monotonic() < when:
+def _silent(k: int, timeout: float) -> WaitTimeout:
+    return WaitTimeout(f"no control for sample {k} within {timeout:g} s: the controller is connected but does not answer")
+
+
+#: The last stretch of a wait for a tick that is spun rather than slept [ns]: a sleep at
+#: real-time priority overshoots by 29 us (median), 92 us (p99), 148 us (p99.9) here.
+SPIN_NS = 100_000
+
+
+def _sleep_until(tick_ns: int) -> None:
+    """Sleep until ``tick_ns`` (``time.perf_counter_ns()``), the last :data:`SPIN_NS` spun."""
+    remaining_ns = tick_ns - time.perf_counter_ns()
+    if remaining_ns > SPIN_NS:
+        time.sleep((remaining_ns - SPIN_NS) * 1e-9)
+    while time.perf_counter_ns() < tick_ns:
         pass
 
 
