@@ -18,7 +18,7 @@ from cosim.errors import PeerLostError, TransportError, WaitTimeout
 from cosim.scenario import Scenario
 from cosim.scenario.arguments import add_scenario_arguments, scenario_from_args
 from cosim.service.cpus import pin_node, realtime_scheduling
-from cosim.service.transport import NODES, NodeSession
+from cosim.service.transport import NODES, SLEEP_S, SPIN_S, NodeSession
 
 #: Prefix of the one line of JSON a node prints on stdout when it ends (read by ``cosim run``).
 RESULT_PREFIX = "cosim-node-result "
@@ -176,7 +176,7 @@ LOOP_GC_THRESHOLDS = (20_000, 50, 1000)
 REALTIME_POLL_S = 20e-6
 
 
-def settle(realtime: bool = False) -> None:
+def settle(realtime: bool = False) -> bool:
     """After start-up, before the first sample: keep the collector off the critical path.
 
     Everything allocated so far (modules, the compiled solver, the plant) is collected once
@@ -185,17 +185,32 @@ def settle(realtime: bool = False) -> None:
     loop, which collects at its safe points instead (:func:`collect_if_due`), and every thread
     of the node goes in the real-time scheduling class where that is allowed
     (:func:`cosim.service.cpus.realtime_scheduling`), else asks for ``nice -5``.
+
+    Returns
+    -------
+    bool
+        True if the node is in the real-time class (see :func:`wait_steps`).
     """
     gc.collect()
     gc.freeze()
     gc.set_threshold(*LOOP_GC_THRESHOLDS)
-    if realtime:
-        gc.disable()
-        if not realtime_scheduling():
-            try:
-                os.setpriority(os.PRIO_PROCESS, 0, -5)
-            except (OSError, AttributeError):
-                pass  # not allowed here: the run goes on at the normal priority
+    if not realtime:
+        return False
+    gc.disable()
+    if realtime_scheduling():
+        return True
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, -5)
+    except (OSError, AttributeError):
+        pass  # not allowed here: the run goes on at the normal priority
+    return False
+
+
+def wait_steps(realtime_class: bool) -> tuple[float, float]:
+    """``(spin_s, sleep_s)`` of a node's waits (:meth:`NodeSession.receive`): in the real-time
+    class no spin and sleeps of :data:`REALTIME_POLL_S`; in the normal class the transport's
+    spin, then its sleeps (a normal thread's sleep overshoots by 0.1 ms, at load by ms)."""
+    return (0.0, REALTIME_POLL_S) if realtime_class else (SPIN_S, SLEEP_S)
 
 
 def collect_if_due() -> None:

@@ -32,7 +32,6 @@ from cosim.errors import CosimError, MessageError, TransportError, WaitTimeout
 from cosim.service.logbatch import LogBatcher
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeConfig, NodeResult
-from cosim.service.transport import SLEEP_S, SPIN_S
 
 NAME = "controller"
 
@@ -65,12 +64,10 @@ def run(config: NodeConfig) -> NodeResult:
         batcher = LogBatcher(session.publisher("LogBatch") if recording else None, config.run_id, NAME,
                              common.chunk_ns(scenario), background=realtime)
         end_pub = session.publisher("EndOfRun", required=False)
-        common.settle(realtime)  # before the barrier: peers may start at once
+        spin_s, sleep_s = common.wait_steps(common.settle(realtime))  # before the barrier: peers may start at once
         common.start_barrier(session, config)
         start = time.monotonic()
         run_id, Ts, timeout = config.run_id, scenario.Ts, scenario.transport.timeout_s
-        # Real time: the wait for a state sleeps in short steps rather than spins (common.REALTIME_POLL_S).
-        spin_s, sleep_s = (0.0, common.REALTIME_POLL_S) if realtime else (SPIN_S, SLEEP_S)
         expected, sent, rejected, skipped = 0, 0, 0, 0
         code, reason, origin = "", "", ""
         queued: deque = deque()  # real time: messages taken off the bus while looking for a newer state

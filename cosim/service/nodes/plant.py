@@ -17,7 +17,6 @@ from cosim import messages
 from cosim.errors import CosimError, MessageError, TransportError, WaitTimeout
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeConfig, NodeResult
-from cosim.service.transport import SLEEP_S, SPIN_S
 from plants.errors import PlantError
 
 NAME = "plant"
@@ -45,6 +44,7 @@ class _Plant:
         self.late_control: np.ndarray | None = None  # real time: the newest control that came late
         self.misses = 0
         self.applied = 0
+        self.realtime_class = False  # set by common.settle
         self.state_pub = session.publisher("PlantState")
         self.end_pub = session.publisher("EndOfRun", required=False)
 
@@ -62,12 +62,12 @@ class _Plant:
     def wait_control(self, k: int, deadline_ns: int) -> np.ndarray | None:
         """Control k, or None if ``deadline_ns`` (``time.perf_counter_ns()``) passed first.
 
-        In real time the wait sleeps in short steps (:data:`common.REALTIME_POLL_S`) rather
-        than spins: the plant shares its CPU with the recorder.
+        In the real-time class the wait sleeps in short steps rather than spins
+        (:func:`common.wait_steps`): the plant shares its CPU with the recorder.
         """
         run_id = self.config.run_id
         realtime = self.config.scenario.mode == "realtime"
-        spin_s, sleep_s = (0.0, common.REALTIME_POLL_S) if realtime else (SPIN_S, SLEEP_S)
+        spin_s, sleep_s = common.wait_steps(self.realtime_class)
         while True:
             common.check_stop()
             remaining = max(0.0, (deadline_ns - time.perf_counter_ns()) * 1e-9)
@@ -124,7 +124,7 @@ def run(config: NodeConfig) -> NodeResult:
     try:
         with common.open_session(config, NAME, ["Control", "EndOfRun"]) as session:
             loop = _Plant(config, session, len(scenario.input_names))
-            common.settle(scenario.mode == "realtime")  # before the barrier: peers may start at once
+            loop.realtime_class = common.settle(scenario.mode == "realtime")  # before the barrier: peers may start at once
             common.start_barrier(session, config)
             start = time.monotonic()
             origin = ""
@@ -212,23 +212,26 @@ def _realtime(loop: _Plant, plant) -> None:
         held = last = u
         loop.applied = k + 1
         common.collect_if_due()
-        _sleep_until(tick_ns)
+        _sleep_until(tick_ns, TICK_SPIN_NS if loop.realtime_class else TICK_SPIN_NORMAL_NS)
 
 
 def _silent(k: int, timeout: float) -> WaitTimeout:
     return WaitTimeout(f"no control for sample {k} within {timeout:g} s: the controller is connected but does not answer")
 
 
-#: The last stretch of a wait for a tick that is spun rather than slept [ns]: a sleep at
-#: real-time priority overshoots by 29 us (median), 92 us (p99), 148 us (p99.9) here.
-SPIN_NS = 100_000
+#: The last stretch of a wait for a tick that is spun rather than slept [ns], in the real-time
+#: class: a sleep there overshoots by 29 us (median), 92 us (p99), 148 us (p99.9) on the 2-core
+#: machine at load 3.6, where a normal thread's overshoots by 99 us, 426 us, 2.7 ms
+#: (:data:`TICK_SPIN_NORMAL_NS`: a longer spin cannot catch those, and would take the CPU).
+TICK_SPIN_NS = 100_000
+TICK_SPIN_NORMAL_NS = 300_000
 
 
-def _sleep_until(tick_ns: int) -> None:
-    """Sleep until ``tick_ns`` (``time.perf_counter_ns()``), the last :data:`SPIN_NS` spun."""
+def _sleep_until(tick_ns: int, spin_ns: int) -> None:
+    """Sleep until ``tick_ns`` (``time.perf_counter_ns()``), the last ``spin_ns`` spun."""
     remaining_ns = tick_ns - time.perf_counter_ns()
-    if remaining_ns > SPIN_NS:
-        time.sleep((remaining_ns - SPIN_NS) * 1e-9)
+    if remaining_ns > spin_ns:
+        time.sleep((remaining_ns - spin_ns) * 1e-9)
     while time.perf_counter_ns() < tick_ns:
         pass
 
