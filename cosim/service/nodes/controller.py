@@ -7,6 +7,12 @@ received, the full control with its solver counters and the horizon solution go 
 recorder in one :class:`cosim.messages.LogBatch` per log chunk (:mod:`cosim.service.logbatch`),
 built after the command is sent.
 
+The logged solve time (``Control.solve_time_ns``) is the node's clock: from the moment it
+took the state off its channel to the command's bytes, the state's decoding, the log's
+record of it, the estimator's update, the solve and the command's encoding included (the
+estimator's own time is also logged apart, ``Estimate.time_ns``); the publication is not.
+Only timing differs from the in-process log, where it is the controller's own time.
+
 In real time the controller solves the newest state it has: a state that waited while the
 previous solve ran is logged but skipped when a newer one is already queued, so a controller
 that fell behind once catches up at the next solve instead of staying behind.
@@ -54,20 +60,20 @@ def run(config: NodeConfig) -> NodeResult:
     with common.open_session(config, NAME, ["PlantState", "EndOfRun"]) as session:
         control_pub = session.publisher("Control")
         recording = "recorder" in config.peers
+        realtime = scenario.mode == "realtime"
         batcher = LogBatcher(session.publisher("LogBatch") if recording else None, config.run_id, NAME,
-                             common.chunk_ns(scenario))
+                             common.chunk_ns(scenario), background=realtime)
         end_pub = session.publisher("EndOfRun", required=False)
-        common.settle(scenario.mode == "realtime")  # before the barrier: peers may start at once
+        spin_s, sleep_s = common.wait_steps(common.settle(realtime))  # before the barrier: peers may start at once
         common.start_barrier(session, config)
         start = time.monotonic()
         run_id, Ts, timeout = config.run_id, scenario.Ts, scenario.transport.timeout_s
-        realtime = scenario.mode == "realtime"
         expected, sent, rejected, skipped = 0, 0, 0, 0
         code, reason, origin = "", "", ""
         queued: deque = deque()  # real time: messages taken off the bus while looking for a newer state
         try:
             while True:
-                received = queued.popleft() if queued else session.receive(timeout)
+                received = queued.popleft() if queued else session.receive(timeout, spin_s=spin_s, sleep_s=sleep_s)
                 if received is None:
                     raise WaitTimeout(f"no plant state for sample {expected} within {timeout:g} s")
                 if received.message_type == "EndOfRun":
@@ -111,19 +117,24 @@ def run(config: NodeConfig) -> NodeResult:
                     x = estimate.x
                 result = controller.step(0.0 + k * Ts, x)
                 u_previous = result.u
-                control_pub.put(messages.command(run_id, k, Ts, result.u))
+                command = messages.command(run_id, k, Ts, result.u)
+                step_ns = time.perf_counter_ns() - received.received_ns
+                control_pub.put(command)
                 sent += 1
                 estimated = None if estimate is None else messages.estimate(run_id, k, Ts, estimate).SerializeToString()
-                batcher.control(state.t_ns, messages.control(run_id, k, Ts, result).SerializeToString(),
-                                messages.horizon_bytes(run_id, k, Ts, result), result.solve_time_ns, result.fallback,
+                batcher.control(state.t_ns,
+                                messages.control(run_id, k, Ts, result, solve_time_ns=step_ns).SerializeToString(),
+                                messages.horizon_bytes(run_id, k, Ts, result), step_ns, result.fallback,
                                 estimate=estimated)
                 batcher.send_if_due(messages.sample_time_ns(k + 1, Ts))
+                if realtime:
+                    common.collect_if_due()
         except TransportError as exc:
             code, reason = common.transport_code(exc), str(exc).removeprefix(f"{NAME}: ")
         except KeyboardInterrupt:
             code, reason = "interrupted", "interrupted"
         ok = code == "completed"
-        common.unsettle()
+        common.unsettle(realtime)
         try:
             batcher.flush(final=True)  # the end of this node's log stream, before any end-of-run
             if code != "completed":  # relays too: the recorder then knows this stream is over
