@@ -23,6 +23,7 @@ section "Penalty kinds", says why the Gaussian penalty needs them.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 import casadi as ca
@@ -110,10 +111,7 @@ def _reject_nan(expression: ca.SX, what: str) -> None:
     for i in range(expression.numel()):
         entry = expression.nz[i] if expression.nnz() == expression.numel() else expression[i]
         if entry.is_constant() and math.isnan(float(entry)):
-            raise ModelError(
-                f"{what} evaluates to NaN on symbols (entry {i}); the model probably calls the math "
-                "module: use arithmetic and numpy ufuncs only (np.exp, np.sin, ...)"
-            )
+            raise ModelError(f"{what} evaluates to NaN on symbols (entry {i}); {SYMBOLIC_ADVICE}")
 
 
 def _matrix(rows, n: int, m: int, what: str) -> ca.SX:
@@ -127,6 +125,59 @@ def _matrix(rows, n: int, m: int, what: str) -> ca.SX:
     if matrix.shape != (n, m):
         raise ModelError(f"{what} must have shape ({n}, {m}), got {matrix.shape}")
     return matrix
+
+
+#: How to write a model that CasADi can trace; part of every "cannot be evaluated on symbols" message.
+SYMBOLIC_ADVICE = (
+    "write it with arithmetic and numpy ufuncs (np.sin, np.exp, np.fmax, ...): no `if` on the state "
+    "(use np.where(condition, a, b)), no float() or math module"
+)
+
+
+def symbolic_model(model, nx: int, nu: int, name: str = "the model") -> tuple[ca.SX, ca.SX, ca.SX]:
+    """A control-affine model's ``f`` and ``g`` traced on CasADi symbols.
+
+    Parameters
+    ----------
+    model : ControlAffineModel
+        Called as ``f(x)`` and ``g(x)`` with ``x`` a list of ``nx`` scalar symbols.
+    nx, nu : int
+        Numbers of states and inputs.
+    name : str
+        How messages call the model (``"the controller model"``).
+
+    Returns
+    -------
+    x : casadi.SX
+        The symbols (nx, 1).
+    f, g : casadi.SX
+        ``f(x)`` (nx, 1) and ``g(x)`` (nx, nu).
+
+    Raises
+    ------
+    ModelError
+        Naming ``f(x)`` or ``g(x)``: if it raises on symbols (``if x[0] > 0:``), returns NaN
+        (``math.exp``, ``float(x[0])``) or has the wrong shape.
+    """
+    x = ca.SX.sym("x", nx)
+    xs = ca.vertsplit(x)
+    traced = []
+    for what, call, shape in (("f(x)", model.f, lambda v: _column(v, nx, "f(x)")),
+                              ("g(x)", model.g, lambda v: _matrix(v, nx, nu, "g(x)"))):  # fmt: skip
+        try:
+            value = shape(call(xs))
+        except ModelError as exc:
+            raise ModelError(f"{name}'s {exc}") from exc
+        except Exception as exc:  # the user's code failed on symbols
+            reason = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+            # CasADi prefixes its messages with a source location (".../casadi/core/sx_elem.cpp:166: ").
+            reason = re.sub(r"^\S*\.(?:cpp|hpp):\d+:\s*", "", reason).rstrip(".")
+            raise ModelError(
+                f"{name}'s {what} cannot be evaluated on symbols: {type(exc).__name__}: {reason}; {SYMBOLIC_ADVICE}"
+            ) from exc
+        _reject_nan(value, f"{name}'s {what}")
+        traced.append(value)
+    return x, traced[0], traced[1]
 
 
 def _reference(problem: OptimalControlProblem, t: ca.SX) -> tuple[ca.SX, ca.SX]:
@@ -199,26 +250,23 @@ def derive(problem: OptimalControlProblem, options: SolverOptions | None = None)
     options = options or SolverOptions()
     nx, nu = problem.nx, problem.nu
     t = ca.SX.sym("t")
-    x = ca.SX.sym("x", nx)
+    x, f, g = symbolic_model(problem.model, nx, nu)
     lam = ca.SX.sym("lam", nx)
     u = ca.SX.sym("u", nu)
     par = ca.SX.sym("par", 2)
     theta, sigma = par[0], par[1]
     z = ca.vertcat(x, lam)
     try:
-        f = _column(problem.model.f(ca.vertsplit(x)), nx, "f(x)")
-        g = _matrix(problem.model.g(ca.vertsplit(x)), nx, nu, "g(x)")
         x_ref, u_ref = _reference(problem, t)
         kappa, kappa_true, constraint = _penalty(problem, options, x, theta, sigma)
-        for expression, what in ((f, "f(x)"), (g, "g(x)"), (x_ref, "x_ref(t)"), (u_ref, "u_ref(t)"),
-                                 (constraint, "a constraint C(x)")):
+        for expression, what in ((x_ref, "x_ref(t)"), (u_ref, "u_ref(t)"), (constraint, "a constraint C(x)")):
             _reject_nan(expression, what)
     except ModelError:
         raise
-    except Exception as exc:  # the user's code failed on symbols
+    except Exception as exc:  # the user's reference or constraint code failed on symbols
         raise ModelError(
-            f"the model or a constraint cannot be evaluated on symbols ({type(exc).__name__}: {exc}); "
-            "use arithmetic and numpy ufuncs only"
+            f"the reference or a constraint cannot be evaluated on symbols ({type(exc).__name__}: {exc}); "
+            f"{SYMBOLIC_ADVICE}"
         ) from exc
 
     Q, R, P = (ca.DM(m) for m in (problem.Q, problem.R, problem.P))

@@ -6,6 +6,8 @@ import sys
 import tomllib
 from importlib import metadata
 
+from user_models import BRANCHY_SOURCE, PENDULUM_SCENARIO
+
 from cosim.scenario import load_scenario, shipped_scenarios
 
 
@@ -34,3 +36,17 @@ def test_a_shown_scenario_copied_to_a_file_is_the_same_scenario(tmp_path):
     missing = cosim("scenarios", "--show", "nope")
     assert missing.returncode == 2 and "no shipped scenario 'nope'; shipped: " in missing.stderr
     assert "paper_keepout" in missing.stderr.split("shipped: ")[1]
+
+
+def test_a_model_that_cannot_be_traced_is_refused_before_any_process_starts(tmp_path):
+    (tmp_path / "pendulum.py").write_text(BRANCHY_SOURCE)
+    # without a keep-out constraint, whose rule would trace the model at load, as the controller does
+    unconstrained = PENDULUM_SCENARIO.replace('[[controller.constraint]]\nexpr = "angle - 1.0"\nhold = "hard"\n', "")
+    assert "constraint" not in unconstrained
+    (tmp_path / "pendulum.toml").write_text(unconstrained)
+    for verb in ("run", "check"):
+        done = subprocess.run([sys.executable, "-m", "cosim.cli", verb, str(tmp_path / "pendulum.toml")],
+                              capture_output=True, text=True, timeout=60, cwd=tmp_path)
+        assert done.returncode == 2 and done.stdout == ""
+        assert done.stderr.count("\n") == 1 and "the controller model's f(x) cannot be evaluated on symbols" in done.stderr
+    assert not (tmp_path / "logs").exists()  # no node started, no log written

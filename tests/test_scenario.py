@@ -7,9 +7,12 @@ import shutil
 from importlib import resources
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
+from user_models import BRANCHY_SOURCE, MATH_G_SOURCE, PENDULUM_SCENARIO, WHERE_SOURCE
 
+from controller.derivation import derive, symbolic_model
 from controller.options import SolverOptions
 from controller.problem import GaussianPenalty, QuadraticPenalty
 from cosim.errors import ConfigError
@@ -626,6 +629,33 @@ def test_a_controller_model_needs_names_f_and_g(tmp_path):
     assert no_g.startswith("[controller] model = '") and "a controller model needs state_names, input_names, f(x) and g(x); g is missing" in no_g
     names = error(text.replace("pendulum.py:Pendulum", "incomplete.py:BadNames"), tmp_path)
     assert "needs state_names as a non-empty tuple of str, got 'angle'" in names
+
+
+def test_a_model_that_cannot_be_traced_on_symbols_is_refused_naming_its_function(tmp_path):
+    for name, source in (("branchy", BRANCHY_SOURCE), ("math_g", MATH_G_SOURCE), ("where", WHERE_SOURCE)):
+        (tmp_path / f"{name}.py").write_text(source)
+    # `if x[0] > 0:` in f: refused at load, naming f (not the keep-out constraint the rule would try first)
+    branchy = error(PENDULUM_SCENARIO.replace("pendulum.py", "branchy.py"), tmp_path)
+    assert branchy.startswith("[controller] model = '") and branchy.count("\n") == 0
+    assert "the controller model's f(x) cannot be evaluated on symbols: RuntimeError: Cannot compute the truth value" in branchy
+    assert "use np.where(condition, a, b)" in branchy and "constraint" not in branchy
+    # math.cos in g: NaN on symbols, refused naming g
+    math_g = error(PENDULUM_SCENARIO.replace("pendulum.py", "math_g.py"), tmp_path)
+    assert "the controller model's g(x) evaluates to NaN on symbols (entry 1)" in math_g
+    # the advice, followed, gives a model that loads and derives, equal to the branch on both sides
+    scenario = parse(PENDULUM_SCENARIO.replace("pendulum.py", "where.py"), tmp_path)
+    derive(scenario.problem)
+    x, f, _ = symbolic_model(scenario.problem.model, 2, 1)
+    traced = ca.Function("f", [x], [f])
+    numeric = load_class_from(tmp_path / "branchy.py")
+    for point in ([0.5, 0.3], [-0.5, 0.3]):
+        assert np.array(traced(point)).ravel().tolist() == numeric.f(np.array(point))
+
+
+def load_class_from(path: Path):
+    from plants.loading import load_class
+
+    return load_class(f"{path}:Pendulum")()
 
 
 @pytest.mark.parametrize(

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.derivation import symbolic_model
 from controller.errors import ProblemError
 from controller.estimator import EKFSpec, covariance
 from controller.keepout import Choice, KeepOut, choose, solver_settings
@@ -149,6 +150,12 @@ def _evaluate_model(model: Any, x0: np.ndarray, ref: str) -> None:
         )
     if not (np.all(np.isfinite(f)) and np.all(np.isfinite(g))):
         raise ConfigError(f"[controller] model = {ref!r}: f(x0) or g(x0) is not finite at x0 = {x0.tolist()}; check params")
+    # The controller derives its equations from f and g on CasADi symbols: a model that works on
+    # numbers only (`if x[0] > 0:`) would pass above and fail in the controller's process, mid-start.
+    try:
+        symbolic_model(model, nx, nu, name="the controller model")
+    except ProblemError as exc:  # controller.errors.ModelError
+        raise ConfigError(f"[controller] model = {ref!r}: {exc}") from exc
 
 
 # --- the problem: dimensions, expressions, weights ----------------------------------------
