@@ -11,6 +11,7 @@ penalty the keep-out rule chose, its parameters and why (controller/keepout.py).
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -18,6 +19,9 @@ from cosim import jsonable
 
 #: A derivation passes when both relative errors stay below this.
 THRESHOLD = 1e-5
+#: The plant passes when its one step from x0 stays this close to the controller model's, relative
+#: to the step: a plant whose parameters differ by some per cent passes, a wrong mapping does not.
+PLANT_THRESHOLD = 0.1
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,15 +41,21 @@ def main(args: argparse.Namespace) -> int:
 
     scenario = scenario_from_args(args)
     plant = check_plant(scenario)
+    step = plant_step(scenario)
     problem = scenario.problem
     costate = check_costate(problem, 0.0, scenario.x0, scenario.solver)
     field = check_field(derive(problem, scenario.solver), 0.0, scenario.x0, costate.lam0)
-    ok = costate.relative_error < THRESHOLD and field.relative_error < THRESHOLD
     ekf = _check_estimator(scenario)
-    ok = ok and (ekf is None or ekf < THRESHOLD)
+    failed = [f"{line} {value:.2e} >= {threshold:g}" for line, value, threshold in (
+        ("plant vs model", step.mismatch, PLANT_THRESHOLD), ("field vs dH", field.relative_error, THRESHOLD),
+        ("co-state vs dJ*", costate.relative_error, THRESHOLD), ("EKF Jacobians", ekf, THRESHOLD),
+    ) if value is not None and not value < threshold]
+    ok = not failed
     report = {
         "scenario": scenario.name,
         "plant": plant,
+        "plant_vs_model": step.mismatch,
+        "plant_vs_model_worst": {"state": step.state, "u": step.u.tolist(), "plant": step.plant, "model": step.model},
         "x0": scenario.x0.tolist(),
         "field_vs_dH": field.relative_error,
         "costate_vs_dJ": costate.relative_error,
@@ -60,6 +70,7 @@ def main(args: argparse.Namespace) -> int:
         "solver_mode": scenario.solver.mode,
 
         "ekf_jacobians_vs_differences": ekf,
+        "failed": failed,
         "ok": ok,
     }
     if args.json:
@@ -67,7 +78,8 @@ def main(args: argparse.Namespace) -> int:
     else:
         np.set_printoptions(precision=8)
         print(f"scenario          {scenario.name} (valid)")
-        print(f"plant             {plant} (opened; states and inputs match the controller's)")
+        print(f"plant             {plant}")
+        print(f"plant vs model    {step.in_words()}")
         print(f"x0                {scenario.x0}")
         print(f"field vs dH       {field.relative_error:.2e} relative (derived x', lam' vs differences of H)")
         print(f"co-state vs dJ*   {costate.relative_error:.2e} relative (lam(t0) {costate.lam0} "
@@ -80,8 +92,84 @@ def main(args: argparse.Namespace) -> int:
 
         if ekf is not None:
             print(f"EKF Jacobians     {ekf:.2e} relative (dPhi/dx, dh/dx vs differences of the RK4 step and h)")
-        print("result            " + ("ok" if ok else f"FAILED (threshold {THRESHOLD:g})"))
+        print("result            " + ("ok" if ok else f"FAILED: {'; '.join(failed)}"))
     return 0 if ok else 1
+
+
+@dataclass(frozen=True)
+class PlantStep:
+    """The plant's step from x0 against the controller model's, over the inputs :func:`probe_inputs` gives.
+
+    Attributes
+    ----------
+    mismatch : float
+        Largest ``|x_plant(Ts) - x_model(Ts)|`` of a state over the probes, relative to that
+        state's largest step ``|x(Ts) - x0|`` (of either side).
+    state : str
+        The state where it is largest.
+    u : ndarray, shape (nu,)
+        The probe input there.
+    plant, model : float
+        That state at ``Ts`` on each side.
+    """
+
+    mismatch: float
+    state: str
+    u: np.ndarray
+    plant: float
+    model: float
+
+    def in_words(self) -> str:
+        if self.mismatch < PLANT_THRESHOLD:
+            return f"{self.mismatch:.2e} relative to the step over one Ts from x0 (largest in {self.state})"
+        return (f"{self.mismatch:.2e} relative to the step: MISMATCH, {self.state} is {self.plant:.8g} on the plant and "
+                f"{self.model:.8g} on the controller's model one Ts after x0 with u = {self.u.tolist()}; check the "
+                "[plant] states and inputs mapping, and its parameters")
+
+
+def probe_inputs(problem) -> np.ndarray:
+    """Inputs to step with, shape (1 + nu, nu): zero (clipped into the box), then each input moved alone.
+
+    A move is half the box's width where both bounds are finite, else 1, so a swapped input
+    mapping moves other states than the model's.
+    """
+    lo, hi = problem.u_min, problem.u_max
+    base = np.clip(np.zeros(problem.nu), lo, hi)
+    width = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (hi - lo), 1.0)
+    probes = [base]
+    for i in range(problem.nu):
+        u = base.copy()
+        u[i] = base[i] + width[i] if base[i] + width[i] <= hi[i] else base[i] - width[i]
+        probes.append(u)
+    return np.array(probes)
+
+
+def plant_step(scenario) -> PlantStep:
+    """Step the scenario's plant and the controller's model once over Ts from x0, for each probe input.
+
+    The plant is the bare plant (no noise, disturbance or delay); the model is integrated
+    as a Python plant with the plant's default tolerances.
+    """
+    from plants.python_model import PythonModelPlant
+    from plants.spec import open_plant
+
+    problem, x0 = scenario.problem, scenario.x0
+    probes = probe_inputs(problem)
+    ends = []
+    with open_plant(scenario.plant, scenario.base_dir) as plant, PythonModelPlant(problem.model) as model:
+        for side in (plant, model):
+            rows = []
+            for u in probes:
+                side.reset(x0)
+                rows.append(np.asarray(side.step(u, problem.Ts), dtype=float))
+            ends.append(np.array(rows))
+    plant_end, model_end = ends
+    scale = np.maximum(np.abs(plant_end - x0).max(axis=0), np.abs(model_end - x0).max(axis=0))
+    scale = np.maximum(scale, 1e-12 * (1.0 + np.abs(x0)))
+    relative = np.abs(plant_end - model_end) / scale
+    j, i = np.unravel_index(int(np.argmax(relative)), relative.shape)
+    return PlantStep(float(relative[j, i]), scenario.state_names[i], probes[j], float(plant_end[j, i]),
+                     float(model_end[j, i]))
 
 
 def _check_estimator(scenario) -> float | None:

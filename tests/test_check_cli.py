@@ -7,7 +7,7 @@ import subprocess
 import sys
 import textwrap
 
-from user_models import PENDULUM_SOURCE
+from user_models import OSCILLATOR_MODEL, OSCILLATOR_SCENARIO, OSCILLATOR_SLAVE, PENDULUM_SOURCE
 
 from plants.fmu import build_fmu
 
@@ -59,4 +59,46 @@ def test_check_opens_the_plant_and_checks_a_plant_swap(tmp_path):
                           capture_output=True, text=True, timeout=120)
     # The FMU's variables are x1, x2, u1, u2: nothing is bound by position; the message says what to write.
     assert done.returncode == 2 and "no variable named 'prey'" in done.stderr
-    assert 'states = { prey = "x1", predator = "x2" }' in done.stderr
+    # no FMU variable has a controller name's stem, so the template pairs none and says to check
+    assert 'states = { prey = "?", predator = "?" }' in done.stderr and "then run cosim check" in done.stderr
+
+
+def oscillator_files(tmp_path):
+    """The oscillators' FMU (built by pythonfmu), the controller's model file and the scenario, in tmp_path."""
+    (tmp_path / "slave.py").write_text(OSCILLATOR_SLAVE)
+    build = subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(tmp_path / "slave.py"),
+                            "-d", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert build.returncode == 0, build.stderr
+    (tmp_path / "oscillators.py").write_text(OSCILLATOR_MODEL)
+    scenario = tmp_path / "oscillators.toml"
+    scenario.write_text(OSCILLATOR_SCENARIO)
+    return scenario
+
+
+def test_the_suggested_fmu_mapping_pairs_by_name_stem_and_check_steps_the_plant_against_the_model(tmp_path):
+    scenario = oscillator_files(tmp_path)
+    cwd = dict(capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    refused = subprocess.run([sys.executable, "-m", "cosim.cli", "check", str(scenario)], **cwd)
+    assert refused.returncode == 2 and "no variable named 'x0'" in refused.stderr
+    # declared x[0], x[1], v[0], v[1]; the controller's order is x0, v0, x1, v1: paired by stem, not position
+    assert 'states = { x0 = "x[0]", v0 = "v[0]", x1 = "x[1]", v1 = "v[1]" }' in refused.stderr
+    assert 'inputs = { u0 = "u[0]", u1 = "u[1]" }' in refused.stderr
+    template = refused.stderr[refused.stderr.rindex("[plant]\n"):].strip()
+    # pasted in place of the scenario's [plant], the template checks ok: one step of the FMU is the model's
+    scenario.write_text(OSCILLATOR_SCENARIO.replace('[plant]\nkind = "fmu"\npath = "Oscillators.fmu"\n', template + "\n"))
+    code, report = run_check(str(scenario))
+    assert code == 0 and report["ok"] and report["plant_vs_model"] < 1e-6, report
+    assert "x0 <- x[0], v0 <- v[0], x1 <- x[1], v1 <- v[1]" in report["plant"]
+    # the mapping by declaration order (the template before) runs, but check flags it and fails
+    by_order = OSCILLATOR_SCENARIO.replace(
+        'path = "Oscillators.fmu"\n',
+        'path = "Oscillators.fmu"\nstates = { x0 = "x[0]", v0 = "x[1]", x1 = "v[0]", v1 = "v[1]" }\n'
+        'inputs = { u0 = "u[0]", u1 = "u[1]" }\n')
+    scenario.write_text(by_order)
+    code, report = run_check(str(scenario))
+    assert code == 1 and not report["ok"] and report["plant_vs_model"] > 0.5, report
+    assert report["costate_vs_dJ"] < 1e-5  # the derivation itself is right: only the plant check fails
+    text = subprocess.run([sys.executable, "-m", "cosim.cli", "check", str(scenario)], **cwd)
+    line = next(line for line in text.stdout.splitlines() if line.startswith("plant vs model"))
+    assert "MISMATCH" in line and "check the [plant] states and inputs mapping" in line
+    assert text.stdout.rstrip().endswith("FAILED: plant vs model 1.47e+00 >= 0.1")

@@ -754,7 +754,7 @@ def test_an_fmu_whose_names_differ_is_refused_with_its_variables_and_a_mapping_t
     message = str(info.value)
     assert message.startswith("[plant] lv.fmu has no variable named 'prey'")
     assert "Its outputs and locals: x1, x2" in message and "its inputs: u1, u2" in message
-    assert 'states = { prey = "x1", predator = "x2" }' in message and "[plant]" in message
+    assert 'states = { prey = "?", predator = "?" }' in message and "[plant]" in message  # no name shares a stem
 
 
 def test_an_fmu_mapping_of_the_wrong_size_is_refused_at_load(tmp_path):

@@ -9,6 +9,7 @@ Each refusal is an :class:`plants.errors.FMUError` naming the problem and the fi
 from __future__ import annotations
 
 import difflib
+import re
 import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -134,18 +135,36 @@ def map_by_name(
         return {n: n for n in state_names}, {n: n for n in input_names}
 
     def table(names: Sequence[str], candidates: list[str]) -> str:
-        # A template in the FMU's own order, to be checked: the pairing is the user's to decide.
-        picks = [candidates[i] if i < len(candidates) else "?" for i in range(len(names))]
-        return "{ " + ", ".join(f'{n} = "{v}"' for n, v in zip(names, picks)) + " }"
+        picks = pair_by_stem(names, candidates)
+        return "{ " + ", ".join(f'{n} = "{picks.get(n, "?")}"' for n in names) + " }"
 
     raise FMUError(
         f"{path.name} has no variable named {missing[0]!r}"
         f"{' (nor ' + ', '.join(map(repr, missing[1:])) + ')' if missing[1:] else ''}, so the controller's "
         f"states {tuple(state_names)} and inputs {tuple(input_names)} cannot be mapped by name. Its outputs and "
         f"locals: {', '.join(readable) or 'none'}; its inputs: {', '.join(settable) or 'none'}. Map them in the "
-        f"scenario, e.g.\n[plant]\nkind = \"fmu\"\npath = \"{path}\"\nstates = {table(state_names, readable)}"
+        f"scenario; below, each name is paired with the FMU variable of the same stem (x0 with x[0]) and \"?\" "
+        f"marks a name with none: fill those in, then run cosim check, which steps the plant against the "
+        f"controller's model\n[plant]\nkind = \"fmu\"\npath = \"{path}\"\nstates = {table(state_names, readable)}"
         f"\ninputs = {table(input_names, settable)}"
     )
+
+
+def _stem(name: str) -> str:
+    """A name without case, brackets, dots or underscores: ``x[0]``, ``X_0`` and ``x0`` share ``x0``."""
+    return re.sub(r"[^0-9a-z]", "", name.lower())
+
+
+def pair_by_stem(names: Sequence[str], candidates: Sequence[str]) -> dict[str, str]:
+    """Each name paired with the one candidate of the same stem; names with none or several are left out.
+
+    Never by position: an FMU declaring ``x[0], x[1], v[0], v[1]`` pairs ``v0`` with ``v[0]``
+    whatever the controller's order.
+    """
+    stems: dict[str, list[str]] = {}
+    for candidate in candidates:
+        stems.setdefault(_stem(candidate), []).append(candidate)
+    return {n: stems[_stem(n)][0] for n in names if len(stems.get(_stem(n), ())) == 1}
 
 
 @dataclass(frozen=True)
