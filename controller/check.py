@@ -48,19 +48,25 @@ class CostateCheck:
     Attributes
     ----------
     lam0 : ndarray, shape (nx,)
-        Co-state at the start of the horizon.
+        Co-state at the start of the horizon, on the last grid tried.
     gradient : ndarray, shape (nx,)
-        Central differences of the optimal cost J*(x_k).
+        Central differences of the optimal cost J*(x_k), on the same grid.
     relative_error : float
-        ``max |lam0 - gradient| / max(1, max |gradient|)``.
+        ``max |lam0 - gradient| / max(1, max |gradient|)`` on that grid.
     status : str
-        Solver status of the unperturbed solve.
+        Solver status of the unperturbed solve on that grid.
+    substeps : int
+        RK4 steps per sampling interval of that grid.
+    errors : tuple of (int, float)
+        ``(substeps, relative_error)`` of each grid tried, the solver's own first.
     """
 
     lam0: np.ndarray
     gradient: np.ndarray
     relative_error: float
     status: str
+    substeps: int = 0
+    errors: tuple[tuple[int, float], ...] = ()
 
 
 def check_field(equations: PMPEquations, t: float, x: np.ndarray, lam: np.ndarray,
@@ -103,8 +109,8 @@ def check_field(equations: PMPEquations, t: float, x: np.ndarray, lam: np.ndarra
 
 
 def check_costate(problem: OptimalControlProblem, t: float, x: np.ndarray, options: SolverOptions | None = None,
-                  step: float = 1e-4) -> CostateCheck:
-    """Compare the co-state with finite differences of the optimal cost.
+                  step: float = 1e-4, target: float = 1e-5, refinements: int = 3) -> CostateCheck:
+    """Compare the co-state with finite differences of the optimal cost, refining the grid until they agree.
 
     Each perturbed problem is solved from a cold start with a tight tolerance, so the
     check does not depend on warm-start history.
@@ -120,27 +126,51 @@ def check_costate(problem: OptimalControlProblem, t: float, x: np.ndarray, optio
         Solver settings (the tolerance is tightened to 1e-13).
     step : float
         Relative difference step.
+    target : float
+        Relative error at which the check stops refining (every solve converged).
+    refinements : int
+        Most times the grid is refined fourfold after the solver's own.
+
+    Notes
+    -----
+    Both sides are of the solver's grid (``substeps`` RK4 steps per ``Ts``): the co-state is
+    integrated backwards along it and the cost is its quadrature, so they differ by the grid's
+    discretisation error even when the derivation is right. That error is largest where an
+    input bound saturates (the control law (18) has kinks inside RK4 steps) or ``Ts`` is long:
+    1e-5 to 1e-3 on the shipped crane and on a bounded double integrator. It falls as
+    ``h^2`` when the grid is refined; an error of the derivation does not, so a check that still
+    fails on the finest grid points at the equations.
     """
     from controller.pmp import PMPController
 
     options = replace(options or SolverOptions(), method="pmp", mode="fast", tolerance=1e-13, max_iterations=200)
-    controller = PMPController(problem, options)
     x = np.asarray(x, dtype=float)
+    errors: list[tuple[int, float]] = []
+    for level in range(refinements + 1):
+        controller = PMPController(problem, replace(options, substeps=options.substeps * 4**level))
 
-    def solve(xx: np.ndarray):
-        controller.reset()
-        return controller.step(t, xx)
+        statuses = []
 
-    base = solve(x)
-    gradient = np.empty(x.size)
-    for i in range(x.size):
-        h = step * (1.0 + abs(x[i]))
-        e = np.zeros(x.size)
-        e[i] = h
-        gradient[i] = (solve(x + e).cost - solve(x - e).cost) / (2 * h)
-    lam0 = base.lam[0]
-    error = float(np.max(np.abs(lam0 - gradient)) / max(1.0, np.max(np.abs(gradient))))
-    return CostateCheck(lam0=lam0, gradient=gradient, relative_error=error, status=base.status)
+        def solve(xx: np.ndarray):
+            controller.reset()
+            result = controller.step(t, xx)
+            statuses.append(result.status)
+            return result
+
+        base = solve(x)
+        gradient = np.empty(x.size)
+        for i in range(x.size):
+            h = step * (1.0 + abs(x[i]))
+            e = np.zeros(x.size)
+            e[i] = h
+            gradient[i] = (solve(x + e).cost - solve(x - e).cost) / (2 * h)
+        lam0 = base.lam[0]
+        error = float(np.max(np.abs(lam0 - gradient)) / max(1.0, np.max(np.abs(gradient))))
+        errors.append((options.substeps * 4**level, error))
+        if error < target and set(statuses) == {"converged"}:
+            break
+    return CostateCheck(lam0=lam0, gradient=gradient, relative_error=error, status=base.status,
+                        substeps=errors[-1][0], errors=tuple(errors))
 
 
 def predicted_margin(equations: PMPEquations, t: np.ndarray, x: np.ndarray, lam: np.ndarray,

@@ -59,6 +59,7 @@ def main(args: argparse.Namespace) -> int:
         "x0": scenario.x0.tolist(),
         "field_vs_dH": field.relative_error,
         "costate_vs_dJ": costate.relative_error,
+        "costate_grids": [{"substeps": n, "costate_vs_dJ": e} for n, e in costate.errors],
         "lam0": costate.lam0.tolist(),
         "dJ_dx0": costate.gradient.tolist(),
         "solver_status": costate.status,
@@ -82,7 +83,12 @@ def main(args: argparse.Namespace) -> int:
         print(f"plant vs model    {step.in_words()}")
         print(f"x0                {scenario.x0}")
         print(f"field vs dH       {field.relative_error:.2e} relative (derived x', lam' vs differences of H)")
-        print(f"co-state vs dJ*   {costate.relative_error:.2e} relative (lam(t0) {costate.lam0} "
+        grid = ""
+        if len(costate.errors) > 1:
+            coarser = ", ".join(f"{e:.2e} on {n}" for n, e in costate.errors[:-1])
+            grid = (f" on a grid of {costate.substeps} RK4 steps per Ts ({coarser}: the grid's discretisation, "
+                    "refined away)")
+        print(f"co-state vs dJ*   {costate.relative_error:.2e} relative{grid} (lam(t0) {costate.lam0} "
               f"vs dJ*/dx0 {costate.gradient})")
         for c in scenario.constraints:
             parameters = ", ".join(f"{k} = {v:.4g}" for k, v in c.choice.parameters.items())

@@ -7,7 +7,18 @@ import subprocess
 import sys
 import textwrap
 
-from user_models import OSCILLATOR_MODEL, OSCILLATOR_SCENARIO, OSCILLATOR_SLAVE, PENDULUM_SOURCE
+import pytest
+from user_models import (
+    DOUBLE_INTEGRATOR_SCENARIO,
+    DOUBLE_INTEGRATOR_SOURCE,
+    OSCILLATOR_MODEL,
+    OSCILLATOR_SCENARIO,
+    OSCILLATOR_SLAVE,
+    PENDULUM_SOURCE,
+)
+
+from cosim import cli
+from cosim.scenario import shipped_scenarios
 
 from plants.fmu import build_fmu
 
@@ -102,3 +113,31 @@ def test_the_suggested_fmu_mapping_pairs_by_name_stem_and_check_steps_the_plant_
     line = next(line for line in text.stdout.splitlines() if line.startswith("plant vs model"))
     assert "MISMATCH" in line and "check the [plant] states and inputs mapping" in line
     assert text.stdout.rstrip().endswith("FAILED: plant vs model 1.47e+00 >= 0.1")
+
+
+def check_in_process(capsys, *args: str) -> tuple[int, dict]:
+    code = cli.main(["check", *args, "--json"])
+    return code, json.loads(capsys.readouterr().out)
+
+
+@pytest.mark.parametrize("name", shipped_scenarios())
+def test_check_passes_on_every_shipped_scenario(name, capsys):
+    code, report = check_in_process(capsys, name)
+    assert code == 0 and report["ok"] and report["failed"] == [], report
+    assert report["plant_vs_model"] < 0.1
+
+
+def test_check_is_right_under_input_saturation(tmp_path, capsys):
+    (tmp_path / "double_integrator.py").write_text(DOUBLE_INTEGRATOR_SOURCE)
+    (tmp_path / "di.toml").write_text(DOUBLE_INTEGRATOR_SCENARIO)
+    code, report = check_in_process(capsys, str(tmp_path / "di.toml"))
+    assert code == 0 and report["ok"], report
+    # on the solver's own grid (2 RK4 steps per Ts of 0.5 s, u* saturated at first) the co-state and the
+    # cost's gradient differ by the grid's error, 5.9e-4; a finer grid takes it below the threshold
+    grids = report["costate_grids"]
+    assert grids[0]["substeps"] == 2 and grids[0]["costate_vs_dJ"] > 1e-4
+    assert grids[-1]["costate_vs_dJ"] == report["costate_vs_dJ"] < 1e-7
+    assert report["lam0"] == pytest.approx(report["dJ_dx0"], rel=1e-7)
+    # the crane's bound: the same, at 6.1e-5 on its solver's grid
+    code, report = check_in_process(capsys, "crane_swing")
+    assert report["costate_grids"][0]["costate_vs_dJ"] > 1e-5 > report["costate_vs_dJ"]

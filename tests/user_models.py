@@ -132,3 +132,34 @@ OSCILLATOR_SCENARIO = textwrap.dedent('''
     x0 = [0.5, 0.0, -0.3, 0.2]
     duration = 0.5
 ''')
+
+#: A double integrator p'' = a.
+DOUBLE_INTEGRATOR_SOURCE = textwrap.dedent('''
+    class DoubleIntegrator:
+        state_names = ("p", "v")
+        input_names = ("a",)
+
+        def f(self, x):
+            return [x[1], 0.0 * x[0]]
+
+        def g(self, x):
+            return [[0.0], [1.0]]
+''')
+
+#: The double integrator driven to rest at 0 from p = 1 under |a| <= 1, over a long Ts.
+DOUBLE_INTEGRATOR_SCENARIO = textwrap.dedent('''
+    [controller]
+    model = "double_integrator.py:DoubleIntegrator"
+    Ts = 0.5
+    horizon_steps = 10
+    Q = [1, 0.1]
+    R = [0.1]
+    P = [10, 1]
+    x_ref = ["0", "0"]
+    u_min = [-1]
+    u_max = [1]
+
+    [run]
+    x0 = [1.0, 0.0]
+    duration = 5.0
+''')
