@@ -757,6 +757,22 @@ def test_an_fmu_whose_names_differ_is_refused_with_its_variables_and_a_mapping_t
     assert 'states = { prey = "?", predator = "?" }' in message and "[plant]" in message  # no name shares a stem
 
 
+def test_an_fmu_files_fmi_version_is_read_from_its_model_description(tmp_path):
+    from cosim.scenario.build import check_plant
+
+    fmu = tmp_path / "lv3.fmu"
+    shutil.copy(build_fmu("lotka_volterra", "3.0"), fmu)
+    mapping = {"plant": f"fmu:{fmu}", "plant.states": {"prey": "x1", "predator": "x2"},
+               "plant.inputs": {"u_prey": "u1", "u_predator": "u2"}}
+    s = load_scenario("paper", mapping)
+    # the summary's plant line and the log's resolved scenario (what cosim inspect shows) both say 3.0
+    assert s.plant.fmi_version == "3.0" and s.resolved()["plant"]["fmi_version"] == "3.0"
+    assert f"FMU {fmu} (FMI 3.0 CS)" in check_plant(s)
+    assert "(FMI 2.0 CS)" in check_plant(load_scenario("paper", {**mapping, "plant": f"fmu:{_fmu_copy(tmp_path)}"}))
+    with pytest.raises(ConfigError, match=r"^\[plant\] fmi_version = '2.0', but lv3.fmu is an FMI 3.0 FMU; leave"):
+        load_scenario("paper", {**mapping, "plant.fmi_version": "2.0"})
+
+
 def test_an_fmu_mapping_of_the_wrong_size_is_refused_at_load(tmp_path):
     fmu = _fmu_copy(tmp_path)
     three = {"plant": f"fmu:{fmu}", "plant.states": {"prey": "x1", "predator": "x2", "third": "x1"},

@@ -327,9 +327,24 @@ def _plant(
                 given[key] = absolute(FILE_KEYS[("plant", key)], given[key], base_dir)
     try:
         spec = PlantSpec(**given)
+        if spec.kind == "fmu" and Path(spec.path).is_file():  # else check_plant refuses it, naming the path
+            spec = _versioned(spec, "fmi_version" in given)
         return _mapped(spec, state_names, input_names) if spec.kind == "fmu" else spec
     except (PlantConfigError, FMUError) as exc:
         raise ConfigError(f"[plant] {exc}") from exc
+
+
+def _versioned(spec: PlantSpec, given: bool) -> PlantSpec:
+    """An FMU file's spec with the FMI version its modelDescription.xml declares (the default is 2.0)."""
+    from plants.fmu import read_fmu  # fmpy: imported by FMU scenarios only (0.3 s a process)
+
+    version = read_fmu(spec.path, spec.interface).fmiVersion
+    if given and spec.fmi_version != version:
+        raise PlantConfigError(
+            f"fmi_version = {spec.fmi_version!r}, but {Path(spec.path).name} is an FMI {version} FMU; leave "
+            "fmi_version out for an FMU file (it is read from the file; the key picks a built-in FMU's version)"
+        )
+    return dataclasses.replace(spec, fmi_version=version)
 
 
 def _mapped(spec: PlantSpec, state_names: tuple[str, ...], input_names: tuple[str, ...]) -> PlantSpec:
