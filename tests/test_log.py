@@ -338,3 +338,23 @@ def test_inspect_shows_the_scenario_as_run_which_loads_back_as_that_scenario(tmp
     assert cli(["inspect", str(path)]) == 0
     out = capsys.readouterr().out
     assert "scenario (as run: resolved)" in out and 'path = "builtin:lotka_volterra"' in out
+
+
+def test_read_log_has_the_shapes_of_simulate(tmp_path):
+    # an estimator too, so that the measured and estimated columns are compared as well
+    res = simulate(load_scenario("paper_noise_ekf", {"run.duration": 0.05}))
+    log = read_log(res.save(tmp_path / "run.mcap"))
+    K = len(res.u)
+    assert K == 50 and log.samples == K + 1
+    for name in ("x", "u", "x_ref", "status", "y", "x_est"):  # the same values: the same run, written and read
+        np.testing.assert_array_equal(getattr(log, name), getattr(res, name), err_msg=name)
+    np.testing.assert_allclose(log.t, res.t, rtol=0, atol=1e-15)  # k * Ts from integer ns, k * Ts in float
+    assert log.x.shape == (K + 1, 2) and log.u.shape == (K, 2) and log.solve_time.shape == res.solve_time.shape == (K,)
+    assert np.isfinite(log.solve_time).all() and np.isfinite(log.solve_time.max())  # no NaN row for the final state
+    assert log.lam.shape[:2] == (K, res.scenario.problem.horizon_steps + 1)  # the whole horizon; res.lam is its start
+    np.testing.assert_array_equal(log.lam[:, 0, :], res.lam)
+    assert log.metrics == res.metrics
+    # one row per sample k for views: the final state's row has no control
+    rows = log.by_row()
+    assert rows.u.shape == (K + 1, 2) and np.isnan(rows.u[K]).all() and rows.status[K] == "" and rows.x is log.x
+

@@ -42,7 +42,7 @@ def test_readme_python_api_example_runs_and_its_zenoh_run_equals_the_in_process_
     exec(compile(example, "README.md", "exec"), namespace)  # noqa: S102 - the README's own code
     res, summary, log = namespace["res"], namespace["summary"], namespace["log"]
     assert summary.ok and summary.samples == len(res.u) == 1000
-    assert np.array_equal(log.u[:-1], res.u) and np.array_equal(log.x, res.x)
+    assert np.array_equal(log.u, res.u) and np.array_equal(log.x, res.x)
     # One truth per number: the same metrics from both paths (but the solve times, measured twice).
     assert dataclasses.replace(summary.metrics, solve_time=None) == dataclasses.replace(res.metrics, solve_time=None)
     assert (tmp_path / summary.log).is_file() or Path(summary.log).is_file()

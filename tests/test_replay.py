@@ -70,7 +70,8 @@ def test_replay_save_verifies_and_reads_back_one_row_per_sample(tmp_path, logs):
     np.testing.assert_array_equal(np.array(horizon["LineStrips2D:strips"][k][0], dtype=np.float32),
                                   run.x_hat[123].astype(np.float32))
     error = np.array(columns["/pmp/error"]["Scalars:scalars"])[np.argsort(columns["/pmp/error"]["sample"])]
-    np.testing.assert_allclose(error[:, 2], np.linalg.norm(run.x - run.x_ref, axis=1), rtol=1e-12)
+    rows = run.by_row()
+    np.testing.assert_allclose(error[:, 2], np.linalg.norm(rows.x - rows.x_ref, axis=1), rtol=1e-12)
     forbidden = columns["__static__"]["/pmp/phase/forbidden"]
     np.testing.assert_array_equal(forbidden["Ellipses2D:centers"][0], [CENTER])
     np.testing.assert_array_equal(forbidden["Ellipses2D:half_sizes"][0], [[RADIUS, RADIUS]])

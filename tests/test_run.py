@@ -47,8 +47,8 @@ def _check_log(path: Path, reference) -> None:
     assert topics == {"plant/state": K + 1, "controller/control": K, "controller/solution": K, "run/end": 1}
     assert np.array_equal(log.k, np.arange(K + 1))
     assert np.array_equal(log.x, reference.x)          # bit for bit
-    assert np.array_equal(log.u[:K], reference.u)
-    assert np.isnan(log.u[K]).all()
+    assert np.array_equal(log.u, reference.u) and log.solve_time.shape == reference.solve_time.shape  # K rows
+    assert np.isnan(log.by_row().u[K]).all()
     assert log.end is not None and log.end.ok and log.end.samples == K
 
 

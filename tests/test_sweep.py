@@ -134,7 +134,7 @@ def test_a_grid_sweeps_rows_and_logs_are_the_single_runs_bit_for_bit(grid):
                                                               "controller.P": row["controller.P"]}))
         log = read_log(result.folder / row["log"])
         assert row["status"] == "ok" and row["attempts"] == 1 and row["node_ip"] == "127.0.0.1"
-        assert np.array_equal(log.x, single.x) and np.array_equal(log.u[:-1], single.u)
+        assert np.array_equal(log.x, single.x) and np.array_equal(log.u, single.u)
         expected = {k: v for k, v in metric_fields(single.metrics).items() if not k.startswith("solve_time")}
         assert len(expected) == len(dataclasses.fields(RunMetrics)) - 1  # every metric but the timing
         for key, value in expected.items():  # NaN (a metric this run has not) equals NaN here

@@ -59,8 +59,8 @@ def test_in_process_log_has_the_rows_of_a_zenoh_log(tmp_path, loop):
     np.testing.assert_array_equal(log.k, np.arange(K + 1))
     np.testing.assert_array_equal(log.t_ns, np.arange(K + 1) * 1_000_000)
     np.testing.assert_array_equal(log.x, result.x)  # the final state x_K included
-    np.testing.assert_array_equal(log.u[:K], result.u)
-    assert np.isnan(log.u[K]).all() and np.isnan(log.x_ref[K]).all()  # x_K is not controlled
+    np.testing.assert_array_equal(log.u, result.u)
+    assert np.isnan(log.by_row().u[K]).all() and np.isnan(log.by_row().x_ref[K]).all()  # x_K is not controlled
     np.testing.assert_array_equal(log.x_hat[:K], np.array([r.x for r in result.results]))
     assert log.end is not None and log.end.ok and log.end.samples == K
 

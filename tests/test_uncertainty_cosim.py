@@ -92,7 +92,8 @@ def test_a_log_of_schema_version_1_still_reads(tmp_path):
     log = read_log(path)
     assert log.schema_version == 1
     assert np.array_equal(log.x, [[40.0, 41.0], [41.0, 41.0], [42.0, 41.0]])
-    assert log.y.shape == (3, 0) and log.x_est.shape == (3, 0) and log.output_names == ()
+    # states only: y is state-side (3 rows); x_est is control-side, which ends before the final state
+    assert log.y.shape == (3, 0) and log.x_est.shape == (2, 0) and log.output_names == ()
 
 
 def test_cosim_check_refuses_a_bad_uncertainty_before_anything_starts(tmp_path):

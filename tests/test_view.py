@@ -224,7 +224,7 @@ def test_a_viewer_attached_mid_run_holds_every_sample_from_its_attach_point_on(t
     np.testing.assert_array_equal(shown, np.arange(first, run.k[-1] + 1))
     np.testing.assert_array_equal(np.array(temporal[f"/{run_id}/state"]["Scalars:scalars"]), run.x[first:])
     controls = np.array(temporal[f"/{run_id}/control"]["Scalars:scalars"])
-    np.testing.assert_array_equal(controls[:-1], run.u[first:-1])  # the last row (final state) has no control
+    np.testing.assert_array_equal(controls, run.by_row().u[first:])  # NaN where a row has no control
 
 
 def test_a_viewer_linked_to_the_run_but_not_to_its_controller_says_whose_endpoint_to_give(tmp_path):

@@ -102,7 +102,7 @@ def _uncertainty(run: RunLog, resolved: dict[str, Any]) -> dict[str, Any]:
         measured += "; disturbances " + ", ".join(f"{d.get('shape')} on {d.get('target')}" for d in disturbances)
     estimation = None
     if run.x_est.shape[1] == run.x.shape[1] and run.x_est.shape[1]:
-        estimation = EstimationErrors.of(run.x, run.x_est, run.p_diag, run.state_names)
+        estimation = EstimationErrors.of(run.x[: run.x_est.shape[0]], run.x_est, run.p_diag, run.state_names)
     return {"parameters": parameters, "measured": measured, "estimation": estimation}
 
 

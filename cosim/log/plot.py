@@ -36,6 +36,16 @@ def _label(run: RunLog, runs: Sequence[RunLog]) -> str:
     return run_names(runs)[[id(r) for r in runs].index(id(run))] if len(runs) > 1 else "state"
 
 
+def _controlled(values: np.ndarray, run: RunLog) -> np.ndarray:
+    """A state-side array (K+1 rows) cut to the controlled samples (K rows)."""
+    return values[: run.u.shape[0]]
+
+
+def _error(run: RunLog, j: int) -> np.ndarray:
+    """Tracking error of state ``j`` at the controlled samples, shape (K,)."""
+    return _controlled(run.x[:, j], run) - run.x_ref[:, j]
+
+
 def phase_plane(runs: Sequence[RunLog]) -> plt.Figure:
     """Fig. 2 (Fig. 5 with several runs): x2 over x1, the disk and the reference path."""
     fig, ax = plt.subplots(figsize=(6.4, 5.6))
@@ -74,9 +84,10 @@ def states(runs: Sequence[RunLog]) -> plt.Figure:
             color = COLORS[i % len(COLORS)]
             label = _label(run, runs) if len(runs) > 1 else f"$x_{j + 1}$"
             top.plot(run.t, run.x[:, j], color=color, lw=1.4, label=label)
-            bottom.plot(run.t, run.x[:, j] - run.x_ref[:, j], color=color, lw=1.2, label=label)
+            bottom.plot(_controlled(run.t, run), _error(run, j), color=color, lw=1.2, label=label)
         if np.isfinite(runs[0].x_ref[:, j]).any():
-            top.plot(runs[0].t, runs[0].x_ref[:, j], "--", color="0.35", lw=1.1, label=f"$x_{{r_{j + 1}}}$")
+            top.plot(_controlled(runs[0].t, runs[0]), runs[0].x_ref[:, j], "--", color="0.35", lw=1.1,
+                     label=f"$x_{{r_{j + 1}}}$")
         bottom.axhline(0.0, color="0.35", lw=0.8)
         top.set_title(f"{runs[0].state_names[j]}")
         top.set_ylabel(f"$x_{j + 1}$")
@@ -91,8 +102,8 @@ def states(runs: Sequence[RunLog]) -> plt.Figure:
 
 def _zoom_error(ax: plt.Axes, runs: Sequence[RunLog], j: int) -> None:
     """Clip the error axis to the settled part when a transient dwarfs it, and say so."""
-    tail = np.concatenate([(r.x[:, j] - r.x_ref[:, j])[r.samples // 5:] for r in runs])
-    full = np.concatenate([r.x[:, j] - r.x_ref[:, j] for r in runs])
+    tail = np.concatenate([_error(r, j)[r.samples // 5:] for r in runs])
+    full = np.concatenate([_error(r, j) for r in runs])
     tail, full = tail[np.isfinite(tail)], full[np.isfinite(full)]
     if tail.size and full.size:
         span = max(float(np.max(np.abs(tail))), 1e-12) * 3
@@ -109,7 +120,7 @@ def controls(runs: Sequence[RunLog]) -> plt.Figure:
     for j in range(nu):
         ax = axes[j, 0]
         for i, run in enumerate(runs):
-            ax.step(run.t, run.u[:, j], where="post", color=COLORS[i % len(COLORS)], lw=1.2,
+            ax.step(_controlled(run.t, run), run.u[:, j], where="post", color=COLORS[i % len(COLORS)], lw=1.2,
                     label=_label(run, runs) if len(runs) > 1 else None)
         ax.set_ylabel(f"{runs[0].input_names[j]} $u_{j + 1}$")
         if len(runs) > 1:

@@ -38,22 +38,36 @@ class RunEnd:
     code: str
 
 
+#: The arrays of a :class:`RunLog` that the controller's messages fill: one row per controlled sample.
+CONTROL_SIDE = ("x_ref", "constraint", "u", "solve_time", "iterations", "status", "candidate", "residual", "fallback",
+                "cost", "predicted_margin", "horizon_t", "x_hat", "lam", "u_hat", "x_est", "p_diag", "innovation",
+                "estimate_time")
+
+
 @dataclass(frozen=True, eq=False)
 class RunLog:
-    """Everything a log holds, as time-major arrays with one row per sample ``k``.
+    """Everything a log holds, as time-major arrays in the shapes of :func:`cosim.simulate`'s result.
 
-    Rows are the union of the samples seen in ``PlantState`` and ``Control``, sorted by
-    ``k``; a field whose message is missing for a row is NaN (or ``""`` / ``False``).
+    The samples are the union of the ``k`` seen in ``PlantState`` and ``Control``, sorted;
+    a field whose message is missing for a sample is NaN (or ``""`` / ``False``). A whole run
+    of K controlled samples has ``K + 1`` states (the final ``x_K`` is logged, not controlled)
+    and K controls, as ``cosim.simulate`` has: the state-side arrays (``k``, ``t_ns``, ``t``,
+    ``x``, ``y``, ``deadline_miss``, ``wall_time_ns``) have ``K + 1`` rows, the control-side ones
+    (everything the controller sent) ``K`` rows, so ``log.u == res.u`` and ``log.x == res.x``.
+    Precisely: the control-side arrays leave out the last sample when it has a state and no
+    control. :meth:`by_row` gives every array one row per sample, the layout the views index.
 
     Attributes
     ----------
-    k : ndarray of int64, shape (K,)
-    t_ns : ndarray of int64, shape (K,)
+    k : ndarray of int64, shape (K+1,)
+    t_ns : ndarray of int64, shape (K+1,)
         ``k * Ts`` [ns].
-    t : ndarray, shape (K,)
+    t : ndarray, shape (K+1,)
         ``t_ns`` in s.
-    x, x_ref : ndarray, shape (K, nx)
-        Measured state and reference.
+    x : ndarray, shape (K+1, nx)
+        Measured state.
+    x_ref : ndarray, shape (K, nx)
+        Reference at the controlled samples.
     constraint : ndarray, shape (K, nc)
         ``C_i(x_k)``; ``<= 0`` is admissible.
     u : ndarray, shape (K, nu)
@@ -65,7 +79,8 @@ class RunLog:
     residual, cost : ndarray, shape (K,)
         Of the solution behind the control; NaN where the control is a fallback (the shifted
         previous plan: no root was accepted that sample, so it has no residual or cost of its own).
-    fallback, deadline_miss : ndarray of bool, shape (K,)
+    fallback : ndarray of bool, shape (K,)
+    deadline_miss : ndarray of bool, shape (K+1,)
     predicted_margin : ndarray, shape (K,)
         Margin of each predicted path, finely evaluated (NaN where not logged).
     horizon_t : ndarray, shape (K, N+1)
@@ -80,11 +95,11 @@ class RunLog:
     counts : dict of str to int
         Messages per topic.
     end : RunEnd or None
-    wall_time_ns : ndarray of int64, shape (K,)
+    wall_time_ns : ndarray of int64, shape (K+1,)
         Wall clock [ns] at which the plant published each state (0 where none was logged).
     truncated : bool
         Read with ``salvage`` from a file whose end is missing or damaged.
-    y : ndarray, shape (K, ny)
+    y : ndarray, shape (K+1, ny)
         What the controller received (schema version 2; no columns when the plant sent its
         state, and in older logs).
     x_est, p_diag : ndarray, shape (K, nx)
@@ -132,19 +147,33 @@ class RunLog:
 
     @property
     def samples(self) -> int:
-        """Number of rows K."""
+        """Number of samples (``K + 1`` for a whole run: its states)."""
         return int(self.k.size)
 
     @property
     def controlled(self) -> np.ndarray:
-        """Rows that carry a control, shape (K,) of bool (the final state row carries none)."""
+        """Which rows of the control-side arrays carry a control, shape (K,) of bool."""
         return self.status != ""
+
+    def by_row(self) -> RunLog:
+        """This log with one row per sample ``k`` in every array: the control-side arrays get a
+        row of NaN (``""``, ``False``, 0) for the final state, as views indexed by ``k`` want."""
+        n = self.k.size
+        padded = {}
+        for name in CONTROL_SIDE:
+            value = getattr(self, name)
+            if value is not None and value.shape[0] < n:
+                fill = {"U": "", "b": False, "i": 0}.get(value.dtype.kind, np.nan)
+                tail = np.full((n - value.shape[0], *value.shape[1:]), fill, dtype=value.dtype)
+                padded[name] = np.concatenate([value, tail])
+        return dataclasses.replace(self, **padded) if padded else self
 
     @property
     def metrics(self) -> RunMetrics:
         """The run's metrics over its controlled rows (:class:`controller.metrics.RunMetrics`)."""
         rows = self.controlled
-        return RunMetrics.of(self.x[rows], self.x_ref[rows], self.constraint[rows], self.solve_time[rows],
+        x = self.x[: rows.size]
+        return RunMetrics.of(x[rows], self.x_ref[rows], self.constraint[rows], self.solve_time[rows],
                              self.fallback[rows], self.status[rows], self.deadline_miss, self.constraint_names,
                              None if self.predicted_margin is None else self.predicted_margin[rows])
 
@@ -354,24 +383,27 @@ def _read(path: str | os.PathLike[str], salvage: bool) -> RunLog:
 
 def _assemble(cols: _Columns, run_id: str, metadata: dict[str, dict[str, str]]) -> RunLog:
     ks = np.array(sorted(set(cols.state) | set(cols.control)), dtype=np.int64)
-    K = ks.size
     states = [cols.state.get(int(k)) for k in ks]
-    controls = [cols.control.get(int(k)) for k in ks]
-    horizons = [cols.horizon.get(int(k)) for k in ks]
-    estimates = [cols.estimate.get(int(k)) for k in ks]
+    # The final state x_K has no control: the control-side arrays end before it (simulate's shapes).
+    final = ks.size and int(ks[-1]) not in cols.control
+    controlled = ks[:-1] if final else ks
+    K = controlled.size
+    controls = [cols.control.get(int(k)) for k in controlled]
+    horizons = [cols.horizon.get(int(k)) for k in controlled]
+    estimates = [cols.estimate.get(int(k)) for k in controlled]
 
     def width(rows: list[Any], field: str) -> int:
         # getattr with a default: a log of an older schema decodes without the newer fields
         return max((len(getattr(r, field, ())) for r in rows if r is not None), default=0)
 
     def matrix(rows: list[Any], field: str, n: int, per_row: int = 1) -> np.ndarray:
-        """(K, per_row * n) from a repeated field; short or missing rows are NaN-padded."""
+        """(len(rows), per_row * n) from a repeated field; short or missing rows are NaN-padded."""
         width_ = per_row * n
         # [:] copies a protobuf repeated field into a list far faster than iterating it
         values = [getattr(row, field, [])[:] if row is not None else [] for row in rows]
         if all(len(v) == width_ for v in values):
-            return np.array(values, dtype=float).reshape(K, width_)
-        out = np.full((K, width_), np.nan)
+            return np.array(values, dtype=float).reshape(len(rows), width_)
+        out = np.full((len(rows), width_), np.nan)
         for i, v in enumerate(values):
             used = min(len(v), width_)
             out[i, :used] = v[:used]
@@ -384,7 +416,8 @@ def _assemble(cols: _Columns, run_id: str, metadata: dict[str, dict[str, str]]) 
     nu = width(controls, "u")
     nc = width(controls, "constraint")
     t_ns = np.array(
-        [(s.t_ns if s is not None else c.t_ns) for s, c in zip(states, controls, strict=True)], dtype=np.int64
+        [(s.t_ns if s is not None else cols.control[int(k)].t_ns) for s, k in zip(states, ks, strict=True)],
+        dtype=np.int64,
     )
     n1 = width(horizons, "t")
     horizon_t = matrix(horizons, "t", n1)

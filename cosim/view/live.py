@@ -183,6 +183,7 @@ class _Stream:
     def send(self, run: RunLog, final: bool) -> None:
         if run.samples == 0:
             return
+        run = run.by_row()  # thinned by k below: every array one row per sample
         keep = run.k % self.every == 0
         if final:
             keep[-1] = True  # the last state of the run is always shown

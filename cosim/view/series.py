@@ -128,6 +128,7 @@ class RunSeries:
         """Send the rows of ``run`` (any number, after every row sent before)."""
         if run.samples == 0:
             return
+        run = run.by_row()  # the entities below are indexed by k, the final state's row without a control
         if not self._styled:
             self._style(run)
         if not np.isfinite(self._Ts):
