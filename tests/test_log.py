@@ -24,7 +24,7 @@ from cosim.log.inspect import summarize
 from cosim.log.reader import read_log
 from cosim.log.recover import recover
 from cosim.log.regions import disks
-from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD, VERSIONS_RECORD, LogWriter
+from cosim.log.writer import MAGIC, RUN_RECORD, SCENARIO_RECORD, VERSIONS_RECORD, LogWriter
 from cosim.scenario import load_scenario, scenario_from_mapping
 
 SYNTH = Path(__file__).with_name("synthetic_log.py")
@@ -358,3 +358,35 @@ def test_read_log_has_the_shapes_of_simulate(tmp_path):
     rows = log.by_row()
     assert rows.u.shape == (K + 1, 2) and np.isnan(rows.u[K]).all() and rows.status[K] == "" and rows.x is log.x
 
+
+def _chunk_offsets(data: bytes) -> list[int]:
+    """Where each chunk record starts, by the records' framing (opcode, uint64 length)."""
+    offsets, position = [], len(MAGIC)
+    while position + 9 <= len(data) and data[position] != 0x02:  # up to the footer
+        if data[position] == 0x06:
+            offsets.append(position)
+        position += 9 + int.from_bytes(data[position + 1:position + 9], "little")
+    return offsets
+
+
+def test_recover_keeps_every_intact_chunk_after_a_damaged_one_and_names_the_range_lost(tmp_path, capsys):
+    good = tmp_path / "good.mcap"
+    write_run(str(good), synth(1000))  # ten chunks of 0.1 s, 100 samples each
+    data = bytearray(good.read_bytes())
+    chunks = _chunk_offsets(bytes(data))
+    assert len(chunks) == 10
+    data[(chunks[5] + chunks[6]) // 2] ^= 0xFF  # one flipped byte inside chunk 5's compressed records
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    fixed = tmp_path / "fixed.mcap"
+    assert cli(["recover", str(bad), str(fixed)]) == 0
+    out = capsys.readouterr().out
+    assert "lost a damaged chunk: messages logged at t = 0.5-0.599 s (bytes " in out and "every intact chunk after" in out
+    log, whole = read_log(fixed), read_log(good)
+    kept = np.r_[0:500, 600:1000]
+    np.testing.assert_array_equal(log.k, kept)  # chunks 6-9 kept, after the damaged one
+    np.testing.assert_array_equal(log.x, whole.x[kept])
+    np.testing.assert_array_equal(log.x_hat, whole.x_hat[kept])
+    assert log.end == whole.end and log.metadata == whole.metadata
+    [lost] = recover(bad, tmp_path / "again.mcap").lost
+    assert (lost.start_byte, lost.start_ns, lost.end_ns) == (chunks[5], 500_000_000, 599_000_000)

@@ -283,7 +283,7 @@ def iter_decoded(
             return
         raise LogError(
             f"{name!r} is damaged or not a cosim log: {type(exc).__name__}: {exc}; `cosim recover {name} FIXED.mcap` "
-            "salvages every complete chunk before the damage"
+            "keeps every intact chunk, before and after the damage"
         ) from exc
 
 
