@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
 import threading
@@ -49,7 +50,14 @@ def main(argv: list[str] | None = None) -> int:
         # script, which leaves SIGINT ignored in the child (so Python would ignore it too).
         signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        return int(importlib.import_module(VERBS[args.verb][0]).main(args) or 0)
+        code = int(importlib.import_module(VERBS[args.verb][0]).main(args) or 0)
+        sys.stdout.flush()  # here, so that a reader gone (`| head`) is caught below, not at exit
+        return code
+    except BrokenPipeError:
+        # The reader of stdout left (`cosim inspect LOG | head`): stop quietly, as a Unix filter
+        # does. stdout goes to /dev/null, so that the interpreter's own last flush does not fail.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
     except LIBRARY_ERRORS as exc:
         print(f"cosim {args.verb}: error: {exc}", file=sys.stderr)
         return 2

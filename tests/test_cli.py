@@ -1,6 +1,8 @@
 """The command line's own verbs and flags: ``--version``, ``cosim scenarios``."""
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
 import tomllib
@@ -50,3 +52,19 @@ def test_a_model_that_cannot_be_traced_is_refused_before_any_process_starts(tmp_
         assert done.returncode == 2 and done.stdout == ""
         assert done.stderr.count("\n") == 1 and "the controller model's f(x) cannot be evaluated on symbols" in done.stderr
     assert not (tmp_path / "logs").exists()  # no node started, no log written
+
+
+def test_a_reader_that_leaves_the_pipe_ends_the_verb_quietly(tmp_path):
+    """`cosim inspect LOG | head`: no BrokenPipeError traceback, the status of a filter killed by SIGPIPE."""
+    from cosim.inprocess import simulate
+
+    log = simulate(load_scenario("paper", {"run.duration": 0.01})).save(tmp_path / "run.mcap")
+    for verb in (["inspect", str(log)], ["scenarios", "--show", "paper"]):
+        read, write = os.pipe()
+        os.close(read)  # the reader is gone before the first line: every write fails
+        try:
+            done = subprocess.run([sys.executable, "-m", "cosim.cli", *verb], stdout=write, stderr=subprocess.PIPE,
+                                  text=True, timeout=60)
+        finally:
+            os.close(write)
+        assert done.returncode == 128 + signal.SIGPIPE and done.stderr == "", done.stderr

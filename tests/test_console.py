@@ -13,17 +13,22 @@ def _report(k: int) -> dict[str, float]:
 
 def test_off_a_terminal_lines_are_periodic_and_the_last_state_is_printed_at_the_end():
     out = io.StringIO()
-    console = RunConsole(samples=2000, Ts=0.001, enabled=True, stream=out)
-    console.update(_report(10))
-    console.refresh()           # first report: a line at once
+    console = RunConsole(samples=2000, Ts=0.001, enabled=True, stream=out, period=3600.0)
+    console.update(_report(0))
+    console.refresh()           # the recorder's first report, before any sample: no line (it would be stale)
     console.update(_report(20))
-    console.refresh()           # within PLAIN_PERIOD_S of the first: no line
+    console.refresh()           # within a period of the start: no line
     console.message("[plant] a message")
     console.update(_report(2000))
     console.close()             # the final state, which no periodic line showed
-    assert out.getvalue().splitlines() == [
-        progress_text(_report(10), 2.0), "[plant] a message", progress_text(_report(2000), 2.0),
-    ]
+    assert out.getvalue().splitlines() == ["[plant] a message", progress_text(_report(2000), 2.0)]
+    every = io.StringIO()
+    console = RunConsole(samples=2000, Ts=0.001, enabled=True, stream=every, period=0.0)
+    for k in (10, 20):
+        console.update(_report(k))
+        console.refresh()       # a period (of 0 s) has passed: a line each
+    console.close()             # the last line already shows the latest report
+    assert every.getvalue().splitlines() == [progress_text(_report(10), 2.0), progress_text(_report(20), 2.0)]
     assert progress_text(_report(2000), 2.0).startswith("t 2.000/2.000 s | 1000 samples/s")
 
 

@@ -3,7 +3,8 @@
 On a terminal the progress is a rich progress bar (simulated time, samples/s, solve time,
 deadline misses) with the nodes' messages printed above it. Elsewhere (a log file, CI) it is
 one plain line every :data:`PLAIN_PERIOD_S` and one when the run ends, so a log shows how the
-run went without a stream of carriage returns and without a stale last line.
+run went without a stream of carriage returns, without a stale last line and without a stale
+first one (the recorder's first report, before any sample: the first line waits one period).
 """
 from __future__ import annotations
 
@@ -41,15 +42,18 @@ class RunConsole:
         Show the progress (messages are always shown).
     stream : file, optional
         Where to write; default ``sys.stderr``.
+    period : float
+        Seconds between two plain lines, and before the first [s].
     """
 
-    def __init__(self, samples: int, Ts: float, enabled: bool, stream: TextIO | None = None) -> None:
+    def __init__(self, samples: int, Ts: float, enabled: bool, stream: TextIO | None = None,
+                 period: float = PLAIN_PERIOD_S) -> None:
         self.samples, self.duration, self.enabled = samples, samples * Ts, enabled
         self._stream = stream if stream is not None else sys.stderr
         self._lock = threading.Lock()
         self._latest: dict[str, float] | None = None
         self._printed: dict[str, float] | None = None
-        self._last_line = -float("inf")
+        self._period, self._last_line = period, time.monotonic()
         self._bar: Progress | None = None
         if enabled and self._stream.isatty():
             self._bar = Progress(
@@ -80,7 +84,7 @@ class RunConsole:
         with self._lock:
             if self._bar is not None:
                 self._bar.update(self._task, completed=progress["k"], line=progress_text(progress, self.duration))
-            elif time.monotonic() - self._last_line >= PLAIN_PERIOD_S:
+            elif progress is not self._printed and time.monotonic() - self._last_line >= self._period:
                 self._plain_line(progress)
 
     def close(self) -> None:
