@@ -24,7 +24,7 @@ from cosim.log.inspect import summarize
 from cosim.log.reader import read_log
 from cosim.log.recover import recover
 from cosim.log.regions import disks
-from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD, VERSIONS_RECORD, LogWriter
+from cosim.log.writer import MAGIC, RUN_RECORD, SCENARIO_RECORD, VERSIONS_RECORD, LogWriter
 from cosim.scenario import load_scenario, scenario_from_mapping
 
 SYNTH = Path(__file__).with_name("synthetic_log.py")
@@ -338,3 +338,55 @@ def test_inspect_shows_the_scenario_as_run_which_loads_back_as_that_scenario(tmp
     assert cli(["inspect", str(path)]) == 0
     out = capsys.readouterr().out
     assert "scenario (as run: resolved)" in out and 'path = "builtin:lotka_volterra"' in out
+
+
+def test_read_log_has_the_shapes_of_simulate(tmp_path):
+    # an estimator too, so that the measured and estimated columns are compared as well
+    res = simulate(load_scenario("paper_noise_ekf", {"run.duration": 0.05}))
+    log = read_log(res.save(tmp_path / "run.mcap"))
+    K = len(res.u)
+    assert K == 50 and log.samples == K + 1
+    for name in ("x", "u", "x_ref", "status", "y", "x_est"):  # the same values: the same run, written and read
+        np.testing.assert_array_equal(getattr(log, name), getattr(res, name), err_msg=name)
+    np.testing.assert_allclose(log.t, res.t, rtol=0, atol=1e-15)  # k * Ts from integer ns, k * Ts in float
+    assert log.x.shape == (K + 1, 2) and log.u.shape == (K, 2) and log.solve_time.shape == res.solve_time.shape == (K,)
+    assert np.isfinite(log.solve_time).all() and np.isfinite(log.solve_time.max())  # no NaN row for the final state
+    assert log.lam.shape[:2] == (K, res.scenario.problem.horizon_steps + 1)  # the whole horizon; res.lam is its start
+    np.testing.assert_array_equal(log.lam[:, 0, :], res.lam)
+    assert log.metrics == res.metrics
+    # one row per sample k for views: the final state's row has no control
+    rows = log.by_row()
+    assert rows.u.shape == (K + 1, 2) and np.isnan(rows.u[K]).all() and rows.status[K] == "" and rows.x is log.x
+
+
+def _chunk_offsets(data: bytes) -> list[int]:
+    """Where each chunk record starts, by the records' framing (opcode, uint64 length)."""
+    offsets, position = [], len(MAGIC)
+    while position + 9 <= len(data) and data[position] != 0x02:  # up to the footer
+        if data[position] == 0x06:
+            offsets.append(position)
+        position += 9 + int.from_bytes(data[position + 1:position + 9], "little")
+    return offsets
+
+
+def test_recover_keeps_every_intact_chunk_after_a_damaged_one_and_names_the_range_lost(tmp_path, capsys):
+    good = tmp_path / "good.mcap"
+    write_run(str(good), synth(1000))  # ten chunks of 0.1 s, 100 samples each
+    data = bytearray(good.read_bytes())
+    chunks = _chunk_offsets(bytes(data))
+    assert len(chunks) == 10
+    data[(chunks[5] + chunks[6]) // 2] ^= 0xFF  # one flipped byte inside chunk 5's compressed records
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    fixed = tmp_path / "fixed.mcap"
+    assert cli(["recover", str(bad), str(fixed)]) == 0
+    out = capsys.readouterr().out
+    assert "lost a damaged chunk: messages logged at t = 0.5-0.599 s (bytes " in out and "every intact chunk after" in out
+    log, whole = read_log(fixed), read_log(good)
+    kept = np.r_[0:500, 600:1000]
+    np.testing.assert_array_equal(log.k, kept)  # chunks 6-9 kept, after the damaged one
+    np.testing.assert_array_equal(log.x, whole.x[kept])
+    np.testing.assert_array_equal(log.x_hat, whole.x_hat[kept])
+    assert log.end == whole.end and log.metadata == whole.metadata
+    [lost] = recover(bad, tmp_path / "again.mcap").lost
+    assert (lost.start_byte, lost.start_ns, lost.end_ns) == (chunks[5], 500_000_000, 599_000_000)

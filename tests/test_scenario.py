@@ -7,9 +7,12 @@ import shutil
 from importlib import resources
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
+from user_models import BRANCHY_SOURCE, MATH_G_SOURCE, PENDULUM_SCENARIO, WHERE_SOURCE
 
+from controller.derivation import derive, symbolic_model
 from controller.options import SolverOptions
 from controller.problem import GaussianPenalty, QuadraticPenalty
 from cosim.errors import ConfigError
@@ -628,6 +631,33 @@ def test_a_controller_model_needs_names_f_and_g(tmp_path):
     assert "needs state_names as a non-empty tuple of str, got 'angle'" in names
 
 
+def test_a_model_that_cannot_be_traced_on_symbols_is_refused_naming_its_function(tmp_path):
+    for name, source in (("branchy", BRANCHY_SOURCE), ("math_g", MATH_G_SOURCE), ("where", WHERE_SOURCE)):
+        (tmp_path / f"{name}.py").write_text(source)
+    # `if x[0] > 0:` in f: refused at load, naming f (not the keep-out constraint the rule would try first)
+    branchy = error(PENDULUM_SCENARIO.replace("pendulum.py", "branchy.py"), tmp_path)
+    assert branchy.startswith("[controller] model = '") and branchy.count("\n") == 0
+    assert "the controller model's f(x) cannot be evaluated on symbols: RuntimeError: Cannot compute the truth value" in branchy
+    assert "use np.where(condition, a, b)" in branchy and "constraint" not in branchy
+    # math.cos in g: NaN on symbols, refused naming g
+    math_g = error(PENDULUM_SCENARIO.replace("pendulum.py", "math_g.py"), tmp_path)
+    assert "the controller model's g(x) evaluates to NaN on symbols (entry 1)" in math_g
+    # the advice, followed, gives a model that loads and derives, equal to the branch on both sides
+    scenario = parse(PENDULUM_SCENARIO.replace("pendulum.py", "where.py"), tmp_path)
+    derive(scenario.problem)
+    x, f, _ = symbolic_model(scenario.problem.model, 2, 1)
+    traced = ca.Function("f", [x], [f])
+    numeric = load_class_from(tmp_path / "branchy.py")
+    for point in ([0.5, 0.3], [-0.5, 0.3]):
+        assert np.array(traced(point)).ravel().tolist() == numeric.f(np.array(point))
+
+
+def load_class_from(path: Path):
+    from plants.loading import load_class
+
+    return load_class(f"{path}:Pendulum")()
+
+
 @pytest.mark.parametrize(
     "endpoint, words",
     [
@@ -724,7 +754,23 @@ def test_an_fmu_whose_names_differ_is_refused_with_its_variables_and_a_mapping_t
     message = str(info.value)
     assert message.startswith("[plant] lv.fmu has no variable named 'prey'")
     assert "Its outputs and locals: x1, x2" in message and "its inputs: u1, u2" in message
-    assert 'states = { prey = "x1", predator = "x2" }' in message and "[plant]" in message
+    assert 'states = { prey = "?", predator = "?" }' in message and "[plant]" in message  # no name shares a stem
+
+
+def test_an_fmu_files_fmi_version_is_read_from_its_model_description(tmp_path):
+    from cosim.scenario.build import check_plant
+
+    fmu = tmp_path / "lv3.fmu"
+    shutil.copy(build_fmu("lotka_volterra", "3.0"), fmu)
+    mapping = {"plant": f"fmu:{fmu}", "plant.states": {"prey": "x1", "predator": "x2"},
+               "plant.inputs": {"u_prey": "u1", "u_predator": "u2"}}
+    s = load_scenario("paper", mapping)
+    # the summary's plant line and the log's resolved scenario (what cosim inspect shows) both say 3.0
+    assert s.plant.fmi_version == "3.0" and s.resolved()["plant"]["fmi_version"] == "3.0"
+    assert f"FMU {fmu} (FMI 3.0 CS)" in check_plant(s)
+    assert "(FMI 2.0 CS)" in check_plant(load_scenario("paper", {**mapping, "plant": f"fmu:{_fmu_copy(tmp_path)}"}))
+    with pytest.raises(ConfigError, match=r"^\[plant\] fmi_version = '2.0', but lv3.fmu is an FMI 3.0 FMU; leave"):
+        load_scenario("paper", {**mapping, "plant.fmi_version": "2.0"})
 
 
 def test_an_fmu_mapping_of_the_wrong_size_is_refused_at_load(tmp_path):
