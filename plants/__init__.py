@@ -31,6 +31,7 @@ _EXPORTS = {
     "ChainedLotkaVolterra": "plants.chained_lv",
     "Vehicle": "plants.vehicle",
     "Crane": "plants.crane",
+    "Unicycle": "plants.unicycle",
     "load_class": "plants.loading",
     "instantiate": "plants.loading",
     "PlantError": "plants.errors",
