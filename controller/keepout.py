@@ -20,7 +20,11 @@ are in docs/derivation.md, section "Keep-out rule"; in short, for each constrain
    the zone ``-reach <= C <= 0`` must be several samples deep (``SAMPLES_DEEP v Ts |grad C|``)
    so that the penalty is seen before the boundary is crossed, and must leave the
    reference outside (``<= REACH_CAP`` of the reference's clearance ``min -C(x_ref)``), else
-   it biases tracking; it is at least ``REACH_FLOOR`` of the clearance.
+   it biases tracking; it is at least ``REACH_FLOOR`` of the clearance, but that floor is at
+   most ``REACH_DEPTH`` of the forbidden set's depth (the largest ``C`` on the chords between
+   boundary points and their far sides), so that a slow model's zone stays small beside the
+   obstacle it must pass (a driftless unicycle heading at a disk parked in front of a zone as
+   deep as the disk's radius).
 4. **Selection.** Roots are selected feasible-first (solver mode ``"feasible"``) once the warm
    path comes within two reaches of a constraint.
 
@@ -51,8 +55,11 @@ SLOPE_FACTOR = 3.5
 SAMPLES_DEEP = 2.0
 #: The reach leaves the reference out of the zone: at most this fraction of its clearance...
 REACH_CAP = 0.6
-#: ... and is at least this fraction of it.
+#: ... and is at least this fraction of it...
 REACH_FLOOR = 0.25
+#: ... or, if less, this fraction of the forbidden set's depth (measured: on the unicycle passing a
+#: disk of radius 1, a zone 1.0 deep parked 3 of 50 starts, 0.3-0.7 none: docs/derivation.md).
+REACH_DEPTH = 0.4
 #: Feasible-first selection starts when the warm path is within this many reaches.
 NEAR_REACHES = 2.0
 #: Reference samples the rule looks at.
@@ -96,6 +103,9 @@ class Scale:
         ``min_j -C(x_ref(t_j))`` [C-units]; <= 0 if the reference enters.
     gradient : float
         Smallest ``|grad C|`` at the boundary points [C-units / state unit].
+    depth : float
+        Largest ``C`` on the chords from boundary points to their far sides [C-units] (a disk's
+        radius for ``C = r - |x - c|``); ``inf`` where the forbidden set has no far side.
     push : float
         ``S``, the penalty slope whose input balances the terminal co-state's at the boundary
         (module docstring, step 2) [cost / (s C-unit)].
@@ -105,6 +115,7 @@ class Scale:
     speed: float
     clearance: float
     gradient: float
+    depth: float
     push: float
 
 
@@ -198,7 +209,9 @@ def _choose_one(problem: OptimalControlProblem, keepout: KeepOut, x_ref: np.ndar
     C = keepout.constraint
     clearance = float(min(-float(C(r)) for r in x_ref))
     points = [(_project(C, r), j) for j, r in enumerate(x_ref)] + [(_project(C, x0), None)]
-    points += [(_far_side(C, b, r), j) for b, j in points[:-1] if b is not None for r in [x_ref[j]]]
+    chords = [(b, _far_side(C, b, x_ref[j]), j) for b, j in points[:-1] if b is not None]
+    points += [(far, j) for _, far, j in chords]
+    depth = max((_depth(C, b, far) for b, far, _ in chords if far is not None), default=float("inf"))
     boundary, seen = [], set()
     for b, j in points:  # each boundary point once (a box's projections coincide)
         key = None if b is None else tuple(np.round(b, 9))
@@ -234,11 +247,14 @@ def _choose_one(problem: OptimalControlProblem, keepout: KeepOut, x_ref: np.ndar
         f"for a first-order model); slope at the boundary {SLOPE_FACTOR:g} S = {slope:.3g}",
     ]
     if clearance > 0:
-        low, high = REACH_FLOOR * clearance, REACH_CAP * clearance
+        low, high = min(REACH_FLOOR * clearance, REACH_DEPTH * depth), REACH_CAP * clearance
         reach = min(max(deep, low), high)
         what = "the travel" if travel >= braking else "the braking distance"
+        floor = (f"{REACH_FLOOR:g} of the clearance" if REACH_FLOOR * clearance <= REACH_DEPTH * depth else
+                 f"{REACH_DEPTH:g} of the obstacle's depth {depth:.3g} (less than {REACH_FLOOR:g} of the clearance, "
+                 f"{REACH_FLOOR * clearance:.3g}: a deeper zone can hold a slow model in front of the obstacle)")
         why = (what if low <= deep <= high else
-               f"{REACH_FLOOR:g} of the clearance (travel and braking need less)" if deep < low else
+               f"{floor} (travel and braking need less)" if deep < low else
                f"capped at {REACH_CAP:g} of the clearance ({what} {deep:.3g} is more: the zone may be crossed "
                "within fewer samples than wanted; feasible-first selection covers the rest)")
         reasons.append(
@@ -260,7 +276,7 @@ def _choose_one(problem: OptimalControlProblem, keepout: KeepOut, x_ref: np.ndar
         f"{formulation} ({'the rule picks it: it kept out where the quadratic did not' if keepout.formulation == 'auto' else 'as asked'}): "
         + ", ".join(f"{k} = {v:.4g}" for k, v in parameters.items())
     )
-    scale = Scale(error=error, speed=speed, clearance=clearance, gradient=gradient, push=push)
+    scale = Scale(error=error, speed=speed, clearance=clearance, gradient=gradient, depth=depth, push=push)
     return Choice(keepout.name, formulation, parameters, reach, slope, scale, tuple(reasons))
 
 
@@ -322,6 +338,11 @@ def _far_side(C: StateFunction, b: np.ndarray, r: np.ndarray) -> np.ndarray | No
             return b + hi * d
         lo = hi
     return None
+
+
+def _depth(C: StateFunction, b: np.ndarray, far: np.ndarray, samples: int = 65) -> float:
+    """The largest ``C`` on the chord from ``b`` to ``far`` (``samples`` points) [C-units]."""
+    return max(float(C(b + s * (far - b))) for s in np.linspace(0.0, 1.0, samples))
 
 
 def _linearised(problem: OptimalControlProblem, b: np.ndarray, u: np.ndarray

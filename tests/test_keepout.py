@@ -19,7 +19,7 @@ from controller import make_controller
 from controller.check import check_field, predicted_margin
 from controller.closed_loop import simulate
 from controller.derivation import derive
-from controller.keepout import REACH_CAP, SLOPE_FACTOR, parameters_of
+from controller.keepout import REACH_CAP, REACH_DEPTH, REACH_FLOOR, SLOPE_FACTOR, parameters_of
 from controller.pmp import PMPController
 from controller.problem import BarrierPenalty, QuadraticPenalty
 from cosim.errors import ConfigError
@@ -150,6 +150,23 @@ def test_the_rule_doubles_the_push_for_relative_degree_two():
     assert scale.push == pytest.approx(4 * 10 * scale.error / 0.5, rel=1e-3)
 
 
+def test_a_slow_models_reach_is_bounded_by_the_obstacles_depth_not_floored_at_the_clearance():
+    # The unicycle moves 1 m/s: two samples of travel are 0.02 C-units, below the floor, a quarter of
+    # the reference's clearance 4 (1.0, the disk's whole radius); the floor is bounded by the depth.
+    (constraint,) = load_scenario("unicycle_obstacle").constraints
+    choice, scale = constraint.choice, constraint.choice.scale
+    assert scale.clearance == pytest.approx(4.0, rel=1e-3)
+    assert scale.depth == pytest.approx(1.0, rel=1e-3)  # C = 1 - |x - c|: the radius, at the centre
+    assert REACH_DEPTH * scale.depth < REACH_FLOOR * scale.clearance
+    assert choice.reach == REACH_DEPTH * scale.depth
+    assert any("of the obstacle's depth" in reason for reason in choice.reasons)
+
+
+def test_the_depth_is_infinite_where_the_forbidden_set_has_no_far_side():
+    for constraint in load_scenario("crane_swing").constraints:  # a half-space in the swing angle
+        assert constraint.choice.scale.depth == math.inf
+
+
 def test_barrier_parameters_have_the_chosen_slope_at_the_boundary():
     p = parameters_of("barrier", 2.0, 3e5)
     b = BarrierPenalty(lambda x: x[0], p["mu"], p["delta"], p["cutoff"])
@@ -185,8 +202,10 @@ HARD_STARTS = {
     "vehicle_obstacle": ([0.0, 0.2, 0.0, 0.0], [2.0, 0.0, 0.5, 0.0], [2.5, 0.6, 0.8, 0.0]),
     # The load already swinging toward each limit.
     "crane_swing": ([0.0, 0.3, 0.1, 0.15], [0.0, -0.3, -0.1, -0.15]),
+    # Heading at the disk's centre, and the three starts the rule's reach floor (1.0) parked.
+    "unicycle_obstacle": ([0.0, 0.2, 0.0], [0.0, 0.371, 0.0], [0.0, 0.42, 0.0], [0.0, 0.469, 0.0]),
 }
-DURATIONS = {"paper_keepout": 0.3, "vehicle_obstacle": 4.0, "crane_swing": 2.0}
+DURATIONS = {"paper_keepout": 0.3, "vehicle_obstacle": 4.0, "crane_swing": 2.0, "unicycle_obstacle": 15.0}
 
 
 @pytest.mark.parametrize("name", sorted(HARD_STARTS))
@@ -194,6 +213,17 @@ def test_each_model_keeps_out_from_hard_starts(name):
     sc = load_scenario(name, {"run.duration": DURATIONS[name]})
     margins = closed_loop_margins(sc, HARD_STARTS[name])
     assert all(m > 0 for m in margins), margins
+
+
+def test_the_unicycle_passes_the_disk_it_heads_at_and_reaches_its_goal():
+    sc = load_scenario("unicycle_obstacle")
+    controller = make_controller(sc.problem, sc.solver)
+    with open_plant(sc.plant, sc.base_dir) as plant:
+        for x0 in HARD_STARTS["unicycle_obstacle"]:
+            controller.reset()
+            loop = simulate(controller, plant, np.array(x0), sc.duration, sc.Ts)
+            assert loop.metrics.constraint_margin > 0, x0
+            assert np.linalg.norm(loop.x[-1, :2] - [10.0, 0.0]) < 0.05, (x0, loop.x[-1])
 
 
 def test_the_papers_gaussian_enters_from_the_first_hard_start():
