@@ -9,6 +9,16 @@ Conventions: times in seconds; a margin is ``min_k -max_i C_i(x_k)`` (negative: 
 region was entered) and is ``inf`` when the problem has no constraint; a statistic over no
 samples is NaN. The arrays are those of the controlled samples ``k = 0 .. K-1`` (the final
 state ``x_K`` has no control and no reference of its own).
+
+**Stalled.** A run that kept its constraints can still fail by stopping in front of one (a
+driftless vehicle heading at an obstacle: a local minimum of the penalised cost). Such a run
+is *stalled*: it has a constraint and entered none, it ends away from its reference (its
+final distance ``||x_k - x_ref(t_k)||`` is more than :data:`AT_REFERENCE` of the largest
+over the run), and over the last :data:`STALL_SHARE` of its samples it came no closer to the
+reference than ``1 - STALL_PROGRESS`` of the closest it had been before. Runs of fewer than
+:data:`STALL_MIN_SAMPLES` samples are not judged. The distance is over every state, weighted
+or not (a heading the cost does not weigh counts too: a unicycle at its goal ends ~0.3 rad off,
+3 % of its 10 m start). A stalled run is reported as such, never as a plain success.
 """
 from __future__ import annotations
 
@@ -17,6 +27,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+
+#: Stalled: judged over this last share of the run's samples...
+STALL_SHARE = 0.2
+#: ... in which the closest distance to the reference must improve on the closest before by this fraction...
+STALL_PROGRESS = 0.01
+#: ... unless the run ends within this fraction of its largest distance (at its reference).
+AT_REFERENCE = 0.1
+#: Runs shorter than this are not judged.
+STALL_MIN_SAMPLES = 10
 
 
 @dataclass(frozen=True)
@@ -132,6 +151,13 @@ class RunMetrics:
         out too; NaN where the run does not carry it.
     predicted_violations : int
         Samples whose predicted path entered a forbidden region.
+    final_error : float
+        ``||x_k - x_ref(t_k)||`` at the last controlled sample (NaN if not finite).
+    at_reference : bool
+        The run ends at its reference: ``final_error`` is at most :data:`AT_REFERENCE` of the
+        largest distance over the run.
+    stalled : bool
+        Kept out, but stopped approaching its reference (module docstring).
     """
 
     samples: int
@@ -146,6 +172,20 @@ class RunMetrics:
     constraints: tuple[ConstraintMetrics, ...] = ()
     predicted_margin: float = float("nan")
     predicted_violations: int = 0
+    final_error: float = float("nan")
+    at_reference: bool = False
+    stalled: bool = False
+
+    @property
+    def progress_verdict(self) -> str:
+        """In words: whether the run stalled (empty when it is not judged: no constraint, entered, short)."""
+        if self.stalled:
+            return (f"STALLED: kept out, but no closer to the reference over the last {STALL_SHARE:.0%} of the run; "
+                    f"it ends {self.final_error:.3g} away")
+        if self.constraints and self.violations == 0 and self.samples >= STALL_MIN_SAMPLES:
+            where = "at the reference" if self.at_reference else "still approaching the reference"
+            return f"not stalled: ends {where} ({self.final_error:.3g} away)"
+        return ""
 
     @property
     def predicted_verdict(self) -> str:
@@ -164,6 +204,7 @@ class RunMetrics:
             ("tracking error", f"{self.tracking_error:.6g} (mean |x - x_ref|)"),
             *((c.name, c.verdict) for c in self.constraints),
             *([("predicted paths", self.predicted_verdict)] if self.constraints and self.predicted_verdict else []),
+            *([("progress", self.progress_verdict)] if self.progress_verdict else []),
             ("solve time", self.solve_time.in_words),
         ]
         return [f"{label:<17} {text}" for label, text in labelled]
@@ -208,6 +249,7 @@ class RunMetrics:
         errors = tracking_errors(x, x_ref)
         errors = errors[np.isfinite(errors)]
         margins = constraint_margins(constraint)
+        violations = int(np.count_nonzero(margins < 0))
         status = np.asarray(status, dtype=str)
         samples = int(status.shape[0])
         c = np.asarray(constraint, dtype=float)
@@ -220,7 +262,7 @@ class RunMetrics:
             samples=samples,
             tracking_error=float(errors.mean()) if errors.size else float("nan"),
             constraint_margin=float(margins.min()) if samples else float("nan"),
-            violations=int(np.count_nonzero(margins < 0)),
+            violations=violations,
             solve_time=SolveTimeStats.of(solve_time),
             fallbacks=int(np.count_nonzero(fallback)),
             not_converged=int(np.count_nonzero(status != "converged")),
@@ -228,6 +270,7 @@ class RunMetrics:
             statuses=dict(sorted(Counter(status.tolist()).items())),
             constraints=each,
             **_predicted(predicted_margin),
+            **_progress(errors, judged=c.shape[1] > 0 and violations == 0),
         )
 
 
@@ -238,3 +281,17 @@ def _predicted(margin: np.ndarray | None) -> dict[str, float | int]:
     if m.size == 0:
         return {}
     return {"predicted_margin": float(m.min()), "predicted_violations": int(np.count_nonzero(m < 0))}
+
+
+def _progress(errors: np.ndarray, judged: bool) -> dict[str, float | bool]:
+    """The progress fields of :class:`RunMetrics` from the finite distances to the reference (K,);
+    ``judged``: the run has a constraint and entered none (module docstring, "Stalled")."""
+    if errors.size == 0:
+        return {}
+    final, largest = float(errors[-1]), float(errors.max())
+    at_reference = final <= AT_REFERENCE * largest
+    stalled = False
+    if judged and not at_reference and errors.size >= STALL_MIN_SAMPLES:
+        last = int(np.ceil(STALL_SHARE * errors.size))
+        stalled = bool(errors[-last:].min() >= (1 - STALL_PROGRESS) * errors[:-last].min())
+    return {"final_error": final, "at_reference": bool(at_reference), "stalled": stalled}

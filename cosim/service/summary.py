@@ -68,8 +68,11 @@ class RunSummary:
     def to_text(self) -> str:
         """The summary as a few lines for a terminal."""
         m = self.metrics
+        headline = (f"run {self.run_id} FAILED: {self.reason}" if not self.ok else
+                    f"run {self.run_id} completed but STALLED: kept out, yet it stopped approaching its reference"
+                    if m.stalled else f"run {self.run_id} completed")
         lines = [
-            f"run {self.run_id} completed" if self.ok else f"run {self.run_id} FAILED: {self.reason}",
+            headline,
             f"  plant             {self.plant}",
             f"  samples           {m.samples} in {self.wall_s:.3f} s ({self.samples_per_s:.0f} samples/s; "
             f"{self.total_s:.2f} s with process start)",

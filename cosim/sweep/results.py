@@ -9,7 +9,9 @@ this run), ``log`` (the MCAP file relative to the sweep folder, or ``""``), then
 ``constraint_margin``, ``violations``, ``solve_time_mean`` .. ``solve_time_sd`` [s],
 ``fallbacks``, ``not_converged``, ``deadline_misses``, ``statuses`` and ``constraints``
 (JSON text: samples per solver status; each constraint's name, margin and violations),
-``predicted_margin``, ``predicted_violations``: the columns follow the class's fields.
+``predicted_margin``, ``predicted_violations``, ``final_error``, ``at_reference`` and
+``stalled`` (kept out but stopped approaching the reference: see :mod:`controller.metrics`):
+the columns follow the class's fields.
 
 Rows go to ``parts/part-NNNNN.parquet`` as they arrive (a part at least every
 :data:`FLUSH_S` or :data:`FLUSH_ROWS` rows), so an interrupted or killed sweep keeps every
@@ -46,7 +48,8 @@ _SOLVE_TIME = tuple(f.name for f in dataclasses.fields(SolveTimeStats))
 
 def _metric_columns() -> list[tuple[str, pa.DataType]]:
     """One column per :class:`RunMetrics` field, found from the class: the solve-time statistics
-    flattened (``solve_time_p99``), counts as integers, tables (statuses, constraints) as JSON."""
+    flattened (``solve_time_p99``), counts as integers, flags as booleans, tables (statuses,
+    constraints) as JSON."""
     columns = []
     for f in dataclasses.fields(RunMetrics):
         kind = str(f.type)
@@ -56,6 +59,8 @@ def _metric_columns() -> list[tuple[str, pa.DataType]]:
             columns.append((f.name, pa.int64()))
         elif kind == "float":
             columns.append((f.name, pa.float64()))
+        elif kind == "bool":
+            columns.append((f.name, pa.bool_()))
         else:
             columns.append((f.name, pa.string()))
     return columns

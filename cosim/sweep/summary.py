@@ -67,7 +67,9 @@ def format_summary(folder: Path, rows: Sequence[Mapping[str, Any]], record: Mapp
     retried = sum(1 for row in rows if (row.get("attempts") or 1) > 1)
     nodes = len({row["node_id"] for row in rows if row.get("node_id")})
     took = f" in {wall_s:.1f} s" if wall_s is not None else ""
-    parts = ", ".join(f"{n} {status}" for status, n in sorted(counts.items()))
+    stalled = [row for row in rows if row["status"] == "ok" and row.get("stalled")]
+    parts = ", ".join(f"{n} {status}" + (f" ({len(stalled)} of them STALLED)" if status == "ok" and stalled else "")
+                      for status, n in sorted(counts.items()))
     lines = [f"sweep {folder.name}: {len(rows)} runs ({parts or 'none'}){took} on {nodes} node(s); "
              f"{retried} retried by Ray",
              f"  folder {folder}  (results.parquet; logs in runs/)"]
@@ -84,6 +86,11 @@ def format_summary(folder: Path, rows: Sequence[Mapping[str, Any]], record: Mapp
         lines.append(f"  {row['status'].upper()} {row['run_id']} {_values(row, keys)}: {row['message']}")
     if len(failed) > WORST:
         lines.append(f"  ... and {len(failed) - WORST} more not ok (cosim inspect {folder} --where status=failed)")
+    for row in stalled[:WORST]:
+        lines.append(f"  STALLED {row['run_id']} {_values(row, keys)}: kept out, but stopped approaching the reference; "
+                     f"ends {row['final_error']:.4g} away")
+    if len(stalled) > WORST:
+        lines.append(f"  ... and {len(stalled) - WORST} more stalled (cosim inspect {folder} --where stalled=true)")
     criteria = [("tracking_error", True, "highest tracking error"), ("constraint_margin", False, "lowest margin")]
     for name, highest, title in criteria:
         ranked = [row for row in ok if row[name] is not None and math.isfinite(row[name])]
