@@ -296,7 +296,26 @@ def test_constraints_bench_rows_agree_with_their_starts():
     rows = [start_row(scenario, {"run.x0": x0, "run.duration": 0.01}) for x0 in points]
     assert quadratic.worst_margin == min(r.margin for r in rows)  # the same closed loops, deterministic
     assert quadratic.entered == sum(r.entered for r in rows)
+    assert (quadratic.reached, quadratic.stalled) == (sum(r.reached for r in rows), sum(r.stalled for r in rows))
+    assert quadratic.plan_entered_share == sum(r.plan_entered for r in rows) / sum(r.solve_time.size for r in rows)
     assert quadratic.max_us >= quadratic.p99_us >= quadratic.median_us > 0
+    assert all(r.repeats_equal for r in rows) and quadratic.unequal_repeats == 0
+    for r in rows:  # the smaller of two identical runs, sample by sample
+        assert np.all(r.solve_time_min <= r.solve_time) and r.solve_time_min.shape == r.solve_time.shape
+    assert quadratic.min_max_us <= quadratic.max_us
+
+
+def test_constraints_bench_drives_the_unicycle_across_the_disk_to_its_goal():
+    from cosim.bench.constraints import MODELS, run_constraints
+
+    _, sampler = MODELS["unicycle"]
+    rng = np.random.default_rng(11)
+    y0 = np.array([sampler(rng)[1] for _ in range(200)])
+    assert y0.min() < -0.8 and y0.max() > 1.2  # across the whole disk (y from -0.8 to 1.2)
+    report = run_constraints(starts=2, models=["unicycle"])
+    for row in report.rows:
+        assert (row.starts, row.entered, row.reached, row.stalled) == (2, 0, 2, 0), row
+        assert row.own["reached"] and not row.own["stalled"]
 
 
 def test_table3_has_the_keep_out_row_beside_the_papers(tmp_path):

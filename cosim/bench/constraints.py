@@ -1,13 +1,17 @@
 """``cosim bench constraints``: do state constraints hold, from starts no one tuned for?
 
 For each model with a state constraint (the paper's Lotka-Volterra disk, a vehicle passing a
-circular obstacle, a crane with a swing limit) and each formulation (the keep-out rule's
-quadratic and barrier; for the disk also the paper's Gaussian, fast and feasible), a seeded
-set of random starts spread over the approach region is run closed loop in process. Per
-formulation: starts that entered, the worst margin of the state and of the predicted paths,
-median / p99 / max solve time over every sample of every start, fallbacks, tracking error.
-Plus each formulation's run of the scenario itself (for the disk: the paper's 2 pi s from
-(40, 40)).
+circular obstacle, a crane with a swing limit, a driftless unicycle passing a disk it may head
+straight at) and each formulation (the keep-out rule's quadratic and barrier; for the disk
+also the paper's Gaussian, fast and feasible), a seeded set of random starts spread over the
+approach region is run closed loop in process, each twice. Per formulation: starts that
+entered, that reached their reference and that stalled (kept out but stopped approaching it:
+:mod:`controller.metrics`), the worst margin of the state and of the predicted paths, the
+share of samples whose applied plan's predicted path entered, median / p99 / max solve time
+over every sample of every start (raw: the first run's; and per sample the smaller of the two
+identical runs', which removes most pre-emption by other processes), fallbacks, tracking
+error. Plus each formulation's run of the scenario itself (for the disk: the paper's 2 pi s
+from (40, 40)).
 
 The work per start is one function, :func:`start_row` (scenario + overrides -> row); the
 starts run as tasks of the sweep engine (:func:`cosim.bench.common.bench_map`, Ray), each
@@ -34,6 +38,8 @@ from plants.spec import open_plant
 STARTS = 200
 #: Seed of the start sets.
 SEED = 11
+#: Identical closed loops per start: each sample's time is also reported as the smallest of these.
+REPEATS = 2
 
 
 def _lotka_volterra_starts(rng: np.random.Generator) -> list[float]:
@@ -54,6 +60,12 @@ def _vehicle_starts(rng: np.random.Generator) -> list[float]:
 def _crane_starts(rng: np.random.Generator) -> list[float]:
     """Cart in [-1, 1.5] m moving at up to 0.5 m/s, the load swinging within 0.08 rad and 0.1 rad/s."""
     return [rng.uniform(-1.0, 1.5), rng.uniform(-0.5, 0.5), rng.uniform(-0.08, 0.08), rng.uniform(-0.1, 0.1)]
+
+
+def _unicycle_starts(rng: np.random.Generator) -> list[float]:
+    """At (0, y0) heading along x to the goal (10, 0), y0 uniform over [-1, 1.4]: across the whole disk
+    (radius 1 at (5, 0.2)) and 0.2 beyond either side, so that many head almost straight at it."""
+    return [0.0, rng.uniform(-1.0, 1.4), 0.0]
 
 
 @dataclass(frozen=True)
@@ -82,6 +94,7 @@ MODELS: dict[str, tuple[tuple[Formulation, ...], Callable[[np.random.Generator],
     ),
     "vehicle": (_keep_out("vehicle_obstacle", 1), _vehicle_starts),
     "crane": (_keep_out("crane_swing", 2), _crane_starts),
+    "unicycle": (_keep_out("unicycle_obstacle", 1), _unicycle_starts),
 }
 
 
@@ -94,27 +107,43 @@ class StartRow:
     x0 : list of float
     entered : bool
         Some sample's state violated a constraint.
+    reached : bool
+        The run ended at its reference (``RunMetrics.at_reference``).
+    stalled : bool
+        Kept out, but stopped approaching the reference (``RunMetrics.stalled``).
     margin : float
         ``min_k -max_i C_i(x_k)`` of the state [C-units].
     predicted_margin : float
         The same along every predicted path, finely evaluated.
+    plan_entered : int
+        Samples whose applied plan's predicted path entered a forbidden region.
     tracking_error : float
     fallbacks : int
     solve_time : ndarray, shape (K,)
-        Every sample's solve time [s] (for the statistics over all starts).
+        Every sample's solve time [s] in the first run (for the statistics over all starts).
+    solve_time_min : ndarray, shape (K,)
+        Per sample, the smallest over the :data:`REPEATS` identical runs [s].
+    repeats_equal : bool
+        The repeated runs' states were equal bit for bit (as a lockstep loop must be).
     """
 
     x0: list[float]
     entered: bool
+    reached: bool
+    stalled: bool
     margin: float
     predicted_margin: float
+    plan_entered: int
     tracking_error: float
     fallbacks: int
     solve_time: np.ndarray
+    solve_time_min: np.ndarray
+    repeats_equal: bool
 
 
 def start_row(scenario: Scenario, overrides: dict[str, Any], controller: Controller | None = None) -> StartRow:
-    """Run ``scenario`` with ``overrides`` (e.g. ``{"run.x0": [...]}``) closed loop in process.
+    """Run ``scenario`` with ``overrides`` (e.g. ``{"run.x0": [...]}``) closed loop in process,
+    :data:`REPEATS` times (the controller reset before each).
 
     Parameters
     ----------
@@ -128,13 +157,17 @@ def start_row(scenario: Scenario, overrides: dict[str, Any], controller: Control
     """
     run = scenario.with_overrides(overrides)
     controller = controller or make_controller(run.problem, run.solver)
-    controller.reset()
+    loops = []
     with open_plant(run.plant, run.base_dir) as plant:
-        loop = simulate(controller, plant, run.x0, run.duration, run.Ts)
-    m = loop.metrics
-    return StartRow(x0=run.x0.tolist(), entered=m.violations > 0, margin=m.constraint_margin,
-                    predicted_margin=m.predicted_margin, tracking_error=m.tracking_error, fallbacks=m.fallbacks,
-                    solve_time=loop.solve_time)
+        for _ in range(REPEATS):
+            controller.reset()
+            loops.append(simulate(controller, plant, run.x0, run.duration, run.Ts))
+    loop, m = loops[0], loops[0].metrics
+    return StartRow(x0=run.x0.tolist(), entered=m.violations > 0, reached=m.at_reference, stalled=m.stalled,
+                    margin=m.constraint_margin, predicted_margin=m.predicted_margin,
+                    plan_entered=m.predicted_violations, tracking_error=m.tracking_error, fallbacks=m.fallbacks,
+                    solve_time=loop.solve_time, solve_time_min=np.min([r.solve_time for r in loops], axis=0),
+                    repeats_equal=all(np.array_equal(r.x, loop.x) for r in loops))
 
 
 def with_choices(scenario: Scenario) -> Scenario:
@@ -175,19 +208,29 @@ class FormulationRow:
     starts : int
     entered : int
         Starts whose state entered a forbidden region.
+    reached : int
+        Starts that ended at their reference.
+    stalled : int
+        Starts that kept out but stopped approaching their reference.
     worst_margin, worst_predicted_margin : float
         Worst over the starts of the state's and the predicted paths' margin [C-units].
-    entered_starts : list of list of float
-        The starts that entered.
+    plan_entered_share : float
+        Samples whose applied plan's predicted path entered, over every sample of every start.
+    entered_starts, stalled_starts, unreached_starts : list of list of float
+        The starts that entered; that stalled; that did not reach their reference.
     median_us, p99_us, max_us : float
-        Solve time over every sample of every start [us].
+        Solve time over every sample of every start [us] (the first run of each).
+    min_median_us, min_p99_us, min_max_us : float
+        The same of each sample's smallest time over the repeated runs [us].
+    unequal_repeats : int
+        Starts whose repeated runs differed (then the smallest time mixes two loops).
     fallbacks : int
         Over every start.
     tracking_error : float
         Mean over the starts.
     own : dict
         The scenario's own run (its x0 and duration): tracking_error, margin, predicted_margin,
-        median_us, p99_us, max_us, fallbacks.
+        reached, stalled, median_us, p99_us, max_us (and min_ of each), fallbacks.
     """
 
     model: str
@@ -196,12 +239,21 @@ class FormulationRow:
     parameters: list[dict[str, Any]]
     starts: int
     entered: int
+    reached: int
+    stalled: int
     worst_margin: float
     worst_predicted_margin: float
+    plan_entered_share: float
     entered_starts: list[list[float]]
+    stalled_starts: list[list[float]]
+    unreached_starts: list[list[float]]
     median_us: float
     p99_us: float
     max_us: float
+    min_median_us: float
+    min_p99_us: float
+    min_max_us: float
+    unequal_repeats: int
     fallbacks: int
     tracking_error: float
     own: dict[str, float]
@@ -218,8 +270,16 @@ class ConstraintsReport:
 
 
 def _times_us(times: np.ndarray) -> tuple[float, float, float]:
+    """Median, p99 and max of the finite ``times`` [s], in us; NaN over none."""
     t = times[np.isfinite(times)] * 1e6
+    if t.size == 0:
+        return (math.nan,) * 3
     return float(np.median(t)), float(np.percentile(t, 99)), float(t.max())
+
+
+def _all_times_us(times: list[np.ndarray]) -> tuple[float, float, float]:
+    """:func:`_times_us` over every sample of every start."""
+    return _times_us(np.concatenate(times) if times else np.zeros(0))
 
 
 def _parameters(scenario: Scenario) -> list[dict[str, Any]]:
@@ -265,55 +325,82 @@ def run_constraints(starts: int = STARTS, seed: int = SEED, duration: float | No
         scenario = load_scenario(formulation.scenario, formulation.overrides)
         results = [next(done) for _ in points]
         own = next(done)
-        times = np.concatenate([r.solve_time for r in results]) if results else np.zeros(0)
-        median, p99, worst = _times_us(times) if times.size else (math.nan,) * 3
-        own_median, own_p99, own_max = _times_us(own.solve_time)
+        raw, least = (_all_times_us([getattr(r, key) for r in results]) for key in ("solve_time", "solve_time_min"))
+        samples = sum(r.solve_time.size for r in results)
+        own_raw, own_least = _times_us(own.solve_time), _times_us(own.solve_time_min)
         rows.append(FormulationRow(
             model=model, formulation=formulation.name, scenario=formulation.scenario,
             parameters=_parameters(scenario), starts=len(results), entered=sum(r.entered for r in results),
+            reached=sum(r.reached for r in results), stalled=sum(r.stalled for r in results),
             worst_margin=min((r.margin for r in results), default=math.nan),
             worst_predicted_margin=min((r.predicted_margin for r in results), default=math.nan),
+            plan_entered_share=sum(r.plan_entered for r in results) / samples if samples else math.nan,
             entered_starts=[r.x0 for r in results if r.entered],
-            median_us=median, p99_us=p99, max_us=worst, fallbacks=sum(r.fallbacks for r in results),
+            stalled_starts=[r.x0 for r in results if r.stalled],
+            unreached_starts=[r.x0 for r in results if not r.reached],
+            median_us=raw[0], p99_us=raw[1], max_us=raw[2],
+            min_median_us=least[0], min_p99_us=least[1], min_max_us=least[2],
+            unequal_repeats=sum(not r.repeats_equal for r in results), fallbacks=sum(r.fallbacks for r in results),
             tracking_error=float(np.mean([r.tracking_error for r in results])) if results else math.nan,
             own={"x0": own.x0, "tracking_error": own.tracking_error, "margin": own.margin,
-                 "predicted_margin": own.predicted_margin, "median_us": own_median, "p99_us": own_p99,
-                 "max_us": own_max, "fallbacks": own.fallbacks},
+                 "predicted_margin": own.predicted_margin, "reached": own.reached, "stalled": own.stalled,
+                 "median_us": own_raw[0], "p99_us": own_raw[1], "max_us": own_raw[2],
+                 "min_median_us": own_least[0], "min_p99_us": own_least[1], "min_max_us": own_least[2],
+                 "fallbacks": own.fallbacks},
         ))  # fmt: skip
     return ConstraintsReport(watch.machine(), seed, duration, rows)
 
 
 def format_constraints(report: ConstraintsReport) -> str:
-    """The report as a printed table."""
+    """The report as printed tables: the starts per formulation, then each scenario's own run."""
     length = "the scenario's duration" if report.duration is None else f"{report.duration:g} s"
     lines = [
         "cosim bench constraints: do state constraints hold from random starts? (in process, lockstep)",
         *report.machine.header(),
-        f"Seeded starts (seed {report.seed}) over each model's approach region, {length} each; margins are "
-        "min -C over samples [C-units] (< 0: entered), the predicted paths' evaluated finely; times over every "
-        "sample of every start; 'own run' is the scenario's x0 and duration (the disk: 2 pi s from (40, 40)).",
+        f"Seeded starts (seed {report.seed}) over each model's approach region, {length} each, each run {REPEATS} "
+        "times; entered: the state violated a constraint; reached: ended at the reference (within 10 % of the "
+        "run's largest distance); stalled: kept out but no closer to the reference over the last 20 % of the run; "
+        "plan%: share of samples whose applied plan's predicted path entered; margins are min -C over samples "
+        "[C-units] (< 0: entered), the predicted paths' evaluated finely; solve times [us] over every sample of "
+        f"every start: raw (the first run) and per sample the smallest of the {REPEATS} identical runs.",
         "",
-        f"{'model':15s} {'formulation':18s} {'starts':>6s} {'entered':>7s} {'margin':>8s} {'pred.':>8s} "
-        f"{'median':>8s} {'p99':>8s} {'max':>9s} {'fallb':>5s} {'track':>7s} | own run: {'track':>7s} "
-        f"{'margin':>7s} {'pred.':>7s} {'median':>7s} {'p99':>7s} {'max':>8s} {'fallb':>5s}",
+        f"{'model':15s} {'formulation':18s} {'starts':>6s} {'entered':>7s} {'reached':>7s} {'stalled':>7s} "
+        f"{'plan%':>7s} {'margin':>8s} {'pred.':>8s} | raw: {'median':>7s} {'p99':>8s} {'max':>9s} | "
+        f"min of {REPEATS}: {'median':>7s} {'p99':>8s} {'max':>9s} | {'fallb':>5s} {'track':>7s}",
+    ]
+    for r in report.rows:
+        lines.append(
+            f"{r.model:15s} {r.formulation:18s} {r.starts:6d} {r.entered:7d} {r.reached:7d} {r.stalled:7d} "
+            f"{100 * r.plan_entered_share:7.3f} {r.worst_margin:8.3f} {r.worst_predicted_margin:8.3f} | "
+            f"{'':5s}{r.median_us:7.1f} {r.p99_us:8.1f} {r.max_us:9.1f} | {'':10s}{r.min_median_us:7.1f} "
+            f"{r.min_p99_us:8.1f} {r.min_max_us:9.1f} | {r.fallbacks:5d} {r.tracking_error:7.3f}"
+        )
+    lines += [
+        "",
+        "own run: the scenario's x0 and duration (the disk: 2 pi s from (40, 40))",
+        f"{'model':15s} {'formulation':18s} {'track':>7s} {'margin':>7s} {'pred.':>7s} {'reached':>7s} "
+        f"{'stalled':>7s} | raw: {'median':>7s} {'p99':>8s} {'max':>9s} | min of {REPEATS}: {'max':>9s} | {'fallb':>5s}",
     ]
     for r in report.rows:
         o = r.own
         lines.append(
-            f"{r.model:15s} {r.formulation:18s} {r.starts:6d} {r.entered:7d} {r.worst_margin:8.3f} "
-            f"{r.worst_predicted_margin:8.3f} {r.median_us:8.1f} {r.p99_us:8.1f} {r.max_us:9.1f} {r.fallbacks:5d} "
-            f"{r.tracking_error:7.3f} | {'':9s}{o['tracking_error']:7.3f} {o['margin']:7.3f} "
-            f"{o['predicted_margin']:7.3f} {o['median_us']:7.1f} {o['p99_us']:7.1f} {o['max_us']:8.1f} "
+            f"{r.model:15s} {r.formulation:18s} {o['tracking_error']:7.3f} {o['margin']:7.3f} "
+            f"{o['predicted_margin']:7.3f} {'yes' if o['reached'] else 'NO':>7s} {'YES' if o['stalled'] else 'no':>7s} | "
+            f"{'':5s}{o['median_us']:7.1f} {o['p99_us']:8.1f} {o['max_us']:9.1f} | {'':10s}{o['min_max_us']:9.1f} | "
             f"{o['fallbacks']:5d}"
         )
-    lines += ["", "times in us; parameters as used:"]
+    lines += ["", "parameters as used:"]
     for r in report.rows:
         lines.append(f"  {r.model} {r.formulation}: " + "; ".join(
             ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in p.items())
             for p in r.parameters))
-        if r.entered_starts:
-            shown = ", ".join("(" + ", ".join(f"{v:.3g}" for v in x0) + ")" for x0 in r.entered_starts[:8])
-            more = f" and {len(r.entered_starts) - 8} more" if len(r.entered_starts) > 8 else ""
-            lines.append(f"    entered from {shown}{more}")
+        for what, starts in (("entered from", r.entered_starts), ("stalled from", r.stalled_starts),
+                             ("did not reach the reference from", r.unreached_starts)):
+            if starts:
+                shown = ", ".join("(" + ", ".join(f"{v:.3g}" for v in x0) + ")" for x0 in starts[:8])
+                more = f" and {len(starts) - 8} more" if len(starts) > 8 else ""
+                lines.append(f"    {what} {shown}{more}")
+        if r.unequal_repeats:
+            lines.append(f"    WARNING: the repeated runs of {r.unequal_repeats} starts differed (a lockstep loop must "
+                         "not): their smallest times mix two loops")
     return "\n".join(lines)
-
