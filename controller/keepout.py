@@ -58,7 +58,7 @@ REACH_CAP = 0.6
 #: ... and is at least this fraction of it...
 REACH_FLOOR = 0.25
 #: ... or, if less, this fraction of the forbidden set's depth (measured: on the unicycle passing a
-#: disk of radius 1, a zone 1.0 deep parked 3 of 50 starts, 0.3-0.7 none: docs/derivation.md).
+#: disk of radius 1, a zone 1.0 deep parked 3 of 50 starts, 0.4 none of 200: docs/derivation.md).
 REACH_DEPTH = 0.4
 #: Feasible-first selection starts when the warm path is within this many reaches.
 NEAR_REACHES = 2.0

@@ -202,8 +202,8 @@ HARD_STARTS = {
     "vehicle_obstacle": ([0.0, 0.2, 0.0, 0.0], [2.0, 0.0, 0.5, 0.0], [2.5, 0.6, 0.8, 0.0]),
     # The load already swinging toward each limit.
     "crane_swing": ([0.0, 0.3, 0.1, 0.15], [0.0, -0.3, -0.1, -0.15]),
-    # Heading at the disk's centre, and the three starts the rule's reach floor (1.0) parked.
-    "unicycle_obstacle": ([0.0, 0.2, 0.0], [0.0, 0.371, 0.0], [0.0, 0.42, 0.0], [0.0, 0.469, 0.0]),
+    # Heading at the disk's centre; the line to the goal through it; the starts the former reach (1.0) parked.
+    "unicycle_obstacle": ([0.0, 0.2, 0.0], [0.0, 0.4, 0.0], [0.0, 0.371, 0.0], [0.0, 0.42, 0.0], [0.0, 0.469, 0.0]),
 }
 DURATIONS = {"paper_keepout": 0.3, "vehicle_obstacle": 4.0, "crane_swing": 2.0, "unicycle_obstacle": 15.0}
 
