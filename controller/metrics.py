@@ -15,8 +15,12 @@ driftless vehicle heading at an obstacle: a local minimum of the penalised cost)
 is *stalled*: it has a constraint and entered none, it ends away from its reference (its
 final distance ``||x_k - x_ref(t_k)||`` is more than :data:`AT_REFERENCE` of the largest
 over the run), and over the last :data:`STALL_SHARE` of its samples it came no closer to the
-reference than ``1 - STALL_PROGRESS`` of the closest it had been before. Runs of fewer than
-:data:`STALL_MIN_SAMPLES` samples are not judged. The distance is over every state, weighted
+reference than ``1 - STALL_PROGRESS`` of the closest it had been before and did not move:
+every state of that stretch lies within :data:`STALL_MOTION` of the final distance from the
+final state. Runs of fewer than :data:`STALL_MIN_SAMPLES` samples are not judged. (Without the
+motion test, a vehicle accelerating from rest over a short run, whose distance to a goal at
+rest grows with its speed, was "stalled"; there the states spread 1.5-14 % of the distance
+over the stretch, a parked unicycle's less than 0.005 %.) The distance is over every state, weighted
 or not (a heading the cost does not weigh counts too: a unicycle at its goal ends ~0.3 rad off,
 3 % of its 10 m start). A stalled run is reported as such, never as a plain success.
 """
@@ -32,10 +36,12 @@ import numpy as np
 STALL_SHARE = 0.2
 #: ... in which the closest distance to the reference must improve on the closest before by this fraction...
 STALL_PROGRESS = 0.01
-#: ... unless the run ends within this fraction of its largest distance (at its reference).
+#: ... unless the run ends within this fraction of its largest distance (at its reference)...
 AT_REFERENCE = 0.1
+#: ... or moved over it farther than this fraction of its final distance from its final state.
+STALL_MOTION = 0.003
 #: Runs shorter than this are not judged.
-STALL_MIN_SAMPLES = 10
+STALL_MIN_SAMPLES = 100
 
 
 @dataclass(frozen=True)
@@ -180,8 +186,8 @@ class RunMetrics:
     def progress_verdict(self) -> str:
         """In words: whether the run stalled (empty when it is not judged: no constraint, entered, short)."""
         if self.stalled:
-            return (f"STALLED: kept out, but no closer to the reference over the last {STALL_SHARE:.0%} of the run; "
-                    f"it ends {self.final_error:.3g} away")
+            return (f"STALLED: kept out, but stopped, no closer to the reference over the last {STALL_SHARE:.0%} of "
+                    f"the run; it ends {self.final_error:.3g} away")
         if self.constraints and self.violations == 0 and self.samples >= STALL_MIN_SAMPLES:
             where = "at the reference" if self.at_reference else "still approaching the reference"
             return f"not stalled: ends {where} ({self.final_error:.3g} away)"
@@ -270,7 +276,8 @@ class RunMetrics:
             statuses=dict(sorted(Counter(status.tolist()).items())),
             constraints=each,
             **_predicted(predicted_margin),
-            **_progress(errors, judged=c.shape[1] > 0 and violations == 0),
+            **_progress(np.asarray(x, dtype=float), tracking_errors(x, x_ref),
+                        judged=c.shape[1] > 0 and violations == 0),
         )
 
 
@@ -283,9 +290,12 @@ def _predicted(margin: np.ndarray | None) -> dict[str, float | int]:
     return {"predicted_margin": float(m.min()), "predicted_violations": int(np.count_nonzero(m < 0))}
 
 
-def _progress(errors: np.ndarray, judged: bool) -> dict[str, float | bool]:
-    """The progress fields of :class:`RunMetrics` from the finite distances to the reference (K,);
-    ``judged``: the run has a constraint and entered none (module docstring, "Stalled")."""
+def _progress(x: np.ndarray, errors: np.ndarray, judged: bool) -> dict[str, float | bool]:
+    """The progress fields of :class:`RunMetrics` from the states ``x`` (K, nx) and their distances
+    to the reference (K,), over the samples where the distance is finite; ``judged``: the run has
+    a constraint and entered none (module docstring, "Stalled")."""
+    finite = np.isfinite(errors)
+    x, errors = x[finite], errors[finite]
     if errors.size == 0:
         return {}
     final, largest = float(errors[-1]), float(errors.max())
@@ -293,5 +303,7 @@ def _progress(errors: np.ndarray, judged: bool) -> dict[str, float | bool]:
     stalled = False
     if judged and not at_reference and errors.size >= STALL_MIN_SAMPLES:
         last = int(np.ceil(STALL_SHARE * errors.size))
-        stalled = bool(errors[-last:].min() >= (1 - STALL_PROGRESS) * errors[:-last].min())
+        no_closer = errors[-last:].min() >= (1 - STALL_PROGRESS) * errors[:-last].min()
+        still = np.linalg.norm(x[-last:] - x[-1], axis=1).max() <= STALL_MOTION * final
+        stalled = bool(no_closer and still)
     return {"final_error": final, "at_reference": bool(at_reference), "stalled": stalled}

@@ -46,15 +46,16 @@ def parked_until_the_end(at: float) -> np.ndarray:
 def test_a_run_that_stops_short_of_its_reference_is_stalled():
     m = metrics_of(parked_until_the_end(6.7))
     assert m.stalled and not m.at_reference and m.final_error == 6.7
-    assert "progress          STALLED: kept out, but no closer to the reference over the last 20% of the run; " \
-           "it ends 6.7 away" in m.in_words
+    assert "progress          STALLED: kept out, but stopped, no closer to the reference over the last 20% of the " \
+           "run; it ends 6.7 away" in m.in_words
 
 
 def test_a_run_still_approaching_or_at_its_reference_is_not_stalled():
     last = int(np.ceil(STALL_SHARE * K))
     closest = 6.0
     # Over its last 20 % it comes closer than the closest before by a bit more than the stated fraction...
-    creeping = np.concatenate([np.linspace(10.0, closest, K - last), np.full(last, closest * (1 - 1.5 * STALL_PROGRESS))])
+    creeping = np.concatenate([np.linspace(10.0, closest, K - last),
+                               np.full(last, closest * (1 - 1.5 * STALL_PROGRESS))])
     assert not metrics_of(creeping).stalled
     # ... by a bit less: stalled.
     creeping[-last:] = closest * (1 - 0.5 * STALL_PROGRESS)
@@ -63,6 +64,20 @@ def test_a_run_still_approaching_or_at_its_reference_is_not_stalled():
     done = metrics_of(parked_until_the_end(0.9 * AT_REFERENCE * 10.0))
     assert done.at_reference and not done.stalled
     assert "progress          not stalled: ends at the reference (0.9 away)" in done.in_words
+
+
+def test_a_run_that_moves_without_coming_closer_is_not_stalled():
+    # Circling its reference at a distance of 5 (as a vehicle speeding up from rest moves while
+    # its distance to a goal at rest grows): no closer, but not stopped.
+    angle = np.linspace(0.0, 2 * np.pi, K)
+    circling = 5.0 * np.column_stack([np.cos(angle), np.sin(angle)])
+    on_circle = RunMetrics.of(circling, np.zeros_like(circling), np.full((K, 1), -0.5), np.full(K, 1e-5),
+                              np.zeros(K, dtype=bool), np.full(K, "converged"))
+    assert not on_circle.stalled and not on_circle.at_reference
+    stopped = circling.copy()
+    stopped[K // 2:] = stopped[K // 2]  # the same, stopped halfway round
+    assert RunMetrics.of(stopped, np.zeros_like(stopped), np.full((K, 1), -0.5), np.full(K, 1e-5),
+                         np.zeros(K, dtype=bool), np.full(K, "converged")).stalled
 
 
 def test_only_a_run_that_kept_out_is_judged():
