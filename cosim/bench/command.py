@@ -84,12 +84,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
     constraints = subs.add_parser("constraints", help="state constraints from random starts: entered, margins, times")
-    constraints.add_argument("--starts", type=positive_int, default=200, help="random starts per model (200; each run twice)")
+    constraints.add_argument("--starts", type=positive_int, default=200,
+                             help="random starts per model (200; each run twice)")
     constraints.add_argument("--seed", type=int, default=11, help="seed of the start sets (11)")
     constraints.add_argument("--duration", type=positive_duration, help="closed-loop time per start [s] (scenario's)")
     constraints.add_argument("--own-duration", type=positive_duration,
                              help="closed-loop time of each scenario's own run [s] (scenario's: 2 pi s for the disk)")
-    constraints.add_argument("--models", type=_names, help="comma-separated subset of lotka_volterra,vehicle,crane,unicycle")
+    constraints.add_argument("--models", type=_names,
+                             help="comma-separated subset of lotka_volterra,vehicle,crane,unicycle")
     constraints.add_argument("--workers", type=positive_int, help="starts at once on the sweep engine (Ray; default 1)")
     constraints.add_argument("--json", action="store_true", help="print JSON instead of the table")
     constraints.add_argument("--save-json", metavar="FILE", help="also write the JSON to FILE")

@@ -379,13 +379,15 @@ def format_constraints(report: ConstraintsReport) -> str:
         "",
         "own run: the scenario's x0 and duration (the disk: 2 pi s from (40, 40))",
         f"{'model':15s} {'formulation':18s} {'track':>7s} {'margin':>7s} {'pred.':>7s} {'reached':>7s} "
-        f"{'stalled':>7s} | raw: {'median':>7s} {'p99':>8s} {'max':>9s} | min of {REPEATS}: {'max':>9s} | {'fallb':>5s}",
+        f"{'stalled':>7s} | raw: {'median':>7s} {'p99':>8s} {'max':>9s} | min of {REPEATS}: {'max':>9s} | "
+        f"{'fallb':>5s}",
     ]
     for r in report.rows:
         o = r.own
         lines.append(
             f"{r.model:15s} {r.formulation:18s} {o['tracking_error']:7.3f} {o['margin']:7.3f} "
-            f"{o['predicted_margin']:7.3f} {'yes' if o['reached'] else 'NO':>7s} {'YES' if o['stalled'] else 'no':>7s} | "
+            f"{o['predicted_margin']:7.3f} {'yes' if o['reached'] else 'NO':>7s} "
+            f"{'YES' if o['stalled'] else 'no':>7s} | "
             f"{'':5s}{o['median_us']:7.1f} {o['p99_us']:8.1f} {o['max_us']:9.1f} | {'':10s}{o['min_max_us']:9.1f} | "
             f"{o['fallbacks']:5d}"
         )

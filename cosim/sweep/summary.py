@@ -87,8 +87,8 @@ def format_summary(folder: Path, rows: Sequence[Mapping[str, Any]], record: Mapp
     if len(failed) > WORST:
         lines.append(f"  ... and {len(failed) - WORST} more not ok (cosim inspect {folder} --where status=failed)")
     for row in stalled[:WORST]:
-        lines.append(f"  STALLED {row['run_id']} {_values(row, keys)}: kept out, but stopped approaching the reference; "
-                     f"ends {row['final_error']:.4g} away")
+        lines.append(f"  STALLED {row['run_id']} {_values(row, keys)}: kept out, but stopped approaching the "
+                     f"reference; ends {row['final_error']:.4g} away")
     if len(stalled) > WORST:
         lines.append(f"  ... and {len(stalled) - WORST} more stalled (cosim inspect {folder} --where stalled=true)")
     criteria = [("tracking_error", True, "highest tracking error"), ("constraint_margin", False, "lowest margin")]
