@@ -153,8 +153,9 @@ class RunMetrics:
         Each constraint's margin and violations, in the problem's order.
     predicted_margin : float
         ``min_k`` of each sample's predicted-path margin (``ControlResult.predicted_margin``:
-        every constraint along the horizon, evaluated finely): > 0 the predicted paths kept
-        out too; NaN where the run does not carry it.
+        every constraint along the horizon, on the fine grid where roots competed or the plan
+        was held, else at the solver grid's stage points): > 0 the predicted paths kept out
+        too; NaN where the run does not carry it.
     predicted_violations : int
         Samples whose predicted path entered a forbidden region.
     final_error : float
@@ -200,7 +201,9 @@ class RunMetrics:
             return ""
         if self.predicted_violations == 0:
             return f"kept out: min margin {self.predicted_margin:.3g}"
-        return f"ENTERED: min margin {self.predicted_margin:.3g}, {self.predicted_violations} predictions inside"
+        share = self.predicted_violations / max(self.samples, 1)
+        return (f"ENTERED in {self.predicted_violations} of {self.samples} samples ({share:.2%}), min margin "
+                f"{self.predicted_margin:.3g}: a plan, re-solved every sample (only its first input is applied)")
 
     @property
     def in_words(self) -> list[str]:

@@ -48,7 +48,8 @@ def test_the_default_budget_is_half_the_sampling_period_and_zero_means_none():
 
 @pytest.mark.parametrize("x0", HARD_STARTS)
 def test_every_sample_after_the_warm_up_stays_in_its_work_budget_and_the_state_keeps_out(x0):
-    controller, rows = run("paper_keepout", x0, 0.3)
+    # A fixed cost per work unit: the budget in units does not move with the machine's calibration.
+    controller, rows = run("paper_keepout", x0, 0.3, ns_per_work=0.45)
     budget = controller._solver.buffer[controller._o["B_WORK_BUDGET"]]
     work = np.array([r.work for r, _, _ in rows])
     assert budget > 0
@@ -56,13 +57,13 @@ def test_every_sample_after_the_warm_up_stays_in_its_work_budget_and_the_state_k
     margins = [-np.max(r.constraint) for r, _, _ in rows]
     assert min(margins) >= 0.0  # what the budget returns keeps the state out
     # The budget binds: without it, some sample of this start needs more.
-    _, free = run("paper_keepout", x0, 0.3, time_budget=0)
+    _, free = run("paper_keepout", x0, 0.3, time_budget=0, ns_per_work=0.45)
     assert max(r.work for r, _, _ in free[1:]) > budget
 
 
 def test_the_work_budget_is_deterministic_bit_for_bit():
-    _, first = run("paper_keepout", HARD_STARTS[0], 0.1)
-    _, second = run("paper_keepout", HARD_STARTS[0], 0.1)
+    _, first = run("paper_keepout", HARD_STARTS[0], 0.1, ns_per_work=0.45)
+    _, second = run("paper_keepout", HARD_STARTS[0], 0.1, ns_per_work=0.45)
     for (a, _, _), (b, _, _) in zip(first, second, strict=True):
         assert a.work == b.work and a.status == b.status and a.candidate == b.candidate
         np.testing.assert_array_equal(a.u, b.u)

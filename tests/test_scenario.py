@@ -98,7 +98,7 @@ def test_default_plant_and_solver():
     assert (s.plant.kind, s.plant.model, s.plant.rtol, s.plant.atol) == (
         "python", "plants.lotka_volterra:LotkaVolterra", 1e-10, 1e-10,
     )  # fmt: skip
-    assert s.solver == SolverOptions()
+    assert s.solver == SolverOptions(time_budget=0.5 * s.Ts)  # the default budget, written in: half of Ts
     assert s.transport.listen == () and s.transport.connect == ()  # cosim run picks loopback ports
     assert s.log.dir == Path("logs") and s.log.path is None
 
