@@ -11,12 +11,14 @@ outside the solver's counted work (the Python call, the buffer, the result).
 """
 from __future__ import annotations
 
-#: Wall time of one work unit [ns] in the slow phase of the machine the defaults were
-#: measured on (benchmarks/budget.txt). Another machine: ``cosim bench budget``.
-NS_PER_WORK = 0.45
+#: Wall time of one work unit [ns] on the machine the defaults were measured on (AMD EPYC,
+#: 2 cores; benchmarks/budget.txt): the largest p99 over the models in its slow phase was
+#: 0.467 ns (0.31 in its fast phase), rounded up. Another machine: ``cosim bench budget``.
+NS_PER_WORK = 0.5
 
-#: Wall time of a step outside the counted work [ns], slow phase (benchmarks/budget.txt).
-STEP_OVERHEAD_NS = 12_000.0
+#: Wall time of a step outside the counted work [ns]: the p99 over samples that can reach the
+#: budget was 15 us in the fast phase, so ~26 us in the slow one (benchmarks/budget.txt).
+STEP_OVERHEAD_NS = 25_000.0
 
 
 def time_budget(Ts: float, asked: float | None) -> float:
@@ -24,7 +26,7 @@ def time_budget(Ts: float, asked: float | None) -> float:
     return 0.5 * Ts if asked is None else float(asked)
 
 
-def work_budget(budget_s: float, ns_per_work: float, overhead_ns: float = STEP_OVERHEAD_NS) -> float:
+def work_budget(budget_s: float, ns_per_work: float, overhead_ns: float) -> float:
     """Work units that fit in ``budget_s`` [s] after the step's fixed cost; 0 (none) if ``budget_s`` is 0.
 
     Never below one work unit for a positive budget, so that a budget too small for

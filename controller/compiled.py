@@ -18,9 +18,10 @@ import os
 import shutil
 import subprocess
 import tempfile
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -53,9 +54,11 @@ HOLD = "hold"
 CANDIDATE_CODES: tuple[str, ...] = (*CANDIDATES, HOLD)
 
 
-@dataclass(frozen=True)
-class CandidateReport:
+class CandidateReport(NamedTuple):
     """What the last solve did with one candidate: a row of the report at B_CAND_REPORT.
+
+    A named tuple, not a dataclass: the report is read on the controller's critical path
+    when roots compete (four frozen dataclasses cost 10 us there).
 
     The fields, in this order, are the row's columns (:data:`REPORT_FIELDS`).
 
@@ -92,15 +95,15 @@ class CandidateReport:
     fine: bool
 
     @classmethod
-    def decode(cls, row: np.ndarray) -> "CandidateReport":
-        """The report of the row ``row`` (len(REPORT_FIELDS),) as the driver wrote it."""
+    def decode(cls, row: list[float]) -> "CandidateReport":
+        """The report of the row ``row`` (len(REPORT_FIELDS) floats) as the driver wrote it."""
         tried, usable, status, cost, margin, iterations, partial, fine = row
-        return cls(bool(tried), bool(usable), STATUS_CODES[int(status)], float(cost), float(margin), int(iterations),
-                   bool(partial), bool(fine))
+        return cls(tried != 0.0, usable != 0.0, STATUS_CODES[int(status)], cost, margin, int(iterations),
+                   partial != 0.0, fine != 0.0)
 
 
 #: Columns of the candidate report, one row per candidate of :data:`CANDIDATES`.
-REPORT_FIELDS = tuple(field.name for field in fields(CandidateReport))
+REPORT_FIELDS: tuple[str, ...] = CandidateReport._fields
 
 CFLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-std=c99")  # never -ffast-math
 _DRIVER = "pmp_driver.c"
@@ -309,5 +312,5 @@ class CompiledSolver:
 
     def candidate_report(self) -> dict[str, CandidateReport]:
         """What the last solve did with each candidate, by name, in the order of :data:`CANDIDATES`."""
-        rows = self.view("B_CAND_REPORT", len(CANDIDATES) * len(REPORT_FIELDS)).reshape(len(CANDIDATES), -1)
-        return {name: CandidateReport.decode(row) for name, row in zip(CANDIDATES, rows)}
+        flat, width = self.view("B_CAND_REPORT", len(CANDIDATES) * len(REPORT_FIELDS)).tolist(), len(REPORT_FIELDS)
+        return {name: CandidateReport.decode(flat[i * width:(i + 1) * width]) for i, name in enumerate(CANDIDATES)}

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from controller.budget import NS_PER_WORK
+from controller.budget import NS_PER_WORK, STEP_OVERHEAD_NS
 from controller.errors import ProblemError
 
 METHODS = ("pmp", "solve_bvp")
@@ -41,6 +41,9 @@ class SolverOptions:
         Wall time of one work unit [ns] that turns ``time_budget`` into work units: the
         machine's slow phase as ``cosim bench budget`` measured it (default
         :data:`controller.budget.NS_PER_WORK`); re-measure on another machine.
+    step_overhead_ns : float
+        Wall time of a step outside the counted work [ns], taken off ``time_budget`` first
+        (default :data:`controller.budget.STEP_OVERHEAD_NS`; ``cosim bench budget`` measures it).
     wall_clock : bool
         Also stop on the wall clock (real-time runs); not deterministic.
     mode : {"fast", "feasible"}
@@ -71,6 +74,7 @@ class SolverOptions:
     tolerance: float = 1e-9
     time_budget: float | None = None
     ns_per_work: float = NS_PER_WORK
+    step_overhead_ns: float = STEP_OVERHEAD_NS
     wall_clock: bool = False
     mode: str = "fast"
     candidate_margin: float = 10.0
@@ -100,6 +104,8 @@ class SolverOptions:
             raise ProblemError(f"solver option time_budget must be a number >= 0 [s] (0: none), got {self.time_budget!r}")
         if not (isinstance(self.ns_per_work, (int, float)) and self.ns_per_work > 0):
             raise ProblemError(f"solver option ns_per_work must be a positive number [ns], got {self.ns_per_work!r}")
+        if not (isinstance(self.step_overhead_ns, (int, float)) and self.step_overhead_ns >= 0):
+            raise ProblemError(f"solver option step_overhead_ns must be a number >= 0 [ns], got {self.step_overhead_ns!r}")
         if not isinstance(self.wall_clock, bool):
             raise ProblemError(f"solver option wall_clock must be true or false, got {self.wall_clock!r}")
         for name in ("monotone_margin", "candidate_margin"):

@@ -5,8 +5,9 @@ from time import perf_counter_ns
 
 import numpy as np
 
-from controller.budget import STEP_OVERHEAD_NS, time_budget, work_budget
-from controller.compiled import CANDIDATE_CODES, HOLD, MODE_CODES, SCALARS, STATUS_CODES, CandidateReport, CompiledSolver
+from controller.budget import time_budget, work_budget
+from controller.compiled import (CANDIDATE_CODES, CANDIDATES, HOLD, MODE_CODES, REPORT_FIELDS, SCALARS, STATUS_CODES,
+                                 CandidateReport, CompiledSolver)
 from controller.derivation import PMPEquations, derive
 from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
@@ -42,10 +43,10 @@ class PMPController:
         buffer[o["B_MAX_HALV"]] = self.options.max_halvings
         #: The budget of every step but the warm-up [s]; 0: none.
         self.time_budget = time_budget(problem.Ts, self.options.time_budget)
-        buffer[o["B_WORK_BUDGET"]] = work_budget(self.time_budget, self.options.ns_per_work)
+        buffer[o["B_WORK_BUDGET"]] = work_budget(self.time_budget, self.options.ns_per_work, self.options.step_overhead_ns)
         buffer[o["B_NS_PER_WORK"]] = self.options.ns_per_work
         # The wall clock (real time) counts the C call only: the step's fixed cost comes off.
-        wall = max(self.time_budget - 1e-9 * STEP_OVERHEAD_NS, 1e-9) if self.time_budget > 0 else 0.0
+        wall = max(self.time_budget - 1e-9 * self.options.step_overhead_ns, 1e-9) if self.time_budget > 0 else 0.0
         buffer[o["B_TIME_BUDGET"]] = wall if self.options.wall_clock else 0.0
         buffer[o["B_MODE"]] = MODE_CODES.index(self.options.mode)
         buffer[o["B_HOM_STEPS"]] = self.options.homotopy_steps
@@ -53,6 +54,8 @@ class PMPController:
         buffer[o["B_RESET"]] = 1.0
         self._o = o
         self._scalars = self._solver.buffer[:len(SCALARS)]
+        report = self._solver.view("B_CAND_REPORT", len(CANDIDATES) * len(REPORT_FIELDS))
+        self._tried = report[REPORT_FIELDS.index("tried")::len(REPORT_FIELDS)]  # (NCAND,) view: 1.0 where run
         self._x_k = self._solver.view("O_XK", nx)
         self._u0 = self._solver.view("O_U0", nu)
         self._nodes = self._solver.view("O_S", (n + 1) * 2 * nx).reshape(n + 1, 2 * nx)
@@ -123,8 +126,8 @@ class PMPController:
     def _message(self, status: str, candidate: str) -> str:
         if candidate == HOLD:
             return f"no usable root ({status}); holding the shifted previous solution"
-        if self.options.mode != "feasible":
-            return f"{candidate} start {status}"
+        if self.options.mode != "feasible" or sum(self._tried.tolist()) <= 1:
+            return f"{candidate} start {status}"  # nothing competed: the report would say no more
         report = self.candidate_report()
         parts = []
         for name, row in report.items():

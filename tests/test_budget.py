@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from controller import make_controller
-from controller.budget import STEP_OVERHEAD_NS, time_budget, work_budget
+from controller.budget import time_budget, work_budget
 from controller.check import predicted_margin
 from controller.compiled import _theta_matters
 from controller.options import SolverOptions
@@ -41,15 +41,15 @@ def run(scenario, x0, duration, check=False, **solver):
 def test_the_default_budget_is_half_the_sampling_period_and_zero_means_none():
     assert time_budget(1e-3, None) == 5e-4
     assert time_budget(1e-3, 0.0) == 0.0
-    assert work_budget(0.0, 0.3) == 0.0
-    assert work_budget(5e-4, 0.5) == pytest.approx((5e5 - STEP_OVERHEAD_NS) / 0.5)
-    assert work_budget(1e-9, 0.5) == 1.0  # too small for anything: hold, not "no budget"
+    assert work_budget(0.0, 0.3, 1e4) == 0.0
+    assert work_budget(5e-4, 0.5, 1e4) == pytest.approx((5e5 - 1e4) / 0.5)
+    assert work_budget(1e-9, 0.5, 1e4) == 1.0  # too small for anything: hold, not "no budget"
 
 
 @pytest.mark.parametrize("x0", HARD_STARTS)
 def test_every_sample_after_the_warm_up_stays_in_its_work_budget_and_the_state_keeps_out(x0):
     # A fixed cost per work unit: the budget in units does not move with the machine's calibration.
-    controller, rows = run("paper_keepout", x0, 0.3, ns_per_work=0.45)
+    controller, rows = run("paper_keepout", x0, 0.3, ns_per_work=0.45, step_overhead_ns=12000)
     budget = controller._solver.buffer[controller._o["B_WORK_BUDGET"]]
     work = np.array([r.work for r, _, _ in rows])
     assert budget > 0
@@ -57,13 +57,13 @@ def test_every_sample_after_the_warm_up_stays_in_its_work_budget_and_the_state_k
     margins = [-np.max(r.constraint) for r, _, _ in rows]
     assert min(margins) >= 0.0  # what the budget returns keeps the state out
     # The budget binds: without it, some sample of this start needs more.
-    _, free = run("paper_keepout", x0, 0.3, time_budget=0, ns_per_work=0.45)
+    _, free = run("paper_keepout", x0, 0.3, time_budget=0, ns_per_work=0.45, step_overhead_ns=12000)
     assert max(r.work for r, _, _ in free[1:]) > budget
 
 
 def test_the_work_budget_is_deterministic_bit_for_bit():
-    _, first = run("paper_keepout", HARD_STARTS[0], 0.1, ns_per_work=0.45)
-    _, second = run("paper_keepout", HARD_STARTS[0], 0.1, ns_per_work=0.45)
+    _, first = run("paper_keepout", HARD_STARTS[0], 0.1, ns_per_work=0.45, step_overhead_ns=12000)
+    _, second = run("paper_keepout", HARD_STARTS[0], 0.1, ns_per_work=0.45, step_overhead_ns=12000)
     for (a, _, _), (b, _, _) in zip(first, second, strict=True):
         assert a.work == b.work and a.status == b.status and a.candidate == b.candidate
         np.testing.assert_array_equal(a.u, b.u)
@@ -84,7 +84,7 @@ def test_a_budget_too_small_for_any_pass_holds_the_shifted_plan():
 def test_partial_roots_are_applied_only_with_a_plan_that_keeps_out_on_the_fine_grid():
     # The paper's Gaussian in feasible mode at 0.5 ms and a fixed cost per work unit (so the
     # budget does not move with the machine's calibration): its continuations stop short.
-    controller, rows = run("paper", (40.0, 40.0), 0.1, check=True, mode="feasible", ns_per_work=0.45)
+    controller, rows = run("paper", (40.0, 40.0), 0.1, check=True, mode="feasible", ns_per_work=0.45, step_overhead_ns=12000)
     partial = [(r, fine) for r, fine, _ in rows if r.status == "partial"]
     assert partial
     for result, fine in partial:

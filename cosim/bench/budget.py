@@ -77,7 +77,8 @@ class CalibrationRow:
     ns_median, ns_p99, ns_max : float
         Wall time of a work unit in the compiled call over the heavy samples [ns].
     overhead_median_us, overhead_p99_us : float
-        Step time outside the compiled call [us].
+        Step time outside the compiled call over the heavy samples [us] (what the samples
+        that can reach the budget add to it: the result, and the message when roots competed).
     max_work : float
         The largest sample's work [units].
     """
@@ -164,7 +165,7 @@ def run_budget(starts: int = STARTS, seed: int = SEED, models: Sequence[str] | N
         watch.sample()
         heavy = rows[rows[:, 0] >= HEAVY]
         per_unit = heavy[:, 1] / heavy[:, 0] if len(heavy) else np.array([math.nan])
-        outside = (rows[:, 2] - rows[:, 1]) / 1e3
+        outside = (heavy[:, 2] - heavy[:, 1]) / 1e3 if len(heavy) else np.array([math.nan])
         calibration.append(CalibrationRow(
             model, len(rows), len(heavy), float(np.median(per_unit)), float(np.percentile(per_unit, 99)),
             float(per_unit.max()), float(np.median(outside)), float(np.percentile(outside, 99)), float(rows[:, 0].max())))
@@ -193,8 +194,8 @@ def run_budget(starts: int = STARTS, seed: int = SEED, models: Sequence[str] | N
 def format_budget(report: BudgetReport) -> str:
     """The two tables and the constants."""
     lines = [*report.machine.header(), "",
-             "calibration: no budget; wall time of a work unit over samples of >= 1e5 units, step time outside the "
-             "compiled call",
+             "calibration: no budget; over samples of >= 1e5 units, the wall time of a work unit and the step's time "
+             "outside the compiled call",
              f"{'model':16s} {'samples':>7s} {'heavy':>6s} {'ns/unit med':>11s} {'p99':>6s} {'max':>6s} "
              f"{'outside med us':>14s} {'p99':>6s} {'max work':>10s}"]
     for r in report.calibration:
