@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from time import perf_counter_ns
+from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -113,7 +114,8 @@ class ClosedLoopResult:
 
 
 def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, duration: float,
-             Ts: float, t0: float = 0.0, estimator: Estimator | None = None) -> ClosedLoopResult:
+             Ts: float, t0: float = 0.0, estimator: Estimator | None = None,
+             observe: Callable[[ControlResult], None] | None = None) -> ClosedLoopResult:
     """Run the receding horizon against ``plant`` for ``duration`` seconds.
 
     Parameters
@@ -131,6 +133,9 @@ def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, dura
     estimator : Estimator, optional
         Turns each measurement into the state the controller solves from (reset first);
         without one the controller solves from the measurement.
+    observe : callable, optional
+        Called with each sample's result after its control is taken, before the plant
+        steps: diagnostics off the controller's clock (``PMPController.check_plan``).
 
     Returns
     -------
@@ -155,6 +160,8 @@ def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, dura
         result = controller.step(t0 + k * Ts, state)
         if estimator is not None:  # the controller's time covers the estimator's update too
             result.solve_time_ns = perf_counter_ns() - begin
+        if observe is not None:
+            observe(result)
         results.append(result)
         x[k + 1] = plant.step(result.u, Ts)
         if measured:

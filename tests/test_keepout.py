@@ -299,7 +299,9 @@ def test_constraints_bench_rows_agree_with_their_starts():
     assert quadratic.worst_margin == min(r.margin for r in rows)  # the same closed loops, deterministic
     assert quadratic.entered == sum(r.entered for r in rows)
     assert (quadratic.reached, quadratic.stalled) == (sum(r.reached for r in rows), sum(r.stalled for r in rows))
-    assert quadratic.plan_entered_share == sum(r.plan_entered for r in rows) / sum(r.solve_time.size for r in rows)
+    assert quadratic.plan_entered_share == sum(r.plan_entered for r in rows) / sum(r.solve_time.size + 1 for r in rows)
+    assert all(r.solve_time.size == 9 and r.warm_up > 0 for r in rows)  # 10 samples: the warm-up timed apart
+    assert 0 < quadratic.warm_up_max_us < math.inf
     assert quadratic.max_us >= quadratic.p99_us >= quadratic.median_us > 0
     assert all(r.repeats_equal for r in rows) and quadratic.unequal_repeats == 0
     for r in rows:  # the smaller of two identical runs, sample by sample

@@ -119,10 +119,13 @@ class StartRow:
         Samples whose applied plan's predicted path entered a forbidden region.
     tracking_error : float
     fallbacks : int
-    solve_time : ndarray, shape (K,)
-        Every sample's solve time [s] in the first run (for the statistics over all starts).
-    solve_time_min : ndarray, shape (K,)
+    solve_time : ndarray, shape (K - 1,)
+        Every sample's solve time [s] in the first run after the warm-up (the first sample,
+        which has no budget), for the statistics over all starts.
+    solve_time_min : ndarray, shape (K - 1,)
         Per sample, the smallest over the :data:`REPEATS` identical runs [s].
+    warm_up : float
+        The first sample's solve time, the smallest over the runs [s].
     repeats_equal : bool
         The repeated runs' states were equal bit for bit (as a lockstep loop must be).
     """
@@ -138,6 +141,7 @@ class StartRow:
     fallbacks: int
     solve_time: np.ndarray
     solve_time_min: np.ndarray
+    warm_up: float
     repeats_equal: bool
 
 
@@ -157,16 +161,22 @@ def start_row(scenario: Scenario, overrides: dict[str, Any], controller: Control
     """
     run = scenario.with_overrides(overrides)
     controller = controller or make_controller(run.problem, run.solver)
-    loops = []
+    loops, fine = [], []
+    check = getattr(controller, "check_plan", None)  # the applied plan on the fine grid, off the clock
     with open_plant(run.plant, run.base_dir) as plant:
-        for _ in range(REPEATS):
+        for repeat in range(REPEATS):
             controller.reset()
-            loops.append(simulate(controller, plant, run.x0, run.duration, run.Ts))
+            observe = (lambda _: fine.append(check())) if check is not None and repeat == 0 else None
+            loops.append(simulate(controller, plant, run.x0, run.duration, run.Ts, observe=observe))
     loop, m = loops[0], loops[0].metrics
+    planned = np.array(fine) if fine else loop.predicted_margin
+    # The first sample is the warm-up (no budget, controller.budget): timed apart.
     return StartRow(x0=run.x0.tolist(), entered=m.violations > 0, reached=m.at_reference, stalled=m.stalled,
-                    margin=m.constraint_margin, predicted_margin=m.predicted_margin,
-                    plan_entered=m.predicted_violations, tracking_error=m.tracking_error, fallbacks=m.fallbacks,
-                    solve_time=loop.solve_time, solve_time_min=np.min([r.solve_time for r in loops], axis=0),
+                    margin=m.constraint_margin, predicted_margin=float(np.min(planned)),
+                    plan_entered=int(np.count_nonzero(planned < 0)), tracking_error=m.tracking_error,
+                    fallbacks=m.fallbacks, solve_time=loop.solve_time[1:],
+                    solve_time_min=np.min([r.solve_time[1:] for r in loops], axis=0),
+                    warm_up=float(np.min([r.solve_time[0] for r in loops])),
                     repeats_equal=all(np.array_equal(r.x, loop.x) for r in loops))
 
 
@@ -222,6 +232,8 @@ class FormulationRow:
         Solve time over every sample of every start [us] (the first run of each).
     min_median_us, min_p99_us, min_max_us : float
         The same of each sample's smallest time over the repeated runs [us].
+    warm_up_max_us : float
+        The longest first sample (the warm-up, which has no budget; smallest of the runs) [us].
     unequal_repeats : int
         Starts whose repeated runs differed (then the smallest time mixes two loops).
     fallbacks : int
@@ -253,6 +265,7 @@ class FormulationRow:
     min_median_us: float
     min_p99_us: float
     min_max_us: float
+    warm_up_max_us: float
     unequal_repeats: int
     fallbacks: int
     tracking_error: float
@@ -326,7 +339,7 @@ def run_constraints(starts: int = STARTS, seed: int = SEED, duration: float | No
         results = [next(done) for _ in points]
         own = next(done)
         raw, least = (_all_times_us([getattr(r, key) for r in results]) for key in ("solve_time", "solve_time_min"))
-        samples = sum(r.solve_time.size for r in results)
+        samples = sum(r.solve_time.size + 1 for r in results)  # the warm-up's plan counts too
         own_raw, own_least = _times_us(own.solve_time), _times_us(own.solve_time_min)
         rows.append(FormulationRow(
             model=model, formulation=formulation.name, scenario=formulation.scenario,
@@ -340,6 +353,7 @@ def run_constraints(starts: int = STARTS, seed: int = SEED, duration: float | No
             unreached_starts=[r.x0 for r in results if not r.reached],
             median_us=raw[0], p99_us=raw[1], max_us=raw[2],
             min_median_us=least[0], min_p99_us=least[1], min_max_us=least[2],
+            warm_up_max_us=1e6 * max((r.warm_up for r in results), default=math.nan),
             unequal_repeats=sum(not r.repeats_equal for r in results), fallbacks=sum(r.fallbacks for r in results),
             tracking_error=float(np.mean([r.tracking_error for r in results])) if results else math.nan,
             own={"x0": own.x0, "tracking_error": own.tracking_error, "margin": own.margin,
@@ -361,19 +375,20 @@ def format_constraints(report: ConstraintsReport) -> str:
         "times; entered: the state violated a constraint; reached: ended at the reference (within 10 % of the "
         "run's largest distance); stalled: kept out but no closer to the reference over the last 20 % of the run; "
         "plan%: share of samples whose applied plan's predicted path entered; margins are min -C over samples "
-        "[C-units] (< 0: entered), the predicted paths' evaluated finely; solve times [us] over every sample of "
-        f"every start: raw (the first run) and per sample the smallest of the {REPEATS} identical runs.",
+        "[C-units] (< 0: entered), the predicted paths' on the fine grid (PMPController.check_plan, after each "
+        "step); solve times [us] over every sample of every start but its first (the warm-up, which has no budget: "
+        f"its longest apart): raw (the first run) and per sample the smallest of the {REPEATS} identical runs.",
         "",
         f"{'model':15s} {'formulation':18s} {'starts':>6s} {'entered':>7s} {'reached':>7s} {'stalled':>7s} "
         f"{'plan%':>7s} {'margin':>8s} {'pred.':>8s} | raw: {'median':>7s} {'p99':>8s} {'max':>9s} | "
-        f"min of {REPEATS}: {'median':>7s} {'p99':>8s} {'max':>9s} | {'fallb':>5s} {'track':>7s}",
+        f"min of {REPEATS}: {'median':>7s} {'p99':>8s} {'max':>9s} {'warm-up':>8s} | {'fallb':>5s} {'track':>7s}",
     ]
     for r in report.rows:
         lines.append(
             f"{r.model:15s} {r.formulation:18s} {r.starts:6d} {r.entered:7d} {r.reached:7d} {r.stalled:7d} "
             f"{100 * r.plan_entered_share:7.3f} {r.worst_margin:8.3f} {r.worst_predicted_margin:8.3f} | "
             f"{'':5s}{r.median_us:7.1f} {r.p99_us:8.1f} {r.max_us:9.1f} | {'':10s}{r.min_median_us:7.1f} "
-            f"{r.min_p99_us:8.1f} {r.min_max_us:9.1f} | {r.fallbacks:5d} {r.tracking_error:7.3f}"
+            f"{r.min_p99_us:8.1f} {r.min_max_us:9.1f} {r.warm_up_max_us:8.1f} | {r.fallbacks:5d} {r.tracking_error:7.3f}"
         )
     lines += [
         "",
