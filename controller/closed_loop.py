@@ -186,6 +186,18 @@ def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, dura
     )
 
 
+def check_plan(controller: Controller, result: ControlResult) -> None:
+    """Replace ``result``'s predicted margin by its plan's on the fine grid, where the controller can check it.
+
+    For the loops that log (in process and the controller node), once the control is out:
+    ``PMPController.check_plan`` re-integrates the applied nodes finely, so the logged
+    margin is always the fine grid's, not the solver grid's where no roots competed.
+    """
+    check = getattr(controller, "check_plan", None)
+    if check is not None:
+        result.predicted_margin, result.predicted_fine = check(), True
+
+
 def _stack(rows: list[np.ndarray], samples: int) -> np.ndarray:
     """Rows of equal length as a (samples, width) array, also when width is 0."""
     width = len(rows[0]) if rows else 0

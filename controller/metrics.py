@@ -153,9 +153,9 @@ class RunMetrics:
         Each constraint's margin and violations, in the problem's order.
     predicted_margin : float
         ``min_k`` of each sample's predicted-path margin (``ControlResult.predicted_margin``:
-        every constraint along the horizon, on the fine grid where roots competed or the plan
-        was held, else at the solver grid's stage points): > 0 the predicted paths kept out
-        too; NaN where the run does not carry it.
+        every constraint along the horizon; the logged runs carry it on the fine grid,
+        ``controller.closed_loop.check_plan``): > 0 the predicted paths kept out too; NaN where
+        the run does not carry it.
     predicted_violations : int
         Samples whose predicted path entered a forbidden region.
     final_error : float

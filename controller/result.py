@@ -66,7 +66,8 @@ class ControlResult:
         ``min -max_i C_i`` along the predicted path; ``>= 0``: the predicted path keeps out
         too. For the PMP solver, on the fine grid (``eval_substeps``) where ``predicted_fine``,
         i.e. where roots competed or the plan was held, else at the solver grid's stage
-        points (``PMPController.check_plan`` re-checks finely, off the critical path).
+        points (``PMPController.check_plan`` re-checks finely, off the critical path; the
+        loops that log do, once the control is out: ``controller.closed_loop.check_plan``).
         ``inf`` without constraints, NaN where the method does not check it.
     predicted_fine : bool
         ``predicted_margin`` is on the fine grid.

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from controller import make_controller
-from controller.closed_loop import ClosedLoopResult
+from controller.closed_loop import ClosedLoopResult, check_plan
 from controller.closed_loop import simulate as closed_loop
 from controller.metrics import RunMetrics
 from cosim.log.writer import run_metadata, write_closed_loop
@@ -112,6 +112,6 @@ def simulate(scenario: Scenario) -> SimulationResult:
     controller = make_controller(scenario.problem, scenario.solver)
     with open_scenario_plant(scenario) as plant:
         loop = closed_loop(controller, plant, scenario.x0, scenario.duration, scenario.Ts,
-                           estimator=make_estimator(scenario))
+                           estimator=make_estimator(scenario), observe=lambda result: check_plan(controller, result))
     return SimulationResult(scenario, loop)
 

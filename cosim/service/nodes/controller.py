@@ -49,6 +49,7 @@ def run(config: NodeConfig) -> NodeResult:
         ``samples`` is the number of controls sent.
     """
     from controller import make_controller
+    from controller.closed_loop import check_plan
     from cosim.uncertainty import make_estimator
 
     scenario = config.scenario
@@ -121,6 +122,7 @@ def run(config: NodeConfig) -> NodeResult:
                 step_ns = time.perf_counter_ns() - received.received_ns
                 control_pub.put(command)
                 sent += 1
+                check_plan(controller, result)  # off the critical path: the control is out
                 estimated = None if estimate is None else messages.estimate(run_id, k, Ts, estimate).SerializeToString()
                 batcher.control(state.t_ns,
                                 messages.control(run_id, k, Ts, result, solve_time_ns=step_ns).SerializeToString(),
