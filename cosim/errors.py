@@ -36,6 +36,10 @@ class WaitTimeout(TransportError):
     """A wait on the wire (start barrier, a sample, a control) gave up after its timeout."""
 
 
+class EngineError(CosimError, RuntimeError):
+    """Ray could not be started, or the cluster an address names could not be joined."""
+
+
 class LogError(CosimError, ValueError):
     """An MCAP log is not ours, not an MCAP file, or damaged."""
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cosim.bench.common import to_json
-from cosim.bench.solver import DISK_CENTRE, DISK_RADIUS, ring_starts, run_solver
+from cosim.bench.solver import DISK_CENTRE, DISK_RADIUS, format_solver, ring_starts, run_solver
 from cosim.bench.stability import run_stability
 from cosim.bench.table3 import PAPER, format_table3, run_table3
 from cosim.cli import main as cli_main
@@ -129,6 +129,18 @@ def test_solver_bench_at_tiny_size():
     names = [t[0] for t in report.targets]
     assert "ours median <= 15 us" in names and "mean >= 50x below solve_bvp" in names
     strict_json(to_json(report))
+    # a missed target says the load it was measured under, a met one does not
+    targets = format_solver(report).split("targets (issue 2):\n")[1].splitlines()
+    assert len(targets) == len(report.targets) and any(not met for *_, met in report.targets)  # 4 ms runs miss some
+    for line, (*_, met) in zip(targets, report.targets, strict=True):
+        assert line.startswith("  [met ]" if met else "  [MISS]") and ("1-min load average" in line) != met, line
+
+
+def test_solver_bench_help_names_every_method_it_runs(capsys):
+    with pytest.raises(SystemExit):
+        cli_main(["bench", "solver", "--help"])
+    text = capsys.readouterr().out
+    assert "do-mpc" in text and "solve_bvp" in text and "CasADi SQP" in text
 
 
 def test_stability_limsup_falls_as_p_grows(tmp_path):

@@ -282,3 +282,41 @@ def test_each_foreign_library_of_sweeps_stays_in_its_module(foreign, rooms):
             if any(name.split(".")[0] == foreign for name in names):
                 users.append(str(path.relative_to(root)))
     assert sorted(set(users)) == rooms
+
+
+def test_an_address_where_no_cluster_listens_is_refused_at_once_in_one_line_leaving_no_folder(tmp_path):
+    import socket
+    import subprocess
+    import sys
+
+    with socket.socket() as probe:  # a port nothing listens on: bound, then closed
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    file = sweep_file(tmp_path, 'scenario = "paper"\n[grid]\n"run.x0" = [[40, 40]]\n[execution]\nduration = 0.01\n')
+    for address in (f"127.0.0.1:{port}", f"ray://127.0.0.1:{port}", "localhost"):
+        done = subprocess.run([sys.executable, "-m", "cosim.cli", "sweep", str(file), "--address", address,
+                               "--out", str(tmp_path / "sweeps")], capture_output=True, text=True, timeout=120)
+        assert done.returncode == 2 and done.stdout == "" and done.stderr.count("\n") == 1, done.stderr
+        assert done.stderr.startswith("cosim sweep: error: ")
+        assert "no Ray cluster answers at" in done.stderr or "is not HOST:PORT" in done.stderr
+        assert not (tmp_path / "sweeps").exists()  # no empty sweep folder
+
+
+def test_rows_are_written_by_a_timer_when_no_further_row_comes(tmp_path):
+    import time
+
+    from cosim.sweep.results import FLUSH_S, ResultWriter, read_results
+
+    writer = ResultWriter(tmp_path, {})
+    single = cosim.simulate(cosim.load_scenario("paper", {"run.duration": 0.01}))
+    row = {"run_id": "0000", "index": 0, "status": "ok", "message": "", "attempts": 1, "wall_s": 0.1,
+           "node_id": "n", "node_ip": "127.0.0.1", "pid": 1, "built": True, "log": "",
+           **metric_fields(single.metrics)}
+    writer.add(row)  # one row, then nothing: a driver waiting on a long run, or killed now
+    deadline = time.monotonic() + 30 * FLUSH_S  # a generous cap; the timer writes it within FLUSH_S
+    while not read_results(tmp_path):
+        assert time.monotonic() < deadline, "the row was not written without a further row"
+        time.sleep(0.05)
+    assert [r["run_id"] for r in read_results(tmp_path)] == ["0000"]
+    writer.finish()
+    assert len(list((tmp_path / "parts").glob("part-*.parquet"))) == 1  # finish found nothing left to write

@@ -58,11 +58,16 @@ def _sweep_losing_a_node(folder) -> tuple[list[dict], str]:
         cluster.shutdown()
 
 
-def test_a_run_on_a_lost_node_is_retried_elsewhere_and_its_row_counts_two_attempts(tmp_path):
+def test_a_run_on_a_lost_node_is_retried_elsewhere_and_its_row_counts_two_attempts(tmp_path, capfd):
     for attempt in range(ATTEMPTS):
         folder = tmp_path / f"attempt-{attempt}"
         folder.mkdir()
         rows, doomed = _sweep_losing_a_node(folder)
+        # Ray's own report of the lost node (its raylet log) goes to the sweep folder, not the terminal
+        (sweep,) = (folder / "sweeps").iterdir()
+        assert (sweep / "ray.log").is_file()
+        out, err = capfd.readouterr()
+        assert "raylet" not in out.lower() and "raylet" not in err.lower(), (out + err)[-3000:]
         assert [row["status"] for row in rows] == ["ok"] * 6, [(row["run_id"], row["message"]) for row in rows]
         retried = [row for row in rows if row["attempts"] > 1]
         if retried:

@@ -43,12 +43,13 @@ def _floats(text: str) -> list[float]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``cosim bench``."""
     subs = parser.add_subparsers(dest="bench", required=True, metavar="BENCH")
-    solver = subs.add_parser("solver", help="our PMP solver vs solve_bvp and CasADi SQP; scaling; many starts")
+    about = "our PMP solver vs solve_bvp, CasADi SQP multiple shooting and do-mpc (IPOPT); scaling; many starts"
+    solver = subs.add_parser("solver", help=about, description=about)
     solver.add_argument("--duration", type=positive_duration, default=20.0, help="closed-loop time [s] (20)")
     solver.add_argument("--slow-duration", type=positive_duration, default=2 * math.pi,
                         help="cap for solve_bvp [s] (2 pi)")
     solver.add_argument("--methods", type=_names, help="comma-separated subset of pmp,pmp-feasible,solve_bvp,"
-                        "casadi-sqp-ms10")
+                        "casadi-sqp-ms10,do-mpc (default: all)")
     solver.add_argument("--nx", type=_ints, default=[2, 4, 8, 16], help="scaling: states of the chain (2,4,8,16)")
     solver.add_argument("--steps", type=_ints, default=[10, 20, 50, 100], help="scaling: horizon steps (10,20,50,100)")
     solver.add_argument("--scaling-duration", type=positive_duration, default=0.3, help="per scaling cell [s] (0.3)")

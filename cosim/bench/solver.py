@@ -375,6 +375,9 @@ def format_solver(report: SolverReport) -> str:
                      f"{other.min_distance if other else math.nan:7.3f} / {r.min_distance:7.3f}")
     lines.append("")
     lines.append("targets (issue 2):")
+    m = report.machine
+    load = (f" (1-min load average {m.load_start:.2f} at start, max {m.load_max:.2f}, on {m.cores} cores: "
+            "a time target missed under load may be the machine's)")
     for target, measured, met in report.targets:
-        lines.append(f"  [{'met ' if met else 'MISS'}] {target}: {measured}")
+        lines.append(f"  [{'met ' if met else 'MISS'}] {target}: {measured}{'' if met else load}")
     return "\n".join(lines)

@@ -60,6 +60,10 @@ def main(args: argparse.Namespace) -> int:
         except json.JSONDecodeError as exc:
             raise ConfigError(f"--runtime-env is not JSON ({exc}); write e.g. '{{\"working_dir\": \".\"}}'") from None
     sweep = open_sweep(file, resume=args.resume, root=args.out)
+    if args.address is not None:
+        from cosim.sweep.engine import check_address
+
+        check_address(args.address)  # before the line below: a dead address is this command's only line
     print(f"cosim sweep: {len(sweep.plan.runs)} runs into {sweep.folder}", file=sys.stderr, flush=True)
     try:
         result = sweep.run(workers=args.workers, address=args.address, runtime_env=runtime_env,

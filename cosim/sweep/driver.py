@@ -8,17 +8,23 @@ A sweep's folder, ``<[log] dir>/sweeps/<sweep-id>/`` (``logs/sweeps/...`` by def
 - ``runs/<run-id>.mcap``: the logs ``[execution] logs`` keeps. Each worker sends its run's
   MCAP bytes back with the run's result (through Ray's object store), and the driver writes
   them here: on a cluster every log lands in the driver's folder, whichever node ran it,
-  and no node needs a shared file system.
+  and no node needs a shared file system;
+- ``ray.log``: what Ray's own driver-side logger said (a lost node's raylet log, warnings),
+  kept off the terminal.
+
+The folder is made once Ray runs: a cluster that cannot be joined leaves no empty folder.
 
 :func:`run_sweep` plans, prepares the folder and runs; ``--resume`` re-opens a folder and
 runs only the runs without a row (or whose task Ray gave up on).
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import shutil
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,7 +37,7 @@ from cosim.sweep.results import ResultWriter, cell, metric_fields, read_results,
 from cosim.sweep.spec import SweepSpec, load_sweep
 from cosim.sweep.worker import RunOutcome, RunTask, make_run
 
-GIVEN, RESOLVED, RUNS = "sweep.toml", "sweep.json", "runs"
+GIVEN, RESOLVED, RUNS, RAY_LOG = "sweep.toml", "sweep.json", "runs", "ray.log"
 #: Statuses of a finished run; a resumed sweep runs every other planned run again.
 FINISHED = ("ok", "failed", "invalid")
 
@@ -84,18 +90,20 @@ class Sweep:
     """
 
     def __init__(self, plan: Plan, folder: Path, given: str) -> None:
-        self.plan, self.folder = plan, Path(folder)
-        resolved = _resolved(plan)
+        self.plan, self.folder, self._given = plan, Path(folder), given
+        self._resolved = _resolved(plan)
         stored = self.folder / RESOLVED
-        if stored.exists():
-            if _runs(json.loads(stored.read_text(encoding="utf-8"))) != _runs(json.loads(resolved)):
-                raise ConfigError(f"{self.folder} holds another sweep (other runs or values) than this file; "
-                                  "resume it with its own sweep file (cosim sweep --resume DIR takes it from DIR)")
-        else:
-            (self.folder / RUNS).mkdir(parents=True, exist_ok=True)
-            (self.folder / GIVEN).write_text(given, encoding="utf-8")
-            stored.write_text(resolved, encoding="utf-8")
+        if stored.exists() and _runs(json.loads(stored.read_text(encoding="utf-8"))) != _runs(json.loads(self._resolved)):
+            raise ConfigError(f"{self.folder} holds another sweep (other runs or values) than this file; "
+                              "resume it with its own sweep file (cosim sweep --resume DIR takes it from DIR)")
         self.value_types = {key: value_type([r.values.get(key) for r in plan.runs]) for key in plan.keys}
+
+    def _make_folder(self) -> None:
+        """The folder with its ``sweep.toml``, ``sweep.json`` and ``runs/`` (kept as they are when resumed)."""
+        (self.folder / RUNS).mkdir(parents=True, exist_ok=True)
+        if not (self.folder / RESOLVED).exists():
+            (self.folder / GIVEN).write_text(self._given, encoding="utf-8")
+            (self.folder / RESOLVED).write_text(self._resolved, encoding="utf-8")
 
     def done(self) -> set[str]:
         """Ids of the runs that already have a finished row."""
@@ -108,34 +116,40 @@ class Sweep:
         Ctrl-C (KeyboardInterrupt) cancels the tasks, keeps every row and log that arrived
         (the table is written) and propagates.
         """
-        from cosim.sweep.engine import Engine
+        from cosim.sweep.engine import Engine, check_address
         from cosim.sweep.progress import SweepProgress
 
         start = time.perf_counter()
         plan, execution = self.plan, self.plan.spec.execution
         done = self.done()
-        writer = ResultWriter(self.folder, self.value_types)
-        for run in plan.runs:
-            if run.invalid and run.run_id not in done:
-                writer.add(self._row(run, RunOutcome(run.run_id, "invalid", run.invalid, _empty(), 0.0), ""))
         todo = runs_to_make(plan, done)
         batches = [todo[i:i + execution.batch] for i in range(0, len(todo), execution.batch)]
         already = {row["run_id"]: row["status"] for row in read_results(self.folder) if row["status"] in FINISHED}
         already |= {r.run_id: "invalid" for r in plan.runs if r.invalid}
+        # Ray first: an address that cannot be joined fails before the folder exists.
+        if batches:
+            check_address(address)
+        engine = (Engine(workers=workers, address=address, runtime_env=runtime_env, ray_log=self.folder / RAY_LOG)
+                  if batches else contextlib.nullcontext())
+        writer: ResultWriter | None = None
         try:
-            with SweepProgress(len(plan.runs), already, progress) as bar:
-                if batches:
-                    with Engine(workers=workers, address=address, runtime_env=runtime_env) as engine:
-                        tasks = ([self.task(run) for run in batch] for batch in batches)
-                        for index, placement, outcomes in engine.map_unordered(make_run, tasks,
-                                                                               retries=execution.retries):
-                            for run, outcome in zip(batches[index], outcomes, strict=True):
-                                outcome = _placed(run, outcome, placement)
-                                log = self._write_log(outcome)
-                                writer.add(self._row(run, outcome, log))
-                                bar.advance(outcome.status)
+            with SweepProgress(len(plan.runs), already, progress) as bar, _folder_first(engine, self.folder) as ray:
+                self._make_folder()
+                writer = ResultWriter(self.folder, self.value_types)
+                for run in plan.runs:
+                    if run.invalid and run.run_id not in done:
+                        writer.add(self._row(run, RunOutcome(run.run_id, "invalid", run.invalid, _empty(), 0.0), ""))
+                tasks = ([self.task(run) for run in batch] for batch in batches)
+                for index, placement, outcomes in (ray.map_unordered(make_run, tasks, retries=execution.retries)
+                                                   if batches else ()):
+                    for run, outcome in zip(batches[index], outcomes, strict=True):
+                        outcome = _placed(run, outcome, placement)
+                        log = self._write_log(outcome)
+                        writer.add(self._row(run, outcome, log))
+                        bar.advance(outcome.status)
         finally:
-            writer.finish()
+            if writer is not None:
+                writer.finish()
         return SweepResult(self.folder, plan, read_results(self.folder), time.perf_counter() - start)
 
     def task(self, run: PlannedRun) -> RunTask:
@@ -162,6 +176,20 @@ class Sweep:
             "node_id": outcome.node_id, "node_ip": outcome.node_ip, "pid": outcome.pid, "built": outcome.built,
             "log": log, **metric_fields(outcome.metrics),
         }
+
+
+@contextlib.contextmanager
+def _folder_first(engine: Any, folder: Path) -> Iterator[Any]:
+    """Enter ``engine`` with ``folder`` made for its Ray log; remove the folder again if Ray fails and it was new."""
+    new = not folder.exists()
+    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        with engine as entered:
+            yield entered
+    except BaseException:
+        if new and not any(p.name != RAY_LOG for p in folder.iterdir()):
+            shutil.rmtree(folder, ignore_errors=True)
+        raise
 
 
 def _empty() -> Any:

@@ -26,10 +26,13 @@ the run itself per 50-sample run (``benchmarks/sweep_scaling.py``).
 from __future__ import annotations
 
 import importlib
+import logging
 import os
 import pickle
 import secrets
+import socket
 import time
+from pathlib import Path
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -44,6 +47,9 @@ STARTS = 5
 START_PAUSE_S = 1.0
 #: The resource Ray gives the head node alone.
 HEAD = "node:__internal_head__"
+#: How long the look for a listener at a cluster's address waits [s]: ray.init itself retries
+#: an address where nothing listens for minutes, printing the GCS's retries.
+PROBE_S = 3.0
 
 
 @dataclass(frozen=True)
@@ -91,6 +97,36 @@ def _passing(exc: Exception, address: str | None) -> bool:
     if address is None:
         return "timed out during startup" in str(exc)
     return address.startswith("ray://") and isinstance(exc, ConnectionAbortedError)
+
+
+def check_address(address: str | None) -> None:
+    """Refuse at once, in one line, a cluster address where nothing listens (``HOST:PORT`` or ``ray://HOST:PORT``).
+
+    Raises
+    ------
+    EngineError
+        The address is not ``HOST:PORT``, or no TCP connection to it opens within :data:`PROBE_S`.
+    """
+    from cosim.errors import EngineError
+
+    if address is None or address == "auto":
+        return
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise EngineError(f"--address {address!r} is not HOST:PORT (a cluster's GCS, e.g. 10.0.0.5:6379) or "
+                          "ray://HOST:PORT (its Ray Client server, e.g. ray://10.0.0.5:10001)")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_S).close()
+    except OSError as exc:
+        reason = exc.strerror or str(exc) or type(exc).__name__
+        raise EngineError(f"no Ray cluster answers at {address} ({reason.lower()}); start one there "
+                          "(ray start --head) or give the address `ray start` printed") from None
+
+
+def _one_line(exc: BaseException) -> str:
+    """The first line of Ray's message, without its tracebacks and log lines."""
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text.splitlines()[0]}" if text else type(exc).__name__
 
 
 class _Attempts:
@@ -169,19 +205,25 @@ class Engine:
     runtime_env : dict, optional
         Ray's runtime environment for the workers (e.g. ``{"pip": ["cosim-pmp"]}`` or
         ``{"working_dir": "."}``), see the README's "Sweeps".
+    ray_log : Path, optional
+        A file for what Ray's own driver-side logger says while the session lasts (a lost
+        node's raylet log, warnings), instead of the terminal.
     """
 
     def __init__(self, workers: int | None = None, address: str | None = None,
-                 runtime_env: dict[str, Any] | None = None) -> None:
+                 runtime_env: dict[str, Any] | None = None, ray_log: Path | None = None) -> None:
         if workers is not None and workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
-        self.workers, self.address, self.runtime_env = workers, address, runtime_env
+        self.workers, self.address, self.runtime_env, self.ray_log = workers, address, runtime_env, ray_log
         self._ray: Any = None
         self._started = False
         self._pending: dict[Any, int] = {}
         self._attempts: Any = None
+        self._handlers: list[logging.Handler] | None = None
+        self._printer: Callable[..., None] | None = None
 
     def __enter__(self) -> Engine:
+        check_address(self.address)
         ray = self._ray = _import_ray(self.address is None)
         if not ray.is_initialized():
             options: dict[str, Any] = {"log_to_driver": False, "runtime_env": self.runtime_env}
@@ -199,13 +241,67 @@ class Engine:
                 except Exception as exc:  # noqa: BLE001 - Ray raises a bare Exception when its node misses its start
                     ray.shutdown()  # a failed start or connection leaves no half-made session behind
                     if not _passing(exc, self.address) or start == STARTS - 1:
-                        raise
+                        from cosim.errors import EngineError
+
+                        where = f"join the Ray cluster at {self.address}" if self.address else "start a local Ray"
+                        raise EngineError(f"cannot {where}: {_one_line(exc)}") from exc
                     time.sleep(START_PAUSE_S * 2**start)
             self._started = True
+        self._to_file()
         self._attempts = _attempt_counter(ray)
         return self
 
+    def _to_file(self) -> None:
+        """Send what Ray says on the driver to :attr:`ray_log`; put Ray's own sinks back on exit.
+
+        Two sinks: the ``ray`` logger, and the error messages the cluster pushes to the driver
+        (a lost node's "Raylet is terminated" with the last 20 lines of its raylet log, in
+        colour), which Ray's listener thread prints to ``sys.stdout`` through
+        ``ray._private.worker.print_to_stdstream``, looked up at each call: the one private
+        name used, replaced for the session (Ray 2.61 offers no option for it).
+        """
+        if self.ray_log is None:
+            return
+        import ray._private.worker as ray_worker
+
+        logger = logging.getLogger("ray")
+        handler = logging.FileHandler(self.ray_log, encoding="utf-8")
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        self._handlers = [*logger.handlers]
+        self._printer = ray_worker.print_to_stdstream
+        logger.handlers = [handler]
+
+        def to_file(data: dict[str, Any], ignore_prefix: bool) -> None:
+            handler.acquire()
+            try:
+                if handler.stream is None:  # closed as the session ends
+                    return
+                for line in data.get("lines", ()):
+                    handler.stream.write(f"({data.get('pid', 'ray')}) {line}\n")
+                handler.stream.flush()
+            finally:
+                handler.release()
+
+        ray_worker.print_to_stdstream = to_file
+
+    def _from_file(self) -> None:
+        if self._handlers is None:
+            return
+        import ray._private.worker as ray_worker
+
+        ray_worker.print_to_stdstream = self._printer
+        logger = logging.getLogger("ray")
+        for handler in logger.handlers:
+            handler.close()
+        logger.handlers, self._handlers = self._handlers, None
+
     def __exit__(self, *exc: object) -> None:
+        try:
+            self._shutdown()
+        finally:
+            self._from_file()
+
+    def _shutdown(self) -> None:
         if not self._started:
             self.cancel()
             return

@@ -11,15 +11,15 @@ this run), ``log`` (the MCAP file relative to the sweep folder, or ``""``), then
 (JSON text: samples per solver status; each constraint's name, margin and violations),
 ``predicted_margin``, ``predicted_violations``: the columns follow the class's fields.
 
-Rows go to ``parts/part-NNNNN.parquet`` as they arrive (a part at least every
-:data:`FLUSH_S` or :data:`FLUSH_ROWS` rows), so an interrupted or killed sweep keeps every
-row it flushed; ``results.parquet`` is all parts, the last row of each run id kept, in run
+Rows go to ``parts/part-NNNNN.parquet`` as they arrive (a part after :data:`FLUSH_ROWS` rows,
+and a timer writes the rows waiting every :data:`FLUSH_S`), so an interrupted sweep keeps every
+row and a killed one every row but those of its last :data:`FLUSH_S`; ``results.parquet`` is all parts, the last row of each run id kept, in run
 order. pyarrow is imported here only.
 """
 from __future__ import annotations
 
 import dataclasses
-import time
+import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -33,7 +33,7 @@ from cosim.scenario.overrides import toml_value
 
 RESULTS = "results.parquet"
 PARTS = "parts"
-#: A part is written after this many rows or this long after the previous one [s].
+#: A part is written after this many rows, and by a timer every this many seconds if rows wait.
 FLUSH_ROWS, FLUSH_S = 64, 2.0
 
 _RUN_COLUMNS = [
@@ -126,32 +126,45 @@ class ResultWriter:
         self.folder = Path(folder)
         self.schema = schema(value_types)
         self._rows: list[dict[str, Any]] = []
-        self._last = time.monotonic()
+        self._lock = threading.Lock()
         (self.folder / PARTS).mkdir(parents=True, exist_ok=True)
         self._next = 1 + max((int(p.stem.split("-")[1]) for p in (self.folder / PARTS).glob("part-*.parquet")),
                              default=0)
+        # The driver waits on Ray between rows: without a timer the last rows before a quiet
+        # spell (or a kill) would wait for the next row to be written.
+        self._stop = threading.Event()
+        self._timer = threading.Thread(target=self._flush_every, name="sweep-results-flush", daemon=True)
+        self._timer.start()
+
+    def _flush_every(self) -> None:
+        while not self._stop.wait(FLUSH_S):
+            self.flush()
 
     def add(self, row: Mapping[str, Any]) -> None:
-        """Queue one row (every column of :attr:`schema`); flushed by count or age."""
-        self._rows.append(dict(row))
-        if len(self._rows) >= FLUSH_ROWS or time.monotonic() - self._last >= FLUSH_S:
+        """Queue one row (every column of :attr:`schema`); written after :data:`FLUSH_ROWS` or by the timer."""
+        with self._lock:
+            self._rows.append(dict(row))
+            full = len(self._rows) >= FLUSH_ROWS
+        if full:
             self.flush()
 
     def flush(self) -> None:
         """Write the queued rows as the next part (atomically: a part is whole or absent)."""
-        self._last = time.monotonic()
-        if not self._rows:
-            return
-        table = pa.Table.from_pylist(self._rows, schema=self.schema)
-        path = self.folder / PARTS / f"part-{self._next:05d}.parquet"
-        staging = path.with_suffix(".tmp")
-        pq.write_table(table, staging)
-        staging.replace(path)
-        self._next += 1
-        self._rows = []
+        with self._lock:
+            if not self._rows:
+                return
+            table = pa.Table.from_pylist(self._rows, schema=self.schema)
+            path = self.folder / PARTS / f"part-{self._next:05d}.parquet"
+            staging = path.with_suffix(".tmp")
+            pq.write_table(table, staging)
+            staging.replace(path)
+            self._next += 1
+            self._rows = []
 
     def finish(self) -> Path:
-        """Flush, then write ``results.parquet`` from every part; return its path."""
+        """Stop the timer, flush, then write ``results.parquet`` from every part; return its path."""
+        self._stop.set()
+        self._timer.join()
         self.flush()
         table = read_parts(self.folder)
         path = self.folder / RESULTS
