@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 from user_models import (
@@ -94,6 +96,10 @@ def test_the_suggested_fmu_mapping_pairs_by_name_stem_and_check_steps_the_plant_
     # declared x[0], x[1], v[0], v[1]; the controller's order is x0, v0, x1, v1: paired by stem, not position
     assert 'states = { x0 = "x[0]", v0 = "v[0]", x1 = "x[1]", v1 = "v[1]" }' in refused.stderr
     assert 'inputs = { u0 = "u[0]", u1 = "u[1]" }' in refused.stderr
+    # the README's mapping example is this suggestion
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    (example,) = [b for b in re.findall(r"```toml\n(.*?)```", readme, flags=re.S) if "oscillators.fmu" in b]
+    assert all(line in refused.stderr for line in example.splitlines() if line.startswith(("states", "inputs")))
     template = refused.stderr[refused.stderr.rindex("[plant]\n"):].strip()
     # pasted in place of the scenario's [plant], the template checks ok: one step of the FMU is the model's
     scenario.write_text(OSCILLATOR_SCENARIO.replace('[plant]\nkind = "fmu"\npath = "Oscillators.fmu"\n', template + "\n"))
