@@ -102,3 +102,22 @@ def test_a_sweep_left_early_ends_its_tasks_on_every_node(cluster):
     while alive(seen[0]) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not alive(seen[0]), [p.cmdline() for p in alive(seen[0])]
+
+
+def test_a_driver_without_the_clusters_token_gets_one_line_and_no_folder(cluster, tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    two, _ = cluster
+    (tmp_path / "sweep.toml").write_text(textwrap.dedent(SWEEP))
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(tmp_path / "no-token"),  # the token is not where it says
+           "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-m", "cosim.cli", "sweep", str(tmp_path / "sweep.toml"), "--address",
+                           two.address, "--out", str(tmp_path / "sweeps")], capture_output=True, text=True, env=env,
+                          timeout=300)
+    assert done.returncode == 2 and done.stdout == "", done.stderr
+    assert done.stderr.startswith(f"cosim sweep: error: cannot join the Ray cluster at {two.address}: "
+                                  "AuthenticationError: ") and done.stderr.count("\n") == 1, done.stderr
+    assert "Traceback" not in done.stderr and not (tmp_path / "sweeps").exists()

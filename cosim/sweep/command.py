@@ -64,10 +64,12 @@ def main(args: argparse.Namespace) -> int:
         from cosim.sweep.engine import check_address
 
         check_address(args.address)  # before the line below: a dead address is this command's only line
-    print(f"cosim sweep: {len(sweep.plan.runs)} runs into {sweep.folder}", file=sys.stderr, flush=True)
+    def started() -> None:  # once Ray runs: a cluster that cannot be joined gives the error line alone
+        print(f"cosim sweep: {len(sweep.plan.runs)} runs into {sweep.folder}", file=sys.stderr, flush=True)
+
     try:
         result = sweep.run(workers=args.workers, address=args.address, runtime_env=runtime_env,
-                           progress=not args.json)
+                           progress=not args.json, started=started)
     except KeyboardInterrupt:
         print(f"cosim sweep: interrupted; the finished rows and logs are in {sweep.folder}; finish with\n"
               f"  cosim sweep --resume {sweep.folder}", file=sys.stderr, flush=True)

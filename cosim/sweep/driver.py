@@ -24,7 +24,7 @@ import dataclasses
 import json
 import shutil
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -110,11 +110,13 @@ class Sweep:
         return {row["run_id"] for row in read_results(self.folder) if row["status"] in FINISHED}
 
     def run(self, *, workers: int | None = None, address: str | None = None,
-            runtime_env: dict[str, Any] | None = None, progress: bool = False) -> SweepResult:
+            runtime_env: dict[str, Any] | None = None, progress: bool = False,
+            started: Callable[[], None] | None = None) -> SweepResult:
         """Make every run without a finished row; return the whole table.
 
-        Ctrl-C (KeyboardInterrupt) cancels the tasks, keeps every row and log that arrived
-        (the table is written) and propagates.
+        ``started`` is called once Ray runs and the folder is made, before the progress starts
+        (``cosim sweep`` says there where the sweep goes). Ctrl-C (KeyboardInterrupt) cancels
+        the tasks, keeps every row and log that arrived (the table is written) and propagates.
         """
         from cosim.sweep.engine import Engine, check_address
         from cosim.sweep.progress import SweepProgress
@@ -133,20 +135,23 @@ class Sweep:
                   if batches else contextlib.nullcontext())
         writer: ResultWriter | None = None
         try:
-            with SweepProgress(len(plan.runs), already, progress) as bar, _folder_first(engine, self.folder) as ray:
+            with _folder_first(engine, self.folder) as ray:
                 self._make_folder()
+                if started is not None:
+                    started()
                 writer = ResultWriter(self.folder, self.value_types)
                 for run in plan.runs:
                     if run.invalid and run.run_id not in done:
                         writer.add(self._row(run, RunOutcome(run.run_id, "invalid", run.invalid, _empty(), 0.0), ""))
                 tasks = ([self.task(run) for run in batch] for batch in batches)
-                for index, placement, outcomes in (ray.map_unordered(make_run, tasks, retries=execution.retries)
-                                                   if batches else ()):
-                    for run, outcome in zip(batches[index], outcomes, strict=True):
-                        outcome = _placed(run, outcome, placement)
-                        log = self._write_log(outcome)
-                        writer.add(self._row(run, outcome, log))
-                        bar.advance(outcome.status)
+                with SweepProgress(len(plan.runs), already, progress) as bar:
+                    for index, placement, outcomes in (ray.map_unordered(make_run, tasks, retries=execution.retries)
+                                                       if batches else ()):
+                        for run, outcome in zip(batches[index], outcomes, strict=True):
+                            outcome = _placed(run, outcome, placement)
+                            log = self._write_log(outcome)
+                            writer.add(self._row(run, outcome, log))
+                            bar.advance(outcome.status)
         finally:
             if writer is not None:
                 writer.finish()
@@ -180,7 +185,10 @@ class Sweep:
 
 @contextlib.contextmanager
 def _folder_first(engine: Any, folder: Path) -> Iterator[Any]:
-    """Enter ``engine`` with ``folder`` made for its Ray log; remove the folder again if Ray fails and it was new."""
+    """Enter ``engine`` with ``folder`` made for its Ray log; if Ray fails, remove what was made for it."""
+    made = folder
+    while not made.parent.exists():
+        made = made.parent
     new = not folder.exists()
     folder.mkdir(parents=True, exist_ok=True)
     try:
@@ -188,7 +196,7 @@ def _folder_first(engine: Any, folder: Path) -> Iterator[Any]:
             yield entered
     except BaseException:
         if new and not any(p.name != RAY_LOG for p in folder.iterdir()):
-            shutil.rmtree(folder, ignore_errors=True)
+            shutil.rmtree(made, ignore_errors=True)
         raise
 
 

@@ -82,6 +82,9 @@ def _import_ray(local: bool) -> Any:
         # Read when Ray is imported: the node address becomes 127.0.0.1, and every Ray
         # process (GCS, raylet, workers) then binds loopback only.
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    # gRPC's own info lines ("Got goaway", absl's "log messages before InitializeLog") on stderr
+    # after a refused connection; its errors still show.
+    os.environ.setdefault("GRPC_VERBOSITY", "ERROR")
     import ray
 
     return ray
@@ -226,7 +229,10 @@ class Engine:
         check_address(self.address)
         ray = self._ray = _import_ray(self.address is None)
         if not ray.is_initialized():
-            options: dict[str, Any] = {"log_to_driver": False, "runtime_env": self.runtime_env}
+            # With a file for Ray's output, Ray does not set up its logger (its "Connecting to ..."
+            # line at start); :meth:`_to_file` points it at the file once the session runs.
+            options: dict[str, Any] = {"log_to_driver": False, "runtime_env": self.runtime_env,
+                                       "configure_logging": self.ray_log is None}
             if self.address is None:
                 # "local": a new Ray of our own, even where another one runs on this host (ray.init
                 # would join it: another sweep, a test's cluster, a second suite at once).
