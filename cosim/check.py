@@ -1,12 +1,15 @@
 """``cosim check``: validate a scenario and check its derived PMP equations.
 
 Runs before any process starts and on any user model: the scenario is loaded (every key
-checked), its plant is opened once (an FMU's mapping checked against the controller's states
-and inputs: ``cosim check --plant fmu:X.fmu`` checks a plant swap), the PMP equations are derived, the field is compared with finite differences
-of the Hamiltonian and the co-state with finite differences of the optimal cost, both at
-the scenario's initial state; with an EKF, its Jacobians with finite differences of its
-discrete model and outputs. For each keep-out constraint (``hold = "hard"``) it reports the
-penalty the keep-out rule chose, its parameters and why (controller/keepout.py).
+checked), its plant is opened (an FMU's mapping checked against the controller's states
+and inputs: ``cosim check --plant fmu:X.fmu`` checks a plant swap) and stepped once from x0
+against the controller's model, so that a mapping that pairs the wrong variables fails here;
+the PMP equations are derived, the field is compared with finite differences of the
+Hamiltonian and the co-state with finite differences of the optimal cost (on a grid refined
+until its discretisation is below the threshold), both at the scenario's initial state; with
+an EKF, its Jacobians with finite differences of its discrete model and outputs. For each
+keep-out constraint (``hold = "hard"``) it reports the penalty the keep-out rule chose, its
+parameters and why (controller/keepout.py). The result line names every check that failed.
 """
 from __future__ import annotations
 
@@ -33,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Load, derive and check; exit 0 if both checks pass, 1 otherwise."""
+    """Load, step, derive and check; exit 0 if every check passes, 1 otherwise."""
     from controller.check import check_costate, check_field
     from controller.derivation import derive
     from cosim.scenario.arguments import scenario_from_args
