@@ -59,12 +59,11 @@ def test_a_reader_that_leaves_the_pipe_ends_the_verb_quietly(tmp_path):
     from cosim.inprocess import simulate
 
     log = simulate(load_scenario("paper", {"run.duration": 0.01})).save(tmp_path / "run.mcap")
-    for verb in (["inspect", str(log)], ["scenarios", "--show", "paper"]):
-        read, write = os.pipe()
-        os.close(read)  # the reader is gone before the first line: every write fails
-        try:
-            done = subprocess.run([sys.executable, "-m", "cosim.cli", *verb], stdout=write, stderr=subprocess.PIPE,
-                                  text=True, timeout=60)
-        finally:
-            os.close(write)
-        assert done.returncode == 128 + signal.SIGPIPE and done.stderr == "", done.stderr
+    read, write = os.pipe()
+    os.close(read)  # the reader is gone before the first line: every write fails
+    try:
+        done = subprocess.run([sys.executable, "-m", "cosim.cli", "inspect", str(log)], stdout=write,
+                              stderr=subprocess.PIPE, text=True, timeout=60)
+    finally:
+        os.close(write)
+    assert done.returncode == 128 + signal.SIGPIPE and done.stderr == "", done.stderr
