@@ -270,6 +270,8 @@ class Engine:
             return
         import ray._private.worker as ray_worker
 
+        if not callable(getattr(ray_worker, "print_to_stdstream", None)):  # another Ray: leave its sinks
+            return
         logger = logging.getLogger("ray")
         handler = logging.FileHandler(self.ray_log, encoding="utf-8")
         handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
