@@ -312,11 +312,13 @@ def test_rows_are_written_by_a_timer_when_no_further_row_comes(tmp_path):
     row = {"run_id": "0000", "index": 0, "status": "ok", "message": "", "attempts": 1, "wall_s": 0.1,
            "node_id": "n", "node_ip": "127.0.0.1", "pid": 1, "built": True, "log": "",
            **metric_fields(single.metrics)}
-    writer.add(row)  # one row, then nothing: a driver waiting on a long run, or killed now
-    deadline = time.monotonic() + 30 * FLUSH_S  # a generous cap; the timer writes it within FLUSH_S
-    while not read_results(tmp_path):
+    writer.add(row)  # the first row: written at once
+    assert [r["run_id"] for r in read_results(tmp_path)] == ["0000"]
+    writer.add({**row, "run_id": "0001", "index": 1})  # one more right after, then nothing: a driver waiting
+    deadline = time.monotonic() + 30 * FLUSH_S         # on a long run, or killed now (a generous cap; the
+    while len(read_results(tmp_path)) < 2:             # timer writes it within FLUSH_S)
         assert time.monotonic() < deadline, "the row was not written without a further row"
         time.sleep(0.05)
-    assert [r["run_id"] for r in read_results(tmp_path)] == ["0000"]
+    assert [r["run_id"] for r in read_results(tmp_path)] == ["0000", "0001"]
     writer.finish()
-    assert len(list((tmp_path / "parts").glob("part-*.parquet"))) == 1  # finish found nothing left to write
+    assert len(list((tmp_path / "parts").glob("part-*.parquet"))) == 2  # finish found nothing left to write

@@ -11,15 +11,18 @@ this run), ``log`` (the MCAP file relative to the sweep folder, or ``""``), then
 (JSON text: samples per solver status; each constraint's name, margin and violations),
 ``predicted_margin``, ``predicted_violations``: the columns follow the class's fields.
 
-Rows go to ``parts/part-NNNNN.parquet`` as they arrive (a part after :data:`FLUSH_ROWS` rows,
-and a timer writes the rows waiting every :data:`FLUSH_S`), so an interrupted sweep keeps every
-row and a killed one every row but those of its last :data:`FLUSH_S`; ``results.parquet`` is all parts, the last row of each run id kept, in run
+Rows go to ``parts/part-NNNNN.parquet`` as they arrive (the first at once, then a part after
+:data:`FLUSH_ROWS` rows or for a row :data:`FLUSH_S` after the last part, and a timer writes the
+rows waiting every :data:`FLUSH_S`), so an interrupted sweep keeps every row and a killed one
+every row but those of its last :data:`FLUSH_S`; ``results.parquet`` is all parts, the last row of each run id kept, in run
 order. pyarrow is imported here only.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 import threading
+import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -126,6 +129,7 @@ class ResultWriter:
         self.folder = Path(folder)
         self.schema = schema(value_types)
         self._rows: list[dict[str, Any]] = []
+        self._last = -math.inf  # when the last part was written (time.monotonic)
         self._lock = threading.Lock()
         (self.folder / PARTS).mkdir(parents=True, exist_ok=True)
         self._next = 1 + max((int(p.stem.split("-")[1]) for p in (self.folder / PARTS).glob("part-*.parquet")),
@@ -141,11 +145,11 @@ class ResultWriter:
             self.flush()
 
     def add(self, row: Mapping[str, Any]) -> None:
-        """Queue one row (every column of :attr:`schema`); written after :data:`FLUSH_ROWS` or by the timer."""
+        """Queue one row (every column of :attr:`schema`); written at once when due, else by the timer."""
         with self._lock:
             self._rows.append(dict(row))
-            full = len(self._rows) >= FLUSH_ROWS
-        if full:
+            due = len(self._rows) >= FLUSH_ROWS or time.monotonic() - self._last >= FLUSH_S
+        if due:
             self.flush()
 
     def flush(self) -> None:
@@ -159,7 +163,7 @@ class ResultWriter:
             pq.write_table(table, staging)
             staging.replace(path)
             self._next += 1
-            self._rows = []
+            self._rows, self._last = [], time.monotonic()
 
     def finish(self) -> Path:
         """Stop the timer, flush, then write ``results.parquet`` from every part; return its path."""
