@@ -126,8 +126,8 @@ class PMPController:
     def _message(self, status: str, candidate: str) -> str:
         if candidate == HOLD:
             return f"no usable root ({status}); holding the shifted previous solution"
-        if self.options.mode != "feasible" or sum(self._tried.tolist()) <= 1:
-            return f"{candidate} start {status}"  # nothing competed: the report would say no more
+        if self.options.mode != "feasible" or (candidate == "warm" and sum(self._tried.tolist()) <= 1):
+            return f"{candidate} start {status}"  # the warm start alone: the report would say no more
         report = self.candidate_report()
         parts = []
         for name, row in report.items():

@@ -141,7 +141,7 @@ def _keep(task: RunTask, status: str) -> bool:
 
 def _inprocess(scenario: Scenario, task: RunTask) -> tuple[str, str, RunMetrics, bytes | None, bool]:
     from controller import make_controller
-    from controller.closed_loop import simulate
+    from controller.closed_loop import check_plan, simulate
     from cosim.inprocess import SimulationResult, make_estimator, open_scenario_plant
 
     resolved = scenario.resolved()
@@ -156,7 +156,8 @@ def _inprocess(scenario: Scenario, task: RunTask) -> tuple[str, str, RunMetrics,
         controller.reset()
         if estimator is not None:
             estimator.reset()
-        loop = simulate(controller, plant, scenario.x0, scenario.duration, scenario.Ts, estimator=estimator)
+        loop = simulate(controller, plant, scenario.x0, scenario.duration, scenario.Ts, estimator=estimator,
+                        observe=lambda result: check_plan(controller, result))  # as cosim.simulate logs it
     except BaseException:
         for cache, key in ((_CONTROLLERS, controller_key), (_PLANTS, plant_key), (_ESTIMATORS, estimator_key)):
             _drop(cache, key)
