@@ -29,10 +29,12 @@ def node_cpus(node: str, cpus: Sequence[int], realtime: bool = False) -> set[int
 
     In real time (``realtime``) the controller has the second CPU to itself and the plant, the
     recorder and a viewer share the first: the plant sleeps between its ticks, so the recorder
-    has that CPU most of the time, and neither of them can delay a solve. Measured at load 3-9,
-    10 s runs of ``paper_keepout`` at Ts = 1 ms, real-time priority: 108-249 deadline misses with
-    this layout against 421-565 with the controller and the recorder sharing the second CPU, where
-    the recorder, starved, once lost 0.6 s of log records (its link timed out).
+    has that CPU most of the time, and neither of them can delay a solve. Measured on the shared
+    2-core machine, ``paper_keepout`` at Ts = 1 ms in the real-time class (load 5-7, 20 s runs,
+    alternated): 15 and 41 deadline misses after 0.1 s with this layout against 87 and 96 with
+    the plant and the controller sharing the second CPU; with the controller and the recorder
+    sharing it (10 s runs, load 3-9, waits that spun), 421-565 against 108-249, and the starved
+    recorder once lost 0.6 s of log records (its link timed out).
 
     With one CPU there is no choice; with three or more every node can have its own.
     """
