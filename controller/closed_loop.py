@@ -5,9 +5,9 @@ bit for bit, so the order of calls here is the protocol's order.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from time import perf_counter_ns
-from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np

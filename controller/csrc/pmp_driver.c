@@ -865,7 +865,6 @@ static void write_sample_outputs(Ctx* c, const Outcome* out, int iterations) {
     b[B_STATUS] = (double)out->status;
     b[B_ITER] = (double)iterations;
     b[B_COST] = out->cost;
-    b[B_MARGIN] = out->margin;
     b[B_PRED_MARGIN] = out->margin;
     b[B_PRED_FINE] = out->fine ? 1.0 : 0.0;
     b[B_CANDIDATE] = (double)out->candidate;

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from controller import make_controller
-from controller.closed_loop import simulate
+from controller.closed_loop import check_plan, simulate
 from controller.result import Controller
 from cosim.bench.common import LoadWatch, Machine, bench_map
 from cosim.scenario import Scenario, load_scenario
@@ -161,19 +161,17 @@ def start_row(scenario: Scenario, overrides: dict[str, Any], controller: Control
     """
     run = scenario.with_overrides(overrides)
     controller = controller or make_controller(run.problem, run.solver)
-    loops, fine = [], []
-    check = getattr(controller, "check_plan", None)  # the applied plan on the fine grid, off the clock
+    loops = []
     with open_plant(run.plant, run.base_dir) as plant:
-        for repeat in range(REPEATS):
-            controller.reset()
-            observe = (lambda _: fine.append(check())) if check is not None and repeat == 0 else None
-            loops.append(simulate(controller, plant, run.x0, run.duration, run.Ts, observe=observe))
+        for _ in range(REPEATS):
+            controller.reset()  # each applied plan checked on the fine grid, off the clock, as the logs have it
+            loops.append(simulate(controller, plant, run.x0, run.duration, run.Ts,
+                                  observe=lambda result: check_plan(controller, result)))
     loop, m = loops[0], loops[0].metrics
-    planned = np.array(fine) if fine else loop.predicted_margin
     # The first sample is the warm-up (no budget, controller.budget): timed apart.
     return StartRow(x0=run.x0.tolist(), entered=m.violations > 0, reached=m.at_reference, stalled=m.stalled,
-                    margin=m.constraint_margin, predicted_margin=float(np.min(planned)),
-                    plan_entered=int(np.count_nonzero(planned < 0)), tracking_error=m.tracking_error,
+                    margin=m.constraint_margin, predicted_margin=m.predicted_margin,
+                    plan_entered=m.predicted_violations, tracking_error=m.tracking_error,
                     fallbacks=m.fallbacks, solve_time=loop.solve_time[1:],
                     solve_time_min=np.min([r.solve_time[1:] for r in loops], axis=0),
                     warm_up=float(np.min([r.solve_time[0] for r in loops])),
