@@ -122,6 +122,9 @@ class FMUPlant(PlantBase, ABC):
     def _enter_initialization_mode(self, t0: float) -> None:
         """Enter initialization mode at start time ``t0`` [s]."""
 
+    def _before_initialization_mode(self) -> None:
+        """FMI calls once the parameters and start values are set; none by default."""
+
     def _after_initialization(self) -> None:
         """FMI calls once initialization mode is left; none by default."""
 
@@ -196,6 +199,7 @@ class FMUPlant(PlantBase, ABC):
         if x0 is not None:
             for var, value in zip(self._state_vars, x0):
                 self._set(var, value)
+        self._before_initialization_mode()
         self._enter_initialization_mode(t0)
         self._call(self._EXIT_INITIALIZATION_MODE, c)
         self._initialized = True

@@ -20,6 +20,8 @@ import fmpy
 from plants.errors import BuildError, PlantConfigError
 
 SOURCE_ROOT = Path(__file__).parents[1] / "fmu_src"
+#: the FMI 2.0 wrapper that the one-file ODE models of ``fmu_src`` include (``fmi2_ode.h``)
+SHARED_SOURCES = SOURCE_ROOT / "ode"
 CACHE_ENV = "COSIM_CACHE_DIR"
 CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99", "-Wall", "-Wextra", "-Werror")
 #: FMI version -> (C wrapper, model description) inside each source directory
@@ -84,7 +86,7 @@ def build_fmu(name: str, fmi_version: str = "2.0") -> Path:
     if compiler is None:
         raise BuildError("no C compiler (gcc or cc) on PATH; install gcc to build the built-in FMUs")
     digest = hashlib.sha256()
-    for path in [*sorted(source.iterdir()), *sorted(headers.glob("fmi*.h"))]:
+    for path in [*sorted(source.iterdir()), *sorted(SHARED_SOURCES.iterdir()), *sorted(headers.glob("fmi*.h"))]:
         if path.is_file():
             digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     digest.update(" ".join((fmi_version, compiler, *CFLAGS)).encode())
@@ -95,7 +97,7 @@ def build_fmu(name: str, fmi_version: str = "2.0") -> Path:
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
         library = Path(tmp) / f"{name}.{'dylib' if platform.system() == 'Darwin' else 'so'}"
-        command = [compiler, *CFLAGS, f"-I{headers}", f"-I{source}", str(source / wrapper), "-o", str(library), "-lm"]
+        command = [compiler, *CFLAGS, f"-I{headers}", f"-I{source}", f"-I{SHARED_SOURCES}", str(source / wrapper), "-o", str(library), "-lm"]
         run = subprocess.run(command, capture_output=True, text=True)
         if run.returncode != 0:
             raise BuildError(f"gcc failed to build the {name} FMU (FMI {fmi_version}):\n{run.stderr}")
