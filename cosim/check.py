@@ -159,8 +159,8 @@ def plant_step(scenario) -> PlantStep:
     The plant is the bare plant (no noise, disturbance or delay); the model is integrated
     as a Python plant with the plant's default tolerances.
     """
+    from cosim.system import open_plant
     from plants.python_model import PythonModelPlant
-    from plants.spec import open_plant
 
     problem, x0 = scenario.problem, scenario.x0
     probes = probe_inputs(problem)

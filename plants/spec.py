@@ -28,7 +28,8 @@ from plants.base import Plant
 from plants.errors import PlantConfigError
 from plants.python_model import METHODS
 
-KINDS = ("python", "fmu")
+KINDS = ("python", "fmu", "ssp")
+ALGORITHMS = ("jacobi", "gauss-seidel")
 BUILTIN_PREFIX = "builtin:"
 #: controller name -> FMU variable of the built-in FMUs, used when the scenario maps none
 BUILTIN_MAPPINGS = {
@@ -42,7 +43,10 @@ class PlantSpec:
 
     Attributes
     ----------
-    kind : {"python", "fmu"}
+    kind : {"python", "fmu", "ssp"}
+        ``"ssp"``: a system of FMUs (an ``.ssp`` archive or a folder with SystemStructure.ssd,
+        or ``"builtin:<name>"``), opened by :func:`cosim.system.open_plant` (it needs the
+        service's master, so :func:`open_plant` here refuses it).
     model : str
         ``"file.py:Class"`` or ``"package.module:Class"`` (kind ``"python"``).
     params : dict
@@ -50,9 +54,15 @@ class PlantSpec:
     path : str
         The ``.fmu`` file, or ``"builtin:<name>"`` (kind ``"fmu"``).
     states, inputs : dict of str to str
-        Controller state/input name -> FMU variable, in vector order (kind ``"fmu"``).
+        Controller state/input name -> FMU variable, in vector order (kind ``"fmu"``); -> a
+        system connector or ``component.variable`` (kind ``"ssp"``).
     parameters, start_values : dict of str to number
-        FMU parameters and start values set before initialization (kind ``"fmu"``).
+        FMU parameters and start values set before initialization (kind ``"fmu"``);
+        ``component.variable`` -> value (kind ``"ssp"``).
+    algorithm : {"jacobi", "gauss-seidel"}
+        How a system's FMUs step (kind ``"ssp"``).
+    step : float or None
+        A system's communication step [s] (kind ``"ssp"``), dividing the sampling period.
     interface : {"cs", "me"}
         FMU Co-Simulation or Model Exchange.
     fmi_version : {"2.0", "3.0"}
@@ -76,6 +86,8 @@ class PlantSpec:
     rtol: float = 1e-10
     atol: float = 1e-12
     method: str = "dop853"
+    algorithm: str = "jacobi"
+    step: float | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -93,6 +105,15 @@ class PlantSpec:
         if self.kind == "python":
             if not self.model:
                 raise PlantConfigError("kind 'python' needs model = 'file.py:Class' or 'package.module:Class'")
+            return
+        if self.kind == "ssp":
+            if not self.path:
+                raise PlantConfigError("kind 'ssp' needs path = 'system.ssp' (or a folder with SystemStructure.ssd)")
+            if self.algorithm not in ALGORITHMS:
+                raise PlantConfigError(f"algorithm {self.algorithm!r} is not known; use 'jacobi' or 'gauss-seidel'")
+            if self.step is not None and (isinstance(self.step, bool) or not isinstance(self.step, (int, float))
+                                          or not (math.isfinite(self.step) and self.step > 0)):
+                raise PlantConfigError(f"step must be a positive number of seconds, got {self.step!r}")
             return
         if not self.path:
             raise PlantConfigError("kind 'fmu' needs path = 'file.fmu' or 'builtin:<name>'")
@@ -124,6 +145,9 @@ def open_plant(spec: PlantSpec, base_dir: str | Path | None = None) -> Plant:
 
         model = instantiate(spec.model, spec.params, base_dir)
         return PythonModelPlant(model, rtol=spec.rtol, atol=spec.atol, method=spec.method)
+    if spec.kind == "ssp":
+        raise PlantConfigError("a plant of kind 'ssp' (a system of FMUs) is stepped by the service's master; open it "
+                               "with cosim.system.open_plant")
 
     from plants.fmu import build_fmu, default_mapping, open_fmu
 

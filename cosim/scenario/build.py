@@ -83,7 +83,7 @@ def build_scenario(
     problem = dataclasses.replace(problem, penalties=problem.penalties + tuple(
         k.choice.penalty(keepout.constraint) for k, keepout in zip(constraints, keepouts)))
     model_ref = ModelRef(ref, dict(c.params))
-    plant = _plant(doc.plant, model_ref, base_dir, tuple(names), tuple(problem.model.input_names))
+    plant = _plant(doc.plant, model_ref, base_dir, tuple(names), tuple(problem.model.input_names), problem.Ts)
     uncertainty = _uncertainty(doc.plant, plant, tuple(names), tuple(problem.model.input_names))
     estimator = _estimator(c.estimator, uncertainty.measurement, x0, tuple(names))
     return Scenario(
@@ -319,11 +319,11 @@ def _describe(expr: TimeVector | StateExpression) -> str:
 
 
 def _plant(
-    table: schema.PythonPlant | schema.FMUPlant | None, model: ModelRef, base_dir: Path,
-    state_names: tuple[str, ...], input_names: tuple[str, ...],
+    table: schema.PythonPlant | schema.FMUPlant | schema.SSPPlant | None, model: ModelRef, base_dir: Path,
+    state_names: tuple[str, ...], input_names: tuple[str, ...], Ts: float,
 ) -> PlantSpec:
-    """The plant's spec, files absolute, an FMU's mapping resolved by name; the controller's
-    model as a Python plant if none is given."""
+    """The plant's spec, files absolute, an FMU's mapping resolved by name, a system's step
+    checked against ``Ts`` [s]; the controller's model as a Python plant if none is given."""
     if table is None:
         given = schema.default_plant(model.ref, model.params)
     else:
@@ -335,9 +335,26 @@ def _plant(
         spec = PlantSpec(**given)
         if spec.kind == "fmu" and Path(spec.path).is_file():  # else check_plant refuses it, naming the path
             spec = _versioned(spec, "fmi_version" in given)
+        if spec.kind == "ssp":
+            return _system(spec, state_names, input_names, Ts)
         return _mapped(spec, state_names, input_names) if spec.kind == "fmu" else spec
-    except (PlantConfigError, FMUError) as exc:
+    except (PlantConfigError, FMUError, ConfigError) as exc:
         raise ConfigError(f"[plant] {exc}") from exc
+
+
+def _system(spec: PlantSpec, state_names: tuple[str, ...], input_names: tuple[str, ...], Ts: float) -> PlantSpec:
+    """A system's spec with its step (``Ts`` unless given, refused unless it divides ``Ts``) and its
+    mapping: the controller's names, each to the system name given or else to the same name."""
+    from cosim.system import check_step
+
+    step = Ts if spec.step is None else spec.step
+    check_step(step, Ts)
+    for key, mapping, names in (("states", spec.states, state_names), ("inputs", spec.inputs, input_names)):
+        extra = [n for n in mapping if n not in names]
+        if extra:
+            raise PlantConfigError(f"{key} maps {extra[0]!r}, which is not one of the controller's {key} {names}")
+    return dataclasses.replace(spec, step=step, states={n: spec.states.get(n, n) for n in state_names},
+                               inputs={n: spec.inputs.get(n, n) for n in input_names})
 
 
 def _versioned(spec: PlantSpec, given: bool) -> PlantSpec:
@@ -492,7 +509,7 @@ def check_plant(scenario: Scenario) -> str:
     plants.errors.PlantError
         The plant cannot be built as the scenario says.
     """
-    from plants.spec import open_plant
+    from cosim.system import open_plant
 
     spec = scenario.plant
     with open_plant(spec, scenario.base_dir) as plant:
@@ -506,6 +523,9 @@ def check_plant(scenario: Scenario) -> str:
     controller = f"; controller's model params {dict(scenario.controller_model.params)}"
     if spec.kind == "python":
         return f"Python model {spec.model} params {dict(spec.params)}{controller}"
+    if spec.kind == "ssp":
+        mapping = ", ".join(f"{k} <- {v}" for k, v in {**spec.states, **spec.inputs}.items())
+        return f"system of FMUs {spec.path} ({spec.algorithm}, step {spec.step!r} s): {mapping}{controller}"
     mapping = ", ".join(f"{k} <- {v}" for k, v in {**spec.states, **spec.inputs}.items())
     parameters = f"; parameters {dict(spec.parameters)}" if spec.parameters else ""
     return f"FMU {spec.path} (FMI {spec.fmi_version} {spec.interface.upper()}): {mapping}{parameters}{controller}"

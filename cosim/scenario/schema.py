@@ -78,6 +78,7 @@ from cosim.scenario.values import (
     text,
     word,
 )
+from plants.spec import ALGORITHMS
 from plants.uncertainty import SHAPES
 
 #: Tolerances of the plant made from the controller's model when a scenario has no [plant].
@@ -194,6 +195,19 @@ class FMUPlant(UncertainPlantKeys):
     start_values: Params | None = None
     interface: NonEmpty | None = None
     fmi_version: NonEmpty | None = None
+
+
+class SSPPlant(UncertainPlantKeys):
+    """``[plant]`` of kind ``"ssp"``: a system of FMUs (plants.spec.PlantSpec); unset keys take its defaults."""
+
+    kind: Literal["ssp"]
+    rtol: Tolerance | None = None
+    path: NonEmpty
+    states: VariableNames | None = None
+    inputs: VariableNames | None = None
+    parameters: Params | None = None
+    algorithm: word(ALGORITHMS) | None = None
+    step: FiniteNumber | None = None
 
 
 class GaussianPenaltyTable(Table):
@@ -436,7 +450,7 @@ class Document(Table):
     """The whole scenario file."""
 
     description: text("a string", empty=True) = ""
-    plant: Annotated[PythonPlant | FMUPlant, Field(discriminator="kind")] | None = None
+    plant: Annotated[PythonPlant | FMUPlant | SSPPlant, Field(discriminator="kind")] | None = None
     controller: ControllerTable
     run: RunTable
     transport: TransportTable = Field(default_factory=TransportTable)
@@ -462,7 +476,7 @@ def _keys(table: type[BaseModel]) -> tuple[str, ...]:
 
 
 #: The keys of each kind of [plant] table, in order (what :meth:`Scenario.resolved` writes).
-PLANT_KEYS = {"python": _keys(PythonPlant), "fmu": _keys(FMUPlant)}
+PLANT_KEYS = {"python": _keys(PythonPlant), "fmu": _keys(FMUPlant), "ssp": _keys(SSPPlant)}
 
 LAYOUT = Layout(
     tables={
