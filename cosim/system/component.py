@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from cosim.execution import Execution
 from plants.fmu.slave import FMUSlave
 
 NS_PER_S = 1_000_000_000
@@ -56,6 +57,10 @@ class FMUComponent:
         """Output ``port`` after the last step, shape (1,) (a view: the caller does not keep it)."""
         return self.slave.outputs[self._output_slices[port]]
 
+    def refresh(self) -> None:
+        """Pass the inputs as set to the FMU and re-read its outputs, without a step."""
+        self.slave.refresh()
+
     def do_step(self, t_ns: int, dt_ns: int) -> None:
         """Advance the FMU from ``t_ns`` over ``dt_ns`` [ns] (as seconds t_ns / 1e9, as libcosim converts them)."""
         self.slave.do_step(t_ns / NS_PER_S, dt_ns / NS_PER_S)
@@ -63,3 +68,19 @@ class FMUComponent:
     def close(self) -> None:
         """Free the FMU; idempotent."""
         self.slave.close()
+
+
+def initialize_system(execution: Execution) -> None:
+    """Initialize ``execution``'s FMUs, then pass the values along its connections as libcosim does.
+
+    libcosim's fixed-step algorithm, once every FMU is initialized, passes every connection
+    once per component (so a value reaches the end of any chain of outputs that feed through
+    from inputs) and lets each FMU recompute its outputs; a system whose outputs at ``t0``
+    depend on its inputs then starts from the same outputs as under libcosim.
+    """
+    execution.initialize()
+    for _ in execution.components:
+        for name in execution.components:
+            execution.pass_inputs(name)
+        for component in execution.components.values():
+            component.refresh()

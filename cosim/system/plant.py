@@ -21,7 +21,7 @@ import numpy as np
 from cosim.errors import ConfigError
 from cosim.execution import Connection, Execution, FixedStep
 from cosim.execution.loops import algebraic_loop
-from cosim.system.component import NS_PER_S, FMUComponent
+from cosim.system.component import NS_PER_S, FMUComponent, initialize_system
 from cosim.system.ssp import SystemDescription, read_system, unpack
 from plants.base import PlantBase
 from plants.errors import SimulationError
@@ -117,7 +117,7 @@ class SystemPlant(PlantBase):
             self.execution = Execution(list(self._components.values()), connections,
                                        FixedStep(self.step_ns, "gauss-seidel" if algorithm == "gauss-seidel" else "jacobi"))
             self._x = np.zeros(len(self._states))
-            self.reset(np.array([self._start(p) for p in self._states]))
+            self.reset(None)
         except BaseException:
             self.close()
             raise
@@ -128,7 +128,7 @@ class SystemPlant(PlantBase):
         d = self.description
         system = [n for n, c in d.connectors.items() if c.kind == "output"]
         return system + [f"{n}.{v}" for n, c in d.components.items() for v, var in c.variables.items()
-                         if var.causality == "output" and var.start is not None]
+                         if var.causality == "output" and var.type in ("Real", "Float64")]
 
     def _settable(self) -> list[str]:
         d = self.description
@@ -160,10 +160,14 @@ class SystemPlant(PlantBase):
             raise ConfigError(f"state {name!r} maps to {target!r}, which is not a system output or component.variable; "
                               f"readable: {', '.join(self._readable())}. Map it in [plant] states")
         var = d.components[port.component].variables.get(port.variable)
-        if var is None or var.causality != "output" or var.start is None or var.initial not in ("exact", "approx", None):
-            raise ConfigError(f"state {name!r} maps to {port.component}.{port.variable}, which is not a Real output with a "
-                              f"settable start value; readable: {', '.join(self._readable())}")
+        if var is None or var.causality != "output" or var.type not in ("Real", "Float64"):
+            raise ConfigError(f"state {name!r} maps to {port.component}.{port.variable}, which is not a Real output; "
+                              f"readable: {', '.join(self._readable())}")
         return port
+
+    def _settable_start(self, port: _Port) -> bool:
+        var = self.description.components[port.component].variables[port.variable]
+        return var.start is not None and var.initial in ("exact", "approx", None)
 
     def _input_ports(self, name: str, target: str) -> list[_Port]:
         d = self.description
@@ -177,11 +181,6 @@ class SystemPlant(PlantBase):
         raise ConfigError(f"input {name!r} maps to {target!r}, which is not a system input or an unconnected "
                           f"component input; settable: {', '.join(self._settable())}. Map it in [plant] inputs")
 
-    def _start(self, port: _Port) -> float:
-        value = self._components[port.component].settings.get(port.variable)
-        start = self.description.components[port.component].variables[port.variable].start
-        return port.factor * float(start if value is None else value) + port.offset
-
     # ---- Plant interface ------------------------------------------------------------
 
     @property
@@ -194,18 +193,31 @@ class SystemPlant(PlantBase):
         """The system's components by name."""
         return self._components
 
-    def reset(self, x0: np.ndarray, t0: float = 0.0) -> np.ndarray:
-        """Initialize every FMU, the states' variables at ``x0`` (nx,), at time ``t0`` [s]; return the state (nx,)."""
-        x = np.array(x0, dtype=float).reshape(-1)
-        if x.shape != (len(self._states),):
-            raise SimulationError(f"x0 has {x.size} entries, the plant has {len(self._states)} states {self.state_names}")
-        if not np.all(np.isfinite(x)):
-            raise SimulationError(f"x0 = {x.tolist()} is not finite")
-        for port, value in zip(self._states, x):
-            self._components[port.component].settings[port.variable] = (value - port.offset) / port.factor
+    def reset(self, x0: np.ndarray | None, t0: float = 0.0) -> np.ndarray:
+        """Initialize every FMU, the states' variables at ``x0`` (nx,), at time ``t0`` [s]; return the state (nx,).
+
+        A state the FMU computes (an output without a settable start, e.g. a gain's) cannot
+        be set: its entry of ``x0`` must be the value the system starts from. ``x0 = None``
+        starts every state at the system's own start values.
+        """
+        x = None if x0 is None else np.array(x0, dtype=float).reshape(-1)
+        if x is not None:
+            if x.shape != (len(self._states),):
+                raise SimulationError(f"x0 has {x.size} entries, the plant has {len(self._states)} states {self.state_names}")
+            if not np.all(np.isfinite(x)):
+                raise SimulationError(f"x0 = {x.tolist()} is not finite")
+            for port, value in zip(self._states, x):
+                if self._settable_start(port):
+                    self._components[port.component].settings[port.variable] = (value - port.offset) / port.factor
         self.execution.t0_ns = round(t0 * NS_PER_S)
-        self.execution.initialize()
-        return self._read()
+        initialize_system(self.execution)
+        state = self._read()
+        if x is not None:
+            for k, port in enumerate(self._states):
+                if not self._settable_start(port) and abs(state[k] - x[k]) > 1e-9 * max(1.0, abs(x[k])):
+                    raise SimulationError(f"state {self.state_names[k]!r} is {port.component}.{port.variable}, which "
+                                          f"the FMU computes: the system starts at {float(state[k])!r}, x0 asks {float(x[k])!r}")
+        return state
 
     def step(self, u: np.ndarray, dt: float) -> np.ndarray:
         """Hold ``u`` (nu,) over ``dt`` [s], a whole number of communication steps; return the state (nx,)."""

@@ -21,7 +21,7 @@ from xml.etree import ElementTree
 import numpy as np
 
 from cosim.execution import Connection, Execution, FixedStep
-from cosim.system.component import FMUComponent
+from cosim.system.component import FMUComponent, initialize_system
 from cosim.system.ssp import NS, SSD_FILE, read_system, unpack
 
 Port = tuple[str, str]
@@ -92,7 +92,7 @@ def run_master(ssp: str | Path, step_ns: int, inputs: Mapping[Port, np.ndarray],
             by_name = execution.components
             steps = len(next(iter(inputs.values())))
             result = np.empty((steps + 1, len(outputs)))
-            execution.initialize()
+            initialize_system(execution)
             result[0] = [by_name[c].get_output(v)[0] for c, v in outputs]
             feeds = [(by_name[c], v, np.asarray(u, dtype=float)) for (c, v), u in inputs.items()]
             value = np.empty(1)

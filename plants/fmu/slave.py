@@ -94,6 +94,11 @@ class FMUSlave:
         instance._advance(dt)
         self._read_outputs()
 
+    def refresh(self) -> None:
+        """Set :attr:`inputs` and read :attr:`outputs` without a step (an output that feeds through follows)."""
+        self._set_inputs()
+        self._read_outputs()
+
     def _set_inputs(self) -> None:
         if self._n_in:
             instance = self._instance

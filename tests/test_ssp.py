@@ -1,0 +1,208 @@
+"""Systems of FMUs (SSP): what is read, every refusal before a step, the plant's mapping, and the
+shipped systems against independent references (the single LV FMU, the Python motor model)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import cosim
+from cosim.errors import ConfigError
+from cosim.execution import Connection
+from cosim.execution.loops import algebraic_loop
+from cosim.system import build_system, open_system_plant, read_system, unpack
+from plants.errors import SimulationError
+from plants.python_model import PythonModelPlant
+from plants.motor_load_sensor import MotorLoadSensor
+from plants.spec import PlantSpec
+from tests.ssp_systems import archive, component, connection, connectors, ssd
+
+LV = {"kind": "fmu", "path": "builtin:lotka_volterra"}
+
+
+def chain(tmp_path, inner: str = "", before: str = "", types: dict | None = None):
+    """system input -> g1 (gain) -> g2 (gain) -> system output, ``inner`` inside the g1 -> g2 connection."""
+    return archive(tmp_path / "chain.ssp", ssd(
+        component("g1", "gain", types=types, u="input", y="output") + component("g2", "gain", u="input", y="output"),
+        connection(None, "u", "g1", "u") + connection("g1", "y", "g2", "u", inner) + connection("g2", "y", None, "y"),
+        connectors(u="input", y="output"), before), ("gain",))
+
+
+def refusal(tmp_path, text: str, fmus=("gain",), files=None, **plant) -> str:
+    path = archive(tmp_path / "bad.ssp", text, fmus, files)
+    with pytest.raises(ConfigError) as caught:
+        with open_system_plant(path, **{"states": {"y": "g.y"}, "inputs": {}, "step": 1e-3, **plant}):
+            pass
+    message = str(caught.value)
+    assert "\n" not in message
+    return message
+
+
+# ---- what is read --------------------------------------------------------------------------
+
+
+def test_the_shipped_lv_system_reads_components_connections_and_both_kinds_of_parameter_set(tmp_path):
+    d = read_system(unpack(build_system("lv_split"), tmp_path), "lv_split.ssp")
+    assert list(d.components) == ["prey", "predator"]
+    assert d.components["prey"].parameters == {"alpha": 0.25, "beta": 0.25}  # prey.ssv
+    assert d.components["predator"].parameters == {"gamma": 0.008, "delta": 0.008}  # inline
+    assert {str(c) for c in d.connections} >= {"prey.x1 -> predator.x1", "predator.x2 -> prey.x2", "u_prey -> prey.u1"}
+    assert d.components["prey"].feedthrough == {"x1": ()}
+
+
+def test_a_linear_transformation_and_a_unit_conversion_give_the_values_written_out(tmp_path):
+    # Jacobi: y2 after step k = 2 * (3 * y1 + 1), y1 = 2 u of the step before
+    with open_system_plant(chain(tmp_path, '<ssc:LinearTransformation factor="3" offset="1"/>'), {"y": "y"}, {"u": "u"},
+                           step=1e-3) as plant:
+        assert plant.reset(np.array([2.0])).tolist() == [2.0]  # t0: u = 0, y1 = 0, y2 = 2 (3 * 0 + 1)
+        with pytest.raises(SimulationError, match="which the FMU computes: the system starts at 2.0, x0 asks 0.0"):
+            plant.reset(np.zeros(1))
+        assert [plant.step(np.array([u]), 1e-3)[0] for u in (1.0, 5.0, 7.0)] == [2.0, 14.0, 62.0]
+    units = ('<ssd:Units><ssc:Unit name="km"><ssc:BaseUnit m="1" factor="1000"/></ssc:Unit>'
+             '<ssc:Unit name="degC"><ssc:BaseUnit K="1" offset="273.15"/></ssc:Unit>'
+             '<ssc:Unit name="m"><ssc:BaseUnit m="1"/></ssc:Unit></ssd:Units>')
+    text = ssd(component("g1", "gain", u="input", y="output").replace('<ssc:Real/></ssd:Connector></ssd:Connectors>',
+                                                                      '<ssc:Real unit="km"/></ssd:Connector></ssd:Connectors>')
+               + component("g2", "gain", u="input", y="output").replace('name="u" kind="input"><ssc:Real/>',
+                                                                        'name="u" kind="input"><ssc:Real unit="m"/>'),
+               connection(None, "u", "g1", "u") + connection("g1", "y", "g2", "u") + connection("g2", "y", None, "y"),
+               connectors(u="input", y="output"), units)
+    with open_system_plant(archive(tmp_path / "units.ssp", text, ("gain",)), {"y": "y"}, {"u": "u"}, step=1e-3) as plant:
+        plant.reset(None)
+        plant.step(np.array([1.5]), 1e-3)
+        assert plant.step(np.array([0.0]), 1e-3)[0] == 2 * 1000 * (2 * 1.5)  # g1.y = 3 km -> 3000 m
+
+
+def test_a_system_folder_reads_as_its_archive(tmp_path):
+    folder = unpack(build_system("lv_split"), tmp_path / "lv")
+    with open_system_plant(folder, step=1e-3) as a, open_system_plant(build_system("lv_split"), step=1e-3) as b:
+        for plant in (a, b):
+            plant.reset(np.array([40.0, 40.0]))
+        assert all(np.array_equal(a.step(np.array([0.01, -0.02]), 1e-3), b.step(np.array([0.01, -0.02]), 1e-3))
+                   for _ in range(20))
+
+
+# ---- refusals, one line each, before any step ---------------------------------------------
+
+
+def test_an_fmu_missing_from_the_archive_is_refused(tmp_path):
+    message = refusal(tmp_path, ssd(component("g", "gain", u="input", y="output"), ""), fmus=())
+    assert "component 'g' names the FMU 'resources/gain.fmu', which is not in the archive" in message
+
+
+def test_a_connection_to_an_unknown_connector_is_refused(tmp_path):
+    text = ssd(component("g", "gain", u="input", y="output") + component("h", "gain", u="input", y="output"),
+               connection("g", "y", "h", "v"))
+    assert "connection end 'h.v': component 'h' has no connector 'v' (its connectors: u, y)" in refusal(tmp_path, text)
+
+
+def test_a_connector_that_is_no_variable_of_the_fmu_is_refused(tmp_path):
+    text = ssd(component("g", "gain", u="input", y="output", z="output"), "")
+    assert "component 'g' has a connector 'z' that is not a variable of gain.fmu" in refusal(tmp_path, text)
+
+
+def test_a_connector_of_the_wrong_type_is_refused(tmp_path):
+    text = ssd(component("g", "gain", types={"y": "Integer"}, u="input", y="output"), "")
+    assert "connector g.y is declared Integer but is a Real variable of gain.fmu" in refusal(tmp_path, text)
+
+
+def test_a_connector_of_the_wrong_causality_is_refused(tmp_path):
+    text = ssd(component("g", "gain", u="output", y="output"), "")
+    assert "connector g.u is declared 'output' but is an 'input' variable of gain.fmu" in refusal(tmp_path, text)
+
+
+def test_a_connection_that_starts_at_an_input_is_refused(tmp_path):
+    text = ssd(component("g", "gain", u="input", y="output") + component("h", "gain", u="input", y="output"),
+               connection("g", "u", "h", "u"))
+    assert "connection g.u -> h.u: its start g.u is a input; a connection starts at an output" in refusal(tmp_path, text)
+
+
+def test_an_input_connected_twice_is_refused(tmp_path):
+    text = ssd(component("g", "gain", u="input", y="output") + component("h", "gain", u="input", y="output"),
+               connection("g", "y", "h", "u") + connection("h", "y", "h", "u"))
+    assert "input h.u is connected twice: from g.y and from h.y" in refusal(tmp_path, text)
+
+
+def test_an_algebraic_loop_is_refused_for_gauss_seidel_and_stepped_by_jacobi(tmp_path):
+    text = ssd(component("g", "gain", u="input", y="output") + component("h", "gain", u="input", y="output"),
+               connection("g", "y", "h", "u") + connection("h", "y", "g", "u"))
+    message = refusal(tmp_path, text, algorithm="gauss-seidel")
+    assert "an algebraic loop that no Gauss-Seidel order breaks: g.u -> g.y -> h.u -> h.y -> g.u" in message
+    with open_system_plant(tmp_path / "bad.ssp", {"y": "g.y"}, {}, step=1e-3, algorithm="jacobi") as plant:
+        plant.reset(None)
+        # Jacobi: each gain sees the other's output of the step before; the start is 0, so stays 0
+        assert plant.step(np.zeros(0), 3e-3).tolist() == [0.0]
+
+
+def test_a_loop_through_a_component_with_a_state_is_no_algebraic_loop():
+    connections = [Connection(("g", "y"), ("s", "u")), Connection(("s", "y"), ("g", "u"))]
+    assert algebraic_loop({"g": {"y": ("u",)}, "s": {"y": ()}}, connections) is None
+    assert algebraic_loop({"g": {"y": ("u",)}, "s": {"y": ("u",)}}, connections) == ["g.u", "g.y", "s.u", "s.y", "g.u"]
+
+
+def test_a_step_that_does_not_divide_ts_is_refused_by_the_scenario():
+    with pytest.raises(ConfigError, match=r"the system's step 0.0003 s does not divide Ts = 0.001 s"):
+        cosim.load_scenario("paper", {"plant": {"kind": "ssp", "path": "builtin:lv_split", "step": 3e-4}})
+
+
+def test_a_controller_name_the_system_does_not_have_is_refused_listing_what_it_has(tmp_path):
+    with pytest.raises(ConfigError, match=r"state 'prey' maps to 'hare', which is not a system output or "
+                                          r"component.variable; readable: prey, predator, prey.x1, predator.x2"):
+        open_system_plant(build_system("lv_split"), {"prey": "hare"}, {}, step=1e-3)
+
+
+# ---- the shipped systems against independent references -----------------------------------
+
+
+def _closed_loop(plant: dict, duration: float = 2.0):
+    return cosim.simulate(cosim.load_scenario("paper", {"plant": plant, "run.duration": duration}))
+
+
+def test_the_split_lv_closed_loop_equals_the_single_fmu_within_a_coupling_error_of_order_the_step():
+    """Measured over 2 s (Jacobi): max |x - x_single| = 3.65e-2 at step Ts, 9.14e-3 at Ts/4: O(step)."""
+    single = _closed_loop(LV)
+    errors = [np.max(np.abs(_closed_loop({"kind": "ssp", "path": "builtin:lv_split", "step": 1e-3 / n}).x - single.x))
+              for n in (1, 4)]
+    assert errors[0] < 0.05
+    assert 3.5 < errors[0] / errors[1] < 4.5
+
+
+def test_gauss_seidel_couples_the_split_lv_too():
+    single = _closed_loop(LV, 0.5)
+    split = _closed_loop({"kind": "ssp", "path": "builtin:lv_split", "step": 1e-4, "algorithm": "gauss-seidel"}, 0.5)
+    assert np.max(np.abs(split.x - single.x)) < 5e-3
+    assert split.scenario.plant == PlantSpec(kind="ssp", path="builtin:lv_split", step=1e-4, algorithm="gauss-seidel",
+                                             states={"prey": "prey", "predator": "predator"},
+                                             inputs={"u_prey": "u_prey", "u_predator": "u_predator"})
+
+
+def test_the_three_fmu_system_follows_its_python_model_within_the_coupling_error():
+    """Prescribed voltage: motor + load + sensor FMUs vs the same equations in one Python model (scipy, rtol 1e-10)."""
+    t = np.arange(500) * 1e-2
+    voltage = 6.0 + 2.0 * np.sin(2 * np.pi * t)
+    ends = {}
+    with PythonModelPlant(MotorLoadSensor(), rtol=1e-10, atol=1e-12) as model:
+        model.reset(np.zeros(3))
+        ends["model"] = np.array([model.step(np.array([v]), 1e-2) for v in voltage])
+    for n in (10, 40):
+        with open_system_plant(build_system("motor_load_sensor"), step=1e-2 / n, algorithm="gauss-seidel") as plant:
+            assert (plant.state_names, plant.input_names) == (("current", "speed", "measured"), ("voltage",))
+            plant.reset(np.zeros(3))
+            ends[n] = np.array([plant.step(np.array([v]), 1e-2) for v in voltage])
+    errors = [np.max(np.abs(ends[n] - ends["model"])) for n in (10, 40)]
+    assert errors[0] < 0.05 * np.max(np.abs(ends["model"]))
+    assert 3.0 < errors[0] / errors[1] < 5.0
+
+
+def test_the_shipped_three_fmu_scenario_reaches_its_reference_in_process():
+    result = cosim.simulate(cosim.load_scenario("motor_load_sensor"))
+    assert result.metrics.samples == 200 and result.metrics.fallbacks == 0
+    assert abs(result.x[-1, 1] - 30.0) < 0.05 and result.metrics.at_reference
+
+
+def test_a_reset_restarts_the_system_bit_for_bit():
+    with open_system_plant(build_system("motor_load_sensor"), step=1e-3) as plant:
+        runs = []
+        for _ in range(2):
+            plant.reset(np.array([0.5, 1.0, 0.0]))
+            runs.append(np.array([plant.step(np.array([4.0]), 1e-2) for _ in range(30)]))
+        assert np.array_equal(*runs) and plant.t == pytest.approx(0.3)
