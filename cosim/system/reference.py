@@ -66,7 +66,7 @@ def components_only(ssp: str | Path, into: str | Path) -> Path:
 
 
 def run_master(ssp: str | Path, step_ns: int, inputs: Mapping[Port, np.ndarray], outputs: Sequence[Port],
-               algorithm: str = "jacobi") -> Run:
+               algorithm: str = "jacobi", held: bool = False) -> Run:
     """Run the system's FMUs on our :class:`~cosim.execution.Execution` for ``len(next(iter(inputs.values())))`` steps.
 
     Parameters
@@ -79,6 +79,9 @@ def run_master(ssp: str | Path, step_ns: int, inputs: Mapping[Port, np.ndarray],
         Each unconnected input's value during each step, shape (steps,).
     outputs : sequence of (component, variable)
     algorithm : {"jacobi", "gauss-seidel"}
+    held : bool
+        Hold each input at its first value and run all steps in one call (no Python between
+        steps on libcosim's side): ``outputs`` then has two rows, at t0 and at the end.
     """
     from plants.fmu.slave import open_slave
 
@@ -96,6 +99,14 @@ def run_master(ssp: str | Path, step_ns: int, inputs: Mapping[Port, np.ndarray],
             result[0] = [by_name[c].get_output(v)[0] for c, v in outputs]
             feeds = [(by_name[c], v, np.asarray(u, dtype=float)) for (c, v), u in inputs.items()]
             value = np.empty(1)
+            if held:
+                for component, port, u in feeds:
+                    value[0] = u[0]
+                    component.set_input(port, value)
+                start = time.perf_counter()
+                execution.simulate_until(execution.t_ns + steps * step_ns)
+                seconds = time.perf_counter() - start
+                return Run(np.vstack([result[0], [by_name[c].get_output(v)[0] for c, v in outputs]]), seconds)
             start = time.perf_counter()
             for k in range(steps):
                 for component, port, u in feeds:
@@ -111,8 +122,9 @@ def run_master(ssp: str | Path, step_ns: int, inputs: Mapping[Port, np.ndarray],
     return Run(result, seconds)
 
 
-def run_libcosim(ssp: str | Path, step_ns: int, inputs: Mapping[Port, np.ndarray], outputs: Sequence[Port]) -> Run:
-    """The same run as :func:`run_master` (Jacobi) through libcosim's fixed-step algorithm."""
+def run_libcosim(ssp: str | Path, step_ns: int, inputs: Mapping[Port, np.ndarray], outputs: Sequence[Port],
+                 held: bool = False) -> Run:
+    """The same run as :func:`run_master` (Jacobi) through libcosim's fixed-step algorithm (its row at t0 is NaN)."""
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimManipulator import CosimManipulator
     from libcosimpy.CosimObserver import CosimObserver
@@ -131,6 +143,12 @@ def run_libcosim(ssp: str | Path, step_ns: int, inputs: Mapping[Port, np.ndarray
         result = np.empty((steps + 1, len(outputs)))
         for slave, refs, u in feeds:
             override.slave_real_values(slave, refs, [float(u[0])])
+        if held:
+            start = time.perf_counter()
+            execution.simulate_until(steps * step_ns)
+            seconds = time.perf_counter() - start
+            return Run(np.vstack([np.full(len(outputs), np.nan),
+                                  [observer.last_real_values(slave, refs)[0] for slave, refs in reads]]), seconds)
         start = time.perf_counter()
         for k in range(steps):
             for slave, refs, u in feeds:
