@@ -11,8 +11,8 @@ from cosim.execution import Connection
 from cosim.execution.loops import algebraic_loop
 from cosim.system import build_system, open_system_plant, read_system, unpack
 from plants.errors import SimulationError
-from plants.python_model import PythonModelPlant
 from plants.motor_load_sensor import MotorLoadSensor
+from plants.python_model import PythonModelPlant
 from plants.spec import PlantSpec
 from tests.ssp_systems import archive, component, connection, connectors, ssd
 
