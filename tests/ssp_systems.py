@@ -39,12 +39,13 @@ def ssd(components: str, connections: str, system_connectors: str = "", before_s
             f"<ssd:Connections>{connections}</ssd:Connections></ssd:System></ssd:SystemStructureDescription>")
 
 
-def archive(path: Path, text: str, fmus: tuple[str, ...], files: Mapping[str, str] | None = None) -> Path:
+def archive(path: Path, text: str, fmus: tuple[str, ...], files: Mapping[str, str] | None = None,
+            fmi_version: str = "2.0") -> Path:
     """Zip ``text`` as the SSD with the built-in ``fmus`` under resources/ and ``files`` (name -> text) at ``path``."""
     with zipfile.ZipFile(path, "w") as z:
         z.writestr("SystemStructure.ssd", text)
         for fmu in fmus:
-            z.write(build_fmu(fmu), f"resources/{fmu}.fmu")
+            z.write(build_fmu(fmu, fmi_version), f"resources/{fmu}.fmu")
         for name, content in (files or {}).items():
             z.writestr(name, content)
     return path

@@ -13,7 +13,7 @@ from cosim.system import build_system, open_system_plant, read_system, unpack
 from plants.errors import SimulationError
 from plants.motor_load_sensor import MotorLoadSensor
 from plants.python_model import PythonModelPlant
-from plants.spec import PlantSpec
+from plants.spec import PlantSpec, open_plant
 from tests.ssp_systems import archive, component, connection, connectors, ssd
 
 LV = {"kind": "fmu", "path": "builtin:lotka_volterra"}
@@ -79,6 +79,26 @@ def test_a_system_folder_reads_as_its_archive(tmp_path):
             plant.reset(np.array([40.0, 40.0]))
         assert all(np.array_equal(a.step(np.array([0.01, -0.02]), 1e-3), b.step(np.array([0.01, -0.02]), 1e-3))
                    for _ in range(20))
+
+
+@pytest.mark.parametrize("fmi_version", ["2.0", "3.0"])
+def test_a_system_of_one_fmu_steps_bit_for_bit_as_that_fmu_as_a_plant(tmp_path, fmi_version):
+    text = ssd(component("lv", "lotka_volterra", x1="output", x2="output", u1="input", u2="input"),
+               "".join(connection(None, f"u{k}", "lv", f"u{k}") + connection("lv", f"x{k}", None, f"x{k}") for k in (1, 2)),
+               connectors(u1="input", u2="input", x1="output", x2="output"))
+    ssp = archive(tmp_path / "one.ssp", text, ("lotka_volterra",), fmi_version=fmi_version)
+    single = PlantSpec(kind="fmu", path="builtin:lotka_volterra", fmi_version=fmi_version, states={"x1": "x1", "x2": "x2"},
+                       inputs={"u1": "u1", "u2": "u2"})
+    with open_system_plant(ssp, step=1e-3) as system, open_plant(single) as plant:
+        assert system.state_names == ("x1", "x2") and system.input_names == ("u1", "u2")
+        for side in (system, plant):
+            side.reset(np.array([30.0, 45.0]))
+        u = np.array([0.02, -0.01])
+        # the same calls but for the communication times, k * 1e-3 from integer ns here and summed there
+        # (0.5000000000000003 after 500 steps): measured 6e-16 relative at most, 76 % of the values equal
+        runs = np.array([(system.step(u, 1e-3), plant.step(u, 1e-3)) for _ in range(500)])
+        np.testing.assert_allclose(runs[:, 0], runs[:, 1], rtol=1e-12, atol=0)
+        np.testing.assert_allclose(system.step(u, 5e-3), [plant.step(u, 1e-3) for _ in range(5)][-1], rtol=1e-12, atol=0)
 
 
 # ---- refusals, one line each, before any step ---------------------------------------------
