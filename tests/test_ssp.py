@@ -226,3 +226,13 @@ def test_a_reset_restarts_the_system_bit_for_bit():
             plant.reset(np.array([0.5, 1.0, 0.0]))
             runs.append(np.array([plant.step(np.array([4.0]), 1e-2) for _ in range(30)]))
         assert np.array_equal(*runs) and plant.t == pytest.approx(0.3)
+
+
+def test_the_three_fmu_scenario_runs_over_zenoh_bit_for_bit_as_in_process(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the log goes to ./logs
+    scenario = cosim.load_scenario("motor_load_sensor", {"run.duration": 0.3})
+    summary = cosim.run(scenario)
+    log, res = cosim.read_log(summary.log), cosim.simulate(scenario)
+    assert summary.ok and summary.samples == 30
+    assert np.array_equal(log.x, res.x) and np.array_equal(log.u, res.u)
+    assert log.scenario_resolved["plant"]["kind"] == "ssp"
