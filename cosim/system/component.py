@@ -27,11 +27,6 @@ class FMUComponent:
     settings : mapping of str to number
         Variable -> value (parameters, start values) set before each initialization;
         :attr:`settings` may be changed between initializations.
-
-    Attributes
-    ----------
-    feedthrough : dict of str to tuple of str
-        Output -> the inputs it depends on within a step.
     """
 
     def __init__(self, name: str, slave: FMUSlave, settings: Mapping[str, Any]) -> None:
@@ -39,7 +34,6 @@ class FMUComponent:
         self.settings = dict(settings)
         self.inputs = {port: 1 for port in slave.input_names}
         self.outputs = {port: 1 for port in slave.output_names}
-        self.feedthrough = slave.feedthrough
         self._input_index = {port: k for k, port in enumerate(slave.input_names)}
         self._output_slices = {port: slice(k, k + 1) for k, port in enumerate(slave.output_names)}
         self._input_starts = slave.inputs.copy()

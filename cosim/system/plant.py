@@ -188,11 +188,6 @@ class SystemPlant(PlantBase):
         """Current time [s]."""
         return self.execution.t_ns / NS_PER_S
 
-    @property
-    def components(self) -> Mapping[str, FMUComponent]:
-        """The system's components by name."""
-        return self._components
-
     def reset(self, x0: np.ndarray | None, t0: float = 0.0) -> np.ndarray:
         """Initialize every FMU, the states' variables at ``x0`` (nx,), at time ``t0`` [s]; return the state (nx,).
 

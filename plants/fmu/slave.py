@@ -38,9 +38,6 @@ class FMUSlave:
         views of the FMI buffers (write ``inputs`` in place; do not keep ``outputs``).
     variables : dict of str to ScalarVariable
         Every variable of the FMU by name (what parameters and start values may name).
-    feedthrough : dict of str to tuple of str
-        Output -> the inputs it depends on directly (the modelDescription's ModelStructure;
-        every input when the FMU does not say).
     """
 
     def __init__(self, path: Path, md: ModelDescription, rtol: float = 1e-10) -> None:
@@ -49,12 +46,6 @@ class FMUSlave:
         real = [v for v in md.modelVariables if v.type in REAL_TYPES]
         self.input_names = tuple(v.name for v in real if v.causality == "input")
         self.output_names = tuple(v.name for v in real if v.causality == "output")
-        declared = {u.variable.name: u.dependencies for u in md.outputs}
-        self.feedthrough = {
-            name: self.input_names if declared.get(name) is None
-            else tuple(d.name for d in declared[name] if d.name in self.input_names)
-            for name in self.output_names
-        }
         flavour = {"2.0": _FMI2Instance, "3.0": _FMI3Instance}[md.fmiVersion]
         self._instance = instance = flavour(self.path, md, rtol)
         instance.before_initialization_mode = self._set_inputs
@@ -70,11 +61,6 @@ class FMUSlave:
         for k, name in enumerate(self.input_names):
             start = self.variables[name].start
             self.inputs[k] = float(start) if start is not None else 0.0
-
-    @property
-    def t(self) -> float:
-        """The FMU's time [s]."""
-        return self._instance._t
 
     def initialize(self, t0: float, settings: Mapping[str, Any]) -> None:
         """Reset the FMU if it ran, set ``settings`` (variable name -> value) and the inputs, initialize at ``t0`` [s].
