@@ -6,8 +6,8 @@ For each shipped system, a 1 ms Jacobi step, STEPS steps, in this one process:
 - prescribed: a new input every step, outputs read every step (our loop vs libcosim's
   override manipulator and last-value observer called from Python);
 - FMU calls alone: each FMU's set inputs, ``fmi2DoStep``, get outputs, no master (the floor).
-Each cost is per component per step [us], the median of REPEATS runs; the ratio is ours
-over libcosim's. Run: ``python benchmarks/ssp_step.py`` (the table in ssp_step.txt); it
+Each cost is per component per step [us], the median of REPEATS runs, ours and libcosim's
+taken in turns; the ratio is the median of ours over libcosim's, run by run. Run: ``python benchmarks/ssp_step.py`` (the table in ssp_step.txt); it
 refuses to measure when the 1-minute load is 1 or more ("loaded: rerun").
 """
 from __future__ import annotations
@@ -24,7 +24,7 @@ from cosim.system.reference import run_libcosim, run_master
 from cosim.system.ssp import read_system, unpack
 from plants.fmu.slave import open_slave
 
-STEP_NS, STEPS, REPEATS = 1_000_000, 20_000, 5
+STEP_NS, STEPS, REPEATS = 1_000_000, 20_000, 7
 T = np.arange(STEPS) * STEP_NS / 1e9
 SYSTEMS = {
     "lv_split": ({("prey", "u1"): 0.05 * np.sin(2 * np.pi * T / 5.0), ("predator", "u2"): -0.03 * np.cos(2 * np.pi * T / 3.0)},
@@ -73,15 +73,21 @@ def main() -> None:
             n = len(read_system(unpack(ssp, tmp), ssp).components)
         per = 1e6 / (STEPS * n)
         for held in (True, False):
-            ours = np.median([run_master(ssp, STEP_NS, inputs, outputs, held=held).seconds for _ in range(REPEATS)])
-            theirs = np.median([run_libcosim(ssp, STEP_NS, inputs, outputs, held=held).seconds for _ in range(REPEATS)])
+            pairs = []
+            for k in range(REPEATS):  # ours and libcosim's in turns, first one then the other, so a burst of load hits both
+                runs = (lambda: run_master(ssp, STEP_NS, inputs, outputs, held=held).seconds,
+                        lambda: run_libcosim(ssp, STEP_NS, inputs, outputs, held=held).seconds)
+                pair = [run() for run in (runs if k % 2 == 0 else runs[::-1])]
+                pairs.append(pair if k % 2 == 0 else pair[::-1])
+            ours, theirs = np.median(pairs, axis=0)
+            ratio = np.median([a / b for a, b in pairs])
             label = "held" if held else "prescribed"
-            print(f"{name:18s} {label:12s} {ours * per:8.2f} {theirs * per:12.2f} {ours / theirs:6.2f}")
+            print(f"{name:18s} {label:12s} {ours * per:8.2f} {theirs * per:12.2f} {ratio:6.2f}")
         with tempfile.TemporaryDirectory() as tmp:
             alone = np.median([fmu_calls_alone(ssp, f"{tmp}/{k}") for k in range(REPEATS)])
         print(f"{name:18s} {'FMU alone':12s} {alone * per:8.2f}")
     load = os.getloadavg()
-    print(f"load at end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    print(f"load at end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}{'  (rose during the run: rerun)' if load[0] >= 1.0 else ''}")
 
 
 if __name__ == "__main__":
