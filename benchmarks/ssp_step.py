@@ -7,7 +7,10 @@ For each shipped system, a 1 ms Jacobi step, STEPS steps, in this one process:
   override manipulator and last-value observer called from Python);
 - FMU calls alone: each FMU's set inputs, ``fmi2DoStep``, get outputs, no master (the floor).
 Each cost is per component per step [us], the median of REPEATS runs, ours and libcosim's
-taken in turns; the ratio is the median of ours over libcosim's, run by run. Run: ``python benchmarks/ssp_step.py`` (the table in ssp_step.txt); it
+taken in turns; the ratio is the median of ours over libcosim's, run by run; then the fastest
+run of each. libcosim steps its FMUs on a pool of worker threads, and on this 2-core VM a run
+of it is either fast or about four times slower, the same run in the same process (measured
+0.20 s and 0.82 s for lv_split held): the fastest runs compare the two at libcosim's best. Run: ``python benchmarks/ssp_step.py`` (the table in ssp_step.txt); it
 refuses to measure when the 1-minute load is 1 or more ("loaded: rerun").
 """
 from __future__ import annotations
@@ -66,7 +69,8 @@ def main() -> None:
     if load[0] >= 1.0:
         print("loaded: rerun")
         return
-    print(f"{'system':18s} {'run':12s} {'ours us':>8s} {'libcosim us':>12s} {'ratio':>6s}   (per component per step)")
+    print("per component per step [us]; median of the runs, then the fastest run of each")
+    print(f"{'system':18s} {'run':11s} {'ours':>8s} {'libcosim':>12s} {'ratio':>6s} {'ours min':>9s} {'lc min':>9s} {'ratio':>6s}")
     for name, (inputs, outputs) in SYSTEMS.items():
         ssp = build_system(name)
         with tempfile.TemporaryDirectory() as tmp:
@@ -79,13 +83,14 @@ def main() -> None:
                         lambda: run_libcosim(ssp, STEP_NS, inputs, outputs, held=held).seconds)
                 pair = [run() for run in (runs if k % 2 == 0 else runs[::-1])]
                 pairs.append(pair if k % 2 == 0 else pair[::-1])
-            ours, theirs = np.median(pairs, axis=0)
+            (ours, theirs), (ours_min, theirs_min) = np.median(pairs, axis=0), np.min(pairs, axis=0)
             ratio = np.median([a / b for a, b in pairs])
             label = "held" if held else "prescribed"
-            print(f"{name:18s} {label:12s} {ours * per:8.2f} {theirs * per:12.2f} {ratio:6.2f}")
+            print(f"{name:18s} {label:11s} {ours * per:8.2f} {theirs * per:12.2f} {ratio:6.2f} {ours_min * per:9.2f} "
+                  f"{theirs_min * per:9.2f} {ours_min / theirs_min:6.2f}")
         with tempfile.TemporaryDirectory() as tmp:
             alone = np.median([fmu_calls_alone(ssp, f"{tmp}/{k}") for k in range(REPEATS)])
-        print(f"{name:18s} {'FMU alone':12s} {alone * per:8.2f}")
+        print(f"{name:18s} {'FMU alone':11s} {alone * per:8.2f}")
     load = os.getloadavg()
     print(f"load at end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}{'  (rose during the run: rerun)' if load[0] >= 1.0 else ''}")
 
