@@ -2,6 +2,10 @@
 shipped systems against independent references (the single LV FMU, the Python motor model)."""
 from __future__ import annotations
 
+import re
+import tomllib
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -236,3 +240,11 @@ def test_the_three_fmu_scenario_runs_over_zenoh_bit_for_bit_as_in_process(tmp_pa
     assert summary.ok and summary.samples == 30
     assert np.array_equal(log.x, res.x) and np.array_equal(log.u, res.u)
     assert log.scenario_resolved["plant"]["kind"] == "ssp"
+
+
+def test_the_readmes_plant_table_is_the_shipped_three_fmu_plant():
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    table = tomllib.loads(re.search(r"## A plant made of several FMUs.*?```toml\n(.*?)```", readme, re.S).group(1))["plant"]
+    scenario = cosim.load_scenario("motor_load_sensor", {"plant": table, "run.duration": 0.1})
+    assert scenario.plant == cosim.load_scenario("motor_load_sensor").plant
+    assert cosim.simulate(scenario).metrics.samples == 10
