@@ -8,8 +8,6 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from cosim.errors import ConfigError
-
 if TYPE_CHECKING:
     from controller.estimator import ExtendedKalmanFilter
     from cosim.scenario import Scenario
@@ -22,16 +20,13 @@ def open_scenario_plant(scenario: Scenario) -> Plant:
         from cosim.system import open_plant
 
         return open_plant(scenario.plant, scenario.base_dir)
-    from plants.uncertainty import open_uncertain_plant
-
-    if scenario.plant.kind == "ssp":
+    if scenario.plant.kind == "ssp":  # the scenario refused disturbances on a state's derivative
         from cosim.system import open_plant
         from plants.uncertainty import UncertainPlant
 
-        if any(d.state is not None for d in scenario.uncertainty.disturbances):
-            raise ConfigError("[[plant.disturbance]] on a state's derivative needs a Python plant; a system of FMUs "
-                              "takes disturbances on its inputs only")
         return UncertainPlant(open_plant(scenario.plant, scenario.base_dir), scenario.uncertainty, scenario.Ts)
+    from plants.uncertainty import open_uncertain_plant
+
     return open_uncertain_plant(scenario.plant, scenario.uncertainty, scenario.Ts, scenario.base_dir)
 
 

@@ -248,3 +248,13 @@ def test_the_readmes_plant_table_is_the_shipped_three_fmu_plant():
     scenario = cosim.load_scenario("motor_load_sensor", {"plant": table, "run.duration": 0.1})
     assert scenario.plant == cosim.load_scenario("motor_load_sensor").plant
     assert cosim.simulate(scenario).metrics.samples == 10
+
+
+def test_a_system_plant_takes_the_scenarios_measurement_noise_and_refuses_a_state_disturbance():
+    plant = {"kind": "ssp", "path": "builtin:lv_split", "noise": {"std": [0.5, 0.5], "seed": 3}}
+    result = _closed_loop(plant, 0.05)
+    noise = result.y - result.x
+    assert 0.3 < np.std(noise) < 0.7  # measured with the noise asked for, the state itself clean
+    disturbed = {**plant, "disturbance": [{"target": "dx:prey", "shape": "step", "value": 1.0}]}
+    with pytest.raises(ConfigError, match=r"takes disturbances on its inputs only \('u_prey', 'u_predator'\)"):
+        _closed_loop(disturbed, 0.05)
