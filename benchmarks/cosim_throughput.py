@@ -1,19 +1,20 @@
-"""Throughput of `cosim run` against the in-process loop and the zenoh floor, same scenario, same run.
+"""Throughput of `cosim run` layer by layer: in process, raw zenoh, NodeSession, the three nodes.
 
-The paper's scenario over 20 s (20 000 samples at Ts = 1 ms), lockstep:
+The paper's scenario over 20 s (20 000 samples at Ts = 1 ms), lockstep, each row one layer more:
 
 - **in process**: ``controller.step`` and ``plant.step`` in one process, no messages;
-- **zenoh floor**: two processes, pinned as ``cosim run`` pins the plant and the controller
-  (``cosim.service.cpus.node_cpus``; also unpinned, to show what pinning buys), with the same compute and the same sessions and
-  waits (:class:`cosim.service.transport.NodeSession`), exchanging only raw ``(k, x)`` and
-  ``(k, u)`` bytes: what zenoh and the compute cost, with no message encoding and no log;
+- **raw zenoh floor**: two processes pinned as ``cosim run`` pins the plant and the controller
+  (:func:`cosim.service.cpus.pin_node`), the same compute, the zenoh API alone (:func:`raw_node`:
+  a FIFO subscriber read with the blocking ``recv``, raw ``(k, x)`` / ``(k, u)`` bytes);
+- **NodeSession floor**: the same, through the project's session and its waits
+  (:class:`cosim.service.transport.NodeSession`), still raw bytes, no encoding, no log;
 - **cosim run**: the three node processes with logging, as a user starts them.
 
-Reported: the rates, the ratios (cosim run / floor, cosim run / in process), the per-sample
-wall time of the lockstep loop (from the logged ``PlantState.wall_time_ns``), the start-up
-overhead of ``cosim run`` (its wall time less the sample loop's; for the default scenario, with
-the nodes forked from ``cosim run`` against new interpreters, alternating) and the load average.
-The machine is shared: compare the ratios measured in the same run.
+Reported: each row's rate and us per sample, the difference to the row above (what the layer
+costs), the per-sample wall time of the lockstep loop (from the logged ``PlantState.wall_time_ns``),
+the start-up overhead of ``cosim run`` (nodes forked from ``cosim run`` against new interpreters,
+alternating), the CPU and the load average. With a 1-minute load >= 1 at the start the targets
+read "loaded: rerun" instead of met / MISSED.
 
     python benchmarks/cosim_throughput.py [--duration 20] [--repeat 1]
     python benchmarks/cosim_throughput.py --in-process-only [--repeat 3]
@@ -45,6 +46,7 @@ from cosim.scenario import load_scenario
 TARGET_FLOOR_RATIO = 0.70
 TARGET_RATE = 7000.0
 TARGET_STARTUP_S = 1.5
+TARGET_SESSION_GAP_US = 20.0
 #: Target of the real-time issue for the in-process loop (what the code reached before the
 #: fine-grid check went onto the critical path).
 TARGET_IN_PROCESS = 17000.0
@@ -133,6 +135,66 @@ def _cpu() -> str:
     return cpu_name()
 
 
+def raw_node(role: str, duration: float, run_id: str, listen: str, connect: str) -> None:
+    """One side of the raw floor: the zenoh API alone (as its examples use it), the project's compute.
+
+    Peers on loopback, multicast scouting off, the low-latency transport and one rx worker
+    thread (the settings the nodes use), a FIFO subscriber polled with ``try_recv`` and
+    ``sched_yield`` between polls (the pair shares one CPU, so a yield hands it to the peer; a
+    blocking ``recv`` measured 30-40 us more per sample here), ``(k, x)`` and ``(k, u)`` as raw
+    bytes; each side starts once its publisher is matched.
+    """
+    os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 1))")
+    import zenoh
+
+    scenario = _scenario(duration)
+    samples = int(round(duration / scenario.Ts))
+    config = zenoh.Config()
+    for key, value in {"mode": "peer", "scouting/multicast/enabled": False, "scouting/delay": 0,
+                       "listen/endpoints": [listen], "connect/endpoints": [connect],
+                       "transport/unicast/lowlatency": True, "transport/unicast/qos/enabled": False}.items():
+        config.insert_json5(key, json.dumps(value))
+    mine, theirs = ("state", "control") if role == "plant" else ("control", "state")
+    if role == "plant":
+        from plants.spec import open_plant
+        model = open_plant(scenario.plant, scenario.base_dir)
+    else:
+        from controller import make_controller
+        model = make_controller(scenario.problem, scenario.solver)
+    with zenoh.open(config) as session:
+        subscriber = session.declare_subscriber(f"raw/{run_id}/{theirs}")
+        publisher = session.declare_publisher(f"raw/{run_id}/{mine}", congestion_control=zenoh.CongestionControl.BLOCK,
+                                              reliability=zenoh.Reliability.RELIABLE, express=True)
+        deadline = time.monotonic() + 60.0
+        while not publisher.matching_status.matching:
+            if time.monotonic() > deadline:
+                raise SystemExit(f"raw {role}: no peer within 60 s")
+            time.sleep(0.001)
+        time.sleep(0.2)  # the other side's publisher matches too
+        start = time.perf_counter()
+        if role == "plant":
+            x = model.reset(np.asarray(scenario.x0, dtype=float), 0.0)
+            for k in range(samples):
+                publisher.put(_HEADER.pack(k) + x.tobytes())
+                payload = _poll(subscriber)
+                x = model.step(np.frombuffer(payload, dtype=float, offset=_HEADER.size), scenario.Ts)
+            print(json.dumps({"samples_per_s": samples / (time.perf_counter() - start)}), flush=True)
+            time.sleep(0.2)
+        else:
+            for _ in range(samples):
+                payload = _poll(subscriber)
+                k = _HEADER.unpack_from(payload)[0]
+                result = model.step(0.0 + k * scenario.Ts, np.frombuffer(payload, dtype=float, offset=_HEADER.size).copy())
+                publisher.put(_HEADER.pack(k) + result.u.tobytes())
+
+
+def _poll(subscriber) -> bytes:
+    """The next sample's payload: ``try_recv`` until one is there, yielding the CPU between polls."""
+    while (sample := subscriber.try_recv()) is None:
+        os.sched_yield()
+    return sample.payload.to_bytes()
+
+
 def floor_node(role: str, duration: float, run_id: str, listen: str, connect: str) -> None:
     """One side of the floor's ping-pong (a subprocess); the plant side prints its samples/s."""
     from cosim.service.nodes.common import settle
@@ -171,8 +233,9 @@ def floor_node(role: str, duration: float, run_id: str, listen: str, connect: st
                 pub.put(_HEADER.pack(k) + result.u.tobytes())
 
 
-def zenoh_floor(duration: float, pinned: bool = True) -> float:
-    """Samples/s of the floor's ping-pong (two processes, pinned as ``cosim run`` pins the pair)."""
+def zenoh_floor(duration: float, pinned: bool = True, raw: bool = False) -> float:
+    """Samples/s of the floor's ping-pong (two processes, pinned as ``cosim run`` pins the pair;
+    ``raw``: the zenoh API alone, :func:`raw_node`, else through :class:`NodeSession`)."""
     from cosim.service.cpus import pin_node
     from cosim.service.launch import new_run_id
     from cosim.service.transport import free_port
@@ -181,7 +244,7 @@ def zenoh_floor(duration: float, pinned: bool = True) -> float:
     ports = {"plant": free_port(), "controller": free_port()}
     procs = {}
     for role, other in (("plant", "controller"), ("controller", "plant")):
-        command = [sys.executable, __file__, "--floor-node", role, "--duration", repr(duration), "--run-id", run_id,
+        command = [sys.executable, __file__, "--raw-node" if raw else "--floor-node", role, "--duration", repr(duration), "--run-id", run_id,
                    "--listen", f"tcp/127.0.0.1:{ports[role]}", "--connect", f"tcp/127.0.0.1:{ports[other]}"]
         procs[role] = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                        preexec_fn=functools.partial(pin_node, role) if pinned else None, process_group=0)
@@ -245,12 +308,16 @@ def main() -> None:
     parser.add_argument("--in-process-only", action="store_true",
                         help="only the in-process loop with its per-part times (benchmarks/inprocess_loop.txt)")
     parser.add_argument("--floor-node", choices=("plant", "controller"), help=argparse.SUPPRESS)
+    parser.add_argument("--raw-node", choices=("plant", "controller"), help=argparse.SUPPRESS)
     parser.add_argument("--run-id", help=argparse.SUPPRESS)
     parser.add_argument("--listen", help=argparse.SUPPRESS)
     parser.add_argument("--connect", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.floor_node:
         floor_node(args.floor_node, args.duration, args.run_id, args.listen, args.connect)
+        return
+    if args.raw_node:
+        raw_node(args.raw_node, args.duration, args.run_id, args.listen, args.connect)
         return
     if args.in_process_only:
         report_in_process(args.duration, max(args.repeat, 3))
@@ -260,10 +327,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.repeat):
             rate_ip = in_process(args.duration)
+            rate_raw = zenoh_floor(args.duration, raw=True)
             rate_floor = zenoh_floor(args.duration)
-            rate_free = zenoh_floor(args.duration, pinned=False)
             summary, per, total = over_zenoh(args.duration, Path(tmp))
-            rows.append((rate_ip, rate_floor, summary, per, total, rate_free))
+            rows.append((rate_ip, rate_raw, rate_floor, summary, per, total))
         starts = {fork: [] for fork in (True, False)}
         for _ in range(args.start_ups):  # alternating, so both see the same load
             for fork in (True, False):
@@ -271,38 +338,53 @@ def main() -> None:
     load_after = os.getloadavg()
     K = int(round(args.duration / 1e-3))
     print(f"# cosim throughput: paper scenario, {args.duration:g} s = {K} samples, lockstep; cosim run with logging")
-    print(f"# machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}, Python {platform.python_version()}")
+    print(f"# machine: {_cpu()}, {os.cpu_count()} cores, {platform.platform()}, Python {platform.python_version()}")
     print(f"# load average (1, 5, 15 min) before {tuple(round(v, 2) for v in load_before)}, "
-          f"after {tuple(round(v, 2) for v in load_after)} (a shared machine: compare ratios of one run)")
+          f"after {tuple(round(v, 2) for v in load_after)}")
     print()
-    print("| run | in process [samples/s] | zenoh floor [samples/s] | floor unpinned [samples/s] | cosim run [samples/s] "
-          "| cosim run / floor "
-          "| cosim run / in process | median per sample [us] | p99 per sample [us] | cosim run wall [s] "
-          "| start-up overhead [s] |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for i, (rate_ip, rate_floor, summary, per, total, rate_free) in enumerate(rows):
+    print("Each layer's cost per sample, one run per row (us per sample = 1e6 / rate; the difference to the row above "
+          "is what that layer adds):")
+    print()
+    print("| run | layer | samples/s | us per sample | + us over the row above | share of raw floor |")
+    print("|---|---|---|---|---|---|")
+    for i, (rate_ip, rate_raw, rate_floor, summary, per, total) in enumerate(rows):
         rate = summary["samples_per_s"]
+        layers = [("in process (no transport)", rate_ip), ("raw zenoh floor (zenoh API alone)", rate_raw),
+                  ("NodeSession floor (project session, raw bytes)", rate_floor), ("cosim run (3 nodes, logging)", rate)]
+        previous = None
+        for name, r in layers:
+            us = 1e6 / r
+            step = "" if previous is None else f"{us - previous:+.1f}"
+            print(f"| {i} | {name} | {r:.0f} | {us:.1f} | {step} | {r / rate_raw:.2f} |")
+            previous = us
+    print()
+    print("| run | cosim run median per sample [us] | p99 [us] | cosim run wall [s] | start-up overhead [s] |")
+    print("|---|---|---|---|---|")
+    for i, (_, _, _, summary, per, total) in enumerate(rows):
         startup = summary["total_s"] - summary["wall_s"]
-        print(f"| {i} | {rate_ip:.0f} | {rate_floor:.0f} | {rate_free:.0f} | {rate:.0f} | {rate / rate_floor:.2f} "
-              f"| {rate / rate_ip:.2f} "
-              f"| {np.median(per) * 1e6:.1f} | {np.percentile(per, 99) * 1e6:.1f} | {total:.2f} | {startup:.2f} |")
+        print(f"| {i} | {np.median(per) * 1e6:.1f} | {np.percentile(per, 99) * 1e6:.1f} | {total:.2f} | {startup:.2f} |")
     print()
     print(f"start-up of the default scenario (`cosim run`, 0.2 s simulated), {args.start_ups} alternating pairs, medians:")
     print()
     print("| nodes | start-up overhead [s] | whole command [s] |")
     print("|---|---|---|")
     medians = {fork: np.median(np.array(starts[fork]), axis=0) for fork in starts}
-    for fork, label in ((True, "forked from cosim run"), (False, "new interpreters (before)")):
+    for fork, label in ((True, "forked from cosim run"), (False, "new interpreters")):
         print(f"| {label} | {medians[fork][0]:.2f} | {medians[fork][1]:.2f} |")
     print(f"| ratio forked / new | {medians[True][0] / medians[False][0]:.2f} | {medians[True][1] / medians[False][1]:.2f} |")
     print()
-    best = max(rows, key=lambda r: r[2]["samples_per_s"] / r[1])
-    ratio, rate = best[2]["samples_per_s"] / best[1], best[2]["samples_per_s"]
+    best = max(rows, key=lambda r: r[3]["samples_per_s"])
+    rate, raw, floor = best[3]["samples_per_s"], best[1], best[2]
+    session_gap = 1e6 / floor - 1e6 / raw
     startup = medians[True][0]
-    print(f"targets: cosim run >= {TARGET_FLOOR_RATIO:.0%} of the floor -> {ratio:.0%} "
-          f"({'met' if ratio >= TARGET_FLOOR_RATIO else 'MISSED'}); >= {TARGET_RATE:.0f} samples/s -> {rate:.0f} "
-          f"({'met' if rate >= TARGET_RATE else 'MISSED'}); start-up overhead <= {TARGET_STARTUP_S} s -> "
-          f"{startup:.2f} s ({'met' if startup <= TARGET_STARTUP_S else 'MISSED'})")
+    checks = [(f"cosim run >= {TARGET_RATE:.0f} samples/s", f"{rate:.0f}", rate >= TARGET_RATE),
+              (f"cosim run >= {TARGET_FLOOR_RATIO:.0%} of the raw floor", f"{rate / raw:.0%}", rate / raw >= TARGET_FLOOR_RATIO),
+              (f"NodeSession within {TARGET_SESSION_GAP_US:g} us of the raw floor", f"{session_gap:+.1f} us",
+               session_gap <= TARGET_SESSION_GAP_US),
+              (f"start-up overhead <= {TARGET_STARTUP_S} s", f"{startup:.2f} s", startup <= TARGET_STARTUP_S)]
+    loaded = load_before[0] >= 1.0  # the run itself lifts the load: judged from the start
+    verdict = (lambda ok: "loaded: rerun") if loaded else (lambda ok: "met" if ok else "MISSED")
+    print("targets (the best run): " + "; ".join(f"{name} -> {value} ({verdict(ok)})" for name, value, ok in checks))
 
 
 if __name__ == "__main__":
