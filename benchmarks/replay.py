@@ -1,7 +1,7 @@
 """Replay of a 20,000-sample log (20 s at Ts = 1 ms) to .rrd, and the cost of writing it.
 
 Stages, each the median of a few runs: ``read_log`` (mcap reader + protobuf decoders into
-arrays), ``send`` (``rr.send_columns`` into a file sink), the whole ``cosim.log.replay.save``,
+arrays), ``send`` (``rr.send_columns`` into a file sink), the whole ``cosim.view.replay.save``,
 and ``cosim replay LOG --save OUT`` as a fresh process (imports included). Baseline in the
 same run: the same per-sample entities logged row by row with ``rr.log`` (measured on
 2,000 samples and scaled to 20,000). The log is that of a real closed loop: the paper's
@@ -23,7 +23,7 @@ from controller import make_controller
 from controller.closed_loop import ClosedLoopResult, simulate
 from cosim import messages
 from cosim.log.reader import read_log
-from cosim.log.replay import recording, save, send
+from cosim.view.replay import recording, save, send
 from cosim.log.writer import LogWriter, write_closed_loop
 from cosim.scenario import load_scenario
 from plants.spec import open_plant
@@ -118,7 +118,7 @@ def main() -> None:
     rows = [
         ("read_log (mcap reader + protobuf decoders)", t_read),
         ("send (rr.send_columns, file sink)", t_send),
-        ("cosim.log.replay.save (read + send), target <= 2 s", t_save),
+        ("cosim.view.replay.save (read + send), target <= 2 s", t_save),
         ("`cosim replay LOG --save OUT` process (with imports)", t_cli),
         (f"baseline: per-sample rr.log, send part (x{SAMPLES // BASELINE_SAMPLES} of {BASELINE_SAMPLES})", t_base),
     ]

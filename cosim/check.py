@@ -1,4 +1,4 @@
-"""``cosim check``: validate a scenario and check its derived PMP equations.
+"""Check a scenario: its plant against the controller's model, its derived PMP equations (``cosim check``).
 
 Runs before any process starts and on any user model: the scenario is loaded (every key
 checked), its plant is opened (an FMU's mapping checked against the controller's states
@@ -13,12 +13,15 @@ parameters and why (controller/keepout.py). The result line names every check th
 """
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cosim import jsonable
+if TYPE_CHECKING:
+    from controller.check import CostateCheck, FieldCheck
+    from cosim.scenario import Scenario
+
 
 #: A derivation passes when both relative errors stay below this.
 THRESHOLD = 1e-5
@@ -27,22 +30,113 @@ THRESHOLD = 1e-5
 PLANT_THRESHOLD = 0.1
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """``cosim check [SCENARIO] [--json]``."""
-    from cosim.scenario.arguments import add_scenario_arguments
+@dataclass(frozen=True)
+class CheckReport:
+    """What :func:`check` found: each check's relative error, the keep-out choices and the verdict.
 
-    add_scenario_arguments(parser)
-    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    Attributes
+    ----------
+    scenario : Scenario
+    plant : str
+        The plant as opened, in words (:func:`cosim.scenario.build.check_plant`).
+    step : PlantStep
+        The plant's step from x0 against the controller's model.
+    field : FieldCheck
+        The derived field against finite differences of the Hamiltonian.
+    costate : CostateCheck
+        The co-state at t0 against finite differences of the optimal cost.
+    ekf : float or None
+        The EKF's Jacobians against finite differences (relative); None without an EKF.
+    failed : list of str
+        One line per check over its threshold; empty when every check passes.
+    """
+
+    scenario: Scenario
+    plant: str
+    step: PlantStep
+    field: FieldCheck
+    costate: CostateCheck
+    ekf: float | None
+    failed: list[str]
+
+    @property
+    def ok(self) -> bool:
+        """True when every check passes."""
+        return not self.failed
+
+    def as_dict(self) -> dict[str, Any]:
+        """The report as JSON data (``cosim check --json``)."""
+        scenario, step, field, costate = self.scenario, self.step, self.field, self.costate
+        return {
+            "scenario": scenario.name,
+            "plant": self.plant,
+            "plant_vs_model": step.mismatch,
+            "plant_vs_model_worst": {"state": step.state, "u": step.u.tolist(), "plant": step.plant, "model": step.model},
+            "x0": scenario.x0.tolist(),
+            "field_vs_dH": field.relative_error,
+            "costate_vs_dJ": costate.relative_error,
+            "costate_grids": [{"substeps": n, "costate_vs_dJ": e} for n, e in costate.errors],
+            "lam0": costate.lam0.tolist(),
+            "dJ_dx0": costate.gradient.tolist(),
+            "solver_status": costate.status,
+            "keep_out": [
+                {"name": c.name, "formulation": c.choice.formulation, "parameters": c.choice.parameters,
+                 "reach": c.choice.reach, "slope": c.choice.slope, "reasons": list(c.choice.reasons)}
+                for c in scenario.constraints
+            ],
+            "solver_mode": scenario.solver.mode,
+
+            "ekf_jacobians_vs_differences": self.ekf,
+            "failed": self.failed,
+            "ok": self.ok,
+        }
+
+    def in_words(self) -> str:
+        """The report as ``cosim check`` prints it, one check a line."""
+        scenario, field, costate = self.scenario, self.field, self.costate
+        with np.printoptions(precision=8):
+            lines = [
+                f"scenario          {scenario.name} (valid)",
+                f"plant             {self.plant}",
+                f"plant vs model    {self.step.in_words()}",
+                f"x0                {scenario.x0}",
+                f"field vs dH       {field.relative_error:.2e} relative (derived x', lam' vs differences of H)",
+            ]
+            grid = ""
+            if len(costate.errors) > 1:
+                coarser = ", ".join(f"{e:.2e} on {n}" for n, e in costate.errors[:-1])
+                grid = (f" on a grid of {costate.substeps} RK4 steps per Ts ({coarser}: the grid's discretisation, "
+                        "refined away)")
+            lines.append(f"co-state vs dJ*   {costate.relative_error:.2e} relative{grid} (lam(t0) {costate.lam0} "
+                         f"vs dJ*/dx0 {costate.gradient})")
+            for c in scenario.constraints:
+                parameters = ", ".join(f"{k} = {v:.4g}" for k, v in c.choice.parameters.items())
+                lines.append(f"keep out {c.name:<8} {c.choice.formulation}: {parameters} (solver mode "
+                             f"{scenario.solver.mode}, roots compete within {scenario.solver.candidate_margin:.3g} C-units)")
+                lines += [f"  because         {reason}" for reason in c.choice.reasons]
+            if self.ekf is not None:
+                lines.append(f"EKF Jacobians     {self.ekf:.2e} relative (dPhi/dx, dh/dx vs differences of the RK4 "
+                             "step and h)")
+        lines.append("result            " + ("ok" if self.ok else f"FAILED: {'; '.join(self.failed)}"))
+        return "\n".join(lines)
 
 
-def main(args: argparse.Namespace) -> int:
-    """Load, step, derive and check; exit 0 if every check passes, 1 otherwise."""
+def check(scenario: Scenario) -> CheckReport:
+    """Open and step the scenario's plant, derive its PMP equations and check them.
+
+    Parameters
+    ----------
+    scenario : Scenario
+
+    Raises
+    ------
+    plants.errors.PlantError
+        The plant cannot be opened as the scenario says.
+    """
     from controller.check import check_costate, check_field
     from controller.derivation import derive
-    from cosim.scenario.arguments import scenario_from_args
     from cosim.scenario.build import check_plant
 
-    scenario = scenario_from_args(args)
     plant = check_plant(scenario)
     step = plant_step(scenario)
     problem = scenario.problem
@@ -53,56 +147,7 @@ def main(args: argparse.Namespace) -> int:
         ("plant vs model", step.mismatch, PLANT_THRESHOLD), ("field vs dH", field.relative_error, THRESHOLD),
         ("co-state vs dJ*", costate.relative_error, THRESHOLD), ("EKF Jacobians", ekf, THRESHOLD),
     ) if value is not None and not value < threshold]
-    ok = not failed
-    report = {
-        "scenario": scenario.name,
-        "plant": plant,
-        "plant_vs_model": step.mismatch,
-        "plant_vs_model_worst": {"state": step.state, "u": step.u.tolist(), "plant": step.plant, "model": step.model},
-        "x0": scenario.x0.tolist(),
-        "field_vs_dH": field.relative_error,
-        "costate_vs_dJ": costate.relative_error,
-        "costate_grids": [{"substeps": n, "costate_vs_dJ": e} for n, e in costate.errors],
-        "lam0": costate.lam0.tolist(),
-        "dJ_dx0": costate.gradient.tolist(),
-        "solver_status": costate.status,
-        "keep_out": [
-            {"name": c.name, "formulation": c.choice.formulation, "parameters": c.choice.parameters,
-             "reach": c.choice.reach, "slope": c.choice.slope, "reasons": list(c.choice.reasons)}
-            for c in scenario.constraints
-        ],
-        "solver_mode": scenario.solver.mode,
-
-        "ekf_jacobians_vs_differences": ekf,
-        "failed": failed,
-        "ok": ok,
-    }
-    if args.json:
-        print(jsonable.dumps(report, indent=2))
-    else:
-        np.set_printoptions(precision=8)
-        print(f"scenario          {scenario.name} (valid)")
-        print(f"plant             {plant}")
-        print(f"plant vs model    {step.in_words()}")
-        print(f"x0                {scenario.x0}")
-        print(f"field vs dH       {field.relative_error:.2e} relative (derived x', lam' vs differences of H)")
-        grid = ""
-        if len(costate.errors) > 1:
-            coarser = ", ".join(f"{e:.2e} on {n}" for n, e in costate.errors[:-1])
-            grid = (f" on a grid of {costate.substeps} RK4 steps per Ts ({coarser}: the grid's discretisation, "
-                    "refined away)")
-        print(f"co-state vs dJ*   {costate.relative_error:.2e} relative{grid} (lam(t0) {costate.lam0} "
-              f"vs dJ*/dx0 {costate.gradient})")
-        for c in scenario.constraints:
-            parameters = ", ".join(f"{k} = {v:.4g}" for k, v in c.choice.parameters.items())
-            print(f"keep out {c.name:<8} {c.choice.formulation}: {parameters} (solver mode {scenario.solver.mode}, "
-                  f"roots compete within {scenario.solver.candidate_margin:.3g} C-units)")
-            print("\n".join(f"  because         {reason}" for reason in c.choice.reasons))
-
-        if ekf is not None:
-            print(f"EKF Jacobians     {ekf:.2e} relative (dPhi/dx, dh/dx vs differences of the RK4 step and h)")
-        print("result            " + ("ok" if ok else f"FAILED: {'; '.join(failed)}"))
-    return 0 if ok else 1
+    return CheckReport(scenario, plant, step, field, costate, ekf, failed)
 
 
 @dataclass(frozen=True)

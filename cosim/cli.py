@@ -1,7 +1,7 @@
-"""The ``cosim`` command line: one verb per module, imported only when used.
+"""The ``cosim`` command line: one verb per module of :mod:`cosim.commands`, imported only when used.
 
 Each verb's module exposes ``add_arguments(parser)`` and ``main(args) -> int``; argument
-parsing lives only here and in those two functions.
+parsing lives only here and in :mod:`cosim.commands`.
 """
 from __future__ import annotations
 
@@ -15,21 +15,21 @@ from importlib import metadata
 
 from cosim.errors import LIBRARY_ERRORS
 
-#: verb -> (module, one-line help)
+#: verb -> (its module in cosim.commands, one-line help)
 VERBS: dict[str, tuple[str, str]] = {
-    "run": ("cosim.service.launch", "run a scenario: plant, controller and recorder as zenoh processes"),
-    "plant": ("cosim.service.nodes.plant", "run the plant node alone"),
-    "controller": ("cosim.service.nodes.controller", "run the controller node alone"),
-    "record": ("cosim.service.nodes.recorder", "run the recorder node alone"),
-    "view": ("cosim.view.live", "follow a running run live in Rerun (this host or another)"),
-    "replay": ("cosim.log.replay", "open MCAP logs in the Rerun viewer (or save .rrd / PNG)"),
-    "plot": ("cosim.log.plot", "write the paper's figures as PNG from MCAP logs"),
-    "inspect": ("cosim.log.inspect", "print what an MCAP log holds"),
-    "recover": ("cosim.log.recover", "salvage an MCAP log whose writer was killed"),
-    "check": ("cosim.check", "check a scenario, its plant and its derived co-state against finite differences"),
-    "scenarios": ("cosim.scenario.catalogue", "list the shipped scenarios (or print one with --show NAME)"),
-    "sweep": ("cosim.sweep.command", "run a sweep of a scenario on Ray (local cores or a cluster)"),
-    "bench": ("cosim.bench.command", "run the benchmarks (solver, table3, ...)"),
+    "run": ("cosim.commands.run", "run a scenario: plant, controller and recorder as zenoh processes"),
+    "plant": ("cosim.commands.plant", "run the plant node alone"),
+    "controller": ("cosim.commands.controller", "run the controller node alone"),
+    "record": ("cosim.commands.record", "run the recorder node alone"),
+    "view": ("cosim.commands.view", "follow a running run live in Rerun (this host or another)"),
+    "replay": ("cosim.commands.replay", "open MCAP logs in the Rerun viewer (or save .rrd / PNG)"),
+    "plot": ("cosim.commands.plot", "write the paper's figures as PNG from MCAP logs"),
+    "inspect": ("cosim.commands.inspect", "print what an MCAP log holds"),
+    "recover": ("cosim.commands.recover", "salvage an MCAP log whose writer was killed"),
+    "check": ("cosim.commands.check", "check a scenario, its plant and its derived co-state against finite differences"),
+    "scenarios": ("cosim.commands.scenarios", "list the shipped scenarios (or print one with --show NAME)"),
+    "sweep": ("cosim.commands.sweep", "run a sweep of a scenario on Ray (local cores or a cluster)"),
+    "bench": ("cosim.commands.bench", "run the benchmarks (solver, table3, ...)"),
 }
 
 

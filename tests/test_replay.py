@@ -12,7 +12,7 @@ from synthetic_log import CENTER, RADIUS, synth, write_run
 
 from cosim.cli import main as cli
 from cosim.log.reader import read_log
-from cosim.log.replay import labels
+from cosim.view.replay import labels
 
 PER_SAMPLE = ("state", "reference", "error", "control", "costate", "solve_time", "iterations", "status",
               "phase/trajectory", "phase/state", "phase/reference_point", "phase/horizon")

@@ -1,4 +1,4 @@
-"""The benchmarks behind the README's numbers; ``cosim bench`` runs them (:mod:`.command`).
+"""The benchmarks behind the README's numbers; ``cosim bench`` runs them (:mod:`cosim.commands.bench`).
 
 - :mod:`.solver`: our PMP solver against solve_bvp and CasADi SQP, scaling, many starts;
 - :mod:`.table3`: the paper's Table 3 side by side, every run logged, Figures 2-6;

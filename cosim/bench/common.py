@@ -9,7 +9,6 @@ defaults: nothing is tuned per method.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import os
@@ -253,17 +252,6 @@ def bench_map(fn: Callable[[Any], Any], jobs: Sequence[Any], workers: int | None
 def to_json(report: Any) -> str:
     """A report dataclass as strict JSON (:mod:`cosim.jsonable`: inf as ``"inf"``, NaN as null)."""
     return jsonable.dumps(report, indent=1)
-
-
-def positive_duration(text: str) -> float:
-    """An argparse type: a positive, finite number of seconds."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}")
-    return value
 
 
 def fmt(value: float, width: int, digits: int = 3) -> str:

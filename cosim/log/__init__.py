@@ -2,6 +2,6 @@
 
 - :mod:`.writer`: :class:`~.writer.LogWriter` (the recorder's) and ``write_closed_loop`` (in process);
 - :mod:`.reader`: ``read_log`` into time-major arrays; :mod:`.regions`: forbidden regions to draw;
-- :mod:`.recover`, :mod:`.inspect`, :mod:`.replay` (Rerun), :mod:`.plot` (the paper's figures):
-  the ``cosim recover | inspect | replay | plot`` verbs.
+- :mod:`.recover`, :mod:`.inspect`, :mod:`.plot` (the paper's figures): what the
+  ``cosim recover | inspect | plot`` verbs call (replay in Rerun is :mod:`cosim.view.replay`).
 """

@@ -1,14 +1,12 @@
 """What an MCAP log holds (``cosim inspect LOG.mcap [--json]``)."""
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass, field
 from typing import Any
 
 from controller.estimator import EstimationErrors
 from controller.metrics import RunMetrics
-from cosim import jsonable
-from cosim.log.reader import RunLog, read_log
+from cosim.log.reader import RunLog
 from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD
 from cosim.scenario.render import to_toml
 from cosim.scenario.schema import READER_KEYS
@@ -142,26 +140,3 @@ def _uncertainty_lines(summary: LogSummary) -> list[str]:
             for name, rms, bias, worst, inside in zip(e.state_names, e.rms, e.bias, e.max_abs, e.within_2_sigma)
         ]
     return lines
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``cosim inspect``."""
-    parser.add_argument("log", metavar="LOG.mcap", help="a cosim MCAP log, or a sweep folder (its summary)")
-    parser.add_argument("--where", action="append", default=[], metavar="KEY=VALUE",
-                        help="of a sweep folder, only the runs where KEY=VALUE (also !=, <, >; repeatable)")
-    parser.add_argument("--json", action="store_true", help="print the summary as JSON (times in s)")
-    parser.add_argument("--given", action="store_true", help="show the scenario as given instead of as run")
-
-
-def main(args: argparse.Namespace) -> int:
-    """Run ``cosim inspect``."""
-    from cosim.sweep.select import is_sweep_folder
-
-    if is_sweep_folder(args.log):
-        from cosim.sweep.summary import inspect_sweep
-
-        print(inspect_sweep(args.log, args.where, as_json=args.json))
-        return 0
-    summary = summarize(read_log(args.log))
-    print(jsonable.dumps(summary, indent=2) if args.json else format_summary(summary, args.given))
-    return 0

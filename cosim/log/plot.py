@@ -1,4 +1,4 @@
-"""The paper's figures as PNG from MCAP logs (``cosim plot LOG.mcap [...] --out DIR``).
+"""The paper's figures as PNG from runs read from MCAP logs (``cosim plot``).
 
 - ``fig2_phase_plane.png``: the phase plane with the forbidden disk(s) and the reference
   path (Fig. 2); with several logs ``fig5_phase_plane_overlay.png`` overlays them (Fig. 5),
@@ -9,7 +9,6 @@
 """
 from __future__ import annotations
 
-import argparse
 import os
 from collections.abc import Sequence
 
@@ -22,7 +21,7 @@ from matplotlib.patches import Circle  # noqa: E402
 
 from cosim.errors import LogError  # noqa: E402
 from cosim.log.labels import run_names  # noqa: E402
-from cosim.log.reader import RunLog, read_log  # noqa: E402
+from cosim.log.reader import RunLog  # noqa: E402
 from cosim.log.regions import disks  # noqa: E402
 
 COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b")
@@ -195,21 +194,3 @@ def write_figures(runs: Sequence[RunLog], out: str | os.PathLike[str]) -> list[s
             plt.close(fig)
             paths.append(path)
     return paths
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``cosim plot``."""
-    parser.add_argument("logs", nargs="+", metavar="LOG.mcap",
-                        help="one or more cosim MCAP logs or sweep folders (overlaid)")
-    parser.add_argument("--where", action="append", default=[], metavar="KEY=VALUE",
-                        help="of a sweep folder, only the runs where KEY=VALUE (also !=, <, >; repeatable)")
-    parser.add_argument("--out", required=True, metavar="DIR", help="directory for the PNG files")
-
-
-def main(args: argparse.Namespace) -> int:
-    """Run ``cosim plot``."""
-    from cosim.sweep.select import expand_logs
-
-    for path in write_figures([read_log(p) for p in expand_logs(args.logs, args.where)], args.out):
-        print(path)
-    return 0

@@ -26,8 +26,9 @@ Where things are:
 - :mod:`.problems` - how problems are worded and located (``[controller] Ts``);
 - :mod:`.build` - the checks that need the controller's model, and the :class:`Scenario`;
 - :mod:`.scenario` - the frozen result, :meth:`Scenario.resolved`, :meth:`Scenario.with_overrides`;
-- :mod:`.overrides` - dotted keys, ``--set KEY=VALUE``; :mod:`.arguments` - the scenario on a command
-  line; :mod:`.paths` - which values are files;
+- :mod:`.resolved` - a scenario as resolved in a file, for a node in another process;
+- :mod:`.overrides` - dotted keys, ``--set KEY=VALUE``; :mod:`.paths` - which values are files;
+  :mod:`.catalogue` - the shipped scenarios' descriptions;
 - :mod:`.expressions` - the safe expressions of references and constraints.
 """
 from cosim.scenario.load import (
@@ -39,10 +40,11 @@ from cosim.scenario.load import (
     shipped_scenarios,
 )
 from cosim.scenario.overrides import format_override, parse_override
+from cosim.scenario.resolved import write_resolved
 from cosim.scenario.scenario import AuthConfig, LogConfig, ModelRef, Scenario, TLSConfig, TransportConfig
 
 __all__ = [
     "DEFAULT_SCENARIO", "AuthConfig", "LogConfig", "ModelRef", "Scenario", "TLSConfig", "TransportConfig",
     "format_override", "load_scenario", "load_source", "parse_override", "parse_scenario", "scenario_from_mapping",
-    "shipped_scenarios",
+    "shipped_scenarios", "write_resolved",
 ]

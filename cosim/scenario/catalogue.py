@@ -1,7 +1,6 @@
-"""``cosim scenarios``: the shipped scenarios, each with one line of what it shows."""
+"""The shipped scenarios, each with one line of what it shows (listed by ``cosim scenarios``)."""
 from __future__ import annotations
 
-import argparse
 import tomllib
 
 from cosim.scenario.load import load_source, shipped_scenarios
@@ -11,26 +10,3 @@ def descriptions() -> dict[str, str]:
     """Each shipped scenario's name and its ``description`` line."""
     return {name: tomllib.loads(load_source(name).read_text(encoding="utf-8")).get("description", "")
             for name in shipped_scenarios()}
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``cosim scenarios``."""
-    parser.add_argument("--show", metavar="NAME", help="print the TOML of one shipped scenario (a starting point)")
-
-
-def main(args: argparse.Namespace) -> int:
-    """List the shipped scenarios, or print one."""
-    if args.show:
-        from cosim.errors import ConfigError
-
-        file = load_source(args.show) if args.show in shipped_scenarios() else None
-        if file is None:
-            raise ConfigError(f"no shipped scenario {args.show!r}; shipped: {', '.join(shipped_scenarios())}")
-        print(file.read_text(encoding="utf-8"), end="")
-        return 0
-    entries = descriptions()
-    width = max(map(len, entries))
-    for name, description in entries.items():
-        print(f"{name:<{width}}  {description}")
-    print("\nrun one with `cosim run NAME`; copy one with `cosim scenarios --show NAME > mine.toml`")
-    return 0

@@ -4,7 +4,8 @@ One path for every entry point::
 
     text --tomllib--> document --overrides--> document --schema--> structure --build--> Scenario
 
-:func:`load_scenario` takes a shipped name or a file, :func:`parse_scenario` TOML text,
+:func:`load_scenario` takes a shipped name or a file (TOML, or a resolved scenario:
+:mod:`.resolved`), :func:`parse_scenario` TOML text,
 :func:`scenario_from_mapping` an already parsed document (e.g. :meth:`Scenario.resolved`
 read back from a log). Structural problems are reported all at once (:mod:`.schema`); the
 checks that need the model run only on a valid structure (:mod:`.build`).
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from cosim.errors import ConfigError
+from cosim.scenario import resolved
 from cosim.scenario.build import build_scenario
 from cosim.scenario.overrides import apply_overrides, override_items
 from cosim.scenario.scenario import Scenario
@@ -51,7 +53,8 @@ def load_scenario(source: str | Path | None = None, overrides: Mapping[str, Any]
     ----------
     source : str, Path or None
         A TOML file; or the name of a shipped scenario (``"paper_literal"``); ``None`` is
-        the paper's example (``"paper"``).
+        the paper's example (``"paper"``); or a scenario as resolved, a ``.json`` file of
+        :func:`cosim.scenario.resolved.write_resolved` (the keep-out rule is not run again).
     overrides : mapping of str to value, optional
         Dotted keys into the document, applied before validation, e.g.
         ``{"run.duration": 1.0, "controller.penalty.0.a": 1e4, "plant": "fmu:lv.fmu"}``
@@ -76,6 +79,8 @@ def load_scenario(source: str | Path | None = None, overrides: Mapping[str, Any]
         text = file.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"cannot read scenario {str(file)!r}: {exc}") from exc
+    if not shipped and file.suffix == resolved.SUFFIX:
+        return resolved.read_resolved(text, str(file.resolve()), overrides)
     return _parse(text, file.resolve().parent, file.stem, str(source) if shipped else str(file.resolve()), overrides)
 
 

@@ -12,7 +12,8 @@ Where things are:
 - :mod:`.engine` - Ray (local or a cluster), tasks, retries, cancellation: the only Ray import;
 - :mod:`.driver` - the sweep folder, the rows and logs coming back, ``--resume``;
 - :mod:`.results` - the table (pyarrow); :mod:`.select` - choosing rows (``--where``);
-- :mod:`.progress` - the bar (rich); :mod:`.summary` - the end summary; :mod:`.command` - the CLI verb.
+- :mod:`.progress` - the bar (rich); :mod:`.summary` - the end summary (``cosim sweep`` is
+  :mod:`cosim.commands.sweep`).
 
 :func:`parallel_map` runs any importable function over items on the same engine (the
 benchmarks' private loops use it).

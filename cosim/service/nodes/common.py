@@ -1,7 +1,6 @@
-"""What the three nodes share: their configuration, their result, the command line, signals."""
+"""What the three nodes share: their configuration, their result, their life around the loop, signals."""
 from __future__ import annotations
 
-import argparse
 import gc
 import json
 import os
@@ -10,13 +9,11 @@ import sys
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import FrameType
 
 from cosim import jsonable
 from cosim.errors import PeerLostError, TransportError, WaitTimeout
 from cosim.scenario import Scenario
-from cosim.scenario.arguments import add_scenario_arguments, scenario_from_args
 from cosim.service.cpus import pin_node, realtime_scheduling
 from cosim.service.transport import NODES, SLEEP_S, SPIN_S, NodeSession
 
@@ -274,34 +271,6 @@ def start_barrier(session: NodeSession, config: NodeConfig) -> float:
 
     return session.start_barrier(config.start_timeout_s, report=awaiting, report_every_s=AWAIT_REPORT_S,
                                  poll=check_stop)
-
-
-def add_arguments(parser: argparse.ArgumentParser, *, optional_recorder: bool = True) -> None:
-    """The arguments of a node verb: the scenario, the run id and the zenoh endpoints."""
-    add_scenario_arguments(parser)
-    parser.add_argument("--run-id", required=True, help="the run's id (same for every node of the run)")
-    parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                        help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; default: the "
-                             "scenario's, else loopback with a free port)")
-    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                        help="zenoh endpoint of a peer, e.g. tcp/10.0.0.2:7447 (repeatable)")
-    parser.add_argument("--wait-for-viewer", action="store_true",
-                        help="the start barrier also waits for a live viewer (cosim view --from-start); "
-                             "its loss still ends nothing")
-    parser.add_argument("--pin", action="store_true",
-                        help="once started, compute on the CPUs cosim run gives this node (on two CPUs: the "
-                             "plant and the controller share the first, the recorder gets the second)")
-    if optional_recorder:
-        parser.add_argument("--without", action="append", default=[], choices=("recorder",),
-                            help="run without this node (no log)")
-
-
-def config_from_args(args: argparse.Namespace, log_path: str | Path | None = None) -> NodeConfig:
-    """The node's configuration from its command line."""
-    scenario = scenario_from_args(args, log_path)
-    peers = tuple(p for p in NODES if p not in getattr(args, "without", ()))
-    watchers = ("viewer",) if args.wait_for_viewer else ()
-    return NodeConfig(scenario, args.run_id, tuple(args.listen), tuple(args.connect), peers, watchers, args.pin)
 
 
 def report(result: NodeResult) -> int:

@@ -19,7 +19,6 @@ that fell behind once catches up at the next solve instead of staying behind.
 """
 from __future__ import annotations
 
-import argparse
 import logging
 import sys
 import time
@@ -155,20 +154,11 @@ def _newer_state_queued(session, queued: deque) -> bool:
     return any(received.message_type == "PlantState" for received in queued)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``cosim controller``."""
-    common.add_arguments(parser)
-
-
-def main(args: argparse.Namespace) -> int:
-    """``cosim controller``: run the controller node; exit status 0 if the run completed."""
+def enter_process() -> None:
+    """Make this process the controller node's (``cosim controller``, or forked by ``cosim run``):
+    SIGTERM ends it as Ctrl-C does, and it says on stderr when the solver is compiled (a
+    problem's first run), as its peers wait meanwhile."""
     common.stop_on_sigterm()
-    _tell_when_compiling()
-    return common.report(run(common.config_from_args(args)))
-
-
-def _tell_when_compiling() -> None:
-    """Print on stderr when the solver is compiled (a problem's first run): its peers wait meanwhile."""
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter(f"cosim {NAME}: %(message)s"))
     log = logging.getLogger("controller.compiled")

@@ -8,7 +8,6 @@ is held, and the miss is counted and flagged in the next ``PlantState`` (``deadl
 """
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
@@ -236,12 +235,7 @@ def _sleep_until(tick_ns: int, spin_ns: int) -> None:
         pass
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``cosim plant``."""
-    common.add_arguments(parser)
-
-
-def main(args: argparse.Namespace) -> int:
-    """``cosim plant``: run the plant node; exit status 0 if the run completed."""
+def enter_process() -> None:
+    """Make this process the plant node's (``cosim plant``, or forked by ``cosim run``): SIGINT
+    and SIGTERM stop it at the loop's next safe point, so its end-of-run is always sent."""
     common.stop_at_safe_points()
-    return common.report(run(common.config_from_args(args)))

@@ -12,7 +12,6 @@ progress lines on stdout feed ``cosim run``'s progress bar.
 """
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from collections import Counter, deque
@@ -250,14 +249,7 @@ def _print_progress(stats: _Stats, Ts: float, wall_s: float) -> None:
     print(PROGRESS_PREFIX + jsonable.dumps(stats.progress(Ts, wall_s)), file=sys.stdout, flush=True)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``cosim record``."""
-    common.add_arguments(parser, optional_recorder=False)
-    parser.add_argument("--log", default=None, metavar="PATH", help="MCAP file to write (default: logs/<run-id>.mcap)")
-    parser.add_argument("--progress", action="store_true", help="print progress lines (JSON) on stdout")
-
-
-def main(args: argparse.Namespace) -> int:
-    """``cosim record``: run the recorder node; exit status 0 if the run completed and the log is whole."""
+def enter_process() -> None:
+    """Make this process the recorder node's (``cosim record``, or forked by ``cosim run``):
+    SIGTERM ends it as Ctrl-C does, with the file finished."""
     common.stop_on_sigterm()
-    return common.report(run(common.config_from_args(args, log_path=args.log), progress=args.progress))

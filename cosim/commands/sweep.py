@@ -2,7 +2,7 @@
 
 The sweep file and every run's scenario are validated before Ray starts (a problem: one line
 per problem, exit status 2, nothing started). Then the progress bar, and at the end the
-summary (:mod:`.summary`). Ctrl-C stops the workers, keeps every finished row and log, and
+summary (:mod:`cosim.sweep.summary`). Ctrl-C stops the workers, keeps every finished row and log, and
 prints the command that finishes the sweep (exit status 130).
 """
 from __future__ import annotations
@@ -12,18 +12,8 @@ import json
 import sys
 from pathlib import Path
 
+from cosim.commands._arguments import positive_int
 from cosim.errors import ConfigError
-
-
-def positive_int(text: str) -> int:
-    """An argparse type: a whole number >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

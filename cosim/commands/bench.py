@@ -6,8 +6,8 @@ import math
 import os
 from pathlib import Path
 
-from cosim.bench.common import positive_duration, to_json
-from cosim.sweep.command import positive_int
+from cosim.bench.common import to_json
+from cosim.commands._arguments import positive_duration, positive_int
 
 
 def _write_json(path: str | None, text: str) -> None:
