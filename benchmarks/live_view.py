@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.scenario import load_scenario
+from cosim.scenario import load_scenario, write_resolved
 from cosim.service.launch import new_run_id, node_commands
 from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
 from cosim.service.transport import free_port
@@ -49,7 +49,7 @@ def run_once(duration: float, folder: Path, grpc_url: str | None) -> tuple[float
     ports: dict[str, int] = {}
     while len(set(ports.values())) < 3:
         ports = {node: free_port() for node in ("plant", "controller", "recorder")}
-    scenario = load_scenario(None, {"run.duration": duration})
+    scenario = write_resolved(load_scenario(None, {"run.duration": duration}), folder / f"{run_id}.json")
     commands = node_commands(scenario, run_id, folder / f"{run_id}.mcap", ports, wait_for_viewer=grpc_url is not None,
                              pin=True)
     if grpc_url is not None:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.scenario import load_scenario
+from cosim.scenario import load_scenario, write_resolved
 from cosim.service.launch import new_run_id, node_commands
 from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
 from cosim.service.transport import free_port
@@ -36,8 +36,8 @@ def run_once(duration: float, folder: Path, logging: bool) -> tuple[float, float
     ports: dict[str, int] = {}
     while len(set(ports.values())) < 3:
         ports = {node: free_port() for node in ("plant", "controller", "recorder")}
-    commands = node_commands(load_scenario("paper", {"run.duration": duration}), run_id, folder / f"{run_id}.mcap", ports,
-                             pin=True)
+    scenario = write_resolved(load_scenario("paper", {"run.duration": duration}), folder / f"{run_id}.json")
+    commands = node_commands(scenario, run_id, folder / f"{run_id}.mcap", ports, pin=True)
     if not logging:
         del commands["recorder"]
         for command in commands.values():

@@ -28,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.scenario import load_scenario
+from cosim.scenario import load_scenario, write_resolved
+from cosim.commands.record import PROGRESS_PREFIX
 from cosim.service.launch import node_commands
 from cosim.service.nodes.common import RESULT_PREFIX
-from cosim.service.nodes.recorder import PROGRESS_PREFIX
 from cosim.service.transport import free_port
 
 NODES = ("plant", "controller", "recorder")
@@ -58,7 +58,8 @@ def soak(samples: int, keep: Path | None) -> str:
     run_id = "soak" + os.urandom(3).hex()
     folder = keep or Path(tempfile.mkdtemp(prefix="cosim-soak-"))
     log = folder / f"{run_id}.mcap"
-    commands = node_commands(load_scenario("stabilisation", {"run.duration": duration}), run_id, log, ports)
+    scenario = write_resolved(load_scenario("stabilisation", {"run.duration": duration}), folder / f"{run_id}.json")
+    commands = node_commands(scenario, run_id, log, ports)
     load_start = os.getloadavg()
     started = time.monotonic()
     procs = {n: subprocess.Popen(c, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True) for n, c in commands.items()}

@@ -25,7 +25,7 @@ from controller.closed_loop import simulate
 from cosim import messages
 from cosim.errors import MessageError
 from cosim.log.reader import read_log
-from cosim.scenario import load_scenario
+from cosim.scenario import load_scenario, write_resolved
 from cosim.service.cpus import node_cpus
 from cosim.service.launch import node_commands
 from cosim.service.logbatch import MAX_BATCH_BYTES, LogBatcher
@@ -382,7 +382,7 @@ def test_kill_9_of_the_controller_loses_at_most_one_chunk_and_the_log_reads(tmp_
     run_id, log = "k" + secrets.token_hex(3), tmp_path / "run.mcap"
     scenario = load_scenario(None, {"run.duration": 60})
     procs = {n: subprocess.Popen(c, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for n, c in node_commands(scenario, run_id, log, ports).items()}
+             for n, c in node_commands(write_resolved(scenario, tmp_path / "scenario.json"), run_id, log, ports).items()}
     try:
         for line in procs["recorder"].stdout:
             if line.startswith("cosim-progress ") and json.loads(line.split(" ", 1)[1])["k"] >= 350:

@@ -27,7 +27,7 @@ from cosim import messages
 from cosim.errors import LogError, TruncatedLogError
 from cosim.log.reader import read_log
 from cosim.log.recover import recover
-from cosim.scenario import load_scenario
+from cosim.scenario import load_scenario, write_resolved
 from cosim.service.launch import node_commands
 from cosim.service.transport import free_port
 from plants.spec import open_plant
@@ -53,7 +53,7 @@ def _start_nodes(tmp_path: Path, scenario_arg: str | None = None, overrides: dic
     run_id = "fault" + os.urandom(3).hex()
     log = tmp_path / "run.mcap"
     scenario = load_scenario(scenario_arg, {"run.duration": 60} if overrides is None else overrides)
-    commands = node_commands(scenario, run_id, log, ports)
+    commands = node_commands(write_resolved(scenario, tmp_path / "scenario.json"), run_id, log, ports)
     procs = {
         node: subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for node, cmd in commands.items()

@@ -16,7 +16,8 @@ from controller import make_controller
 from controller.closed_loop import simulate
 from cosim.cli import main as cli
 from cosim.log.reader import read_log
-from cosim.scenario import load_scenario
+from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD
+from cosim.scenario import DEFAULT_SCENARIO, load_scenario, load_source, parse_scenario, write_resolved
 from cosim.service.launch import node_commands
 from cosim.service.transport import free_port
 from plants.spec import open_plant
@@ -91,7 +92,8 @@ def test_kill_9_of_the_controller_stops_the_others(tmp_path):
     ports = {node: free_port() for node in ("plant", "controller", "recorder")}
     run_id = "kill" + os.urandom(3).hex()
     log = tmp_path / "killed.mcap"
-    commands = node_commands(load_scenario(None, {"run.duration": 60}), run_id, log, ports)
+    commands = node_commands(write_resolved(load_scenario(None, {"run.duration": 60}), tmp_path / "scenario.json"), run_id, log,
+                             ports)
     procs = {
         node: subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for node, cmd in commands.items()
@@ -126,6 +128,16 @@ def test_kill_9_of_the_controller_stops_the_others(tmp_path):
                    scenario.x0, scenario.duration, scenario.Ts)
     assert np.array_equal(run.x[: n], ref.x[: n]) and np.array_equal(run.u[:n], ref.u[:n])
 
+
+def test_a_scenario_parsed_from_text_runs_over_zenoh_as_in_process_bit_for_bit(tmp_path, reference):
+    # Nodes in new interpreters (no fork): they load the scenario as resolved from a file.
+    text = load_source(DEFAULT_SCENARIO).read_text(encoding="utf-8")
+    scenario = parse_scenario(text, base_dir=tmp_path, name="from_text", overrides={"run.duration": DURATION})
+    summary = cosim.run(scenario, log=tmp_path / "run.mcap", progress=False, fork=False)
+    assert summary.ok, summary.reason
+    _check_log(summary.log, reference)
+    metadata = read_log(summary.log).metadata
+    assert metadata[RUN_RECORD]["scenario"] == "from_text" and metadata[SCENARIO_RECORD]["toml"] == text
 
 def test_a_real_time_summary_counts_every_state_as_solved_or_skipped(tmp_path):
     # At Ts = 1 ms on a loaded machine the controller often finds a newer state queued; whether

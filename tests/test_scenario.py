@@ -24,6 +24,7 @@ from cosim.scenario import (
     parse_scenario,
     scenario_from_mapping,
     shipped_scenarios,
+    write_resolved,
 )
 from plants.fmu import build_fmu
 from plants.lotka_volterra import LotkaVolterra
@@ -139,6 +140,31 @@ def test_each_shipped_scenario_loads_and_round_trips(name):
     again = scenario_from_mapping(json.loads(json.dumps(resolved)), base_dir=Path("/elsewhere"), name=name)
     assert again.resolved() == resolved
 
+
+
+@pytest.mark.parametrize("name", shipped_scenarios())
+def test_a_resolved_scenario_file_loads_back_as_the_same_scenario_without_the_keep_out_rule(name, tmp_path, monkeypatch):
+    import cosim.scenario.build as build
+
+    s = load_scenario(name)
+    calls = []
+    choose = build.choose
+    monkeypatch.setattr(build, "choose", lambda *args, **kwargs: calls.append(args) or choose(*args, **kwargs))
+    again = load_scenario(write_resolved(s, tmp_path / "resolved.json"))
+    assert again.resolved() == s.resolved()
+    assert (again.name, again.source_text, again.base_dir) == (s.name, s.source_text, s.base_dir.resolve())
+    assert again.problem.penalties == s.problem.penalties and again.solver == s.solver
+    assert calls == []  # the choices came from the chosen tables
+    fresh = load_scenario(name)  # the rule does run on a scenario as given, when it holds a keep-out constraint
+    assert len(calls) == (1 if fresh.constraints else 0)
+
+
+def test_a_resolved_scenario_file_is_refused_with_one_line_when_it_is_not_one(tmp_path):
+    (tmp_path / "other.json").write_text('{"name": "x"}')
+    with pytest.raises(ConfigError, match="is no resolved scenario"):
+        load_scenario(tmp_path / "other.json")
+    with pytest.raises(ConfigError, match=r"a resolved scenario is a \.json file"):
+        write_resolved(load_scenario("paper"), tmp_path / "paper.toml")
 
 def test_the_shipped_set():
     assert {"paper", "paper_literal", "paper_unconstrained", "paper_literal_unconstrained", "stabilisation"} <= set(

@@ -21,7 +21,7 @@ import psutil
 import pytest
 
 from cosim.log.reader import read_log
-from cosim.scenario import AuthConfig, TLSConfig, TransportConfig, load_scenario
+from cosim.scenario import AuthConfig, TLSConfig, TransportConfig, load_scenario, write_resolved
 from cosim.service.launch import node_commands
 from cosim.service.transport import NodeSession, free_port
 
@@ -250,7 +250,8 @@ def test_a_run_over_tls_with_authentication_works_end_to_end(tmp_path, creds):
         ports = {node: free_port() for node in ("plant", "controller", "recorder")}
     run_id = "sec" + os.urandom(3).hex()
     log = tmp_path / "secure.mcap"
-    commands = node_commands(load_scenario(scenario, {"run.duration": 0.1}), run_id, log, ports)
+    resolved = write_resolved(load_scenario(scenario, {"run.duration": 0.1}), tmp_path / "resolved.json")
+    commands = node_commands(resolved, run_id, log, ports)
     commands = {n: [a.replace("tcp/127.0.0.1", "tls/127.0.0.1") for a in c] for n, c in commands.items()}
     assert all(any(a.startswith("tls/") for a in c) for c in commands.values())
     procs = {n: subprocess.Popen(c, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -15,10 +15,11 @@ from cosim.log.reader import read_log
 
 _RUN = """
 import json, sys
-from cosim.scenario import load_scenario
+from cosim.scenario import load_source, parse_scenario
 from cosim.service.launch import run
-summary = run(load_scenario("paper_keepout", {"run.duration": 0.3}), log=sys.argv[1], progress=False,
-              fork={"fork": True, "spawn": False}[sys.argv[2]])
+text = load_source("paper_keepout").read_text()  # a scenario from text: passed as is to a fork, resolved to a file else
+scenario = parse_scenario(text, base_dir=".", name="paper_keepout", overrides={"run.duration": 0.3})
+summary = run(scenario, log=sys.argv[1], progress=False, fork={"fork": True, "spawn": False}[sys.argv[2]])
 print(json.dumps({"ok": summary.ok, "samples": summary.metrics.samples}))
 """
 
@@ -75,10 +76,13 @@ def test_no_fork_beside_a_python_thread_or_zenohs_runtime():
 
 
 _FORKED = """
-import signal, time
+from cosim.scenario import load_scenario
+from cosim.service.nodes.common import NodeConfig
+from cosim.service.nodes.entry import node_process
 from cosim.service.spawn import ForkedNode
-bad = ForkedNode(["plant", "no_such_scenario", "--run-id", "x"])
-waiting = ForkedNode(["plant", "paper", "--run-id", "alone"])
+scenario = load_scenario("paper")
+bad = ForkedNode("plant", lambda reports: node_process("plant", NodeConfig(scenario, "no good"), reports))
+waiting = ForkedNode("plant", lambda reports: node_process("plant", NodeConfig(scenario, "alone"), reports))
 next(line for line in waiting.stderr if "waiting for the" in line)
 waiting.terminate()
 print(bad.wait(timeout=300), bad.stderr.read().strip().splitlines()[-1])
@@ -91,6 +95,6 @@ def test_a_forked_node_reports_its_exit_status_and_stderr_as_a_process_would():
     lines = out.stdout.strip().splitlines()
     assert len(lines) == 2, out.stderr[-2000:]
     status, message = lines[0].split(" ", 1)
-    assert status == "2" and message.startswith("cosim plant: error:") and "no_such_scenario" in message
+    assert status == "2" and message.startswith("cosim plant: error: run id must be") and "'no good'" in message
     # SIGTERM at the barrier: the node stops as a plant does on SIGTERM, with the status of an interrupt.
     assert lines[1] == "130 130", lines[1]

@@ -25,7 +25,7 @@ from controller import make_controller
 from controller.closed_loop import simulate
 from cosim.cli import main as cli
 from cosim.log.reader import from_messages, iter_decoded, read_log
-from cosim.scenario import load_scenario
+from cosim.scenario import load_scenario, write_resolved
 from cosim.service.launch import node_commands
 from cosim.service.transport import free_port
 from cosim.view.series import RunSeries, new_recording
@@ -122,7 +122,8 @@ def _start_run(tmp_path, duration: float, wait_for_viewer: bool, run_id: str, pr
                host: str = "127.0.0.1") -> tuple[dict[str, _Proc], dict[str, int]]:
     """The three node processes of a run on ``host``, as ``cosim run`` starts them."""
     ports = {node: free_port() for node in ("plant", "controller", "recorder")}
-    commands = node_commands(_scenario(duration), run_id, tmp_path / "run.mcap", ports, wait_for_viewer)
+    scenario = write_resolved(_scenario(duration), tmp_path / "scenario.json")
+    commands = node_commands(scenario, run_id, tmp_path / "run.mcap", ports, wait_for_viewer)
     procs = {}
     for node, command in commands.items():
         command = [c.replace("127.0.0.1", host) if c.startswith("tcp/") else c for c in command]

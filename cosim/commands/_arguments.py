@@ -8,6 +8,7 @@ from pathlib import Path
 
 from cosim.scenario import Scenario, load_scenario, parse_override
 from cosim.service.nodes.common import NodeConfig
+from cosim.service.reports import ReportWriter
 from cosim.service.transport import NODES
 
 
@@ -50,6 +51,9 @@ def add_node_arguments(parser: argparse.ArgumentParser, *, optional_recorder: bo
     parser.add_argument("--pin", action="store_true",
                         help="once started, compute on the CPUs cosim run gives this node (on two CPUs: the "
                              "plant and the controller share the first, the recorder gets the second)")
+    parser.add_argument("--report-fd", type=int, default=None, metavar="FD",
+                        help="report the result (and the recorder's progress) as JSON lines on this open file "
+                             "descriptor instead of the result line on stdout (how cosim run hears from its nodes)")
     if optional_recorder:
         parser.add_argument("--without", action="append", default=[], choices=("recorder",),
                             help="run without this node (no log)")
@@ -61,6 +65,11 @@ def config_from_args(args: argparse.Namespace, log_path: str | Path | None = Non
     peers = tuple(p for p in NODES if p not in getattr(args, "without", ()))
     watchers = ("viewer",) if args.wait_for_viewer else ()
     return NodeConfig(scenario, args.run_id, tuple(args.listen), tuple(args.connect), peers, watchers, args.pin)
+
+
+def reports_from_args(args: argparse.Namespace) -> ReportWriter | None:
+    """Where a node verb reports to (``--report-fd``), None for its result line on stdout."""
+    return None if args.report_fd is None else ReportWriter(args.report_fd)
 
 
 def positive_int(text: str) -> int:

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import argparse
 
-from cosim.commands._arguments import add_node_arguments, config_from_args
-from cosim.service.nodes import common, plant
+from cosim.commands._arguments import add_node_arguments, config_from_args, reports_from_args
+from cosim.service.nodes.entry import node_process
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -14,5 +14,4 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """``cosim plant``: run the plant node; exit status 0 if the run completed."""
-    plant.enter_process()
-    return common.report(plant.run(config_from_args(args)))
+    return node_process("plant", config_from_args(args), reports_from_args(args))

@@ -2,9 +2,14 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Mapping
 
-from cosim.commands._arguments import add_node_arguments, config_from_args
-from cosim.service.nodes import common, recorder
+from cosim import jsonable
+from cosim.commands._arguments import add_node_arguments, config_from_args, reports_from_args
+from cosim.service.nodes.entry import node_process
+
+#: Prefix of a progress line on stdout (``--progress``; JSON follows).
+PROGRESS_PREFIX = "cosim-progress "
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -16,5 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """``cosim record``: run the recorder node; exit status 0 if the run completed and the log is whole."""
-    recorder.enter_process()
-    return common.report(recorder.run(config_from_args(args, log_path=args.log), progress=args.progress))
+    config = config_from_args(args, log_path=args.log)
+    return node_process("recorder", config, reports_from_args(args), progress=_print_progress if args.progress else None)
+
+
+def _print_progress(values: Mapping[str, float]) -> None:
+    print(PROGRESS_PREFIX + jsonable.dumps(values), flush=True)

@@ -1,8 +1,10 @@
 """How ``cosim run`` starts a node: forked from itself when that is safe, else a new interpreter.
 
-Either way the node runs ``cosim.cli.main`` with the command line a user would type
-(:func:`cosim.service.launch.node_commands`), gets its own process group, dies with
-``cosim run`` (``PR_SET_PDEATHSIG``) and talks through pipes on stdout and stderr. A fork
+A forked node calls the node's entry with the Scenario object (no command line); a new
+interpreter runs ``cosim <verb>`` on the scenario as resolved, in a file
+(:func:`cosim.service.launch.node_commands`). Either way the node gets its own process group,
+dies with ``cosim run`` (``PR_SET_PDEATHSIG``), talks through pipes on stdout and stderr and
+reports its progress and result on a third (:mod:`cosim.service.reports`). A fork
 skips what a new interpreter spends before its start barrier: Python's start and the imports
 (numpy, pydantic, zenoh, CasADi's runtime, SciPy's integrators for the plant), 1-2.5 s of CPU
 per node on a shared 2-core machine, where ``cosim run`` has them loaded already.
@@ -18,7 +20,6 @@ from __future__ import annotations
 
 import ctypes
 import gc
-import importlib
 import os
 import signal
 import subprocess
@@ -26,8 +27,12 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO
+
+from cosim.errors import LIBRARY_ERRORS
+from cosim.service.reports import ReportWriter
 
 
 def _named_threads() -> list[str] | None:
@@ -65,22 +70,24 @@ def die_with_parent() -> None:
 class ForkedNode:
     """A node forked from this process, with the part of :class:`subprocess.Popen` that
     ``cosim run`` uses (``pid``, ``stdout``, ``stderr``, ``returncode``, ``poll``, ``wait``,
-    ``send_signal``, ``terminate``, ``kill``).
+    ``send_signal``, ``terminate``, ``kill``) and its ``reports`` (:mod:`cosim.service.reports`).
 
     Parameters
     ----------
-    argv : list of str
-        The node's arguments to ``cosim.cli.main`` (``["plant", "paper", "--run-id", ...]``).
+    name : str
+        The node's verb (``"plant"``, ``"controller"``, ``"record"``): its process name and
+        the prefix of its error lines.
+    main : callable
+        Called in the child with the child's :class:`~cosim.service.reports.ReportWriter`;
+        returns the exit status (e.g. :func:`cosim.service.nodes.entry.node_process`).
     """
 
-    def __init__(self, argv: list[str]) -> None:
-        from cosim.cli import VERBS
-
-        importlib.import_module(VERBS[argv[0]][0])  # the node's module, imported once here for every fork
-        self.args = argv
+    def __init__(self, name: str, main: Callable[[ReportWriter], int]) -> None:
+        self.args = [name]
         self.returncode: int | None = None
         out_r, out_w = os.pipe()
         err_r, err_w = os.pipe()
+        rep_r, rep_w = os.pipe()
         sys.stdout.flush()
         sys.stderr.flush()
         gc.freeze()  # the parent's objects stay shared with the child, not copied by its collections
@@ -88,19 +95,20 @@ class ForkedNode:
             pid = os.fork()
         except OSError:  # no process left (EAGAIN) or no memory: nothing started, nothing kept
             gc.unfreeze()
-            for fd in (out_r, out_w, err_r, err_w):
+            for fd in (out_r, out_w, err_r, err_w, rep_r, rep_w):
                 os.close(fd)
             raise
         if pid == 0:  # pragma: no cover - the child; it never returns
-            os.close(out_r)
-            os.close(err_r)
-            _child(argv, out_w, err_w)
+            for fd in (out_r, err_r, rep_r):
+                os.close(fd)
+            _child(name, main, out_w, err_w, rep_w)
         gc.unfreeze()
-        os.close(out_w)
-        os.close(err_w)
+        for fd in (out_w, err_w, rep_w):
+            os.close(fd)
         self.pid = pid
         self.stdout: IO[str] = os.fdopen(out_r, "r", buffering=1, encoding="utf-8", errors="replace")
         self.stderr: IO[str] = os.fdopen(err_r, "r", buffering=1, encoding="utf-8", errors="replace")
+        self.reports: IO[str] = os.fdopen(rep_r, "r", buffering=1, encoding="utf-8")
 
     def poll(self) -> int | None:
         """The exit status (negative: killed by that signal), None while it runs."""
@@ -135,13 +143,14 @@ class ForkedNode:
         self.send_signal(signal.SIGKILL)
 
 
-def _child(argv: list[str], out_fd: int, err_fd: int) -> None:
-    """The forked node: the state of a fresh ``python -m cosim.cli`` process, then its main."""
+def _child(name: str, main: Callable[[ReportWriter], int], out_fd: int, err_fd: int, report_fd: int) -> None:
+    """The forked node: the state of a fresh ``cosim <verb>`` process, then ``main``; errors
+    end it as :func:`cosim.cli.main` ends a verb (status 2 with one line, 130 on an interrupt)."""
     code = 1
     try:
         os.setpgid(0, 0)
         die_with_parent()
-        Path("/proc/self/comm").write_text(f"cosim-{argv[0]}"[:15])  # what ps -o comm and top show
+        Path("/proc/self/comm").write_text(f"cosim-{name}"[:15])  # what ps -o comm and top show
         for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGPIPE):
             signal.signal(sig, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -154,10 +163,15 @@ def _child(argv: list[str], out_fd: int, err_fd: int) -> None:
         sys.stdin = open(0, closefd=False)  # noqa: SIM115 - the process's own streams, open until it exits
         sys.stdout = open(1, "w", buffering=1, closefd=False)  # noqa: SIM115
         sys.stderr = open(2, "w", buffering=1, errors="backslashreplace", closefd=False)  # noqa: SIM115
-        sys.argv = ["cosim", *argv]
-        from cosim import cli
-
-        code = cli.main(argv)
+        sys.argv = ["cosim", name]
+        try:
+            code = main(ReportWriter(report_fd))
+        except LIBRARY_ERRORS as exc:
+            print(f"cosim {name}: error: {exc}", file=sys.stderr)
+            code = 2
+        except KeyboardInterrupt:
+            print(f"cosim {name}: interrupted", file=sys.stderr)
+            code = 130
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else 1
     except BaseException:  # noqa: BLE001 - a child prints what killed it, as an interpreter would
@@ -170,25 +184,13 @@ def _child(argv: list[str], out_fd: int, err_fd: int) -> None:
             os._exit(code)
 
 
-def start_node(command: list[str], *, fork: bool | None = None) -> subprocess.Popen[str] | ForkedNode:
-    """Start the node ``command`` (``[python, "-m", "cosim.cli", verb, ...]``).
-
-    Parameters
-    ----------
-    command : list of str
-        From :func:`cosim.service.launch.node_commands`.
-    fork : bool, optional
-        Fork (True), a new interpreter (False); default: fork when :func:`can_fork`.
-    """
-    if fork is None:
-        fork = can_fork()
-    if fork:
-        if command[1:3] != ["-m", "cosim.cli"]:
-            raise ValueError(f"only a cosim node can be forked, not {command}")
-        return ForkedNode(command[3:])
+def start_process(command: list[str], report_fd: int | None = None) -> subprocess.Popen[str]:
+    """Start ``command`` (``[python, "-m", "cosim.cli", verb, ...]``) in a new interpreter, as
+    :class:`ForkedNode` starts a node: own process group, dying with this process, pipes on
+    stdout and stderr; ``report_fd`` (the write end of its report pipe) is passed on to it."""
     return subprocess.Popen(
         command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True, bufsize=1, preexec_fn=die_with_parent,
+        text=True, bufsize=1, preexec_fn=die_with_parent, pass_fds=() if report_fd is None else (report_fd,),
         # Own process group (Ctrl-C reaches only `cosim run`, which stops the nodes in
         # order) but the same session: a new session is a new scheduler autogroup, across
         # which the waiting nodes' sched_yield does not hand the CPU to a working peer.

@@ -7,17 +7,19 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from types import FrameType
 
 from cosim import jsonable
-from cosim.errors import PeerLostError, TransportError, WaitTimeout
+from cosim.errors import CosimError, PeerLostError, TransportError, WaitTimeout
 from cosim.scenario import Scenario
 from cosim.service.cpus import pin_node, realtime_scheduling
 from cosim.service.transport import NODES, SLEEP_S, SPIN_S, NodeSession
 
-#: Prefix of the one line of JSON a node prints on stdout when it ends (read by ``cosim run``).
+#: Prefix of the one line of JSON a node started by hand prints on stdout when it ends (``cosim
+#: run`` reads its nodes' results on a pipe of their own instead: :mod:`cosim.service.reports`).
 RESULT_PREFIX = "cosim-node-result "
 #: How long a node that has finished waits for the others to leave [s].
 LINGER_S = 2.0
@@ -276,10 +278,117 @@ def start_barrier(session: NodeSession, config: NodeConfig) -> float:
 def report(result: NodeResult) -> int:
     """Print the result line on stdout (and the reason on stderr if it failed); the exit status."""
     print(RESULT_PREFIX + result.to_json(), flush=True)
+    return report_failure(result)
+
+
+def report_failure(result: NodeResult) -> int:
+    """Print the reason on stderr if the node failed; the exit status (0 if the run completed)."""
     if not result.ok:
         print(f"cosim {result.node}: {result.message}", file=sys.stderr, flush=True)
     return 0 if result.ok else 1
 
+
+
+@dataclass(frozen=True)
+class Ending:
+    """How a node's loop ended: an end code (a key of :data:`END_CODES`), the reason in words
+    and, with ``"ended_by_peer"``, the node whose end-of-run ended it."""
+
+    code: str
+    reason: str
+    origin: str = ""
+
+    @property
+    def ok(self) -> bool:
+        """True if the run completed."""
+        return self.code == "completed"
+
+
+class NodeLoop:
+    """A node's part of a run inside its life (:func:`node_life`); each node fills in the hooks.
+
+    Attributes
+    ----------
+    name : str
+        The node's name (:data:`cosim.service.transport.NODES`).
+    subscribe : tuple of str
+        The message types it receives.
+    settles : bool
+        Whether the collector is frozen around its loop (and, in real time, the node is in
+        the real-time class): :func:`settle`.
+    linger_for : tuple of str
+        The peers it waits for to leave after its end (:data:`LINGER_S`, 1 s after a failure).
+    """
+
+    name: str = ""
+    subscribe: tuple[str, ...] = ()
+    settles: bool = True
+    linger_for: tuple[str, ...] = ()
+
+    def __init__(self, config: NodeConfig) -> None:
+        self.config = config
+
+    def open(self, session: NodeSession) -> None:
+        """With the session open, before the start barrier: declare the publishers."""
+
+    def loop(self, session: NodeSession, realtime_class: bool) -> Ending:
+        """The run, from the start barrier to its end (``realtime_class``: :func:`settle`'s answer)."""
+        raise NotImplementedError
+
+    def failed(self, exc: Exception) -> Ending | None:
+        """The ending for an exception of the loop that is this node's own (None: not one, it propagates).
+
+        Transport failures and a stop request (KeyboardInterrupt) are every node's: :func:`node_life`.
+        """
+        return None
+
+    def end(self, session: NodeSession, ending: Ending) -> Ending:
+        """After the loop, the session still open: tell the peers (end-of-run, the last log batch);
+        the ending as it stands now. A :class:`~cosim.errors.CosimError` here means the peers are gone."""
+        return ending
+
+    def result(self, ending: Ending, wall_s: float) -> NodeResult:
+        """The node's result (``wall_s``: from the start barrier to the end [s])."""
+        raise NotImplementedError
+
+
+def node_life(node: NodeLoop) -> NodeResult:
+    """The life of a node around its loop, the same for every node: open the session, declare
+    the publishers, settle, the start barrier, the loop, unsettle, the end (end-of-run,
+    linger), the result. Never raises for a failure of the run once the loop has started.
+
+    Raises
+    ------
+    TransportError, KeyboardInterrupt
+        Before the loop: the session cannot be opened, the peers did not come, a stop request.
+    """
+    config = node.config
+    realtime = config.scenario.mode == "realtime"
+    with open_session(config, node.name, node.subscribe) as session:
+        node.open(session)
+        realtime_class = settle(realtime) if node.settles else False  # before the barrier: peers may start at once
+        start_barrier(session, config)
+        start = time.monotonic()
+        try:
+            ending = node.loop(session, realtime_class)
+        except TransportError as exc:
+            ending = Ending(transport_code(exc), str(exc).removeprefix(f"{node.name}: "))
+        except KeyboardInterrupt:
+            ending = Ending("interrupted", "interrupted")
+        except Exception as exc:
+            own = node.failed(exc)
+            if own is None:
+                raise
+            ending = own
+        if node.settles:
+            unsettle(realtime)
+        try:
+            ending = node.end(session, ending)
+            if node.linger_for:  # until the recorder has the end-of-run (its token goes when the file is done)
+                session.wait_gone(node.linger_for, LINGER_S if ending.ok else 1.0)
+        except CosimError:
+            pass  # the peers are gone already; nothing left to tell them
+        return node.result(ending, time.monotonic() - start)
 
 #: Set by SIGINT/SIGTERM in a node that stops at safe points (:func:`stop_at_safe_points`).
 STOP_REQUESTED = threading.Event()

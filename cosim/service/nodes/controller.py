@@ -27,7 +27,7 @@ from collections import deque
 import numpy as np
 
 from cosim import messages
-from cosim.errors import CosimError, MessageError, TransportError, WaitTimeout
+from cosim.errors import MessageError, WaitTimeout
 from cosim.service.logbatch import LogBatcher
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeConfig, NodeResult
@@ -48,25 +48,47 @@ def run(config: NodeConfig) -> NodeResult:
         ``samples`` is the number of controls sent.
     """
     from controller import make_controller
-    from controller.closed_loop import check_plan
     from cosim.uncertainty import make_estimator
 
     scenario = config.scenario
-    controller = make_controller(scenario.problem, scenario.solver)
-    estimator = make_estimator(scenario)
-    # What the plant measures: y when it sends one (noise, outputs, delay), else the state.
-    ny = len(scenario.output_names)
-    u_previous = None
-    with common.open_session(config, NAME, ["PlantState", "EndOfRun"]) as session:
-        control_pub = session.publisher("Control")
-        recording = "recorder" in config.peers
+    return common.node_life(_Controller(config, make_controller(scenario.problem, scenario.solver),
+                                        make_estimator(scenario)))
+
+
+class _Controller(common.NodeLoop):
+    """The controller node in its life (:func:`common.node_life`): the solver, the estimator,
+    the counters, and what it does around the loop."""
+
+    name = NAME
+    subscribe = ("PlantState", "EndOfRun")
+    linger_for = ("recorder",)
+
+    def __init__(self, config: NodeConfig, controller, estimator) -> None:
+        from controller.closed_loop import check_plan  # imported here, before the start barrier
+
+        super().__init__(config)
+        self.controller = controller
+        self.estimator = estimator
+        self.check_plan = check_plan
+        self.sent, self.rejected, self.skipped = 0, 0, 0
+
+    def open(self, session) -> None:
+        scenario = self.config.scenario
+        self.control_pub = session.publisher("Control")
+        recording = "recorder" in self.config.peers
+        self.batcher = LogBatcher(session.publisher("LogBatch") if recording else None, self.config.run_id, NAME,
+                                  common.chunk_ns(scenario), background=scenario.mode == "realtime")
+        self.end_pub = session.publisher("EndOfRun", required=False)
+
+    def loop(self, session, realtime_class: bool) -> common.Ending:
+        config, controller, estimator, check_plan = self.config, self.controller, self.estimator, self.check_plan
+        control_pub, batcher = self.control_pub, self.batcher
+        scenario = config.scenario
         realtime = scenario.mode == "realtime"
-        batcher = LogBatcher(session.publisher("LogBatch") if recording else None, config.run_id, NAME,
-                             common.chunk_ns(scenario), background=realtime)
-        end_pub = session.publisher("EndOfRun", required=False)
-        spin_s, sleep_s = common.wait_steps(common.settle(realtime))  # before the barrier: peers may start at once
-        common.start_barrier(session, config)
-        start = time.monotonic()
+        spin_s, sleep_s = common.wait_steps(realtime_class)
+        # What the plant measures: y when it sends one (noise, outputs, delay), else the state.
+        ny = len(scenario.output_names)
+        u_previous = None
         run_id, Ts, timeout = config.run_id, scenario.Ts, scenario.transport.timeout_s
         expected, sent, rejected, skipped = 0, 0, 0, 0
         code, reason, origin = "", "", ""
@@ -130,21 +152,20 @@ def run(config: NodeConfig) -> NodeResult:
                 batcher.send_if_due(messages.sample_time_ns(k + 1, Ts))
                 if realtime:
                     common.collect_if_due()
-        except TransportError as exc:
-            code, reason = common.transport_code(exc), str(exc).removeprefix(f"{NAME}: ")
-        except KeyboardInterrupt:
-            code, reason = "interrupted", "interrupted"
-        ok = code == "completed"
-        common.unsettle(realtime)
-        try:
-            batcher.flush(final=True)  # the end of this node's log stream, before any end-of-run
-            if code != "completed":  # relays too: the recorder then knows this stream is over
-                end_pub.put(messages.end_of_run(run_id, sent, False, code, reason, NAME).SerializeToString())
-            session.wait_gone(("recorder",), common.LINGER_S if ok else 1.0)
-        except CosimError:
-            pass  # the peers are gone already
-        return NodeResult(NAME, ok, code, reason, sent, origin=origin, rejected=rejected, skipped=skipped,
-                          wall_s=time.monotonic() - start)
+        finally:
+            self.sent, self.rejected, self.skipped = sent, rejected, skipped
+        return common.Ending(code, reason, origin)
+
+    def end(self, session, ending: common.Ending) -> common.Ending:
+        self.batcher.flush(final=True)  # the end of this node's log stream, before any end-of-run
+        if not ending.ok:  # relays too: the recorder then knows this stream is over
+            end = messages.end_of_run(self.config.run_id, self.sent, False, ending.code, ending.reason, NAME)
+            self.end_pub.put(end.SerializeToString())
+        return ending
+
+    def result(self, ending: common.Ending, wall_s: float) -> NodeResult:
+        return NodeResult(NAME, ending.ok, ending.code, ending.reason, self.sent, origin=ending.origin,
+                          rejected=self.rejected, skipped=self.skipped, wall_s=wall_s)
 
 
 def _newer_state_queued(session, queued: deque) -> bool:

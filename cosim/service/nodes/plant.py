@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from cosim import messages
-from cosim.errors import CosimError, MessageError, TransportError, WaitTimeout
+from cosim.errors import MessageError, WaitTimeout
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeConfig, NodeResult
 from plants.errors import PlantError
@@ -31,21 +31,54 @@ class _EndedElsewhere(Exception):
         super().__init__(f"the {end.node or 'unknown'} node ended the run: {end.reason}")
 
 
-class _Plant:
-    """The loop state of the plant node (counters and the held input)."""
+class _Plant(common.NodeLoop):
+    """The plant node in its life (:func:`common.node_life`): the loop state (counters and the
+    held input) and what it does around the loop."""
 
-    def __init__(self, config: NodeConfig, session, nu: int) -> None:
-        self.config = config
-        self.session = session
-        self.nu = nu
+    name = NAME
+    subscribe = ("Control", "EndOfRun")
+    linger_for = ("recorder", "controller")
+
+    def __init__(self, config: NodeConfig, plant) -> None:
+        super().__init__(config)
+        self.plant = plant
+        self.nu = len(config.scenario.input_names)
         self.rejected = 0
         self.late = 0
         self.late_control: np.ndarray | None = None  # real time: the newest control that came late
         self.misses = 0
         self.applied = 0
         self.realtime_class = False  # set by common.settle
+
+    def open(self, session) -> None:
+        self.session = session
         self.state_pub = session.publisher("PlantState")
         self.end_pub = session.publisher("EndOfRun", required=False)
+
+    def loop(self, session, realtime_class: bool) -> common.Ending:
+        self.realtime_class = realtime_class
+        (_lockstep if self.config.scenario.mode == "lockstep" else _realtime)(self, self.plant)
+        return common.Ending("completed", f"completed {self.applied} samples")
+
+    def failed(self, exc: Exception) -> common.Ending | None:
+        if isinstance(exc, _EndedElsewhere):
+            return common.Ending("ended_by_peer", exc.end.reason, exc.end.node)
+        if isinstance(exc, PlantError):
+            # The FMU call and its status (or the integrator's complaint) are in exc.
+            k = self.applied
+            Ts = self.config.scenario.Ts
+            return common.Ending("plant_failed", f"the plant failed stepping sample {k} (t = {k * Ts:.9g} s): {exc}")
+        return None
+
+    def end(self, session, ending: common.Ending) -> common.Ending:
+        self.publish_end(self.applied, ending.ok, ending.code, ending.reason)  # relays too: the recorder then knows we are done
+        return ending
+
+    def result(self, ending: common.Ending, wall_s: float) -> NodeResult:
+        return NodeResult(
+            NAME, ending.ok, ending.code, ending.reason, self.applied, origin=ending.origin, rejected=self.rejected,
+            late=self.late, deadline_misses=self.misses, wall_s=wall_s,
+        )
 
     def publish_state(self, k: int, x: np.ndarray, held: np.ndarray | None, miss: bool, plant=None) -> None:
         # With [plant] noise, disturbances or measurement the controller gets y, the log both.
@@ -118,43 +151,11 @@ def run(config: NodeConfig) -> NodeResult:
     """
     from cosim.uncertainty import open_scenario_plant
 
-    scenario = config.scenario
-    plant = open_scenario_plant(scenario)
+    plant = open_scenario_plant(config.scenario)
     try:
-        with common.open_session(config, NAME, ["Control", "EndOfRun"]) as session:
-            loop = _Plant(config, session, len(scenario.input_names))
-            loop.realtime_class = common.settle(scenario.mode == "realtime")  # before the barrier: peers may start at once
-            common.start_barrier(session, config)
-            start = time.monotonic()
-            origin = ""
-            try:
-                (_lockstep if scenario.mode == "lockstep" else _realtime)(loop, plant)
-                code, reason = "completed", f"completed {loop.applied} samples"
-            except _EndedElsewhere as exc:
-                code, reason, origin = "ended_by_peer", exc.end.reason, exc.end.node
-            except PlantError as exc:
-                # The FMU call and its status (or the integrator's complaint) are in exc.
-                k = loop.applied
-                code, reason = "plant_failed", f"the plant failed stepping sample {k} (t = {k * scenario.Ts:.9g} s): {exc}"
-            except TransportError as exc:
-                code, reason = common.transport_code(exc), str(exc).removeprefix(f"{NAME}: ")
-            except KeyboardInterrupt:
-                code, reason = "interrupted", "interrupted"
-            applied, ok = loop.applied, code == "completed"
-            common.unsettle(scenario.mode == "realtime")
-            try:
-                loop.publish_end(applied, ok, code, reason)  # relays too: the recorder then knows we are done
-                # Stay until the recorder has the end-of-run (its token goes when the file is done).
-                session.wait_gone(("recorder", "controller"), common.LINGER_S if ok else 1.0)
-            except CosimError:
-                pass  # the peers are gone already; nothing left to tell them
-            return NodeResult(
-                NAME, ok, code, reason, applied, origin=origin, rejected=loop.rejected, late=loop.late,
-                deadline_misses=loop.misses, wall_s=time.monotonic() - start,
-            )
+        return common.node_life(_Plant(config, plant))
     finally:
         plant.close()
-
 
 def _lockstep(loop: _Plant, plant) -> None:
     config = loop.config

@@ -8,26 +8,24 @@ overlap in time and a recorder killed with ``-9`` loses only the chunk it was wr
 end-of-run, or a node that vanished) it logs until every other node's stream is over (its
 final batch or end-of-run, or its liveliness gone) and then drains what is pending, so no
 record sent before the end is lost; the end-of-run messages are written last. Optional
-progress lines on stdout feed ``cosim run``'s progress bar.
+progress reports feed ``cosim run``'s progress bar.
 """
 from __future__ import annotations
 
-import sys
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from cosim import jsonable, messages
-from cosim.errors import CosimError, LogError, MessageError, PeerLostError, TransportError
+from cosim import messages
+from cosim.errors import CosimError, MessageError, PeerLostError, TransportError
 from cosim.log.writer import LogWriter, run_metadata
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeConfig, NodeResult
 
 NAME = "recorder"
-#: Prefix of a progress line on stdout (JSON follows).
-PROGRESS_PREFIX = "cosim-progress "
 #: The recorder is off the critical path: it sleeps this long when nothing is pending [s],
 #: then drains everything that came meanwhile. A batch comes every 0.1 s of simulated time
 #: (or 0.25 s of wall time), so a longer sleep costs no latency that matters, only wake-ups.
@@ -80,14 +78,15 @@ class _Stats:
         }
 
 
-def run(config: NodeConfig, progress: bool = False) -> NodeResult:
+def run(config: NodeConfig, progress: Callable[[dict[str, float]], None] | None = None) -> NodeResult:
     """Record the run until its end; never raises for run failures.
 
     Parameters
     ----------
     config : NodeConfig
-    progress : bool
-        Print a progress line (``cosim-progress {json}``) on stdout every 0.25 s.
+    progress : callable, optional
+        Called every 0.25 s and at the end with the progress so far (:meth:`_Stats.progress`:
+        ``k``, ``t``, ``samples_per_s``, solve times, deadline misses, fallbacks).
 
     Returns
     -------
@@ -103,38 +102,67 @@ def run(config: NodeConfig, progress: bool = False) -> NodeResult:
         scenario_toml=scenario.source_text, scenario_resolved=scenario.resolved(),
         **_chunking(config),
     )
-    stats = _Stats()
-    code, reason, origin = "", "", ""
-    start = time.monotonic()
+    node = _Recorder(config, writer, progress)
     try:
-        with common.open_session(config, NAME, SUBSCRIBE) as session:
-            common.start_barrier(session, config)
-            start = time.monotonic()
-            cpu0, main0 = time.process_time(), time.thread_time()
-            code, reason, origin = _record(config, session, writer, stats, progress, start)
-            stats.cpu = (time.process_time() - cpu0, time.thread_time() - main0)
-            # The file is complete before the token goes: the others wait for that.
-            writer.finish()
-    except KeyboardInterrupt:
-        code, reason = "interrupted", "interrupted"
+        return common.node_life(node)
+    except KeyboardInterrupt:  # before the loop: at the start barrier
+        ending = common.Ending("interrupted", "interrupted")
     except TransportError as exc:
-        code, reason = common.transport_code(exc), str(exc).removeprefix(f"{NAME}: ")
+        ending = common.Ending(common.transport_code(exc), str(exc).removeprefix(f"{NAME}: "))
     except (CosimError, OSError) as exc:
-        code, reason = "log_failed", str(exc)
-    finally:
-        try:
-            writer.finish()
-        except LogError as exc:
-            code, reason = "log_failed", f"{reason}; the log could not be finished: {exc}"
-    if progress:
-        _print_progress(stats, scenario.Ts, time.monotonic() - start)
-    extra = {f"messages_{name}": float(n) for name, n in stats.counts.items()} | {"batches": float(stats.batches)}
-    extra |= {"cpu_s": stats.cpu[0], "main_thread_cpu_s": stats.cpu[1]}
-    return NodeResult(
-        NAME, code == "completed", code, reason, stats.counts["PlantState"], origin=origin, log=str(path),
-        rejected=stats.rejected, deadline_misses=stats.misses, wall_s=time.monotonic() - start, extra=extra,
-    )
+        ending = common.Ending("log_failed", str(exc))
+    return node.result(node.end(None, ending), time.monotonic() - node.start)
 
+
+class _Recorder(common.NodeLoop):
+    """The recorder node in its life (:func:`common.node_life`): the writer, what it has seen, and
+    the file finished at the end. It is on no critical path: it does not settle."""
+
+    name = NAME
+    subscribe = SUBSCRIBE
+    settles = False
+
+    def __init__(self, config: NodeConfig, writer: LogWriter,
+                 progress: Callable[[dict[str, float]], None] | None) -> None:
+        super().__init__(config)
+        self.writer = writer
+        self.stats = _Stats()
+        self.progress = progress
+        self.start = time.monotonic()
+        self.recorded = False  # the loop came to its end (not an exception)
+
+    def loop(self, session, realtime_class: bool) -> common.Ending:
+        self.start = time.monotonic()
+        cpu0, main0 = time.process_time(), time.thread_time()
+        code, reason, origin = _record(self.config, session, self.writer, self.stats, self.progress, self.start)
+        self.stats.cpu = (time.process_time() - cpu0, time.thread_time() - main0)
+        self.recorded = True
+        return common.Ending(code, reason, origin)
+
+    def failed(self, exc: Exception) -> common.Ending | None:
+        return common.Ending("log_failed", str(exc)) if isinstance(exc, (CosimError, OSError)) else None
+
+    def end(self, session, ending: common.Ending) -> common.Ending:
+        # The file is complete before the token goes: the others wait for that.
+        try:
+            self.writer.finish()
+        except (CosimError, OSError) as exc:
+            if self.recorded:
+                return common.Ending("log_failed", str(exc))
+            return common.Ending("log_failed", f"{ending.reason}; the log could not be finished: {exc}")
+        return ending
+
+    def result(self, ending: common.Ending, wall_s: float) -> NodeResult:
+        stats = self.stats
+        if self.progress:
+            self.progress(stats.progress(self.config.scenario.Ts, wall_s))
+        extra = {f"messages_{name}": float(n) for name, n in stats.counts.items()} | {"batches": float(stats.batches)}
+        extra |= {"cpu_s": stats.cpu[0], "main_thread_cpu_s": stats.cpu[1]}
+        return NodeResult(
+            NAME, ending.ok, ending.code, ending.reason, stats.counts["PlantState"], origin=ending.origin,
+            log=str(self.writer.path), rejected=stats.rejected, deadline_misses=stats.misses, wall_s=wall_s,
+            extra=extra,
+        )
 
 def _chunking(config: NodeConfig) -> dict[str, int]:
     log = config.scenario.log
@@ -144,8 +172,8 @@ def _chunking(config: NodeConfig) -> dict[str, int]:
     return {"chunk_duration_ns": max(1, int(round(log.chunk_duration * 1e9)))}
 
 
-def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progress: bool,
-            start: float) -> tuple[str, str, str]:
+def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats,
+            progress: Callable[[dict[str, float]], None] | None, start: float) -> tuple[str, str, str]:
     """Log records until the end; (end code, reason, origin node).
 
     After an end-of-run or a lost peer the recorder keeps logging until every other node's
@@ -214,7 +242,7 @@ def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats, progr
             give_up = give_up or time.monotonic() + timeout
             continue
         if progress and time.monotonic() >= next_progress:
-            _print_progress(stats, Ts, time.monotonic() - start)
+            progress(stats.progress(Ts, time.monotonic() - start))
             next_progress = time.monotonic() + 0.25
         if received is None:
             if give_up is None:
@@ -243,10 +271,6 @@ def _complete(stats: _Stats, end, realtime: bool) -> bool:
     if realtime:
         return n["PlantState"] >= end.samples + 1 and n["HorizonSolution"] >= n["Control"]
     return n["PlantState"] >= end.samples + 1 and n["Control"] >= end.samples and n["HorizonSolution"] >= end.samples
-
-
-def _print_progress(stats: _Stats, Ts: float, wall_s: float) -> None:
-    print(PROGRESS_PREFIX + jsonable.dumps(stats.progress(Ts, wall_s)), file=sys.stdout, flush=True)
 
 
 def enter_process() -> None:
