@@ -113,7 +113,7 @@ def test_the_walker_sees_imports_inside_functions(tmp_path):
 
 
 @pytest.mark.parametrize("foreign, rooms", [
-    ("zenoh", ["cosim/service/transport.py"]),
+    ("zenoh", ["cosim/service/transport/"]),
     ("fmpy", ["plants/fmu/"]),
     ("rerun", ["cosim/view/"]),
 ])

@@ -1,21 +1,8 @@
-"""zenoh sessions of the run's nodes: safe defaults, liveliness, a start barrier, timed waits.
+"""A node's zenoh session: its declarations, liveliness, the run's description, timed waits.
 
-The only module that imports zenoh. A :class:`NodeSession` is one node of one run: a peer
-session that listens only on explicit endpoints (loopback by default), with multicast
-scouting off and no scouting delay at open; reliable publishers whose congestion control
-blocks rather than drops; a liveliness token ``cosim/<run>/node/<name>``; and a liveliness
-subscriber that notices a peer that vanishes. zenoh's receive runtime gets one worker
-thread (``ZENOH_RUNTIME``, unless the environment sets it): on two CPUs a second one only
-adds wake-ups across CPUs.
-
-The start barrier does not rely on liveliness alone (a token declared before a late peer
-connected was seen to never reach it): every node repeats a ``Hello`` naming the peers it
-has heard until each of its peers has answered with a ``Hello`` that names it; a session
-answers a peer's ``Hello`` at any time, from its open to its close (a zenoh callback: the
-one Python code that runs on a zenoh thread, only while hellos flow at the start). A node
-that hears a peer has that peer's subscribers (declared before its first ``Hello``, and
-zenoh keeps each link in order), so once both sides have heard each other no later put is
-lost.
+A :class:`NodeSession` is one node of one run: reliable publishers whose congestion control
+blocks rather than drops; a liveliness token ``cosim/<run>/node/<name>``; a liveliness
+subscriber that notices a peer that vanishes; the start barrier (:mod:`.barrier`).
 
 Received samples are handed to the node's thread through zenoh FIFO channels, filled by
 zenoh's own threads without any Python callback (so nothing runs, let alone blocks, on a
@@ -24,39 +11,27 @@ polls the channels: it spins (yielding the CPU) for a short while, which keeps t
 lockstep round trip near the loopback latency, then sleeps in short steps; every wait has a
 deadline. One channel per message type, so a sample is never handed over ahead of one that
 reached an earlier-subscribed channel before it (a state before the end-of-run put after it).
-
-One concept, kept whole (a little over 400 lines): the session's configuration, its
-declarations, the barrier and the waits depend on each other's ordering guarantees.
 """
 from __future__ import annotations
 
-import json
 import os
-import socket
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from types import TracebackType
 
-# Before zenoh starts its runtime (at the first session): one receive worker thread.
-os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 1))")
-
-import zenoh  # noqa: E402  (after the runtime's environment)
+import zenoh
 
 from cosim import messages
-from cosim.errors import ConfigError, MessageError, PeerLostError, TransportError, WaitTimeout
+from cosim.errors import PeerLostError, TransportError
 from cosim.scenario import TransportConfig
+from cosim.service.transport.barrier import Hellos, start_barrier
+from cosim.service.transport.config import session_config
 
-#: Loopback endpoint with an OS-picked port: where a node listens if told nothing.
-DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 #: The node names of a run.
 NODES = ("plant", "controller", "recorder")
 #: A wait spins (with ``sched_yield``) this long before it sleeps in steps [s].
 SPIN_S = 0.002
-#: The start barrier repeats this node's Hello this often [s].
-HELLO_S = 0.02
 #: A waiting node looks at its peers' liveliness this often [s].
 PEER_CHECK_S = 0.001
 #: After a peer's loss is noticed, how long its last messages still get to arrive before the
@@ -67,114 +42,11 @@ LOSS_GRACE_S = 0.25
 SLEEP_S = 100e-6
 #: Capacity of each receive channel [samples]; full channels make zenoh push back.
 CHANNEL_CAPACITY = 1 << 16
-#: Link lease [ms]: a peer silent this long (cable pulled, host frozen) is declared gone.
-#: A killed process closes its sockets, which is noticed at once. 1 s was too short: in a
-#: soak on a 2-core machine at load 10 a starved but healthy recorder was declared gone.
-LEASE_MS = 2000
-#: Timeout of a link handshake (TCP, TLS and authentication included) [ms].
-OPEN_TIMEOUT_MS = 1000
 
 
 def node_key(run_id: str, name: str) -> str:
     """Liveliness key of node ``name`` of run ``run_id``."""
     return f"cosim/{messages.check_run_id(run_id)}/node/{name}"
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that is free on ``host`` right now (the OS picks it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind((host, 0))
-        return int(sock.getsockname()[1])
-
-
-def session_config(
-    transport: TransportConfig, listen: Sequence[str] = (), connect: Sequence[str] = ()
-) -> zenoh.Config:
-    """The zenoh configuration of a node.
-
-    Parameters
-    ----------
-    transport : TransportConfig
-        The scenario's ``[transport]``: its endpoints are used where ``listen`` /
-        ``connect`` are empty, its ``timeout_s`` bounds the connect attempts, and its TLS
-        and user/password settings are applied.
-    listen, connect : sequence of str
-        Endpoints like ``"tcp/127.0.0.1:7447"`` (command line); they replace the scenario's.
-
-    Notes
-    -----
-    Peer mode, multicast scouting off (gossip over established links stays on, so nodes
-    that know one peer find the others). Nothing listens unless named: the default is
-    :data:`DEFAULT_LISTEN`. ``connect/exit_on_failure`` is off with a finite
-    ``connect/timeout_ms``, so a peer that is not up yet is retried in the background and
-    the start barrier's timeout reports it by name.
-    """
-    listen = list(listen) or list(transport.listen) or [DEFAULT_LISTEN]
-    connect = list(connect) or list(transport.connect)
-    config = zenoh.Config()
-    timeout_ms = int(transport.timeout_s * 1000)
-    items: dict[str, object] = {
-        "mode": "peer",
-        "scouting/multicast/enabled": False,
-        # zenoh waits this long in open() for scouting answers (500 ms by default); the
-        # endpoints are explicit, so there is nothing to wait for.
-        "scouting/delay": 0,
-        "listen/endpoints": listen,
-        "connect/endpoints": connect,
-        "connect/timeout_ms": min(timeout_ms, 1000),
-        "connect/exit_on_failure": False,
-        "connect/retry": {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2},
-        "transport/link/tx/lease": LEASE_MS,
-        # A link handshake with a frozen peer (SIGSTOP, hung host) hangs until this timeout,
-        # and closing the session waits for it: zenoh's 10 s default held a finished node.
-        "transport/unicast/open_timeout": OPEN_TIMEOUT_MS,
-        "transport/unicast/accept_timeout": OPEN_TIMEOUT_MS,
-        # zenoh's low-latency transport (no batching, no QoS lanes): about 30 % less round-trip
-        # time on loopback. Every peer of a run must use it; a message must fit in one 64 KiB
-        # batch (a horizon solution of nx = 16, N = 100 is ~30 KiB).
-        "transport/unicast/lowlatency": True,
-        "transport/unicast/qos/enabled": False,
-    }
-    items.update(_security_items(transport))
-    for key, value in items.items():
-        try:
-            config.insert_json5(key, json.dumps(value))
-        except zenoh.ZError as exc:
-            raise ConfigError(f"zenoh rejected {key} = {value!r}: {exc}") from exc
-    return config
-
-
-def _security_items(transport: TransportConfig) -> dict[str, object]:
-    """zenoh settings of the scenario's TLS and user/password authentication."""
-    items: dict[str, object] = {}
-    tls = transport.tls
-    if tls is not None:
-        items["transport/link/tls/root_ca_certificate"] = str(tls.root_ca)
-        if tls.cert is not None and tls.key is not None:
-            items["transport/link/tls/listen_certificate"] = str(tls.cert)
-            items["transport/link/tls/listen_private_key"] = str(tls.key)
-            if tls.mtls:
-                items["transport/link/tls/connect_certificate"] = str(tls.cert)
-                items["transport/link/tls/connect_private_key"] = str(tls.key)
-        items["transport/link/tls/enable_mtls"] = bool(tls.mtls)
-    auth = transport.auth
-    if auth is not None:
-        if auth.user is not None and auth.password_file is not None:
-            items["transport/auth/usrpwd/user"] = auth.user
-            items["transport/auth/usrpwd/password"] = _password(auth.password_file)
-        if auth.dictionary_file is not None:
-            items["transport/auth/usrpwd/dictionary_file"] = str(auth.dictionary_file)
-    return items
-
-
-def _password(path: Path) -> str:
-    try:
-        password = Path(path).read_text(encoding="utf-8").strip()
-    except OSError as exc:
-        raise ConfigError(f"cannot read the password file {str(path)!r}: {exc.strerror}") from exc
-    if not password:
-        raise ConfigError(f"the password file {str(path)!r} is empty")
-    return password
 
 
 @dataclass(frozen=True)
@@ -293,20 +165,13 @@ class NodeSession:
         self._lost: list[str] = []
         self._lost_noticed: float | None = None
         self._publishers: list[Publisher] = []
-        self._heard: set[str] = set()  # peers whose Hello reached this node
-        self._answered: set[str] = set()  # peers whose Hello names this node
         self._held: dict[int, zenoh.Sample] = {}  # channel index -> a sample taken, returned later
         try:
             self._channels = [self._declare_subscriber(t) for t in subscribe]
             self._liveliness = self._session.liveliness().declare_subscriber(
                 f"{self._prefix}node/*", zenoh.handlers.FifoChannel(1024), history=True
             )
-            self._hello_lock = threading.Lock()
-            self._hello_pub = self._session.declare_publisher(
-                messages.key(self.run_id, "Hello"), reliability=zenoh.Reliability.RELIABLE,
-                congestion_control=zenoh.CongestionControl.DROP, express=True,  # repeated anyway
-            )
-            self._hellos = self._session.declare_subscriber(messages.key(self.run_id, "Hello"), self._on_hello)
+            self.hellos = Hellos(self._session, self.run_id, name)
         except zenoh.ZError as exc:
             self.close()
             raise TransportError(f"{name}: cannot subscribe: {exc}") from exc
@@ -403,98 +268,19 @@ class NodeSession:
                 f"{self.name}: the {lost[0]} node of run {self.run_id} vanished (liveliness lost)"
             )
 
+    def unmatched(self) -> list[str]:
+        """The message types of the required publishers that have no subscriber yet."""
+        return [p.message_type for p in self._publishers if not p.matched]
+
     def start_barrier(
         self, timeout_s: float | None = None, *, report: Callable[[list[str], float], None] | None = None,
         report_every_s: float = 2.0, poll: Callable[[], None] | None = None,
     ) -> float:
-        """Announce this node and wait until every needed peer is up, has heard it, and is matched.
+        """Announce this node and wait until every needed peer is up, has heard it, and is
+        matched; seconds waited (:func:`cosim.service.transport.barrier.start_barrier`)."""
+        return start_barrier(self, timeout_s, report=report, report_every_s=report_every_s, poll=poll)
 
-        This node repeats its ``Hello`` (every :data:`HELLO_S`) until each peer's ``Hello``
-        names it, each required publisher has a subscriber and each peer's liveliness token
-        is seen (asked for directly when its announcement has not arrived), then sends one
-        more so that peers still waiting hear that it has heard them. Nodes may start in any
-        order and at any delay within the timeout. ``report(absent, waited_s)`` is called
-        every ``report_every_s`` [s] while peers are awaited; ``poll()`` on every round of the
-        wait (it may raise to abandon it, e.g. on Ctrl-C).
-
-        Returns
-        -------
-        float
-            Seconds waited.
-
-        Raises
-        ------
-        TransportError
-            A peer did not appear (or a publisher found no subscriber) within the timeout.
-        PeerLostError
-            A peer appeared and vanished again.
-        """
-        self.announce()
-        timeout_s = self.timeout_s if timeout_s is None else float(timeout_s)
-        start = time.monotonic()
-        deadline = start + timeout_s
-        next_hello = next_query = start
-        next_report = start + report_every_s
-        while True:
-            if poll is not None:
-                poll()
-            self.check_peers()
-            awaited = (*self.peers, *self.await_also)
-            with self._hello_lock:
-                missing = [p for p in awaited if p not in self._answered]
-            unmatched = [p.message_type for p in self._publishers if not p.matched]
-            unseen = [p for p in awaited if p not in self._alive]
-            now = time.monotonic()
-            if not missing and not unmatched and not unseen:
-                self._say_hello()
-                return now - start
-            if now >= next_hello:
-                self._say_hello()
-                next_hello = now + HELLO_S
-            if unseen and not missing and now >= next_query:
-                self._query_liveliness()
-                next_query = now + 5 * HELLO_S
-            absent = [p for p in awaited if p in missing or p in unseen]
-            if report is not None and now >= next_report and absent:
-                report(absent, now - start)
-                next_report = now + report_every_s
-            if now >= deadline:
-                if absent:
-                    raise WaitTimeout(
-                        f"{self.name}: no {', '.join(absent)} node of run {self.run_id} appeared within "
-                        f"{timeout_s:g} s; start it with the same --run-id and check --listen/--connect"
-                    )
-                raise WaitTimeout(
-                    f"{self.name}: nobody subscribes to {', '.join(unmatched)} of run {self.run_id} "
-                    f"after {timeout_s:g} s"
-                )
-            time.sleep(0.002)
-
-    def _say_hello(self) -> None:
-        with self._hello_lock:
-            payload = messages.hello(self.run_id, self.name, self._heard)
-        try:
-            self._hello_pub.put(payload)
-        except zenoh.ZError:
-            pass  # the session is closing; a barrier repeats its hello anyway
-
-    def _on_hello(self, sample: zenoh.Sample) -> None:
-        """A peer's Hello (on a zenoh thread): note it, and answer a peer that has not heard this node."""
-        try:
-            hello = messages.decode("Hello", sample.payload.to_bytes(), run_id=self.run_id)
-        except MessageError:
-            return
-        if hello.node == self.name:
-            return
-        with self._hello_lock:
-            first = hello.node not in self._heard
-            self._heard.add(hello.node)
-            if self.name in hello.heard:
-                self._answered.add(hello.node)
-        if first or self.name not in hello.heard:
-            self._say_hello()
-
-    def _query_liveliness(self) -> None:
+    def query_liveliness(self) -> None:
         """Ask for the run's tokens (a token announced before a late peer connected may not reach it)."""
         try:
             replies = self._session.liveliness().get(f"{self._prefix}node/*", timeout=0.1)
