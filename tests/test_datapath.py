@@ -17,22 +17,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import hand_commands, in_process, reap, start
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from controller import make_controller
-from controller.closed_loop import simulate
 from cosim import messages
 from cosim.errors import MessageError
 from cosim.log.reader import read_log
-from cosim.scenario import load_scenario, write_resolved
+from cosim.scenario import load_scenario
 from cosim.service.cpus import node_cpus
-from cosim.service.launch import node_commands
 from cosim.service.logbatch import MAX_BATCH_BYTES, LogBatcher
 from cosim.service.nodes import recorder as recorder_node
 from cosim.service.nodes.common import RESULT_PREFIX, NodeConfig, NodeResult
 from cosim.service.transport import NODES, NodeSession, free_port
-from plants.spec import open_plant
 
 Ts_NS = 1_000_000
 CHUNK_NS = 100_000_000
@@ -42,9 +39,7 @@ CHUNK_NS = 100_000_000
 def loop():
     """The paper's scenario in process over 0.25 s (250 samples)."""
     scenario = load_scenario(None).with_overrides({"run.duration": 0.25})
-    plant = open_plant(scenario.plant, scenario.base_dir)
-    return scenario, simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0,
-                              scenario.duration, scenario.Ts)
+    return scenario, in_process(scenario)
 
 
 def _records(run_id: str, scenario, result) -> list[messages.Record]:
@@ -378,11 +373,8 @@ def test_the_start_barrier_holds_for_every_start_order_with_delays():
 
 
 def test_kill_9_of_the_controller_loses_at_most_one_chunk_and_the_log_reads(tmp_path):
-    ports = {n: free_port() for n in NODES}
     run_id, log = "k" + secrets.token_hex(3), tmp_path / "run.mcap"
-    scenario = load_scenario(None, {"run.duration": 60})
-    procs = {n: subprocess.Popen(c, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for n, c in node_commands(write_resolved(scenario, tmp_path / "scenario.json"), run_id, log, ports).items()}
+    procs = start(hand_commands(load_scenario(None, {"run.duration": 60}), tmp_path, run_id, log)[0])
     try:
         for line in procs["recorder"].stdout:
             if line.startswith("cosim-progress ") and json.loads(line.split(" ", 1)[1])["k"] >= 350:
@@ -391,10 +383,7 @@ def test_kill_9_of_the_controller_loses_at_most_one_chunk_and_the_log_reads(tmp_
         out, _ = procs["plant"].communicate(timeout=120)
         procs["recorder"].communicate(timeout=120)
     finally:
-        for proc in procs.values():
-            if proc.poll() is None:
-                proc.kill()
-            proc.wait()
+        reap(procs)
     plant = NodeResult.from_json(next(li for li in out.splitlines() if li.startswith(RESULT_PREFIX))[len(RESULT_PREFIX):])
     run = read_log(log)  # finished by the recorder: no recovery needed
     controls = run.counts[messages.key(run_id, "Control")]

@@ -19,18 +19,14 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
+from helpers import hand_commands, in_process, reap, start
 from mcap.reader import make_reader
 
-from controller import make_controller
-from controller.closed_loop import simulate
 from cosim import messages
 from cosim.errors import LogError, TruncatedLogError
 from cosim.log.reader import read_log
 from cosim.log.recover import recover
-from cosim.scenario import load_scenario, write_resolved
-from cosim.service.launch import node_commands
-from cosim.service.transport import free_port
-from plants.spec import open_plant
+from cosim.scenario import load_scenario
 
 #: Seed of the random sample at which a node is killed (printed on failure via the id).
 SEED = 20240607
@@ -39,26 +35,12 @@ NODES = ("plant", "controller", "recorder")
 CHUNK_SAMPLES = 100
 
 
-def _reference(samples: int, name: str | None = None):
-    """The in-process closed loop of scenario ``name`` (default: the default) over ``samples`` samples."""
-    scenario = load_scenario(name).with_overrides({"run.duration": samples * 1e-3})
-    plant = open_plant(scenario.plant, scenario.base_dir)
-    return simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration, scenario.Ts)
-
-
 def _start_nodes(tmp_path: Path, scenario_arg: str | None = None, overrides: dict | None = None):
-    ports: dict[str, int] = {}
-    while len(set(ports.values())) < 3:
-        ports = {node: free_port() for node in NODES}
     run_id = "fault" + os.urandom(3).hex()
     log = tmp_path / "run.mcap"
     scenario = load_scenario(scenario_arg, {"run.duration": 60} if overrides is None else overrides)
-    commands = node_commands(write_resolved(scenario, tmp_path / "scenario.json"), run_id, log, ports)
-    procs = {
-        node: subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for node, cmd in commands.items()
-    }
-    return run_id, log, procs
+    commands, _ = hand_commands(scenario, tmp_path, run_id, log)
+    return run_id, log, start(commands)
 
 
 def _progress_until(recorder: subprocess.Popen, k: int) -> int:
@@ -71,18 +53,11 @@ def _progress_until(recorder: subprocess.Popen, k: int) -> int:
     raise AssertionError("the recorder ended before the run got under way")
 
 
-def _reap(procs: dict[str, subprocess.Popen]) -> None:
-    for proc in procs.values():
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait()
-
-
 def _check_prefix(run, n_controls: int, name: str | None = None) -> None:
     """Rows 0..n are consecutive samples and equal the in-process loop of scenario ``name`` bit for bit."""
     assert np.array_equal(run.k, np.arange(run.samples))
     assert not np.isnan(run.x[:n_controls]).any() and not np.isnan(run.u[:n_controls]).any()
-    ref = _reference(n_controls, name)
+    ref = in_process(load_scenario(name).with_overrides({"run.duration": n_controls * 1e-3}))
     assert np.array_equal(run.x[:n_controls], ref.x[:n_controls])
     assert np.array_equal(run.u[:n_controls], ref.u[:n_controls])
 
@@ -104,7 +79,7 @@ def test_kill_9_of_a_node_stops_the_others_and_keeps_the_log(tmp_path, victim):
             # One line naming the vanished node (or the node that relayed it).
             assert f"cosim {node}: " in err and f"{victim} node" in err and "vanished" in err, err
     finally:
-        _reap(procs)
+        reap(procs)
     assert procs[victim].returncode == -signal.SIGKILL
     if victim == "recorder":
         # The writer died: the file has no footer; recovery keeps all but the last chunk.
@@ -221,7 +196,7 @@ def test_frozen_controller_in_lockstep_ends_the_run_with_a_clear_message(tmp_pat
         assert procs["recorder"].returncode == 1
     finally:
         procs["controller"].send_signal(signal.SIGCONT)
-        _reap(procs)
+        reap(procs)
     run = read_log(log)
     n = run.counts[f"cosim/{run_id}/controller/control"]
     _check_prefix(run, n, "paper")
@@ -246,7 +221,7 @@ def test_frozen_controller_in_real_time_is_ridden_out_on_held_controls(tmp_path)
             results[node] = json.loads(line.split(" ", 1)[1])
     finally:
         procs["controller"].send_signal(signal.SIGCONT)
-        _reap(procs)
+        reap(procs)
     plant = results["plant"]
     assert all(procs[n].returncode == 0 for n in NODES), results
     assert plant["ok"] and plant["samples"] == 300

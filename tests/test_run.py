@@ -10,17 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import hand_commands, in_process, reap, start
 
 import cosim
-from controller import make_controller
-from controller.closed_loop import simulate
 from cosim.cli import main as cli
 from cosim.log.reader import read_log
 from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD
-from cosim.scenario import DEFAULT_SCENARIO, load_scenario, load_source, parse_scenario, write_resolved
-from cosim.service.launch import node_commands
-from cosim.service.transport import free_port
-from plants.spec import open_plant
+from cosim.scenario import DEFAULT_SCENARIO, load_scenario, load_source, parse_scenario
 
 DURATION = 0.25
 
@@ -28,9 +24,7 @@ DURATION = 0.25
 @pytest.fixture(scope="module")
 def reference():
     """The in-process closed loop of the paper's scenario over DURATION."""
-    scenario = load_scenario(None).with_overrides({"run.duration": DURATION})
-    plant = open_plant(scenario.plant, scenario.base_dir)
-    return simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration, scenario.Ts)
+    return in_process(load_scenario(None).with_overrides({"run.duration": DURATION}))
 
 
 def _cosim_run(log: Path, *extra: str) -> subprocess.Popen:
@@ -89,15 +83,10 @@ def test_bad_scenario_is_rejected_before_any_process_starts(tmp_path):
 
 
 def test_kill_9_of_the_controller_stops_the_others(tmp_path):
-    ports = {node: free_port() for node in ("plant", "controller", "recorder")}
     run_id = "kill" + os.urandom(3).hex()
     log = tmp_path / "killed.mcap"
-    commands = node_commands(write_resolved(load_scenario(None, {"run.duration": 60}), tmp_path / "scenario.json"), run_id, log,
-                             ports)
-    procs = {
-        node: subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for node, cmd in commands.items()
-    }
+    commands, _ = hand_commands(load_scenario(None, {"run.duration": 60}), tmp_path, run_id, log)
+    procs = start(commands)
     try:
         # Wait for the run to be well under way (the recorder's progress lines).
         for line in procs["recorder"].stdout:
@@ -110,10 +99,7 @@ def test_kill_9_of_the_controller_stops_the_others(tmp_path):
             err = procs[node].stderr.read()
             assert "controller node" in err and "vanished" in err, err
     finally:
-        for proc in procs.values():
-            if proc.poll() is None:
-                proc.kill()
-            proc.wait()
+        reap(procs)
     run = read_log(log)
     n = run.counts[f"cosim/{run_id}/controller/control"]
     assert n > 300
@@ -123,9 +109,7 @@ def test_kill_9_of_the_controller_stops_the_others(tmp_path):
     assert not np.isnan(run.x).any() and not np.isnan(run.u[:n]).any()
     assert run.end is not None and not run.end.ok and "controller" in run.end.reason
     # The prefix is the in-process trajectory.
-    scenario = load_scenario(None).with_overrides({"run.duration": n * 1e-3})
-    ref = simulate(make_controller(scenario.problem, scenario.solver), open_plant(scenario.plant, scenario.base_dir),
-                   scenario.x0, scenario.duration, scenario.Ts)
+    ref = in_process(load_scenario(None).with_overrides({"run.duration": n * 1e-3}))
     assert np.array_equal(run.x[: n], ref.x[: n]) and np.array_equal(run.u[:n], ref.u[:n])
 
 

@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
+from helpers import hand_commands, in_process, reap, start
 
 from cosim.log.reader import read_log
-from cosim.scenario import AuthConfig, TLSConfig, TransportConfig, load_scenario, write_resolved
-from cosim.service.launch import node_commands
+from cosim.scenario import AuthConfig, TLSConfig, TransportConfig, load_scenario
 from cosim.service.transport import NodeSession, free_port
 
 x509 = pytest.importorskip("cryptography.x509", reason="the cryptography package generates the test certificates")
@@ -240,32 +240,18 @@ dictionary_file = "{creds.dictionary}"
 
 
 def test_a_run_over_tls_with_authentication_works_end_to_end(tmp_path, creds):
-    from controller import make_controller
-    from controller.closed_loop import simulate
-    from plants.spec import open_plant
-
-    scenario = _scenario(tmp_path, creds, mtls=True)
-    ports: dict[str, int] = {}
-    while len(set(ports.values())) < 3:
-        ports = {node: free_port() for node in ("plant", "controller", "recorder")}
+    scenario = load_scenario(_scenario(tmp_path, creds, mtls=True), {"run.duration": 0.1})
     run_id = "sec" + os.urandom(3).hex()
     log = tmp_path / "secure.mcap"
-    resolved = write_resolved(load_scenario(scenario, {"run.duration": 0.1}), tmp_path / "resolved.json")
-    commands = node_commands(resolved, run_id, log, ports)
+    commands, _ = hand_commands(scenario, tmp_path, run_id, log)
     commands = {n: [a.replace("tcp/127.0.0.1", "tls/127.0.0.1") for a in c] for n, c in commands.items()}
     assert all(any(a.startswith("tls/") for a in c) for c in commands.values())
-    procs = {n: subprocess.Popen(c, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for n, c in commands.items()}
+    procs = start(commands)
     try:
         outs = {n: p.communicate(timeout=90) for n, p in procs.items()}
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        reap(procs)
     assert all(p.returncode == 0 for p in procs.values()), {n: o[1][-500:] for n, o in outs.items()}
-    loaded = load_scenario(scenario).with_overrides({"run.duration": 0.1})
-    ref = simulate(make_controller(loaded.problem, loaded.solver), open_plant(loaded.plant, loaded.base_dir),
-                   loaded.x0, loaded.duration, loaded.Ts)
+    ref = in_process(scenario)
     run = read_log(log)
     assert np.array_equal(run.x, ref.x) and np.array_equal(run.u[:100], ref.u)

@@ -19,18 +19,15 @@ import pyarrow as pa
 import pytest
 import rerun as rr
 import rerun.chunk as rrc
+from helpers import hand_commands, in_process
 from synthetic_log import synth, write_run
 
-from controller import make_controller
-from controller.closed_loop import simulate
 from cosim.cli import main as cli
 from cosim.log.reader import from_messages, iter_decoded, read_log
-from cosim.scenario import load_scenario, write_resolved
-from cosim.service.launch import node_commands
+from cosim.scenario import load_scenario
 from cosim.service.transport import free_port
 from cosim.view.series import RunSeries, new_recording
 from cosim.view.sinks import Sinks
-from plants.spec import open_plant
 
 #: Every temporal entity of a run the viewer and the replay both write (``Ts``: two rows).
 PER_SAMPLE = ("state", "reference", "error", "control", "costate", "solve_time", "iterations", "status",
@@ -69,13 +66,6 @@ def _scenario(duration: float):
     # A start barrier of 2 min (3 x timeout_s): a viewer importing Rerun on a loaded machine, in
     # another network namespace, has been seen to take more than the default 30 s to arrive.
     return load_scenario("paper", overrides={"run.duration": duration, "transport.timeout_s": 40.0})
-
-
-def _reference(duration: float):
-    """The in-process closed loop of the paper's scenario (what a run without a viewer logs)."""
-    sc = _scenario(duration)
-    return simulate(make_controller(sc.problem, sc.solver), open_plant(sc.plant, sc.base_dir), sc.x0,
-                    sc.duration, sc.Ts)
 
 
 class _Proc:
@@ -121,9 +111,7 @@ class _Proc:
 def _start_run(tmp_path, duration: float, wait_for_viewer: bool, run_id: str, prefix: list[str] | None = None,
                host: str = "127.0.0.1") -> tuple[dict[str, _Proc], dict[str, int]]:
     """The three node processes of a run on ``host``, as ``cosim run`` starts them."""
-    ports = {node: free_port() for node in ("plant", "controller", "recorder")}
-    scenario = write_resolved(_scenario(duration), tmp_path / "scenario.json")
-    commands = node_commands(scenario, run_id, tmp_path / "run.mcap", ports, wait_for_viewer)
+    commands, ports = hand_commands(_scenario(duration), tmp_path, run_id, tmp_path / "run.mcap", wait_for_viewer)
     procs = {}
     for node, command in commands.items():
         command = [c.replace("127.0.0.1", host) if c.startswith("tcp/") else c for c in command]
@@ -271,7 +259,7 @@ def test_kill_9_of_the_viewer_changes_nothing_for_the_run(tmp_path):
         for proc in procs.values():
             proc.kill()
     assert codes == {"plant": 0, "controller": 0, "recorder": 0}, {n: p.lines[-5:] for n, p in procs.items()}
-    run, ref = read_log(tmp_path / "run.mcap"), _reference(duration)
+    run, ref = read_log(tmp_path / "run.mcap"), in_process(_scenario(duration))
     K = len(ref.u)
     assert run.end is not None and run.end.ok and run.end.samples == K
     assert np.array_equal(run.x, ref.x) and np.array_equal(run.u[:K], ref.u)
