@@ -10,10 +10,12 @@ The Python API, four calls (each name is imported on first use)::
     summary = cosim.run(sc)             # three zenoh processes: the run summary and its log
     log = cosim.read_log(summary.log)   # the MCAP log back as arrays
 
-Subpackages: :mod:`cosim.scenario` (TOML scenarios), :mod:`cosim.service` (zenoh transport,
-nodes, ``cosim run``), :mod:`cosim.log` (MCAP writer, reader, replay, plots),
-:mod:`cosim.sweep` (many runs on Ray, ``cosim sweep``), :mod:`cosim.bench` (benchmarks); the
-libraries below are ``controller`` and ``plants``.
+Subpackages, bottom to top (each imports only from those below it, ``tests/test_layers.py``):
+:mod:`cosim.scenario` (TOML scenarios), :mod:`cosim.log` (MCAP writer, reader, plots),
+:mod:`cosim.service` (zenoh transport, nodes, ``cosim run``), :mod:`cosim.view` (Rerun: live
+and replay), :mod:`cosim.sweep` (many runs on Ray), :mod:`cosim.bench` (benchmarks), and on
+top :mod:`cosim.commands` (the verbs of :mod:`cosim.cli`); the libraries below are
+``controller`` and ``plants``.
 """
 from __future__ import annotations
 

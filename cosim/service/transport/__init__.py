@@ -18,7 +18,7 @@ import os
 # Before zenoh starts its runtime (at the first session): one receive worker thread.
 os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 1))")
 
-from cosim.service.transport.barrier import HELLO_S, start_barrier  # noqa: E402  (after the runtime's environment)
+from cosim.service.transport.barrier import HELLO_S  # noqa: E402  (after the runtime's environment)
 from cosim.service.transport.config import DEFAULT_LISTEN, LEASE_MS, OPEN_TIMEOUT_MS, free_port, session_config  # noqa: E402
 from cosim.service.transport.session import (  # noqa: E402
     CHANNEL_CAPACITY,
@@ -38,5 +38,5 @@ from cosim.service.transport.session import (  # noqa: E402
 __all__ = [
     "CHANNEL_CAPACITY", "DEFAULT_LISTEN", "HELLO_S", "INFO_TOPIC", "LEASE_MS", "LOSS_GRACE_S", "NODES",
     "OPEN_TIMEOUT_MS", "PEER_CHECK_S", "SLEEP_S", "SPIN_S", "InfoRequest", "NodeSession", "Publisher", "Received",
-    "free_port", "node_key", "session_config", "start_barrier",
+    "free_port", "node_key", "session_config",
 ]
