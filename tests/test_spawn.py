@@ -98,3 +98,21 @@ def test_a_forked_node_reports_its_exit_status_and_stderr_as_a_process_would():
     assert status == "2" and message.startswith("cosim plant: error: run id must be") and "'no good'" in message
     # SIGTERM at the barrier: the node stops as a plant does on SIGTERM, with the status of an interrupt.
     assert lines[1] == "130 130", lines[1]
+
+
+def test_a_nodes_reports_cross_their_pipe_typed_and_whole():
+    import itertools
+    import os
+
+    from cosim.service.nodes.common import NodeResult
+    from cosim.service.reports import ReportWriter, read_reports
+
+    read_fd, write_fd = os.pipe()
+    writer = ReportWriter(write_fd)
+    result = NodeResult("recorder", False, "log_incomplete", "samples are missing", 41, log="x.mcap", rejected=2,
+                        wall_s=1.5, extra={"messages_Control": 40.0})
+    writer.progress({"k": 40, "t": 0.04, "samples_per_s": 1000.0})
+    writer.result(result)
+    with os.fdopen(read_fd, "r", encoding="utf-8") as file:
+        assert list(itertools.islice(read_reports(file), 2)) == [("progress", {"k": 40, "t": 0.04, "samples_per_s": 1000.0}),
+                                            ("result", result)]

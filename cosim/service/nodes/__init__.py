@@ -1,5 +1,9 @@
 """The run's processes: plant, controller and recorder, each an importable ``run(config)``.
 
+Each node's ``run`` is its loop inside the one node life of :func:`.common.node_life` (session,
+publishers, settle, start barrier, loop, end-of-run, linger, result); :func:`.entry.node_process`
+makes a process one of them, the same way for ``cosim <verb>`` and for a node forked by ``cosim run``.
+
 The lockstep protocol, in the order of :func:`controller.closed_loop.simulate`:
 
 1. every node declares its subscribers and publishers, then its liveliness token, and waits
