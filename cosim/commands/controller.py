@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from cosim.commands._arguments import add_node_arguments, config_from_args, reports_from_args
+from cosim.commands._nodes import add_node_arguments, config_from_args, reports_from_args
 from cosim.service.nodes.entry import node_process
 
 

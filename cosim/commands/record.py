@@ -5,7 +5,7 @@ import argparse
 from collections.abc import Mapping
 
 from cosim import jsonable
-from cosim.commands._arguments import add_node_arguments, config_from_args, reports_from_args
+from cosim.commands._nodes import add_node_arguments, config_from_args, reports_from_args
 from cosim.service.nodes.entry import node_process
 
 #: Prefix of a progress line on stdout (``--progress``; JSON follows).
