@@ -65,7 +65,7 @@ def module_name(path: Path, root: Path = ROOT) -> str:
 def floors_of(module: str) -> list[int]:
     """The floors whose longest matching prefix is ``module``'s (one, if the floors are right)."""
     matches = [(len(prefix), i) for i, floor in enumerate(FLOORS) for prefix in floor
-               if module == prefix or module.startswith(prefix + ".")]
+               if module == prefix or (prefix != "cosim" and module.startswith(prefix + "."))]
     longest = max((n for n, _ in matches), default=0)
     return sorted({i for n, i in matches if n == longest})
 
@@ -90,6 +90,11 @@ def test_a_library_imports_neither_the_service_nor_the_other_library(library, fo
 def test_every_cosim_module_stands_on_exactly_one_floor():
     unplaced = {module_name(p): floors_of(module_name(p)) for p in sources("cosim")}
     assert not {m: f for m, f in unplaced.items() if len(f) != 1}, "place each module on one floor in FLOORS"
+
+
+def test_a_new_package_stands_on_no_floor_until_it_is_placed():
+    assert floors_of("cosim.newpackage.module") == [] and floors_of("cosim") == [len(FLOORS) - 1]
+    assert floors_of("cosim.log.reader") == floors_of("cosim.log") == [4]
 
 
 def test_no_cosim_module_imports_from_a_floor_above_its_own():
