@@ -49,8 +49,8 @@ def run_once(duration: float, folder: Path, grpc_url: str | None) -> tuple[float
     ports: dict[str, int] = {}
     while len(set(ports.values())) < 3:
         ports = {node: free_port() for node in ("plant", "controller", "recorder")}
-    scenario = write_resolved(load_scenario(None, {"run.duration": duration}), folder / f"{run_id}.json")
-    commands = node_commands(scenario, run_id, folder / f"{run_id}.mcap", ports, wait_for_viewer=grpc_url is not None,
+    resolved = write_resolved(load_scenario(None, {"run.duration": duration}), folder / f"{run_id}.json")
+    commands = node_commands(resolved, run_id, folder / f"{run_id}.mcap", ports, wait_for_viewer=grpc_url is not None,
                              pin=True)
     if grpc_url is not None:
         commands["viewer"] = [sys.executable, "-m", "cosim.cli", "view", run_id, "--to", grpc_url, "--timeout", "120",

@@ -36,8 +36,8 @@ def run_once(duration: float, folder: Path, logging: bool) -> tuple[float, float
     ports: dict[str, int] = {}
     while len(set(ports.values())) < 3:
         ports = {node: free_port() for node in ("plant", "controller", "recorder")}
-    scenario = write_resolved(load_scenario("paper", {"run.duration": duration}), folder / f"{run_id}.json")
-    commands = node_commands(scenario, run_id, folder / f"{run_id}.mcap", ports, pin=True)
+    resolved = write_resolved(load_scenario("paper", {"run.duration": duration}), folder / f"{run_id}.json")
+    commands = node_commands(resolved, run_id, folder / f"{run_id}.mcap", ports, pin=True)
     if not logging:
         del commands["recorder"]
         for command in commands.values():

@@ -58,8 +58,8 @@ def soak(samples: int, keep: Path | None) -> str:
     run_id = "soak" + os.urandom(3).hex()
     folder = keep or Path(tempfile.mkdtemp(prefix="cosim-soak-"))
     log = folder / f"{run_id}.mcap"
-    scenario = write_resolved(load_scenario("stabilisation", {"run.duration": duration}), folder / f"{run_id}.json")
-    commands = node_commands(scenario, run_id, log, ports)
+    resolved = write_resolved(load_scenario("stabilisation", {"run.duration": duration}), folder / f"{run_id}.json")
+    commands = node_commands(resolved, run_id, log, ports)
     load_start = os.getloadavg()
     started = time.monotonic()
     procs = {n: subprocess.Popen(c, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True) for n, c in commands.items()}
@@ -88,6 +88,7 @@ def soak(samples: int, keep: Path | None) -> str:
         thread.join(5.0)
     total = time.monotonic() - started
     log_bytes = log.stat().st_size if log.exists() else 0
+    resolved.unlink()
     if keep is None:
         log.unlink(missing_ok=True)
         folder.rmdir()
