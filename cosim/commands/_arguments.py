@@ -1,13 +1,12 @@
-"""The scenario on a command line: its name or file, ``--set KEY=VALUE`` overrides and the
-shorthand flags, the same for every verb that runs or checks a scenario."""
+"""What several verbs parse alike: the scenario with its overrides, and argparse types for
+counts and durations (a node's place in a run: :mod:`._nodes`)."""
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
-from cosim.scenario.load import load_scenario
-from cosim.scenario.overrides import parse_override
-from cosim.scenario.scenario import Scenario
+from cosim.scenario import Scenario, load_scenario, parse_override
 
 
 def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,3 +31,25 @@ def scenario_from_args(args: argparse.Namespace, log_path: str | Path | None = N
     flags = {"run.duration": args.duration, "plant": args.plant, "run.mode": args.mode, "log.path": log_path}
     overrides |= {key: value for key, value in flags.items() if value is not None}
     return load_scenario(args.scenario, overrides)
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
+    return value
+
+
+def positive_duration(text: str) -> float:
+    """An argparse type: a positive, finite number of seconds."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}")
+    return value
