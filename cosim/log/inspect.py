@@ -8,6 +8,7 @@ from typing import Any
 from controller.estimator import EstimationErrors
 from controller.metrics import RunMetrics
 from cosim import jsonable
+from cosim.log.margins import named_metrics
 from cosim.log.reader import RunLog, read_log
 from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD
 from cosim.scenario.render import to_toml
@@ -30,7 +31,8 @@ class LogSummary:
     channels : dict of str to int
         Messages per topic.
     metrics : RunMetrics
-        Over the controlled rows (:mod:`controller.metrics`).
+        Over the controlled rows (:mod:`controller.metrics`); with an estimator, each constraint
+        of the true state and of the estimate (:func:`cosim.log.margins.named_metrics`).
     start_time, host : str
         Wall clock and host of the run (from the metadata).
     scenario : str
@@ -77,7 +79,7 @@ def summarize(run: RunLog) -> LogSummary:
         duration=float(run.t_ns[-1] - run.t_ns[0]) * 1e-9 if run.samples else 0.0,
         Ts=run.Ts,
         channels=dict(run.counts),
-        metrics=run.metrics,
+        metrics=named_metrics(run),
         start_time=meta.get("start_time", ""),
         host=meta.get("host", ""),
         scenario=to_toml({k: v for k, v in resolved.items() if k not in READER_KEYS}) if resolved else "",

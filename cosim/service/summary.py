@@ -33,7 +33,9 @@ class RunSummary:
     samples_per_s : float
         Controlled samples per second of ``wall_s``.
     metrics : RunMetrics
-        Tracking error, constraint margin, solve times [s], fallbacks, misses, from the log.
+        Tracking error, constraint margins, solve times [s], fallbacks, misses, from the log; in a
+        run with an estimator each constraint of the true state and of the estimate
+        (:func:`cosim.log.margins.named_metrics`).
     rejected : int
         Messages rejected by all nodes (another run, an unexpected k, undecodable).
     skipped : int
@@ -112,6 +114,7 @@ def summarize(run_id: str, plant: str, log_path: Path, results: dict[str, NodeRe
     interrupted : bool
         The user stopped the run (Ctrl-C, SIGTERM).
     """
+    from cosim.log.margins import named_metrics
     from cosim.log.reader import read_log
 
     reasons = ["interrupted"] if interrupted else []
@@ -124,7 +127,7 @@ def summarize(run_id: str, plant: str, log_path: Path, results: dict[str, NodeRe
     metrics, log_wall = RunMetrics.empty(), math.nan
     try:
         log = read_log(log_path, salvage=True)
-        metrics, log_wall = log.metrics, log.wall_s
+        metrics, log_wall = named_metrics(log), log.wall_s
         if log.truncated:
             reasons.append(f"the log {log_path} is truncated (its writer was killed, or it is damaged): its "
                            f"{metrics.samples} complete samples are counted here; `cosim recover {log_path} "
