@@ -77,10 +77,10 @@ def test_replay_save_verifies_and_reads_back_one_row_per_sample(tmp_path, logs):
     np.testing.assert_array_equal(forbidden["Ellipses2D:half_sizes"][0], [[RADIUS, RADIUS]])
     bars = columns["__static__"]["/pmp/solve_time_histogram"]["BarChart:values"]
     counts = np.array(bars[0][0]["buffer"])
-    assert counts.sum() == 400  # every sample in some bin, the slowest in the last
-    edges = np.linspace(0, np.percentile(np.concatenate([run.solve_time, read_log(logs[1]).solve_time]) * 1e3,
-                                         99.5), 41)
-    np.testing.assert_array_equal(counts[:-1], np.histogram(run.solve_time * 1e3, bins=edges)[0][:-1])
+    assert counts.sum() == 400  # every sample in some bin
+    both = np.concatenate([run.solve_time, read_log(logs[1]).solve_time]) * 1e6  # [us]
+    edges = np.logspace(np.floor(np.log10(both.min())), np.ceil(np.log10(both.max())), 41)  # shared, log-spaced
+    np.testing.assert_array_equal(counts, np.histogram(run.solve_time * 1e6, bins=edges)[0])
 
 
 def test_replay_png_writes_the_figures(tmp_path, logs):

@@ -1,9 +1,19 @@
 """The one layout of a run in Rerun, for ``cosim replay`` and the live view alike.
 
-Left: the phase plane (trajectory up to the cursor, the state, the reference, the forbidden
-region, the predicted horizon at the cursor and the horizon fan) over the solve-time
-histogram. Right: states with references, tracking error, controls, co-states, solve time
-with ``Ts``, the solver status (and the live viewer's own notes), the scenario.
+Left: the phase plane in the paper's orientation (``x2`` up: the runs' ``L/phase`` flips
+Rerun's downward ``y``, and the visual bounds here are given in that flipped frame; a grid
+with tick labels and the states' names; the trajectory up to the cursor, the state, the
+reference, the forbidden region, the plan at the cursor, the horizon fan, fallbacks and
+plans that entered) over the solve-time histogram (log-spaced bins, drawn over
+``log10(solve time / 1 us)``). Right: states with references, tracking error (and where a
+run stalled), controls, the constraint margins, the co-states (a tab from
+:data:`~cosim.view.series.COSTATE_FROM` of the run on, where the start's transient no
+longer sets the scale, and a tab of the whole run), the solve time (the maximum per pixel)
+with ``Ts``, the budget and the fallback and plan-entered markers, the solver status (and the
+live viewer's own notes), the scenario.
+
+Series are named by the scenario's names alone; each view's title names the run once
+(several runs: each with its colour).
 """
 from __future__ import annotations
 
@@ -13,23 +23,39 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from cosim.view.series import TIMELINE
+from cosim.view.series import COSTATE_FROM, PALETTE_NAMES, TIMELINE, phase_bounds
 
 #: A layout (re-exported for the modules above Rerun's room).
 Blueprint = rrb.Blueprint
 #: Entity of the live viewer's own notes (e.g. "showing every 4th sample").
 VIEWER_NOTES = "viewer/notes"
+__all__ = ["VIEWER_NOTES", "Blueprint", "blueprint", "phase_bounds", "phase_view", "runs_title"]
 
 
-def phase_bounds(xy: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray] | None:
-    """Lower and upper corner, each (2,), of the finite points of ``xy`` (each (n, 2)), padded 5 %."""
-    points = np.vstack([p for p in xy if p.size] or [np.empty((0, 2))])
-    points = points[np.isfinite(points).all(axis=1)]
-    if points.size == 0:
-        return None
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    pad = 0.05 * np.maximum(hi - lo, 1.0)
-    return lo - pad, hi + pad
+def runs_title(names: Sequence[str]) -> str:
+    """The runs as a view's title names them: the one run, or each run with its colour."""
+    if len(names) == 1:
+        return names[0]
+    return ", ".join(f"{name} ({PALETTE_NAMES[i % len(PALETTE_NAMES)]})" for i, name in enumerate(names))
+
+
+def phase_view(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None = None) -> rrb.Spatial2DView:
+    """The phase plane of the runs under ``/<name>/`` (``bounds`` as in :func:`blueprint`).
+
+    Each run's trajectory is shown from the start to the cursor (one segment per sample).
+    """
+    trajectories = {
+        f"/{label}/phase/trajectory": rrb.VisibleTimeRanges(
+            timeline=TIMELINE, start=rr.TimeRangeBoundary.infinite(), end=rr.TimeRangeBoundary.cursor_relative()
+        )
+        for label in names
+    }
+    # In the flipped frame of L/phase a state (x1, x2) is drawn at (x1, -x2).
+    visual = None if bounds is None else rrb.VisualBounds2D(
+        x_range=[float(bounds[0][0]), float(bounds[1][0])], y_range=[-float(bounds[1][1]), -float(bounds[0][1])])
+    return rrb.Spatial2DView(name=f"phase plane · {runs_title(names)}", origin="/",
+                             contents=[f"+ /{label}/phase/**" for label in names], overrides=trajectories,
+                             visual_bounds=visual)
 
 
 def blueprint(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None = None, *,
@@ -41,44 +67,53 @@ def blueprint(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None
     names : sequence of str
         Entity-path roots of the runs (overlaid in every view).
     bounds : (lower (2,), upper (2,)), optional
-        The phase plane's visible range; None lets Rerun fit it to the data as it comes (live).
+        The phase plane's visible range in the states' coordinates (``x2`` up); None lets
+        Rerun fit it to the data as it comes (live).
     estimation : bool
         Add the view of the estimation error (runs with a state estimator).
     """
+    runs = runs_title(names)
 
     def under(*suffixes: str) -> list[str]:
         return [f"+ /{label}/{suffix}" for label in names for suffix in suffixes]
 
-    trajectories = {
-        f"/{label}/phase/trajectory": rrb.VisibleTimeRanges(
-            timeline=TIMELINE, start=rr.TimeRangeBoundary.infinite(), end=rr.TimeRangeBoundary.cursor_relative()
-        )
-        for label in names
-    }
-    visual = None if bounds is None else rrb.VisualBounds2D(
-        x_range=[float(bounds[0][0]), float(bounds[1][0])], y_range=[float(bounds[0][1]), float(bounds[1][1])])
-    phase = rrb.Spatial2DView(name="phase plane", origin="/", contents=under("phase/**"), overrides=trajectories,
-                              visual_bounds=visual)
-    histogram = rrb.BarChartView(name="solve-time histogram [ms]", origin="/", contents=under("solve_time_histogram"))
+    def titled(what: str) -> str:
+        return f"{what} · {runs}"
+
+    def plot(what: str, *suffixes: str) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(name=titled(what), origin="/", contents=under(*suffixes),
+                                  plot_legend=rrb.PlotLegend(corner="RightTop"))
+
+    phase = phase_view(names, bounds)
+    histogram = rrb.BarChartView(name=titled("solve time, histogram over log10(t / 1 µs)"), origin="/",
+                                 contents=under("solve_time_histogram"), plot_legend=rrb.PlotLegend(visible=False))
+    costates = rrb.Tabs(
+        plot(f"co-states from {COSTATE_FROM:.0%} of the run", "costate_settled"),
+        plot("co-states, whole run", "costate"),
+        active_tab=0,
+    )
     series = [
-        rrb.TimeSeriesView(name="states vs reference", origin="/",
-                           contents=under("state", "reference", "measured", "estimate")),
-        rrb.TimeSeriesView(name="tracking error", origin="/", contents=under("error")),
-        rrb.TimeSeriesView(name="controls", origin="/", contents=under("control")),
-        rrb.TimeSeriesView(name="co-states (horizon start)", origin="/", contents=under("costate")),
-        rrb.TimeSeriesView(name="solve time vs Ts [ms]", origin="/", contents=under("solve_time", "Ts")),
-        rrb.TextLogView(name="solver status", origin="/", contents=[*under("status"), f"+ /{VIEWER_NOTES}"]),
+        plot("states vs reference", "state", "reference", "measured", "estimate"),
+        plot("tracking error", "error", "marks/stalled"),
+        plot("controls", "control"),
+        plot("margin -C (> 0: outside)", "margin"),
+        costates,
+        plot("solve time [ms]", "solve_time", "Ts", "budget", "marks/fallback", "marks/plan_entered"),
     ]
     if estimation:
-        series.append(rrb.TimeSeriesView(name="estimation error (x_est - x, 2 sigma)", origin="/",
-                                         contents=under("estimation_error")))
+        series.append(plot("estimation error (x_est - x, 2 sigma)", "estimation_error"))
+    status = rrb.TextLogView(name=titled("solver status"), origin="/",
+                             contents=[*under("status"), f"+ /{VIEWER_NOTES}"])
     scenario = rrb.TextDocumentView(name="scenario", origin="/", contents=under("scenario"))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(phase, histogram, row_shares=[3, 1]),
-            rrb.Vertical(rrb.Grid(*series, grid_columns=2), scenario, row_shares=[4, 1]),
+            rrb.Vertical(rrb.Grid(*series, grid_columns=2), rrb.Tabs(status, scenario), row_shares=[4, 1]),
             column_shares=[2, 3],
         ),
-        rrb.TimePanel(timeline=TIMELINE),
-        collapse_panels=False,
+        # The views get the window: the blueprint and selection panels folded away, the time
+        # panel down to its scrubber (each opens with one click).
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
     )
