@@ -1,7 +1,9 @@
-"""The true state's margin and the estimate's named apart, in ``cosim inspect`` and the run summary.
+"""The true state's margin and that of what the controller solved from named apart, in
+``cosim inspect`` and the run summary.
 
-A run of the shipped EKF scenario (in process, shortened): the controller logs ``C`` of its
-estimate; the true state's margin is the disk's, computed here from the plant's states.
+Runs of shipped scenarios (in process, shortened): with an EKF the controller logs ``C`` of
+its estimate, with noise and no estimator ``C`` of the measurement; the true state's margin
+is the disk's, computed here from the plant's states.
 """
 from __future__ import annotations
 
@@ -29,7 +31,7 @@ def ekf(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def measured(tmp_path_factory):
+def exact(tmp_path_factory):
     return _log(tmp_path_factory, "paper_keepout")
 
 
@@ -59,8 +61,17 @@ def test_inspect_and_the_summary_print_both_margins_by_name(ekf):
         assert f"disk (estimate)   kept out: min margin {estimate.margin:.3g}" in text
 
 
-def test_a_run_without_an_estimator_keeps_its_one_margin(measured):
-    run = read_log(measured)
+def test_a_run_solving_from_a_noisy_measurement_names_the_measureds_margin(tmp_path_factory):
+    run = read_log(_log(tmp_path_factory, "paper_noise"))
+    true, measured = named_metrics(run).constraints
+    assert (true.name, measured.name) == ("disk (true state)", "disk (measured)")
+    assert true.margin == pytest.approx(_disk_margin(run.x[:-1]), rel=1e-12)
+    y = run.y[:-1]
+    assert measured.margin == pytest.approx(_disk_margin(y), rel=1e-12)  # C of what the controller got
+
+
+def test_a_run_given_the_true_state_keeps_its_one_margin(exact):
+    run = read_log(exact)
     assert true_constraint(run) is None
     (disk,) = named_metrics(run).constraints
     assert disk.name == "disk" and disk.margin == pytest.approx(_disk_margin(run.x[:-1]), rel=1e-9)

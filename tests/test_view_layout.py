@@ -161,3 +161,21 @@ def test_an_estimator_run_names_the_true_states_and_the_estimates_margin_apart(e
     np.testing.assert_allclose(margins[: true.size, 0], true, rtol=1e-12)
     np.testing.assert_array_equal(margins[: true.size, 1], -run.constraint[:, 0])
     assert not np.allclose(margins[:, 0], margins[:, 1])
+
+
+def test_a_stalled_run_is_marked_where_its_judged_stretch_starts_and_ends(tmp_path):
+    from test_stalled import PARKED, former_reach
+
+    from controller.metrics import STALL_SHARE
+
+    log = cosim.simulate(former_reach(tmp_path).with_overrides({"run.x0": PARKED})).save(tmp_path / "parked.mcap",
+                                                                                        run_id="lab")
+    run = read_log(log)
+    assert run.metrics.stalled
+    rrd = tmp_path / "parked.rrd"
+    assert cli(["replay", str(log), "--save", str(rrd)]) == 0
+    marks = [c.to_record_batch() for c in rrc.RrdReader(str(rrd)).stream().to_chunks()
+             if c.entity_path == "/lab/marks/stalled" and not c.is_static]
+    samples = sorted(s for batch in marks for s in batch.column("sample").to_pylist())
+    K = int(run.controlled.sum())
+    assert samples == [K - int(np.ceil(STALL_SHARE * K)), K - 1]

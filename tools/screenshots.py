@@ -35,6 +35,10 @@ CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--use-angle=swiftshader", "--en
                   "--disable-sync", "--no-first-run", "--hide-scrollbars", "--mute-audio")
 
 
+#: The folded time panel's scrubber: its left and right end from the window's edges, its height above the bottom [px].
+SCRUBBER_LEFT, SCRUBBER_RIGHT, SCRUBBER_UP = 267, 210, 15
+
+
 def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -124,8 +128,14 @@ def serve(log: Path) -> tuple[subprocess.Popen, str]:
     raise RuntimeError(f"cosim replay --serve exited (status {child.wait()}) without a web viewer")
 
 
-def shoot(url: str, path: Path, chromium: str, width: int, height: int, wait_s: float) -> None:
-    """Open ``url`` in headless Chromium, give the viewer ``wait_s`` to load and draw, write the PNG ``path``."""
+def shoot(url: str, path: Path, chromium: str, width: int, height: int, wait_s: float,
+          cursor: float | None = None) -> None:
+    """Open ``url`` in headless Chromium, give the viewer ``wait_s`` to load and draw, write the PNG ``path``.
+
+    ``cursor`` (0 to 1) moves the time cursor first, by a click on the folded time panel's
+    scrubber at that share of the run (its ends as Rerun 0.41 lays them out: 267 px from the
+    left, 210 px from the right, 15 px above the bottom).
+    """
     port = free_port()
     with tempfile.TemporaryDirectory() as profile:
         browser = subprocess.Popen([chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}",
@@ -137,6 +147,11 @@ def shoot(url: str, path: Path, chromium: str, width: int, height: int, wait_s: 
                        mobile=False)
             tools.call("Page.navigate", url=url)
             time.sleep(wait_s)  # the WASM viewer loads, then receives and draws the recording
+            if cursor is not None:
+                x, y = SCRUBBER_LEFT + cursor * (width - SCRUBBER_RIGHT - SCRUBBER_LEFT), height - SCRUBBER_UP
+                for kind in ("mouseMoved", "mousePressed", "mouseReleased"):
+                    tools.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", clickCount=1)
+                time.sleep(3)
             png = base64.b64decode(tools.call("Page.captureScreenshot", format="png")["data"])
             path.write_bytes(png)
             print(f"wrote {path} ({len(png) // 1024} KiB)")

@@ -31,8 +31,9 @@ class LogSummary:
     channels : dict of str to int
         Messages per topic.
     metrics : RunMetrics
-        Over the controlled rows (:mod:`controller.metrics`); with an estimator, each constraint
-        of the true state and of the estimate (:func:`cosim.log.margins.named_metrics`).
+        Over the controlled rows (:mod:`controller.metrics`); where the controller solved from
+        an estimate or a measurement, each constraint of the true state and of that
+        (:func:`cosim.log.margins.named_metrics`).
     start_time, host : str
         Wall clock and host of the run (from the metadata).
     scenario : str

@@ -1,10 +1,11 @@
-"""The constraints of a run's true state beside the estimate's, named apart.
+"""The constraints of a run's true state beside those of the state its controller solved from, named apart.
 
-The controller logs ``C_i`` of the state it solved from: the true state when it measures
-the state, its estimate when it estimates one. In a run with an estimator the true state's
-constraints are evaluated here from the scenario's constraint texts (each
-``[[controller.constraint]]``'s ``expr`` and ``[[controller.penalty]]``'s ``constraint``),
-and every report names the two apart: ``"<name> (true state)"`` and ``"<name> (estimate)"``.
+The controller logs ``C_i`` of the state it solved from: the true state when the plant
+hands it the state, its estimate when it estimates one, the measurement when it solves from
+a (noisy) measurement without an estimator. In the last two the true state's constraints
+are evaluated here from the scenario's constraint texts (each ``[[controller.constraint]]``'s
+``expr`` and ``[[controller.penalty]]``'s ``constraint``), and every report names the two
+apart: ``"<name> (true state)"`` and ``"<name> (estimate)"`` or ``"<name> (measured)"``.
 """
 from __future__ import annotations
 
@@ -17,13 +18,16 @@ from cosim.errors import ConfigError
 from cosim.log.reader import RunLog
 from cosim.scenario.expressions import state_expression
 
-#: Suffixes of a constraint's name in a run with an estimator.
-TRUE_STATE, ESTIMATE = " (true state)", " (estimate)"
+#: Suffix of a constraint's name for the true state's values, beside those the controller logged.
+TRUE_STATE = " (true state)"
 
 
-def estimated(run: RunLog) -> bool:
-    """True if the controller solved from an estimate (its logged ``C_i`` are of the estimate)."""
-    return bool(run.x_est.shape[1])
+def solved_from(run: RunLog) -> str:
+    """What the controller solved from, and its logged ``C_i`` are of: ``"estimate"``,
+    ``"measured"`` or ``""`` (the true state)."""
+    if run.x_est.shape[1]:
+        return "estimate"
+    return "measured" if run.y.shape[1] else ""
 
 
 def _texts(run: RunLog) -> dict[str, str]:
@@ -40,10 +44,10 @@ def _texts(run: RunLog) -> dict[str, str]:
 def true_constraint(run: RunLog) -> np.ndarray | None:
     """``C_i(x_k)`` of the true state at the controlled samples, shape (K, nc), in the log's column order.
 
-    None when the run has no estimator (the logged ``constraint`` is the true state's) or a
-    constraint's text is not in the scenario (a log without one).
+    None when the controller solved from the true state (the logged ``constraint`` is the
+    true state's) or a constraint's text is not in the scenario (a log without one).
     """
-    if not estimated(run):
+    if not solved_from(run):
         return None
     texts, names = _texts(run), run.constraint_names
     if not names or any(n not in texts for n in names):
@@ -59,8 +63,9 @@ def true_constraint(run: RunLog) -> np.ndarray | None:
 def named_metrics(run: RunLog) -> RunMetrics:
     """The run's metrics, each constraint named after the state it is of.
 
-    In a run with an estimator each constraint appears twice, ``"<name> (true state)"`` (from
-    the plant's state) then ``"<name> (estimate)"`` (the controller's logged values); the
+    In a run whose controller solved from an estimate or a measurement each constraint
+    appears twice, ``"<name> (true state)"`` (from the plant's state) then ``"<name>
+    (estimate)"`` or ``"<name> (measured)"`` (the controller's logged values); the
     run-wide ``constraint_margin`` and ``violations`` stay the logged ones, as the sweeps'
     rows have them. Otherwise the metrics are :attr:`RunLog.metrics` as they are.
     """
@@ -75,5 +80,5 @@ def named_metrics(run: RunLog) -> RunMetrics:
         column = true[:, i]
         margin = float(-column.max()) if column.size else float("nan")
         both.append(ConstraintMetrics(logged.name + TRUE_STATE, margin, int(np.count_nonzero(column > 0))))
-        both.append(dataclasses.replace(logged, name=logged.name + ESTIMATE))
+        both.append(dataclasses.replace(logged, name=f"{logged.name} ({solved_from(run)})"))
     return dataclasses.replace(metrics, constraints=tuple(both))

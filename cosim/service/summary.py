@@ -34,8 +34,8 @@ class RunSummary:
         Controlled samples per second of ``wall_s``.
     metrics : RunMetrics
         Tracking error, constraint margins, solve times [s], fallbacks, misses, from the log; in a
-        run with an estimator each constraint of the true state and of the estimate
-        (:func:`cosim.log.margins.named_metrics`).
+        run whose controller solved from an estimate or a measurement each constraint of the
+        true state and of that (:func:`cosim.log.margins.named_metrics`).
     rejected : int
         Messages rejected by all nodes (another run, an unexpected k, undecodable).
     skipped : int

@@ -107,7 +107,7 @@ def blueprint(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None
     scenario = rrb.TextDocumentView(name="scenario", origin="/", contents=under("scenario"))
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(phase, histogram, row_shares=[3, 1]),
+            rrb.Vertical(phase, histogram, row_shares=[3, 2]),
             rrb.Vertical(rrb.Grid(*series, grid_columns=2), rrb.Tabs(status, scenario), row_shares=[4, 1]),
             column_shares=[2, 3],
         ),

@@ -20,7 +20,7 @@ row) is kept here. Entities of a run ``L``, on two timelines, ``time`` (a durati
 - with measurements and an estimator: ``L/measured`` (what the controller received),
   ``L/estimate``, ``L/estimation_error`` (``x_est - x`` and ``2 sqrt(P_ii)``),
   ``L/phase/estimate``, ``L/phase/measured``; ``L/margin`` then holds each constraint of
-  the true state and of the estimate (:mod:`cosim.log.margins`);
+  the true state and of what the controller solved from (:mod:`cosim.log.margins`);
 - ``L/phase`` carries a transform that flips ``y``: the phase plane is drawn with ``x2``
   up, as the paper draws it (Rerun's 2-D views point ``y`` down); below it
   ``L/phase/trajectory`` (one segment per sample, shown from the start to the cursor),
@@ -39,13 +39,14 @@ import dataclasses
 import math
 from collections import deque
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 import rerun as rr
 
 from controller.budget import time_budget
 from controller.metrics import STALL_SHARE, RunMetrics
-from cosim.log.margins import ESTIMATE, TRUE_STATE, estimated, true_constraint
+from cosim.log.margins import TRUE_STATE, solved_from, true_constraint
 from cosim.log.reader import RunLog
 from cosim.log.regions import disks
 from cosim.log.writer import SCENARIO_RECORD
@@ -139,6 +140,17 @@ def _budget_s(run: RunLog) -> float:
     return time_budget(run.Ts, asked if isinstance(asked, int | float) else None)
 
 
+class _StallRows(NamedTuple):
+    """What the stall is judged on, of the controlled rows of one batch (rows,): times [ns],
+    samples, states (rows, nx), references (rows, nx), constraints (rows, nc)."""
+
+    t_ns: np.ndarray
+    k: np.ndarray
+    x: np.ndarray
+    x_ref: np.ndarray
+    constraint: np.ndarray
+
+
 class RunSeries:
     """The entities of one run in a recording, fed rows in sample order.
 
@@ -163,7 +175,7 @@ class RunSeries:
         self._settled_from_ns = 0
         self._solve: list[np.ndarray] = []
         self._reference: list[np.ndarray] = []
-        self._controlled: list[RunLog] = []  # the controlled rows of each batch: the stall, at the end
+        self._controlled: list[_StallRows] = []  # of each batch, for the stall at the end
         # A run has costates once a row carries a finite one (PMP; a direct solver's rows have
         # none). Rows sent before that (a live view's first batch may hold only NaN rows, e.g.
         # just the final state) get NaN costates then, as a replay of the whole log has them.
@@ -230,7 +242,9 @@ class RunSeries:
         self._last = (int(run.k[-1]), int(run.t_ns[-1]))
         self._solve.append(run.solve_time)
         self._reference.append(run.x_ref[:, :2])
-        self._controlled.append(rows(run, run.status != ""))
+        controlled = run.status != ""
+        self._controlled.append(_StallRows(run.t_ns[controlled], run.k[controlled], run.x[controlled],
+                                           run.x_ref[controlled], run.constraint[controlled]))
 
     @staticmethod
     def _margins(run: RunLog) -> np.ndarray:
@@ -370,8 +384,8 @@ class RunSeries:
         style("costate", [f"λ {s}" for s in names_x])
         style("costate_settled", [f"λ {s}" for s in names_x])
         constraints = list(run.constraint_names)
-        if estimated(run) and true_constraint(run) is not None:
-            constraints = [f"{c}{suffix}" for c in constraints for suffix in (TRUE_STATE, ESTIMATE)]
+        if true_constraint(run) is not None:
+            constraints = [f"{c}{suffix}" for c in constraints for suffix in (TRUE_STATE, f" ({solved_from(run)})")]
         style("margin", constraints)
         # The maximum per pixel: zoomed out, a peak keeps its height (the default averages it away).
         style("solve_time", ["solve time"], aggregation="max")
@@ -459,14 +473,15 @@ class RunSeries:
         strips = [[[x, lo[1]], [x, hi[1]]] for x in xs] + [[[lo[0], y], [hi[0], y]] for y in ys]
         span = hi - lo
         self.rec.log(f"{self.label}/phase/grid", rr.LineStrips2D(strips, colors=[[200, 200, 200, 110]],
-                                                                 radii=[0.02 * float(span.min()) / 10]),
+                                                                 radii=[0.002 * float(span.min())]),
                      static=True)
         bottom, left = lo[1] + 0.025 * span[1], lo[0] + 0.025 * span[0]
-        xs_inside = xs[(xs - lo[0] > 0.06 * span[0])]  # none in the corner, where the y labels are
+        # none in the lower left corner (the y labels) nor under the x axis' name at the right
+        xs_inside = xs[(xs - lo[0] > 0.06 * span[0]) & (hi[0] - xs > 0.15 * span[0])]
         positions = [[x, bottom] for x in xs_inside] + [[left, y] for y in ys]
         labels = [f"{x:g}" for x in xs_inside] + [f"{y:g}" for y in ys]
         # the axes' names in the lower right and upper left corners, clear of the tick labels
-        positions += [[hi[0] - 0.1 * span[0], lo[1] + 0.08 * span[1]], [lo[0] + 0.12 * span[0], hi[1] - 0.03 * span[1]]]
+        positions += [[hi[0] - 0.07 * span[0], bottom], [lo[0] + 0.12 * span[0], hi[1] - 0.03 * span[1]]]
         labels += [f"{self._names[0]} (x1) →", f"{self._names[1]} (x2) ↑"]
         self.rec.log(f"{self.label}/phase/ticks", rr.Points2D(positions, labels=labels, radii=[0.0],
                                                               colors=[[150, 150, 150]], show_labels=True),
@@ -487,17 +502,14 @@ class RunSeries:
 
     def _send_stall(self) -> None:
         """``L/marks/stalled``: the first and last sample of a stalled run's judged stretch."""
-        runs = [r for r in self._controlled if r.samples]
-        if not runs:
+        t_ns, k, x, x_ref, constraint = (np.concatenate(c) for c in zip(*self._controlled, strict=True))
+        if k.size == 0:
             return
-        x, x_ref = np.vstack([r.x for r in runs]), np.vstack([r.x_ref for r in runs])
-        metrics = RunMetrics.of(x, x_ref, np.vstack([r.constraint for r in runs]),
-                                np.concatenate([r.solve_time for r in runs]), np.concatenate([r.fallback for r in runs]),
-                                np.concatenate([r.status for r in runs]))
-        if not metrics.stalled:
+        stalled = RunMetrics.of(x, x_ref, constraint, np.zeros(k.size), np.zeros(k.size, dtype=bool),
+                                np.full(k.size, "converged")).stalled
+        if not stalled:
             return
-        t_ns, k = np.concatenate([r.t_ns for r in runs]), np.concatenate([r.k for r in runs])
-        at = np.array([t_ns.size - math.ceil(STALL_SHARE * t_ns.size), t_ns.size - 1])
+        at = np.array([k.size - math.ceil(STALL_SHARE * k.size), k.size - 1])
         rr.send_columns(f"{self.label}/marks/stalled", indexes=_index(t_ns[at], k[at]),
                         columns=rr.Scalars.columns(scalars=np.linalg.norm(x[at] - x_ref[at], axis=1)[:, None]),
                         recording=self.rec)
