@@ -4,7 +4,7 @@ Runs a scenario in process (the default one unless ``--scenario``), serves its l
 ``cosim replay --serve`` (Rerun's gRPC proxy and web viewer on loopback), opens the web viewer
 in headless Chromium driven over the DevTools protocol (a fresh profile, software WebGL), waits
 for the WASM viewer to load and draw, and writes PNGs: the whole layout and the phase plane
-alone around the forbidden disk, under ``docs/`` by default::
+alone around the forbidden disk at the first sample whose plan entered it, under ``docs/`` by default::
 
     python tools/screenshots.py                 # docs/replay.png, docs/replay_phase.png
     python tools/screenshots.py --scenario paper_keepout_noise_ekf --name replay_ekf
@@ -33,10 +33,6 @@ from pathlib import Path
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                   "--disable-gpu", "--disable-background-networking", "--disable-component-update",
                   "--disable-sync", "--no-first-run", "--hide-scrollbars", "--mute-audio")
-
-
-#: The folded time panel's scrubber: its left and right end from the window's edges, its height above the bottom [px].
-SCRUBBER_LEFT, SCRUBBER_RIGHT, SCRUBBER_UP = 267, 210, 15
 
 
 def free_port() -> int:
@@ -128,14 +124,8 @@ def serve(log: Path) -> tuple[subprocess.Popen, str]:
     raise RuntimeError(f"cosim replay --serve exited (status {child.wait()}) without a web viewer")
 
 
-def shoot(url: str, path: Path, chromium: str, width: int, height: int, wait_s: float,
-          cursor: float | None = None) -> None:
-    """Open ``url`` in headless Chromium, give the viewer ``wait_s`` to load and draw, write the PNG ``path``.
-
-    ``cursor`` (0 to 1) moves the time cursor first, by a click on the folded time panel's
-    scrubber at that share of the run (its ends as Rerun 0.41 lays them out: 267 px from the
-    left, 210 px from the right, 15 px above the bottom).
-    """
+def shoot(url: str, path: Path, chromium: str, width: int, height: int, wait_s: float) -> None:
+    """Open ``url`` in headless Chromium, give the viewer ``wait_s`` to load and draw, write the PNG ``path``."""
     port = free_port()
     with tempfile.TemporaryDirectory() as profile:
         browser = subprocess.Popen([chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}",
@@ -147,11 +137,6 @@ def shoot(url: str, path: Path, chromium: str, width: int, height: int, wait_s: 
                        mobile=False)
             tools.call("Page.navigate", url=url)
             time.sleep(wait_s)  # the WASM viewer loads, then receives and draws the recording
-            if cursor is not None:
-                x, y = SCRUBBER_LEFT + cursor * (width - SCRUBBER_RIGHT - SCRUBBER_LEFT), height - SCRUBBER_UP
-                for kind in ("mouseMoved", "mousePressed", "mouseReleased"):
-                    tools.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", clickCount=1)
-                time.sleep(3)
             png = base64.b64decode(tools.call("Page.captureScreenshot", format="png")["data"])
             path.write_bytes(png)
             print(f"wrote {path} ({len(png) // 1024} KiB)")
@@ -161,8 +146,10 @@ def shoot(url: str, path: Path, chromium: str, width: int, height: int, wait_s: 
 
 
 def serve_zoomed(log: Path):
-    """The run served in this process with a layout of the phase plane alone, around its
-    forbidden disks (the whole run without any): the web viewer's URL and the server to close."""
+    """The run up to one sample, served in this process with a layout of the phase plane alone
+    around its forbidden disks (the whole run without any): the first sample whose plan entered
+    a disk, else the closest approach. Returns that sample, the web viewer's URL and the server
+    to close."""
     import numpy as np
     import rerun.blueprint as rrb
 
@@ -170,22 +157,26 @@ def serve_zoomed(log: Path):
     from cosim.log.reader import read_log
     from cosim.log.regions import disks
     from cosim.view.blueprint import phase_bounds, phase_view
+    from cosim.view.series import rows
     from cosim.view.sinks import Sinks
 
-    runs = [read_log(log)]
-    found = [(c[:2], r) for c, r in disks(runs[0]) if c.size >= 2]
+    run = read_log(log)
+    entered = np.flatnonzero(np.nan_to_num(run.predicted_margin, nan=0.0) < 0)
+    at = int(entered[0]) if entered.size else int(np.argmax(run.constraint.max(axis=1))) if run.constraint.size else 0
+    found = [(c[:2], r) for c, r in disks(run) if c.size >= 2]
     if found:
         bounds = (np.min([c - 2.5 * r for c, r in found], axis=0), np.max([c + 2.5 * r for c, r in found], axis=0))
     else:
-        bounds = phase_bounds([runs[0].x[:, :2]])
-    layout = rrb.Blueprint(phase_view(replay.labels(runs), bounds), rrb.BlueprintPanel(state="collapsed"),
+        bounds = phase_bounds([run.x[:, :2]])
+    upto = rows(run.by_row(), run.k <= at)  # the cursor rests on the last sample sent
+    layout = rrb.Blueprint(phase_view(replay.labels([upto]), bounds), rrb.BlueprintPanel(state="collapsed"),
                            rrb.SelectionPanel(state="collapsed"), rrb.TimePanel(state="collapsed"))
-    rec, _ = replay.recording(runs)
+    rec, _ = replay.recording([upto])
     sinks = Sinks(serve=True)
     sinks.attach(rec, layout)
-    replay.send(rec, runs)
+    replay.send(rec, [upto])
     rec.flush()
-    return sinks.urls["web"], sinks
+    return at, sinks.urls["web"], sinks
 
 
 def main() -> int:
@@ -219,7 +210,8 @@ def main() -> int:
         finally:
             server.terminate()
             server.wait(timeout=10)
-        url, sinks = serve_zoomed(log)
+        at, url, sinks = serve_zoomed(log)
+        print(f"phase plane at sample {at}")
         with sinks:
             shoot(url, out / f"{args.name}_phase.png", args.chromium, width, height, args.wait)
     return 0
