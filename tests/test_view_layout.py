@@ -142,6 +142,16 @@ def test_the_final_state_is_no_warning_and_marks_stand_where_the_run_fell_back(k
     assert warned == fell_back | entered | not_converged
     if fell_back:
         assert sorted(temporal["/lab/marks/fallback"]["sample"]) == sorted(fell_back)
+        assert sorted(temporal["/lab/phase/fallback"]["sample"]) == sorted(fell_back)
+
+
+def test_the_phase_plane_shows_the_path_and_its_markers_from_the_start_to_the_cursor(keepout):
+    _, _, _, blueprint = keepout
+    phase = _views(blueprint)["phase plane · lab"]
+    for entity in ("trajectory", "fallback", "plan_entered"):
+        (ranges,) = blueprint[f"{phase}/ViewContents/overrides/lab/phase/{entity}/visualizers"][
+            "VisibleTimeRanges:ranges"][0]
+        assert ranges["timeline"] == "time" and ranges["range"] == {"start": None, "end": 0}, entity
 
 
 def test_the_settled_co_states_start_after_the_start_transient(keepout):

@@ -42,19 +42,20 @@ def runs_title(names: Sequence[str]) -> str:
 def phase_view(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None = None) -> rrb.Spatial2DView:
     """The phase plane of the runs under ``/<name>/`` (``bounds`` as in :func:`blueprint`).
 
-    Each run's trajectory is shown from the start to the cursor (one segment per sample).
+    Each run's trajectory (one segment per sample) and its fallback and plan-entered markers
+    are shown from the start to the cursor.
     """
-    trajectories = {
-        f"/{label}/phase/trajectory": rrb.VisibleTimeRanges(
+    so_far = {
+        f"/{label}/phase/{entity}": rrb.VisibleTimeRanges(
             timeline=TIMELINE, start=rr.TimeRangeBoundary.infinite(), end=rr.TimeRangeBoundary.cursor_relative()
         )
-        for label in names
+        for label in names for entity in ("trajectory", "fallback", "plan_entered")
     }
     # In the flipped frame of L/phase a state (x1, x2) is drawn at (x1, -x2).
     visual = None if bounds is None else rrb.VisualBounds2D(
         x_range=[float(bounds[0][0]), float(bounds[1][0])], y_range=[-float(bounds[1][1]), -float(bounds[0][1])])
     return rrb.Spatial2DView(name=f"phase plane · {runs_title(names)}", origin="/",
-                             contents=[f"+ /{label}/phase/**" for label in names], overrides=trajectories,
+                             contents=[f"+ /{label}/phase/**" for label in names], overrides=so_far,
                              visual_bounds=visual)
 
 

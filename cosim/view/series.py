@@ -27,7 +27,7 @@ row) is kept here. Entities of a run ``L``, on two timelines, ``time`` (a durati
   ``L/phase/state``, ``L/phase/reference_point``, ``L/phase/horizon`` (``x_hat`` at the
   cursor, line and nodes), ``L/phase/fan`` (one row every :data:`FAN_EVERY` samples: the
   last :data:`FAN_SIZE` predicted horizons, older ones fainter), ``L/phase/fallback`` and
-  ``L/phase/plan_entered`` (the state at those samples);
+  ``L/phase/plan_entered`` (the state at those samples, shown from the start to the cursor);
 - static: ``L/phase/reference`` (the reference path so far), ``L/phase/forbidden`` (the
   disks ``C(x) > 0``), ``L/phase/grid``, ``L/phase/ticks`` (tick labels and the axes'
   state names), ``L/solve_time_histogram`` (log-spaced bins, drawn over
@@ -248,7 +248,8 @@ class RunSeries:
 
     @staticmethod
     def _margins(run: RunLog) -> np.ndarray:
-        """``-C_i`` per row (rows, nc), or (rows, 2 nc) with an estimator: true state, estimate per constraint."""
+        """``-C_i`` per row (rows, nc); (rows, 2 nc) where the controller solved from an estimate or a
+        measurement: per constraint the true state's, then the logged one."""
         logged = -run.constraint
         true = true_constraint(run)
         if true is None:
@@ -400,7 +401,8 @@ class RunSeries:
         # Rerun's 2-D views point y down: flipped here, so x2 points up as in the paper's figures.
         rec.log(f"{label}/phase", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
         rec.log(f"{label}/phase/trajectory", rr.LineStrips2D.from_fields(colors=[rgb], radii=[0.15]), static=True)
-        rec.log(f"{label}/phase/state", rr.Points2D.from_fields(colors=[rgb], radii=[0.45]), static=True)
+        rec.log(f"{label}/phase/state", rr.Points2D.from_fields(colors=[rgb], radii=[0.45], draw_order=32.0),
+                static=True)
         rec.log(f"{label}/phase/reference_point", rr.Points2D.from_fields(colors=[[90, 90, 90]], radii=[0.4]),
                 static=True)
         rec.log(f"{label}/phase/horizon", rr.LineStrips2D.from_fields(colors=[ENTERED_COLOR], radii=[0.12]),
@@ -408,8 +410,11 @@ class RunSeries:
         rec.log(f"{label}/phase/horizon_nodes", rr.Points2D.from_fields(colors=[ENTERED_COLOR], radii=[0.15]),
                 static=True)
         rec.log(f"{label}/phase/fan", rr.LineStrips2D.from_fields(radii=[0.15]), static=True)
-        rec.log(f"{label}/phase/fallback", rr.Points2D.from_fields(colors=[FALLBACK_COLOR], radii=[0.5]), static=True)
-        rec.log(f"{label}/phase/plan_entered", rr.Points2D.from_fields(colors=[ENTERED_COLOR], radii=[0.5]),
+        rec.log(f"{label}/phase/fallback", rr.Points2D.from_fields(colors=[FALLBACK_COLOR], radii=[0.5],
+                                                                    draw_order=31.0), static=True)
+        # wider than the fallback's dot, which is drawn over it (as the state over both): a sample
+        # with both shows both
+        rec.log(f"{label}/phase/plan_entered", rr.Points2D.from_fields(colors=[ENTERED_COLOR], radii=[0.75]),
                 static=True)
         ny = run.y.shape[1]
         if ny:
@@ -481,7 +486,7 @@ class RunSeries:
         positions = [[x, bottom] for x in xs_inside] + [[left, y] for y in ys]
         labels = [f"{x:g}" for x in xs_inside] + [f"{y:g}" for y in ys]
         # the axes' names in the lower right and upper left corners, clear of the tick labels
-        positions += [[hi[0] - 0.07 * span[0], bottom], [lo[0] + 0.12 * span[0], hi[1] - 0.03 * span[1]]]
+        positions += [[hi[0] - 0.07 * span[0], bottom], [lo[0] + 0.2 * span[0], hi[1] - 0.03 * span[1]]]
         labels += [f"{self._names[0]} (x1) →", f"{self._names[1]} (x2) ↑"]
         self.rec.log(f"{self.label}/phase/ticks", rr.Points2D(positions, labels=labels, radii=[0.0],
                                                               colors=[[150, 150, 150]], show_labels=True),
