@@ -173,6 +173,7 @@ class RunSeries:
         self._budget = float("nan")
         self._names = ["x1", "x2"]  # the phase plane's axes: the first two states' names, once styled
         self._settled_from_ns = 0
+        self._true_margins = False  # L/margin also holds the true state's (decided on the first batch)
         self._solve: list[np.ndarray] = []
         self._reference: list[np.ndarray] = []
         self._controlled: list[_StallRows] = []  # of each batch, for the stall at the end
@@ -246,15 +247,15 @@ class RunSeries:
         self._controlled.append(_StallRows(run.t_ns[controlled], run.k[controlled], run.x[controlled],
                                            run.x_ref[controlled], run.constraint[controlled]))
 
-    @staticmethod
-    def _margins(run: RunLog) -> np.ndarray:
+    def _margins(self, run: RunLog) -> np.ndarray:
         """``-C_i`` per row (rows, nc); (rows, 2 nc) where the controller solved from an estimate or a
-        measurement: per constraint the true state's, then the logged one."""
+        measurement (as the first batch said): per constraint the true state's, then the logged one."""
         logged = -run.constraint
-        true = true_constraint(run)
-        if true is None:
+        if not self._true_margins:
             return logged
-        return np.stack([-true, logged], axis=2).reshape(logged.shape[0], -1)
+        true = true_constraint(run)
+        true = np.full(logged.shape, np.nan) if true is None else -true
+        return np.stack([true, logged], axis=2).reshape(logged.shape[0], -1)
 
     def _send_status(self, run: RunLog, index: list[rr.TimeColumn]) -> None:
         """``L/status``: one line per sample, a warning where it did not go as planned."""
@@ -385,7 +386,8 @@ class RunSeries:
         style("costate", [f"λ {s}" for s in names_x])
         style("costate_settled", [f"λ {s}" for s in names_x])
         constraints = list(run.constraint_names)
-        if true_constraint(run) is not None:
+        self._true_margins = true_constraint(run) is not None
+        if self._true_margins:
             constraints = [f"{c}{suffix}" for c in constraints for suffix in (TRUE_STATE, f" ({solved_from(run)})")]
         style("margin", constraints)
         # The maximum per pixel: zoomed out, a peak keeps its height (the default averages it away).
