@@ -35,7 +35,7 @@ from cosim.scenario import TransportConfig
 from cosim.service.transport import NodeSession, Received
 from cosim.view.blueprint import VIEWER_NOTES, blueprint
 from cosim.view.series import PALETTE, TIMELINE, RunSeries, new_recording, rows
-from cosim.view.sinks import Sinks, interrupt_flag, off_the_loop
+from cosim.view.sinks import Sinks, interrupt_flag
 
 NAME = "viewer"
 #: What the viewer subscribes to under ``cosim/<run>/`` (message types of
