@@ -16,9 +16,11 @@ ROOT = Path(__file__).resolve().parents[1]
 #: everything in it); ``cosim`` alone is the package's ``__init__``.
 FLOORS: list[list[str]] = [
     ["cosim.errors", "cosim.messages", "cosim.jsonable"],
-    ["cosim.scenario", "cosim.uncertainty"],
     ["cosim.execution"],
+    # below the scenario: a [plant] kind = "ssp" is checked and opened where every plant is
+    # (cosim.scenario.build.check_plant, cosim.uncertainty.open_scenario_plant)
     ["cosim.system"],
+    ["cosim.scenario", "cosim.uncertainty"],
     ["cosim.log"],
     ["cosim.service", "cosim.inprocess"],
     ["cosim.view"],
