@@ -2,7 +2,8 @@
 
 The paper's scenario over 20 s (20 000 samples at Ts = 1 ms), lockstep:
 
-- **in process**: ``controller.step`` and ``plant.step`` in one process, no messages;
+- **in process**: the lockstep master (``cosim.execution.closed_loop.simulate``: the controller
+  and plant components, the run's arrays assembled) in one process, no messages;
 - **zenoh floor**: two processes, pinned as ``cosim run`` pins the plant and the controller
   (``cosim.service.cpus.node_cpus``; also unpinned, to show what pinning buys), with the same compute and the same sessions and
   waits (:class:`cosim.service.transport.NodeSession`), exchanging only raw ``(k, x)`` and
@@ -56,20 +57,17 @@ def _scenario(duration: float):
 
 
 def in_process(duration: float) -> float:
-    """Samples/s of the closed loop in one process."""
+    """Samples/s of the closed loop in one process: the lockstep master, result assembled, no log."""
     from controller import make_controller
+    from cosim.execution.closed_loop import simulate
     from plants.spec import open_plant
 
     scenario = _scenario(duration)
     controller = make_controller(scenario.problem, scenario.solver)
     plant = open_plant(scenario.plant, scenario.base_dir)
-    samples = int(round(duration / scenario.Ts))
-    x = plant.reset(np.asarray(scenario.x0, dtype=float), 0.0)
     start = time.perf_counter()
-    for k in range(samples):
-        result = controller.step(0.0 + k * scenario.Ts, x)
-        x = plant.step(result.u, scenario.Ts)
-    return samples / (time.perf_counter() - start)
+    run = simulate(controller, plant, scenario.x0, scenario.duration, scenario.Ts)
+    return run.u.shape[0] / (time.perf_counter() - start)
 
 
 def in_process_parts(duration: float) -> dict:

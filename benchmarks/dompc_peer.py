@@ -24,7 +24,8 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from controller.closed_loop import ClosedLoopResult, simulate  # noqa: E402
+from cosim.execution.closed_loop import simulate  # noqa: E402
+from cosim.log.rows import RunLog  # noqa: E402
 from controller.direct.do_mpc import DoMPCController  # noqa: E402
 from cosim.bench.common import LoadWatch, make_method  # noqa: E402
 from cosim.scenario import load_scenario  # noqa: E402
@@ -34,7 +35,7 @@ from plants.spec import open_plant  # noqa: E402
 DISK_CENTRE, DISK_RADIUS = np.array([100.0, 51.5]), 5.0
 
 
-def run(method: str, scenario, duration: float) -> tuple[ClosedLoopResult, float]:
+def run(method: str, scenario, duration: float) -> tuple[RunLog, float]:
     """Build bench method ``method`` and run it closed loop; returns the run and the build time [s]."""
     start = time.perf_counter()
     controller = make_method(method, scenario.problem, scenario.solver)
@@ -43,7 +44,7 @@ def run(method: str, scenario, duration: float) -> tuple[ClosedLoopResult, float
         return simulate(controller, plant, np.asarray(scenario.x0, dtype=float), duration, scenario.Ts), built
 
 
-def row(name: str, result: ClosedLoopResult, build_s: float, pmp_mean: float) -> str:
+def row(name: str, result: RunLog, build_s: float, pmp_mean: float) -> str:
     """One line of the table; times in microseconds."""
     s, m = result.solve_time * 1e6, result.metrics
     ipopt = np.array([r.optimizer_time_ns for r in result.results]) * 1e-3
@@ -58,7 +59,7 @@ def row(name: str, result: ClosedLoopResult, build_s: float, pmp_mean: float) ->
     return " ".join(cells)
 
 
-def log_study(problem, options, result: ClosedLoopResult) -> tuple[list[float], bool]:
+def log_study(problem, options, result: RunLog) -> tuple[list[float], bool]:
     """Median extra make_step [us] of do-mpc's kept log per quarter, stepping on ``result``'s states.
 
     Also returns whether both controllers gave the same controls (the log must not matter).

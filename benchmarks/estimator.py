@@ -22,7 +22,7 @@ import numpy as np
 
 import cosim
 from controller import make_controller
-from controller.closed_loop import simulate
+from cosim.execution.closed_loop import simulate
 from controller.estimator import EKFSpec, ExtendedKalmanFilter
 from controller.options import SolverOptions
 from cosim.bench.common import LoadWatch

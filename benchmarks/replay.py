@@ -20,7 +20,8 @@ import numpy as np
 import rerun as rr
 
 from controller import make_controller
-from controller.closed_loop import ClosedLoopResult, simulate
+from cosim.execution.closed_loop import simulate
+from cosim.log.rows import RunLog
 from cosim import messages
 from cosim.log.reader import read_log
 from cosim.log.replay import recording, save, send
@@ -64,7 +65,7 @@ def per_sample_log(run, out: str) -> None:
     rec.disconnect()
 
 
-def closed_loop() -> ClosedLoopResult:
+def closed_loop() -> RunLog:
     """The paper's scenario, in process, for SAMPLES samples."""
     scenario = load_scenario("paper")
     controller = make_controller(scenario.problem, scenario.solver)
@@ -72,7 +73,7 @@ def closed_loop() -> ClosedLoopResult:
         return simulate(controller, plant, scenario.x0, SAMPLES * scenario.Ts, scenario.Ts)
 
 
-def write_cost(result: ClosedLoopResult, Ts: float, path: str) -> float:
+def write_cost(result: RunLog, Ts: float, path: str) -> float:
     """Cost of LogWriter.write for one sample's three messages (encoded beforehand) [s]."""
     prepared = []
     for k, step in enumerate(result.results):

@@ -1,10 +1,11 @@
 """Things that decide u: the optimal control problem, automatic PMP derivation, the TPBVP
-solvers, the receding-horizon controller, the closed loop and its metrics, and the direct
-baselines. A library: usable without the service above it.
+solvers, the receding-horizon controller, a run's metrics, and the direct baselines. A
+library: usable without the service above it (whose master, ``cosim.execution``, runs the
+closed loop).
 
 The public names below are imported on first use, so ``import controller`` stays cheap::
 
-    from controller import OptimalControlProblem, SolverOptions, make_controller, simulate
+    from controller import OptimalControlProblem, SolverOptions, make_controller
 """
 from __future__ import annotations
 
@@ -36,8 +37,6 @@ _EXPORTS = {
     "EKFSpec": "controller.estimator",
     "Estimate": "controller.estimator",
     "EstimationErrors": "controller.estimator",
-    "simulate": "controller.closed_loop",
-    "ClosedLoopResult": "controller.closed_loop",
     "RunMetrics": "controller.metrics",
     "SolveTimeStats": "controller.metrics",
     "check_field": "controller.check",

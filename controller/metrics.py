@@ -154,7 +154,7 @@ class RunMetrics:
     predicted_margin : float
         ``min_k`` of each sample's predicted-path margin (``ControlResult.predicted_margin``:
         every constraint along the horizon; the logged runs carry it on the fine grid,
-        ``controller.closed_loop.check_plan``): > 0 the predicted paths kept out too; NaN where
+        ``cosim.execution.closed_loop.check_plan``): > 0 the predicted paths kept out too; NaN where
         the run does not carry it.
     predicted_violations : int
         Samples whose predicted path entered a forbidden region.

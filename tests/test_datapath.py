@@ -21,7 +21,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from controller import make_controller
-from controller.closed_loop import simulate
+from cosim.execution.closed_loop import simulate
 from cosim import messages
 from cosim.errors import MessageError
 from cosim.log.reader import read_log

@@ -22,7 +22,7 @@ import pytest
 from mcap.reader import make_reader
 
 from controller import make_controller
-from controller.closed_loop import simulate
+from cosim.execution.closed_loop import simulate
 from cosim import messages
 from cosim.errors import LogError, TruncatedLogError
 from cosim.log.reader import read_log

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from controller import make_controller
-from controller.closed_loop import simulate
+from cosim.execution.closed_loop import simulate
 from cosim.log.reader import read_log
 from cosim.scenario import load_scenario
 from plants.spec import open_plant

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from controller import make_controller
-from controller.closed_loop import simulate
+from cosim.execution.closed_loop import simulate
 from cosim.log.reader import read_log
 from cosim.scenario import load_scenario
 from plants.spec import PlantSpec, open_plant

@@ -17,7 +17,7 @@ import pytest
 
 from controller import make_controller
 from controller.check import check_field, predicted_margin
-from controller.closed_loop import simulate
+from cosim.execution.closed_loop import simulate
 from controller.derivation import derive
 from controller.keepout import REACH_CAP, REACH_DEPTH, REACH_FLOOR, SLOPE_FACTOR, parameters_of
 from controller.pmp import PMPController

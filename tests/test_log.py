@@ -1,6 +1,8 @@
 """The MCAP log: round trips through the mcap library's own reader, crash safety, errors."""
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import subprocess
 import sys
@@ -340,19 +342,27 @@ def test_inspect_shows_the_scenario_as_run_which_loads_back_as_that_scenario(tmp
     assert "scenario (as run: resolved)" in out and 'path = "builtin:lotka_volterra"' in out
 
 
-def test_read_log_has_the_shapes_of_simulate(tmp_path):
+def test_read_log_gives_what_simulate_gives(tmp_path):
     # an estimator too, so that the measured and estimated columns are compared as well
     res = simulate(load_scenario("paper_noise_ekf", {"run.duration": 0.05}))
     log = read_log(res.save(tmp_path / "run.mcap"))
     K = len(res.u)
-    assert K == 50 and log.samples == K + 1
-    for name in ("x", "u", "x_ref", "status", "y", "x_est"):  # the same values: the same run, written and read
-        np.testing.assert_array_equal(getattr(log, name), getattr(res, name), err_msg=name)
-    np.testing.assert_allclose(log.t, res.t, rtol=0, atol=1e-15)  # k * Ts from integer ns, k * Ts in float
-    assert log.x.shape == (K + 1, 2) and log.u.shape == (K, 2) and log.solve_time.shape == res.solve_time.shape == (K,)
-    assert np.isfinite(log.solve_time).all() and np.isfinite(log.solve_time.max())  # no NaN row for the final state
-    assert log.lam.shape[:2] == (K, res.scenario.problem.horizon_steps + 1)  # the whole horizon; res.lam is its start
-    np.testing.assert_array_equal(log.lam[:, 0, :], res.lam)
+    assert K == 50 and log.samples == K + 1 and type(log) is type(res)
+    assert log.x.shape == (K + 1, 2) and log.u.shape == (K, 2) and log.solve_time.shape == (K,)
+    assert log.lam.shape == (K, res.results[0].t.size, 2)  # the whole horizon
+    # One shape and the same values, array for array: the same run, written and read. Only the
+    # clocks differ: the log has the wall time of each state's publication, not the optimizer's.
+    for f in dataclasses.fields(log):
+        mine, read = getattr(res, f.name), getattr(log, f.name)
+        if f.name in ("wall_time_ns", "optimizer_time", "results", "estimates", "metadata"):
+            continue
+        if isinstance(mine, np.ndarray):
+            assert mine.dtype == read.dtype, f.name
+            np.testing.assert_array_equal(read, mine, err_msg=f.name)
+        else:
+            assert read == mine, f.name
+    assert np.isfinite(log.solve_time).all() and np.isnan(log.optimizer_time).all()
+    assert (log.wall_time_ns > 0).all() and (res.wall_time_ns == 0).all()
     assert log.metrics == res.metrics
     # one row per sample k for views: the final state's row has no control
     rows = log.by_row()

@@ -9,7 +9,7 @@ import pytest
 
 from controller import make_controller
 from controller.check import check_costate, check_field
-from controller.closed_loop import simulate
+from cosim.execution.closed_loop import simulate
 from controller.derivation import derive
 from controller.errors import ModelError, ProblemError
 from controller.options import SolverOptions

@@ -13,7 +13,7 @@ import pytest
 
 import cosim
 from controller import make_controller
-from controller.closed_loop import simulate
+from cosim.execution.closed_loop import simulate
 from cosim.cli import main as cli
 from cosim.log.reader import read_log
 from cosim.scenario import load_scenario

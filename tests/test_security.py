@@ -241,7 +241,7 @@ dictionary_file = "{creds.dictionary}"
 
 def test_a_run_over_tls_with_authentication_works_end_to_end(tmp_path, creds):
     from controller import make_controller
-    from controller.closed_loop import simulate
+    from cosim.execution.closed_loop import simulate
     from plants.spec import open_plant
 
     scenario = _scenario(tmp_path, creds, mtls=True)

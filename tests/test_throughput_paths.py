@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from controller import make_controller
-from controller.closed_loop import simulate
+from cosim.execution.closed_loop import simulate
 from cosim import messages
 from cosim.log.reader import read_log
 from cosim.log.writer import write_closed_loop

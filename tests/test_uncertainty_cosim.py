@@ -44,8 +44,8 @@ def test_lockstep_over_zenoh_equals_the_in_process_loop_bit_for_bit(scenario, re
     assert np.array_equal(log.y, reference.y)
     assert np.array_equal(log.u[:K], reference.u)
     assert np.array_equal(log.x_est[:K], reference.x_est)
-    assert np.array_equal(log.p_diag[:K], np.array([e.p_diag for e in reference.loop.estimates]))
-    assert np.array_equal(log.innovation[:K], np.array([e.innovation for e in reference.loop.estimates]))
+    assert np.array_equal(log.p_diag[:K], np.array([e.p_diag for e in reference.estimates]))
+    assert np.array_equal(log.innovation[:K], np.array([e.innovation for e in reference.estimates]))
     assert log.schema_version == messages.SCHEMA_VERSION and log.output_names == ("predator",)
     # The in-process log holds the same.
     saved = read_log(reference.save(tmp_path / "inprocess.mcap"))
@@ -153,7 +153,7 @@ def test_inspect_reports_both_parameter_sets_and_the_estimation_errors(reference
     summary = summarize(read_log(reference.save(tmp_path / "run.mcap")))
     assert summary.parameters == {"plant": {"alpha": 0.2625, "beta": 0.25, "gamma": 0.008, "delta": 0.008},
                                   "controller": {"alpha": 0.25, "beta": 0.25, "gamma": 0.008, "delta": 0.008}}
-    estimates = reference.loop.estimates
+    estimates = reference.estimates
     expected = EstimationErrors.of(reference.x[:-1], reference.x_est, np.array([e.p_diag for e in estimates]),
                                    ("prey", "predator"))
     assert summary.estimation == expected

@@ -22,7 +22,7 @@ import rerun.chunk as rrc
 from synthetic_log import synth, write_run
 
 from controller import make_controller
-from controller.closed_loop import simulate
+from cosim.execution.closed_loop import simulate
 from cosim.cli import main as cli
 from cosim.log.reader import from_messages, iter_decoded, read_log
 from cosim.scenario import load_scenario

@@ -22,7 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from controller.closed_loop import ClosedLoopResult, simulate
+from cosim.execution.closed_loop import simulate
+from cosim.log.rows import RunLog
 from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
 from controller.result import Controller
@@ -57,7 +58,7 @@ class TimedRun:
     Attributes
     ----------
     method : str
-    result : ClosedLoopResult
+    result : RunLog
     build_s : float
         Controller construction (derivation, code generation, compilation) [s].
     wall_s : float
@@ -65,7 +66,7 @@ class TimedRun:
     """
 
     method: str
-    result: ClosedLoopResult
+    result: RunLog
     build_s: float
     wall_s: float
 

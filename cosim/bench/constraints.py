@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from controller import make_controller
-from controller.closed_loop import check_plan, simulate
+from cosim.execution.closed_loop import check_plan, simulate
 from controller.result import Controller
 from cosim.bench.common import LoadWatch, Machine, bench_map
 from cosim.scenario import Scenario, load_scenario

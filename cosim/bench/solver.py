@@ -167,7 +167,7 @@ def scaling_row(nx: int, steps: int, duration: float) -> ScalingRow:
     controller = PMPController(problem, options)  # derives again, then generates, compiles, loads
     built = time.perf_counter()
     spec = PlantSpec(kind="python", model="plants.chained_lv:ChainedLotkaVolterra", params={"n": nx})
-    from controller.closed_loop import simulate
+    from cosim.execution.closed_loop import simulate
 
     with open_plant(spec) as plant:
         result = simulate(controller, plant, chain_x0(nx), duration, problem.Ts)
@@ -197,7 +197,7 @@ def start_runs(scenario: Scenario, starts: Sequence[tuple[float, float]],
     Returns the runs and, per mode, every sample's solve time [us] over all starts.
     """
     from controller import make_controller
-    from controller.closed_loop import simulate
+    from cosim.execution.closed_loop import simulate
 
     runs, times = [], {}
     for mode in ("fast", "feasible"):

@@ -109,7 +109,7 @@ def stability_run(job: tuple[str, tuple[float, ...], float, float]) -> tuple[Sta
     """One run on a worker: ``(scenario, x0, p, duration)`` -> its row, the sample times (K,)
     [s] and the error ``||x_k - x_ref||`` (K,)."""
     from controller import make_controller
-    from controller.closed_loop import simulate
+    from cosim.execution.closed_loop import simulate
 
     name, x0, p, length = job
     scenario = load_scenario(name)

@@ -64,24 +64,20 @@ class FixedStep:
         if bad:
             raise ConfigError(f"step multiples must be positive integers: {bad}")
 
-    def steps(self, execution: Execution) -> list[str]:
-        """The components in stepping order."""
-        return list(self.sequence) if self.sequence is not None else list(execution.components)
-
-    def due(self, name: str, elapsed_ns: int) -> int:
-        """The step of component ``name`` if it is due after ``elapsed_ns`` of the execution, else 0 [ns]."""
-        dt = self.step_ns * self.multiple.get(name, 1)
-        return dt if elapsed_ns % dt == 0 else 0
-
     def do_step(self, execution: Execution, t_ns: int) -> None:
         elapsed = t_ns - execution.t0_ns
-        due = [(name, dt) for name in self.steps(execution) if (dt := self.due(name, elapsed))]
+        components, multiple, step_ns = execution.components, self.multiple, self.step_ns
+        due = []
+        for name in self.sequence or components:
+            dt = step_ns * multiple[name] if name in multiple else step_ns
+            if elapsed % dt == 0:
+                due.append((name, dt))
         if self.order == "jacobi":
             for name, _ in due:
                 execution.pass_inputs(name)
             for name, dt in due:
-                execution.components[name].do_step(t_ns, dt)
+                components[name].do_step(t_ns, dt)
         else:
             for name, dt in due:
                 execution.pass_inputs(name)
-                execution.components[name].do_step(t_ns, dt)
+                components[name].do_step(t_ns, dt)

@@ -53,6 +53,13 @@ class Execution:
         self._into: dict[str, list[Connection]] = {name: [] for name in self.components}
         self._check_connections()
         algorithm.check(self)
+        # Bound once: the master's per-step Python is the loop's cost (no lookups per port per step).
+        self.passes: dict[str, tuple] = {
+            name: tuple((self.components[name].set_input, c.target[1], self.components[c.source[0]].get_output,
+                         c.source[1], None if c.factor == 1.0 and c.offset == 0.0 else c.transform)
+                        for c in self._into[name])
+            for name in self.components
+        }
 
     def _check_connections(self) -> None:
         fed: dict[tuple[str, str], Connection] = {}
@@ -75,9 +82,9 @@ class Execution:
 
     def pass_inputs(self, name: str) -> None:
         """Set every connected input of component ``name`` from its source's current output."""
-        target = self.components[name]
-        for c in self._into[name]:
-            target.set_input(c.target[1], c.transform(self.components[c.source[0]].get_output(c.source[1])))
+        for set_input, port, get_output, out, transform in self.passes[name]:
+            value = get_output(out)
+            set_input(port, value if transform is None else transform(value))
 
     def initialize(self) -> None:
         """Initialize every component at ``t0_ns``, then let the observers see the start."""

@@ -251,30 +251,29 @@ def _resolved_json(resolved: str | Mapping[str, Any]) -> str:
     return str(resolved)
 
 
-def write_closed_loop(path, run_id: str, Ts: float, result, *, metadata=None, scenario_toml: str = "",
-                    scenario_resolved="") -> None:
-    """Write an in-process closed loop (``controller.closed_loop.ClosedLoopResult``) as MCAP.
+def write_closed_loop(path, run_id: str, Ts: float, run, *, metadata=None, scenario_toml: str = "",
+                      scenario_resolved="") -> None:
+    """Write an in-process run (a ``cosim.log.rows.RunLog`` that keeps its ``results``) as MCAP.
 
     The messages are those a zenoh run would carry for the same samples: states 0..K
     (the final state x_K too, uncontrolled), controls and horizons 0..K-1, one end-of-run;
     so ``cosim replay`` and ``cosim inspect`` treat both alike; with measurements and an
     estimator, the same ``PlantState.y`` and ``Estimate`` messages as the nodes send.
     """
-    samples = len(result.results)
-    y = getattr(result, "y", None)
-    estimates = getattr(result, "estimates", [])
+    samples = len(run.results)
+    measured = run.y.shape[1] > 0
     with LogWriter(path, run_id, metadata, scenario_toml=scenario_toml, scenario_resolved=scenario_resolved) as log:
         for k in range(samples + 1):
             t_ns = messages.sample_time_ns(k, Ts)
-            held = None if k == 0 else result.u[k - 1]
-            measured = None if y is None else y[k]
-            log.write("PlantState", t_ns, messages.plant_state(run_id, k, Ts, result.x[k], held_control=held,
-                                                               y=measured).SerializeToString())
+            held = None if k == 0 else run.u[k - 1]
+            log.write("PlantState", t_ns, messages.plant_state(run_id, k, Ts, run.x[k], held_control=held,
+                                                               y=run.y[k] if measured else None).SerializeToString())
             if k < samples:
-                step = result.results[k]
+                step = run.results[k]
                 log.write("Control", t_ns, messages.control(run_id, k, Ts, step).SerializeToString())
-                if estimates:
-                    log.write("Estimate", t_ns, messages.estimate(run_id, k, Ts, estimates[k]).SerializeToString())
+                if run.estimates:
+                    log.write("Estimate", t_ns, messages.estimate(run_id, k, Ts, run.estimates[k]).SerializeToString())
                 log.write("HorizonSolution", t_ns, messages.horizon(run_id, k, Ts, step).SerializeToString())
         log.write("EndOfRun", messages.sample_time_ns(samples, Ts),
-                  messages.end_of_run(run_id, samples, True, "completed", f"completed {samples} samples", "closed_loop").SerializeToString())
+                  messages.end_of_run(run_id, samples, True, "completed", f"completed {samples} samples",
+                                      "closed_loop").SerializeToString())

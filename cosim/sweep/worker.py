@@ -141,8 +141,7 @@ def _keep(task: RunTask, status: str) -> bool:
 
 def _inprocess(scenario: Scenario, task: RunTask) -> tuple[str, str, RunMetrics, bytes | None, bool]:
     from controller import make_controller
-    from controller.closed_loop import check_plan, simulate
-    from cosim.inprocess import SimulationResult, make_estimator, open_scenario_plant
+    from cosim.inprocess import make_estimator, open_scenario_plant, run_scenario
 
     resolved = scenario.resolved()
     controller_key = _digest(resolved["controller"])
@@ -156,13 +155,11 @@ def _inprocess(scenario: Scenario, task: RunTask) -> tuple[str, str, RunMetrics,
         controller.reset()
         if estimator is not None:
             estimator.reset()
-        loop = simulate(controller, plant, scenario.x0, scenario.duration, scenario.Ts, estimator=estimator,
-                        observe=lambda result: check_plan(controller, result))  # as cosim.simulate logs it
+        result = run_scenario(scenario, controller, plant, estimator)  # the run cosim.simulate makes
     except BaseException:
         for cache, key in ((_CONTROLLERS, controller_key), (_PLANTS, plant_key), (_ESTIMATORS, estimator_key)):
             _drop(cache, key)
         raise
-    result = SimulationResult(scenario, loop)
     log = None
     if _keep(task, "ok"):
         with tempfile.TemporaryDirectory(prefix="cosim-sweep-") as tmp:

@@ -49,15 +49,16 @@ def run(config: NodeConfig) -> NodeResult:
         ``samples`` is the number of controls sent.
     """
     from controller import make_controller
-    from controller.closed_loop import check_plan
+    from cosim.execution.closed_loop import ControllerComponent, check_plan
     from cosim.uncertainty import make_estimator
 
     scenario = config.scenario
     controller = make_controller(scenario.problem, scenario.solver)
-    estimator = make_estimator(scenario)
     # What the plant measures: y when it sends one (noise, outputs, delay), else the state.
     ny = len(scenario.output_names)
-    u_previous = None
+    # The component the in-process master steps: the same calls, so the run is bit for bit the same.
+    component = ControllerComponent(controller, scenario.Ts, ny, len(scenario.input_names), make_estimator(scenario))
+    component.initialize(0)
     with common.open_session(config, NAME, ["PlantState", "EndOfRun"]) as session:
         control_pub = session.publisher("Control")
         recording = "recorder" in config.peers
@@ -109,15 +110,11 @@ def run(config: NodeConfig) -> NodeResult:
                 if realtime and _newer_state_queued(session, queued):
                     skipped += 1
                     continue
-                # The same calls as controller.closed_loop.simulate, so the run is bit for bit the same.
                 # The EKF predicts one Ts from the control it sent last: in lockstep that is what the
                 # plant held; a real-time sample skipped or a control held late is not modelled.
-                estimate = None
-                if estimator is not None:
-                    estimate = estimator.step(x, u_previous)
-                    x = estimate.x
-                result = controller.step(0.0 + k * Ts, x)
-                u_previous = result.u
+                component.set_input("y", x)
+                component.do_step(messages.sample_time_ns(k, Ts), messages.sample_time_ns(1, Ts))
+                result, estimate = component.result, component.estimate
                 command = messages.command(run_id, k, Ts, result.u)
                 step_ns = time.perf_counter_ns() - received.received_ns
                 control_pub.put(command)

@@ -1,0 +1,282 @@
+"""The closed loop as an :class:`~cosim.execution.Execution`: a controller and a plant component.
+
+:func:`simulate` is the lockstep master every path runs: Gauss-Seidel in the order
+[controller, plant] at ``Ts``, so sample k's control is computed from ``y_k`` and the plant
+holds it over ``[t_k, t_k + Ts)`` (ZOH, eq. 21), the order of the plant and controller nodes
+over zenoh, which serve these same components. Its observers: the :class:`Recorder` (one
+:class:`~cosim.log.rows.Sample` per sample, assembled into the run's
+:class:`~cosim.log.rows.RunLog`) and, for the loops that log, the plan check
+(``PMPController.check_plan``, off the controller's clock).
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from time import perf_counter_ns
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from controller.result import Controller, ControlResult
+from cosim import messages
+from cosim.execution.algorithm import FixedStep
+from cosim.execution.connection import Connection
+from cosim.execution.execution import Execution
+from cosim.log.rows import RunEnd, RunLog, Sample, assemble
+from cosim.log.writer import RUN_RECORD
+
+
+class SteppablePlant(Protocol):
+    """What the loop needs of a plant (see ``plants.base.Plant``)."""
+
+    def reset(self, x0: np.ndarray, t0: float = 0.0) -> np.ndarray: ...
+
+    def step(self, u: np.ndarray, dt: float) -> np.ndarray: ...
+
+
+@runtime_checkable
+class MeasuredPlant(Protocol):
+    """A plant that also says what the controller receives (``plants.uncertainty.UncertainPlant``).
+
+    ``reset`` and ``step`` return the true state; ``measurement`` (ny,) is what is measured
+    (noisy, partial, delayed) at the current sample.
+    """
+
+    measurement: np.ndarray
+
+    def reset(self, x0: np.ndarray, t0: float = 0.0) -> np.ndarray: ...
+
+    def step(self, u: np.ndarray, dt: float) -> np.ndarray: ...
+
+
+class Estimator(Protocol):
+    """What the loop needs of a state estimator (``controller.estimator.ExtendedKalmanFilter``)."""
+
+    def reset(self) -> None: ...
+
+    def step(self, y: np.ndarray, u_previous: np.ndarray | None) -> Any: ...
+
+
+class ControllerComponent:
+    """The estimator and the controller as one component: input ``y`` (ny,), output ``u`` (nu,).
+
+    Its step at ``t_k`` computes ``u_k`` from the ``y`` set (the estimator's update first, when
+    there is one) and keeps ``result`` (the ControlResult) and ``estimate`` for the observers.
+
+    Parameters
+    ----------
+    controller : Controller
+    Ts : float
+        Sampling period [s]; the controller is asked at ``t0 + k * Ts`` with ``k`` counted in ns.
+    ny, nu : int
+        Lengths of the measurement and the control.
+    estimator : Estimator, optional
+        Reset at :meth:`initialize`; without one the controller solves from ``y``.
+    t0 : float
+        Start time [s].
+    """
+
+    name = "controller"
+
+    def __init__(self, controller: Controller, Ts: float, ny: int, nu: int, estimator: Estimator | None = None,
+                 t0: float = 0.0) -> None:
+        self.controller, self.estimator, self.Ts, self.t0 = controller, estimator, Ts, t0
+        self.inputs, self.outputs = {"y": ny}, {"u": nu}
+        self._step_ns = messages.sample_time_ns(1, Ts)
+        self._t0_ns = 0
+        self.y = np.zeros(ny)
+        self.u = np.zeros(nu)
+        self.result: ControlResult | None = None
+        self.estimate: Any = None
+
+    def initialize(self, t0_ns: int) -> None:
+        self._t0_ns = t0_ns
+        self.u = np.zeros(self.outputs["u"])
+        self.result = self.estimate = None
+        if self.estimator is not None:
+            self.estimator.reset()
+
+    def set_input(self, port: str, value: np.ndarray) -> None:
+        self.y = value
+
+    def get_output(self, port: str) -> np.ndarray:
+        return self.u
+
+    def do_step(self, t_ns: int, dt_ns: int) -> None:
+        k = (t_ns - self._t0_ns) // self._step_ns
+        state = self.y
+        begin = perf_counter_ns()
+        estimator = self.estimator
+        if estimator is not None:
+            # The EKF predicts one Ts from the control it sent last (what the plant held in lockstep).
+            self.estimate = estimator.step(state, None if self.result is None else self.result.u)
+            state = self.estimate.x
+        result = self.controller.step(self.t0 + k * self.Ts, state)
+        if estimator is not None:  # the controller's time covers the estimator's update too
+            result.solve_time_ns = perf_counter_ns() - begin
+        self.result, self.u = result, result.u
+
+
+class PlantComponent:
+    """The scenario's plant as a component: input ``u`` (nu,), outputs ``x`` (nx,) and ``y`` (ny,).
+
+    ``y`` is the plant's ``measurement`` for a :class:`MeasuredPlant`, else ``x``. Each step
+    holds ``u`` over ``Ts`` (the float given, not the step in ns, so it integrates exactly
+    what the nodes integrate).
+
+    Parameters
+    ----------
+    plant : SteppablePlant
+    x0 : array_like, shape (nx,)
+    Ts : float
+        [s].
+    nu : int
+    ny : int, optional
+        The measurement's length (default: ``len(plant.measurement)``, else nx).
+    t0 : float
+        [s].
+    """
+
+    name = "plant"
+
+    def __init__(self, plant: SteppablePlant, x0: np.ndarray, Ts: float, nu: int, ny: int | None = None,
+                 t0: float = 0.0) -> None:
+        self.plant, self.Ts, self.t0 = plant, Ts, t0
+        self.x0 = np.asarray(x0, dtype=float)
+        self.measured = isinstance(plant, MeasuredPlant)
+        nx = self.x0.size
+        if ny is None:
+            ny = len(plant.measurement) if self.measured else nx
+        self.inputs, self.outputs = {"u": nu}, {"x": nx, "y": ny}
+        self.x = self.x0
+        self.u = np.zeros(nu)
+
+    @property
+    def y(self) -> np.ndarray:
+        """What the controller receives now, shape (ny,)."""
+        return self.plant.measurement if self.measured else self.x
+
+    def initialize(self, t0_ns: int) -> None:
+        self.x = self.plant.reset(self.x0, self.t0)
+
+    def set_input(self, port: str, value: np.ndarray) -> None:
+        self.u = value
+
+    def get_output(self, port: str) -> np.ndarray:
+        return self.x if port == "x" else self.y
+
+    def do_step(self, t_ns: int, dt_ns: int) -> None:
+        self.x = self.plant.step(self.u, self.Ts)
+
+
+class Recorder:
+    """Observer: one :class:`~cosim.log.rows.Sample` per sample, the rows :func:`assemble` turns into a RunLog.
+
+    After the start it opens sample 0 with the plant's state; after each step it closes
+    sample k with the controller's result and estimate and opens k + 1.
+    """
+
+    def __init__(self, controller: ControllerComponent, plant: PlantComponent) -> None:
+        self.controller, self.plant = controller, plant
+        self.samples: list[Sample] = []
+        self.results: list[ControlResult] = []
+        self.estimates: list[Any] = []
+
+    def observe(self, execution: Execution) -> None:
+        k = execution.steps
+        if k:
+            c = self.controller
+            last = self.samples[-1]
+            last.control = last.horizon = c.result
+            self.results.append(c.result)
+            if c.estimate is not None:
+                last.estimate = c.estimate
+                self.estimates.append(c.estimate)
+        plant = self.plant
+        self.samples.append(Sample(k, execution.t_ns, plant.x, plant.plant.measurement if plant.measured else ()))
+
+
+class PlanCheck:
+    """Observer: ``check(result)`` for each sample's control, once it is taken (``check_plan``)."""
+
+    def __init__(self, controller: ControllerComponent, check: Callable[[ControlResult], None]) -> None:
+        self.controller, self.check = controller, check
+
+    def observe(self, execution: Execution) -> None:
+        if execution.steps:
+            self.check(self.controller.result)
+
+
+def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, duration: float, Ts: float,
+             t0: float = 0.0, estimator: Estimator | None = None,
+             observe: Callable[[ControlResult], None] | None = None, *, run_id: str = "inprocess",
+             metadata: Mapping[str, Mapping[str, str]] | None = None) -> RunLog:
+    """Run the receding horizon against ``plant`` for ``duration`` seconds, lockstep, in this process.
+
+    Parameters
+    ----------
+    controller : Controller
+    plant : SteppablePlant
+        Integrates the true dynamics over each ``Ts`` with the held input (ZOH, eq. 21).
+    x0 : array_like, shape (nx,)
+    duration : float
+        [s]; ``K = round(duration / Ts)`` samples.
+    Ts : float
+        Sampling period [s].
+    t0 : float
+        Start time [s].
+    estimator : Estimator, optional
+        Turns each measurement into the state the controller solves from (reset first);
+        without one the controller solves from the measurement.
+    observe : callable, optional
+        Called with each sample's result once its control is taken: diagnostics off the
+        controller's clock (:func:`check_plan`).
+    run_id : str
+        The run's id in the result (and in its log, :meth:`RunLog.save`).
+    metadata : mapping, optional
+        The log's metadata records the result carries (:func:`cosim.inprocess.simulate`'s: names).
+
+    Returns
+    -------
+    RunLog
+        K + 1 states, K controls (:class:`~cosim.log.rows.RunLog`), ``results`` and ``estimates`` kept.
+    """
+    samples = int(round(duration / Ts))
+    nu = _width(controller, plant)
+    plant_c = PlantComponent(plant, x0, Ts, nu, t0=t0)
+    ctrl_c = ControllerComponent(controller, Ts, plant_c.outputs["y"], nu, estimator, t0)
+    recorder = Recorder(ctrl_c, plant_c)
+    observers: list[Any] = [] if observe is None else [PlanCheck(ctrl_c, observe)]
+    step_ns = messages.sample_time_ns(1, Ts)
+    execution = Execution([ctrl_c, plant_c], [Connection(("plant", "y"), ("controller", "y")),
+                                              Connection(("controller", "u"), ("plant", "u"))],
+                          FixedStep(step_ns, sequence=("controller", "plant")), round(t0 * 1e9),
+                          [*observers, recorder])
+    execution.initialize()
+    for _ in range(samples):
+        execution.step()
+    types = ["PlantState", "Control", "HorizonSolution", *(["Estimate"] if recorder.estimates else []), "EndOfRun"]
+    per_type = {"PlantState": samples + 1, "EndOfRun": 1}
+    counts = {messages.key(run_id, t): per_type.get(t, samples) for t in types}
+    end = RunEnd(samples, True, f"completed {samples} samples", "closed_loop", "completed")
+    records = {name: dict(record) for name, record in (metadata or {}).items()}
+    records.setdefault(RUN_RECORD, {}).setdefault("Ts", repr(Ts))
+    return assemble(recorder.samples, run_id=run_id, metadata=records,
+                    counts=counts, end=end, results=recorder.results, estimates=recorder.estimates)
+
+
+def check_plan(controller: Controller, result: ControlResult) -> None:
+    """Replace ``result``'s predicted margin by its plan's on the fine grid, where the controller can check it.
+
+    For the loops that log (in process and the controller node), once the control is out:
+    ``PMPController.check_plan`` re-integrates the applied nodes finely, so the logged
+    margin is always the fine grid's, not the solver grid's where no roots competed.
+    """
+    check = getattr(controller, "check_plan", None)
+    if check is not None:
+        result.predicted_margin, result.predicted_fine = check(), True
+
+
+def _width(controller: Controller, plant: SteppablePlant) -> int:
+    """The control's length: the controller's problem's, else the plant's inputs'."""
+    problem = getattr(controller, "problem", None)
+    return int(problem.nu) if problem is not None else len(plant.input_names)
