@@ -2,11 +2,13 @@
 step multiples, linear transformations, observers, and bad systems refused before a step."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
 from cosim.errors import ConfigError
-from cosim.execution import Connection, Execution, FixedStep
+from cosim.execution import Connection, Execution, FixedStep, RealTime
 
 
 class Integrator:
@@ -110,3 +112,24 @@ def test_a_bad_system_is_refused_before_it_steps(connections, algorithm, message
 def test_two_components_of_one_name_are_refused():
     with pytest.raises(ConfigError, match="two components are named 'a'"):
         Execution([Integrator("a", 0.0), Integrator("a", 0.0)], [], FixedStep(10))
+
+
+def test_real_time_steps_the_fixed_step_recurrence_and_ends_each_step_at_its_tick():
+    paced, a, b = oscillator("gauss-seidel")
+    collected = []
+    algorithm = RealTime(paced.algorithm, spin_ns=0, between=lambda: collected.append(a.x[0]))
+    execution = Execution(list(paced.components.values()), paced.connections, algorithm)
+    reference, _, _ = oscillator("gauss-seidel")
+    execution.initialize()
+    reference.initialize()
+    execution.step()  # before the clock starts (a remote controller starts it on control 0): no pacing
+    reference.step()
+    assert algorithm.clock.tick_ns(0) is None
+    algorithm.clock.start()
+    for k in range(1, 6):
+        execution.step()
+        reference.step()
+        # the step ends at its tick (integer ns from k), never before it
+        assert time.perf_counter_ns() >= algorithm.clock.origin_ns + (k + 1) * 10_000_000
+    assert np.array_equal(a.x, reference.components["a"].x) and np.array_equal(b.x, reference.components["b"].x)
+    assert len(collected) == 6

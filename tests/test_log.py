@@ -400,3 +400,23 @@ def test_recover_keeps_every_intact_chunk_after_a_damaged_one_and_names_the_rang
     assert log.end == whole.end and log.metadata == whole.metadata
     [lost] = recover(bad, tmp_path / "again.mcap").lost
     assert (lost.start_byte, lost.start_ns, lost.end_ns) == (chunks[5], 500_000_000, 599_000_000)
+
+
+def test_read_log_reads_a_file_once_also_when_it_salvages(tmp_path, log300, monkeypatch):
+    import builtins
+
+    opened = []
+    real_open = builtins.open
+
+    def counting_open(file, *args, **kwargs):
+        opened.append(str(file))
+        return real_open(file, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", counting_open)
+    log = read_log(log300)
+    assert opened.count(str(log300)) == 1 and log.samples == 300 and not log.truncated
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(log300.read_bytes()[:-100])  # no footer: refused without salvage, read once with it
+    opened.clear()
+    salvaged = read_log(cut, salvage=True)
+    assert opened.count(str(cut)) == 1 and salvaged.truncated and salvaged.samples == 300

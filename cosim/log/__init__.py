@@ -1,7 +1,8 @@
 """The MCAP log of a run and everything that reads it.
 
+- :mod:`.rows`: row k (``Sample``) and the one result shape of a run (``RunLog``), one assembler;
 - :mod:`.writer`: :class:`~.writer.LogWriter` (the recorder's) and ``write_closed_loop`` (in process);
-- :mod:`.reader`: ``read_log`` into time-major arrays; :mod:`.regions`: forbidden regions to draw;
+- :mod:`.reader`: ``read_log`` into a ``RunLog``, one pass over the file; :mod:`.regions`: forbidden regions to draw;
 - :mod:`.recover`, :mod:`.inspect`, :mod:`.replay` (Rerun), :mod:`.plot` (the paper's figures):
   the ``cosim recover | inspect | replay | plot`` verbs.
 """

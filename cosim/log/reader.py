@@ -12,7 +12,6 @@ import os
 from collections.abc import Iterator
 from typing import Any
 
-from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Channel, Metadata, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
@@ -23,7 +22,7 @@ from cosim.errors import LogError, TruncatedLogError
 from cosim.log.rows import RunEnd, RunLog, Sample, assemble
 from cosim.log.writer import MAGIC, RUN_RECORD
 
-__all__ = ["RunEnd", "RunLog", "from_messages", "iter_decoded", "read_log", "read_metadata"]
+__all__ = ["RunEnd", "RunLog", "from_messages", "iter_decoded", "read_log"]
 
 
 def _open_checked(path: str | os.PathLike[str], salvage: bool = False) -> bytes:
@@ -58,46 +57,42 @@ def iter_decoded(
     complete chunk before the damage (or the end of a file whose writer was killed) are yielded.
     """
     name = os.fspath(path)
-    data = _open_checked(name, salvage)
-    factory = DecoderFactory()
-    decoders: dict[int, Any] = {}
-    prefix = messages.PACKAGE + "."
     try:
-        # One linear pass: cheaper than the seeking reader's index walk when every
-        # message is wanted.
-        for schema, channel, message in NonSeekingReader(io.BytesIO(data), validate_crcs=True).iter_messages(
-            log_time_order=False
-        ):
-            decoder = decoders.get(channel.id, False)
-            if decoder is False:
-                ours = schema is not None and schema.name.startswith(prefix)
-                decoder = decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema) if ours else None
-            yield schema, channel, message, decoder(message.data) if decoder is not None else None
+        yield from _decoded(_open_checked(name, salvage), {})
     # The bytes are untrusted: the mcap reader, zstd and protobuf raise a zoo of
     # exception types on damaged input (McapError, struct.error, ZstdError, DecodeError,
     # KeyError, ...); every one of them means "damaged log".
+    except LogError:
+        raise
     except Exception as exc:
-        if salvage:
-            return
-        raise LogError(
-            f"{name!r} is damaged or not a cosim log: {type(exc).__name__}: {exc}; `cosim recover {name} FIXED.mcap` "
-            "keeps every intact chunk, before and after the damage"
-        ) from exc
-
-
-def read_metadata(path: str | os.PathLike[str], salvage: bool = False) -> dict[str, dict[str, str]]:
-    """The metadata records of a finished log (with ``salvage``, of what is readable), by record name."""
-    name = os.fspath(path)
-    data = _open_checked(name, salvage)
-    records: dict[str, dict[str, str]] = {}
-    try:
-        reader = NonSeekingReader(io.BytesIO(data)) if salvage else make_reader(io.BytesIO(data))
-        for record in reader.iter_metadata():
-            records[record.name] = dict(record.metadata)
-    except Exception as exc:  # untrusted bytes, see iter_decoded
         if not salvage:
-            raise LogError(f"{name!r} has damaged metadata: {type(exc).__name__}: {exc}") from exc
-    return records
+            raise _damaged(name, exc) from exc
+
+
+def _decoded(data: bytes, metadata: dict[str, dict[str, str]]) -> Iterator[tuple[Schema | None, Channel, McapMessage, Any]]:
+    """One linear pass over the records of ``data``: the messages as :func:`iter_decoded` yields them,
+    the metadata records put into ``metadata`` by name on the way."""
+    factory = DecoderFactory()
+    prefix = messages.PACKAGE + "."
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, tuple[Channel, Any]] = {}  # id -> (channel, decoder or None)
+    for record in StreamReader(io.BytesIO(data), validate_crcs=True).records:
+        if isinstance(record, McapMessage):
+            channel, decoder = channels[record.channel_id]
+            yield schemas.get(channel.schema_id), channel, record, decoder(record.data) if decoder is not None else None
+        elif isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            schema = schemas.get(record.schema_id)
+            ours = schema is not None and schema.name.startswith(prefix)
+            channels[record.id] = (record, factory.decoder_for(record.message_encoding, schema) if ours else None)
+        elif isinstance(record, Metadata):
+            metadata[record.name] = dict(record.metadata)
+
+
+def _damaged(name: str, exc: Exception) -> LogError:
+    return LogError(f"{name!r} is damaged or not a cosim log: {type(exc).__name__}: {exc}; "
+                    f"`cosim recover {name} FIXED.mcap` keeps every intact chunk, before and after the damage")
 
 
 def samples_of(by_type: dict[str, dict[int, Any]]) -> list[Sample]:
@@ -154,42 +149,22 @@ def read_log(path: str | os.PathLike[str], *, salvage: bool = False) -> RunLog:
     counts: dict[str, int] = {}
     run_ids: set[str] = set()
     end = None
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, tuple[str, Any, str]] = {}  # id -> (message type or "", decoder, topic)
-    factory = DecoderFactory()
-    prefix = messages.PACKAGE + "."
+    prefix = len(messages.PACKAGE) + 1
     try:
-        for record in StreamReader(io.BytesIO(data), validate_crcs=True).records:
-            if isinstance(record, McapMessage):
-                kind, decoder, topic = channels[record.channel_id]
-                if decoder is None:
-                    continue
-                decoded = decoder(record.data)
-                counts[topic] = counts.get(topic, 0) + 1
-                run_ids.add(decoded.run_id)
-                target = by_type.get(kind)
-                if target is not None:
-                    target[decoded.k] = decoded  # the last message of a k wins
-                elif kind == "EndOfRun" and (end is None or messages.end_precedence(decoded) > messages.end_precedence(end)):
-                    end = decoded
-            elif isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel):
-                schema = schemas.get(record.schema_id)
-                ours = schema is not None and schema.name.startswith(prefix)
-                decoder = factory.decoder_for(record.message_encoding, schema) if ours else None
-                channels[record.id] = (schema.name[len(prefix):] if ours else "", decoder, record.topic)
-            elif isinstance(record, Metadata):
-                metadata[record.name] = dict(record.metadata)
-    # The bytes are untrusted: the mcap reader, zstd and protobuf raise a zoo of exception
-    # types on damaged input (McapError, struct.error, ZstdError, DecodeError, KeyError, ...);
-    # every one of them means "damaged log".
-    except Exception as exc:
+        for schema, channel, _message, decoded in _decoded(data, metadata):
+            if decoded is None:
+                continue
+            kind = schema.name[prefix:]
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            run_ids.add(decoded.run_id)
+            target = by_type.get(kind)
+            if target is not None:
+                target[decoded.k] = decoded  # the last message of a k wins
+            elif kind == "EndOfRun" and (end is None or messages.end_precedence(decoded) > messages.end_precedence(end)):
+                end = decoded
+    except Exception as exc:  # untrusted bytes, see iter_decoded
         if not salvage:
-            raise LogError(
-                f"{name!r} is damaged or not a cosim log: {type(exc).__name__}: {exc}; `cosim recover {name} FIXED.mcap` "
-                "keeps every intact chunk, before and after the damage"
-            ) from exc
+            raise _damaged(name, exc) from exc
         truncated = True
     if not counts:
         raise LogError(f"{name!r} holds no cosim messages (no channel with a cosim.* protobuf schema)")

@@ -17,6 +17,7 @@ import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from operator import attrgetter
 from pathlib import Path
 from typing import Any
 
@@ -323,6 +324,8 @@ def assemble(samples: Sequence[Sample], *, run_id: str, metadata: dict[str, dict
     in_process = any(isinstance(c, ControlResult) for c in controls)
 
     def width(rows: list[Any], name: str) -> int:
+        if rows and None not in rows and isinstance(getattr(rows[0], name, None), np.ndarray):
+            return max(map(len, map(attrgetter(name), rows)))  # in process: every row, every field
         # getattr with a default: a log of an older schema decodes without the newer fields
         return max((len(getattr(r, name, ())) for r in rows if r is not None), default=0)
 
@@ -377,8 +380,8 @@ def assemble(samples: Sequence[Sample], *, run_id: str, metadata: dict[str, dict
 
 def _field(rows: list[Any], name: str) -> list[Any]:
     """Each row's ``name`` (a message's repeated field as a list, an array as is), ``()`` where missing."""
-    if rows and rows[0] is not None and isinstance(getattr(rows[0], name, None), np.ndarray):
-        return [getattr(row, name, ()) if row is not None else () for row in rows]
+    if None not in rows and rows and isinstance(getattr(rows[0], name, None), np.ndarray):
+        return list(map(attrgetter(name), rows))  # in process: every row, every field
     return [getattr(row, name, ())[:] if row is not None else () for row in rows]  # [:]: a repeated field, fast
 
 
@@ -389,11 +392,11 @@ def _matrix(values: list[Any], n: int) -> np.ndarray:
     if n == 0:
         return np.empty((rows, 0))
     try:
-        out = np.array(values, dtype=float)
+        out = np.array(values)  # float64 from doubles; a dtype argument costs a third more
     except ValueError:  # ragged: some rows are short or missing
         out = None
     if out is not None and out.ndim and out.shape[0] == rows and out.size == rows * n:
-        return out.reshape(rows, n)
+        return out.reshape(rows, n).astype(float, copy=False)
     out = np.full((rows, n), np.nan)
     for i, v in enumerate(values):
         v = np.ravel(v)
@@ -403,6 +406,8 @@ def _matrix(values: list[Any], n: int) -> np.ndarray:
 
 
 def _scalar(rows: list[Any], name: str, fill: Any, dtype: Any) -> np.ndarray:
+    if None not in rows:
+        return np.array(list(map(attrgetter(name), rows)), dtype=dtype)
     return np.array([getattr(r, name) if r is not None else fill for r in rows], dtype=dtype)
 
 

@@ -1,10 +1,14 @@
 """The plant node: publishes the state each sample and holds the controls it receives.
 
-Lockstep: it waits for control k before stepping to sample k+1 (deterministic). Real time:
-it is paced by the wall clock at ``Ts``; a control that is not there by the next tick is
-not waited for: the newest control that came late since is applied, else the previous one
-is held, and the miss is counted and flagged in the next ``PlantState`` (``deadline_miss``,
-``held_control``: what was applied).
+The node runs the in-process master (:mod:`cosim.execution.closed_loop`) with its local
+plant component and a *remote controller*: a component whose step publishes the state and
+takes control k off the bus, so zenoh is where the controller runs, not a second master.
+Lockstep (:class:`~cosim.execution.FixedStep`): it waits for control k before stepping to
+sample k+1 (deterministic). Real time (:class:`~cosim.execution.RealTime`): it is paced by
+the wall clock at ``Ts``; a control that is not there by the next tick is not waited for:
+the newest control that came late since is applied, else the previous one is held, and the
+miss is counted and flagged in the next ``PlantState`` (``deadline_miss``, ``held_control``:
+what was applied).
 """
 from __future__ import annotations
 
@@ -15,6 +19,9 @@ import numpy as np
 
 from cosim import messages
 from cosim.errors import CosimError, MessageError, TransportError, WaitTimeout
+from cosim.execution import Connection, Execution, FixedStep, RealTime, WallClock
+from cosim.execution.closed_loop import PlantComponent
+from cosim.execution.realtime import TICK_SPIN_NORMAL_NS, TICK_SPIN_NS
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeConfig, NodeResult
 from plants.errors import PlantError
@@ -33,7 +40,15 @@ class _EndedElsewhere(Exception):
 
 
 class _Plant:
-    """The loop state of the plant node (counters and the held input)."""
+    """The remote controller, a component of the node's execution (inputs ``x``, ``y``; output ``u``),
+    with the node's counters.
+
+    Its step at sample k publishes the plant's state and waits for control k: until the
+    transport's timeout in lockstep, until the tick of the real-time ``clock`` else (the
+    late and held-control rules of the module docstring).
+    """
+
+    name = "controller"
 
     def __init__(self, config: NodeConfig, session, nu: int) -> None:
         self.config = config
@@ -47,12 +62,54 @@ class _Plant:
         self.realtime_class = False  # set by common.settle
         self.state_pub = session.publisher("PlantState")
         self.end_pub = session.publisher("EndOfRun", required=False)
+        self.inputs: dict[str, int] = {}  # the plant component's outputs (:func:`_execution`)
+        self.outputs = {"u": nu}
+        self.measured = False
+        self.clock: WallClock | None = None  # real time
+        self.x = self.y = np.zeros(0)
+        self.u = np.zeros(nu)  # held when a real-time control misses its tick
+        self.last: np.ndarray | None = None  # the control applied last (published as held)
+        self.miss = False
 
-    def publish_state(self, k: int, x: np.ndarray, held: np.ndarray | None, miss: bool, plant=None) -> None:
+    def initialize(self, t0_ns: int) -> None:
+        pass
+
+    def set_input(self, port: str, value: np.ndarray) -> None:
+        if port == "x":
+            self.x = value
+        else:
+            self.y = value
+
+    def get_output(self, port: str) -> np.ndarray:
+        return self.u
+
+    def do_step(self, t_ns: int, dt_ns: int) -> None:
+        k = self.applied
+        common.check_stop()
+        self.publish_state(k)
+        clock = self.clock
+        if clock is None or clock.origin_ns is None:
+            # Lockstep, and real time's sample 0 (the clock starts when control 0 is in).
+            timeout = self.config.scenario.transport.timeout_s
+            u = self.wait_control(k, time.perf_counter_ns() + round(timeout * 1e9))
+            if u is None:
+                raise _silent(k, timeout)
+            if clock is not None:
+                clock.start()
+        else:
+            u = self.wait_control(k, clock.tick_ns(k))
+            self.miss = u is None
+            if self.miss:  # the newest control there is: one that came late, else the one held
+                self.misses += 1
+                u = self.u if self.late_control is None else self.late_control
+            self.late_control = None
+        self.u = self.last = u
+
+    def publish_state(self, k: int) -> None:
         # With [plant] noise, disturbances or measurement the controller gets y, the log both.
-        y = getattr(plant, "measurement", None)
-        message = messages.plant_state(self.config.run_id, k, self.config.scenario.Ts, x, held_control=held,
-                                       deadline_miss=miss, y=y)
+        message = messages.plant_state(self.config.run_id, k, self.config.scenario.Ts, self.x,
+                                       held_control=self.last, deadline_miss=self.miss,
+                                       y=self.y if self.measured else None)
         self.state_pub.put(message.SerializeToString())
 
     def publish_end(self, samples: int, ok: bool, code: str, reason: str) -> None:
@@ -158,82 +215,45 @@ def run(config: NodeConfig) -> NodeResult:
 
 
 def _lockstep(loop: _Plant, plant) -> None:
-    config = loop.config
-    scenario = config.scenario
-    timeout = scenario.transport.timeout_s
-    x = plant.reset(np.asarray(scenario.x0, dtype=float), 0.0)
-    held: np.ndarray | None = None
-    for k in range(config.samples + 1):
-        common.check_stop()
-        loop.publish_state(k, x, held, False, plant)
-        if k == config.samples:
-            break
-        u = loop.wait_control(k, time.perf_counter_ns() + round(timeout * 1e9))
-        if u is None:
-            raise _silent(k, timeout)
-        x = plant.step(u, scenario.Ts)
-        held = u
-        loop.applied = k + 1
+    _run(loop, _execution(loop, plant, FixedStep(messages.sample_time_ns(1, loop.config.scenario.Ts),
+                                                 sequence=SEQUENCE)))
 
 
 def _realtime(loop: _Plant, plant) -> None:
-    config = loop.config
-    scenario = config.scenario
-    Ts = scenario.Ts
-    x = plant.reset(np.asarray(scenario.x0, dtype=float), 0.0)
-    held = np.zeros(len(scenario.input_names))
-    last: np.ndarray | None = None
-    miss = False
-    # Ticks are absolute, in integer ns from k, so pacing never drifts. The clock starts when
-    # control 0 arrives: sample 0 waits for it as in lockstep (the controller's first solve, and
-    # a controller still leaving its start barrier: seen to take 13-145 ms), so no tick passes
-    # before the controller is in its loop.
-    timeout = scenario.transport.timeout_s
-    origin_ns, Ts_ns = 0, messages.sample_time_ns(1, Ts)
-    for k in range(config.samples + 1):
-        common.check_stop()
-        loop.publish_state(k, x, last, miss, plant)
-        if k == config.samples:
-            break
-        if k == 0:
-            u = loop.wait_control(0, time.perf_counter_ns() + round(timeout * 1e9))
-            if u is None:
-                raise _silent(0, timeout)
-            origin_ns = time.perf_counter_ns()
-        else:
-            u = loop.wait_control(k, origin_ns + (k + 1) * Ts_ns)
-        tick_ns = origin_ns + (k + 1) * Ts_ns
-        miss = u is None
-        if miss:  # the newest control there is: one that came late, else the one held
-            loop.misses += 1
-            u = held if loop.late_control is None else loop.late_control
-        loop.late_control = None
-        x = plant.step(u, Ts)
-        held = last = u
-        loop.applied = k + 1
-        common.collect_if_due()
-        _sleep_until(tick_ns, TICK_SPIN_NS if loop.realtime_class else TICK_SPIN_NORMAL_NS)
+    algorithm = RealTime(FixedStep(messages.sample_time_ns(1, loop.config.scenario.Ts), sequence=SEQUENCE),
+                         TICK_SPIN_NS if loop.realtime_class else TICK_SPIN_NORMAL_NS, common.collect_if_due)
+    loop.clock = algorithm.clock
+    _run(loop, _execution(loop, plant, algorithm))
+
+
+#: The protocol's order within a sample: the controller's answer to y_k, then the plant holds it.
+SEQUENCE = ("controller", "plant")
+
+
+def _execution(loop: _Plant, plant, algorithm) -> Execution:
+    """The node's execution: the local plant and the remote controller ``loop``, stepped by ``algorithm``."""
+    scenario = loop.config.scenario
+    local = PlantComponent(plant, scenario.x0, scenario.Ts, loop.nu)
+    loop.inputs, loop.measured = dict(local.outputs), local.measured
+    connections = [Connection(("plant", "x"), ("controller", "x")), Connection(("plant", "y"), ("controller", "y")),
+                   Connection(("controller", "u"), ("plant", "u"))]
+    return Execution([loop, local], connections, algorithm)
+
+
+def _run(loop: _Plant, execution: Execution) -> None:
+    """Samples 0 .. K-1 controlled, then the final state K published (logged, not controlled)."""
+    execution.initialize()
+    samples = loop.config.samples
+    for _ in range(samples):
+        execution.step()
+        loop.applied += 1
+    common.check_stop()
+    execution.pass_inputs("controller")
+    loop.publish_state(samples)
 
 
 def _silent(k: int, timeout: float) -> WaitTimeout:
     return WaitTimeout(f"no control for sample {k} within {timeout:g} s: the controller is connected but does not answer")
-
-
-#: The last stretch of a wait for a tick that is spun rather than slept [ns], in the real-time
-#: class: a sleep there overshoots by 29 us (median), 92 us (p99), 148 us (p99.9) on the 2-core
-#: machine at load 3.6, where a normal thread's overshoots by 99 us, 426 us, 2.7 ms
-#: (:data:`TICK_SPIN_NORMAL_NS`: a longer spin cannot catch those, and would take the CPU).
-TICK_SPIN_NS = 100_000
-TICK_SPIN_NORMAL_NS = 300_000
-
-
-def _sleep_until(tick_ns: int, spin_ns: int) -> None:
-    """Sleep until ``tick_ns`` (``time.perf_counter_ns()``), the last ``spin_ns`` spun."""
-    remaining_ns = tick_ns - time.perf_counter_ns()
-    if remaining_ns > spin_ns:
-        time.sleep((remaining_ns - spin_ns) * 1e-9)
-    while time.perf_counter_ns() < tick_ns:
-        pass
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
