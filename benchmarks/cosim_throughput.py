@@ -59,14 +59,14 @@ def _scenario(duration: float):
 def in_process(duration: float) -> float:
     """Samples/s of the closed loop in one process: the lockstep master, result assembled, no log."""
     from controller import make_controller
-    from cosim.execution.closed_loop import simulate
+    from cosim.inprocess import closed_loop
     from plants.spec import open_plant
 
     scenario = _scenario(duration)
     controller = make_controller(scenario.problem, scenario.solver)
     plant = open_plant(scenario.plant, scenario.base_dir)
     start = time.perf_counter()
-    run = simulate(controller, plant, scenario.x0, scenario.duration, scenario.Ts)
+    run = closed_loop(controller, plant, scenario.x0, scenario.duration, scenario.Ts)
     return run.u.shape[0] / (time.perf_counter() - start)
 
 

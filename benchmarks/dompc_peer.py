@@ -24,7 +24,7 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from cosim.execution.closed_loop import simulate  # noqa: E402
+from cosim.inprocess import closed_loop  # noqa: E402
 from cosim.log.rows import RunLog  # noqa: E402
 from controller.direct.do_mpc import DoMPCController  # noqa: E402
 from cosim.bench.common import LoadWatch, make_method  # noqa: E402
@@ -41,7 +41,7 @@ def run(method: str, scenario, duration: float) -> tuple[RunLog, float]:
     controller = make_method(method, scenario.problem, scenario.solver)
     built = time.perf_counter() - start
     with open_plant(scenario.plant, scenario.base_dir) as plant:
-        return simulate(controller, plant, np.asarray(scenario.x0, dtype=float), duration, scenario.Ts), built
+        return closed_loop(controller, plant, np.asarray(scenario.x0, dtype=float), duration, scenario.Ts), built
 
 
 def row(name: str, result: RunLog, build_s: float, pmp_mean: float) -> str:

@@ -22,7 +22,7 @@ import numpy as np
 
 import cosim
 from controller import make_controller
-from cosim.execution.closed_loop import simulate
+from cosim.inprocess import closed_loop
 from controller.estimator import EKFSpec, ExtendedKalmanFilter
 from controller.options import SolverOptions
 from cosim.bench.common import LoadWatch
@@ -40,7 +40,7 @@ def loop_times(problem, spec: EKFSpec, outputs, plant_spec: PlantSpec, x0, sampl
     measurement = Measurement(outputs=tuple(f"y{i}" for i in range(ny)), functions=tuple(outputs))
     with UncertainPlant(open_plant(plant_spec), Uncertainty(std=(std,) * ny, seed=1, measurement=measurement),
                         problem.Ts) as plant:
-        loop = simulate(controller, plant, x0, samples * problem.Ts, problem.Ts, estimator=ekf)
+        loop = closed_loop(controller, plant, x0, samples * problem.Ts, problem.Ts, estimator=ekf)
     return np.array([e.time_ns for e in loop.estimates]) * 1e-9, loop.solve_time
 
 

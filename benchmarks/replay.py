@@ -20,7 +20,7 @@ import numpy as np
 import rerun as rr
 
 from controller import make_controller
-from cosim.execution.closed_loop import simulate
+from cosim.inprocess import closed_loop
 from cosim.log.rows import RunLog
 from cosim import messages
 from cosim.log.reader import read_log
@@ -70,7 +70,7 @@ def closed_loop() -> RunLog:
     scenario = load_scenario("paper")
     controller = make_controller(scenario.problem, scenario.solver)
     with open_plant(scenario.plant, scenario.base_dir) as plant:
-        return simulate(controller, plant, scenario.x0, SAMPLES * scenario.Ts, scenario.Ts)
+        return closed_loop(controller, plant, scenario.x0, SAMPLES * scenario.Ts, scenario.Ts)
 
 
 def write_cost(result: RunLog, Ts: float, path: str) -> float:

@@ -21,7 +21,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from controller import make_controller
-from cosim.execution.closed_loop import simulate
+from cosim.inprocess import closed_loop
 from cosim import messages
 from cosim.errors import MessageError
 from cosim.log.reader import read_log
@@ -43,7 +43,7 @@ def loop():
     """The paper's scenario in process over 0.25 s (250 samples)."""
     scenario = load_scenario(None).with_overrides({"run.duration": 0.25})
     plant = open_plant(scenario.plant, scenario.base_dir)
-    return scenario, simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0,
+    return scenario, closed_loop(make_controller(scenario.problem, scenario.solver), plant, scenario.x0,
                               scenario.duration, scenario.Ts)
 
 

@@ -22,7 +22,7 @@ import pytest
 from mcap.reader import make_reader
 
 from controller import make_controller
-from cosim.execution.closed_loop import simulate
+from cosim.inprocess import closed_loop
 from cosim import messages
 from cosim.errors import LogError, TruncatedLogError
 from cosim.log.reader import read_log
@@ -43,7 +43,7 @@ def _reference(samples: int, name: str | None = None):
     """The in-process closed loop of scenario ``name`` (default: the default) over ``samples`` samples."""
     scenario = load_scenario(name).with_overrides({"run.duration": samples * 1e-3})
     plant = open_plant(scenario.plant, scenario.base_dir)
-    return simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration, scenario.Ts)
+    return closed_loop(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration, scenario.Ts)
 
 
 def _start_nodes(tmp_path: Path, scenario_arg: str | None = None, overrides: dict | None = None):

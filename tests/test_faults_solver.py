@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from controller import make_controller
-from cosim.execution.closed_loop import simulate
+from cosim.inprocess import closed_loop
 from cosim.log.reader import read_log
 from cosim.scenario import load_scenario
 from plants.spec import open_plant
@@ -71,7 +71,7 @@ def _cosim_run(scenario: Path, log: Path, duration: float) -> tuple[int, dict, s
 def _reference(scenario_path: Path, duration: float, plant=None):
     scenario = load_scenario(scenario_path).with_overrides({"run.duration": duration})
     plant = plant or open_plant(scenario.plant, scenario.base_dir)
-    return simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration, scenario.Ts)
+    return closed_loop(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration, scenario.Ts)
 
 
 def _check_stopped_by_the_plant(code, summary, err, log_path, words):
@@ -120,7 +120,7 @@ atol = 1e-13
     loaded = load_scenario(scenario)
     plant = open_plant(loaded.plant, loaded.base_dir)
     try:
-        simulate(make_controller(loaded.problem, loaded.solver), plant, loaded.x0, 1.0, loaded.Ts)
+        closed_loop(make_controller(loaded.problem, loaded.solver), plant, loaded.x0, 1.0, loaded.Ts)
         failed_at = None
     except Exception as exc:  # the in-process loop meets the same FMU error
         failed_at = exc

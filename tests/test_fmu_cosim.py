@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from controller import make_controller
-from cosim.execution.closed_loop import simulate
+from cosim.inprocess import closed_loop
 from cosim.log.reader import read_log
 from cosim.scenario import load_scenario
 from plants.spec import PlantSpec, open_plant
@@ -33,7 +33,7 @@ def _loop(plant_spec: PlantSpec | None = None):
     spec = plant_spec or scenario.plant
     plant = open_plant(spec, scenario.base_dir)
     try:
-        return simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0,
+        return closed_loop(make_controller(scenario.problem, scenario.solver), plant, scenario.x0,
                         scenario.duration, scenario.Ts)
     finally:
         plant.close()

@@ -17,7 +17,7 @@ import pytest
 
 from controller import make_controller
 from controller.check import check_field, predicted_margin
-from cosim.execution.closed_loop import simulate
+from cosim.inprocess import closed_loop
 from controller.derivation import derive
 from controller.keepout import REACH_CAP, REACH_DEPTH, REACH_FLOOR, SLOPE_FACTOR, parameters_of
 from controller.pmp import PMPController
@@ -37,7 +37,7 @@ def closed_loop_margins(scenario, starts):
     with open_plant(scenario.plant, scenario.base_dir) as plant:
         for x0 in starts:
             controller.reset()
-            loop = simulate(controller, plant, np.array(x0, dtype=float), scenario.duration, scenario.Ts)
+            loop = closed_loop(controller, plant, np.array(x0, dtype=float), scenario.duration, scenario.Ts)
             margins.append(loop.metrics.constraint_margin)
     return margins
 
@@ -221,7 +221,7 @@ def test_the_unicycle_passes_the_disk_it_heads_at_and_reaches_its_goal():
     with open_plant(sc.plant, sc.base_dir) as plant:
         for x0 in HARD_STARTS["unicycle_obstacle"]:
             controller.reset()
-            loop = simulate(controller, plant, np.array(x0), sc.duration, sc.Ts)
+            loop = closed_loop(controller, plant, np.array(x0), sc.duration, sc.Ts)
             assert loop.metrics.constraint_margin > 0, x0
             assert np.linalg.norm(loop.x[-1, :2] - [10.0, 0.0]) < 0.05, (x0, loop.x[-1])
 

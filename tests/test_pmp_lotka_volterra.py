@@ -9,7 +9,7 @@ import pytest
 
 from controller import make_controller
 from controller.check import check_costate, check_field
-from cosim.execution.closed_loop import simulate
+from cosim.inprocess import closed_loop
 from controller.derivation import derive
 from controller.errors import ModelError, ProblemError
 from controller.options import SolverOptions
@@ -105,7 +105,7 @@ def test_costate_is_the_gradient_of_the_optimal_cost(x):
 def _closed_loop(problem, options, x0=(40.0, 40.0), duration=0.05):
     controller = make_controller(problem, options)
     with PythonModelPlant(LotkaVolterra(), rtol=1e-10, atol=1e-10) as plant:
-        return simulate(controller, plant, np.array(x0), duration, problem.Ts)
+        return closed_loop(controller, plant, np.array(x0), duration, problem.Ts)
 
 
 def test_compiled_solver_equals_solve_bvp_on_the_same_samples():

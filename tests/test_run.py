@@ -13,7 +13,7 @@ import pytest
 
 import cosim
 from controller import make_controller
-from cosim.execution.closed_loop import simulate
+from cosim.inprocess import closed_loop
 from cosim.cli import main as cli
 from cosim.log.reader import read_log
 from cosim.scenario import load_scenario
@@ -29,7 +29,7 @@ def reference():
     """The in-process closed loop of the paper's scenario over DURATION."""
     scenario = load_scenario(None).with_overrides({"run.duration": DURATION})
     plant = open_plant(scenario.plant, scenario.base_dir)
-    return simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration, scenario.Ts)
+    return closed_loop(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration, scenario.Ts)
 
 
 def _cosim_run(log: Path, *extra: str) -> subprocess.Popen:
@@ -122,7 +122,7 @@ def test_kill_9_of_the_controller_stops_the_others(tmp_path):
     assert run.end is not None and not run.end.ok and "controller" in run.end.reason
     # The prefix is the in-process trajectory.
     scenario = load_scenario(None).with_overrides({"run.duration": n * 1e-3})
-    ref = simulate(make_controller(scenario.problem, scenario.solver), open_plant(scenario.plant, scenario.base_dir),
+    ref = closed_loop(make_controller(scenario.problem, scenario.solver), open_plant(scenario.plant, scenario.base_dir),
                    scenario.x0, scenario.duration, scenario.Ts)
     assert np.array_equal(run.x[: n], ref.x[: n]) and np.array_equal(run.u[:n], ref.u[:n])
 

@@ -241,7 +241,7 @@ dictionary_file = "{creds.dictionary}"
 
 def test_a_run_over_tls_with_authentication_works_end_to_end(tmp_path, creds):
     from controller import make_controller
-    from cosim.execution.closed_loop import simulate
+    from cosim.inprocess import closed_loop
     from plants.spec import open_plant
 
     scenario = _scenario(tmp_path, creds, mtls=True)
@@ -264,7 +264,7 @@ def test_a_run_over_tls_with_authentication_works_end_to_end(tmp_path, creds):
                 p.wait()
     assert all(p.returncode == 0 for p in procs.values()), {n: o[1][-500:] for n, o in outs.items()}
     loaded = load_scenario(scenario).with_overrides({"run.duration": 0.1})
-    ref = simulate(make_controller(loaded.problem, loaded.solver), open_plant(loaded.plant, loaded.base_dir),
+    ref = closed_loop(make_controller(loaded.problem, loaded.solver), open_plant(loaded.plant, loaded.base_dir),
                    loaded.x0, loaded.duration, loaded.Ts)
     run = read_log(log)
     assert np.array_equal(run.x, ref.x) and np.array_equal(run.u[:100], ref.u)

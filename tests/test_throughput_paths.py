@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from controller import make_controller
-from cosim.execution.closed_loop import simulate
+from cosim.inprocess import closed_loop
 from cosim import messages
 from cosim.log.reader import read_log
 from cosim.log.writer import write_closed_loop
@@ -24,7 +24,7 @@ DURATION = 0.05
 def loop():
     scenario = load_scenario("paper").with_overrides({"run.duration": DURATION})
     plant = open_plant(scenario.plant, scenario.base_dir)
-    return scenario, simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0,
+    return scenario, closed_loop(make_controller(scenario.problem, scenario.solver), plant, scenario.x0,
                               scenario.duration, scenario.Ts)
 
 

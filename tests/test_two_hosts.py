@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from controller import make_controller
-from cosim.execution.closed_loop import simulate
+from cosim.inprocess import closed_loop
 from cosim.log.reader import read_log
 from cosim.scenario import load_scenario
 from plants.spec import open_plant
@@ -88,7 +88,7 @@ def test_plant_and_controller_on_two_hosts_log_the_single_host_trajectory(tmp_pa
                 proc.wait()
     assert all(p.returncode == 0 for p in procs.values()), {n: o[1][-800:] for n, o in outs.items()}
     scenario = load_scenario(None).with_overrides({"run.duration": DURATION})
-    ref = simulate(make_controller(scenario.problem, scenario.solver), open_plant(scenario.plant, scenario.base_dir),
+    ref = closed_loop(make_controller(scenario.problem, scenario.solver), open_plant(scenario.plant, scenario.base_dir),
                    scenario.x0, scenario.duration, scenario.Ts)
     run = read_log(log)
     K = len(ref.u)

@@ -22,7 +22,7 @@ import rerun.chunk as rrc
 from synthetic_log import synth, write_run
 
 from controller import make_controller
-from cosim.execution.closed_loop import simulate
+from cosim.inprocess import closed_loop
 from cosim.cli import main as cli
 from cosim.log.reader import from_messages, iter_decoded, read_log
 from cosim.scenario import load_scenario
@@ -74,7 +74,7 @@ def _scenario(duration: float):
 def _reference(duration: float):
     """The in-process closed loop of the paper's scenario (what a run without a viewer logs)."""
     sc = _scenario(duration)
-    return simulate(make_controller(sc.problem, sc.solver), open_plant(sc.plant, sc.base_dir), sc.x0,
+    return closed_loop(make_controller(sc.problem, sc.solver), open_plant(sc.plant, sc.base_dir), sc.x0,
                     sc.duration, sc.Ts)
 
 

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from cosim.execution.closed_loop import simulate
+from cosim.inprocess import closed_loop
 from cosim.log.rows import RunLog
 from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
@@ -78,7 +78,7 @@ def run_method(name: str, problem: OptimalControlProblem, options: SolverOptions
     controller = make_method(name, problem, options)
     built = time.perf_counter()
     with plant_factory() as plant:
-        result = simulate(controller, plant, np.asarray(x0, dtype=float), duration, problem.Ts)
+        result = closed_loop(controller, plant, np.asarray(x0, dtype=float), duration, problem.Ts)
     return TimedRun(name, result, built - start, time.perf_counter() - built)
 
 

@@ -27,7 +27,8 @@ from typing import Any
 import numpy as np
 
 from controller import make_controller
-from cosim.execution.closed_loop import check_plan, simulate
+from cosim.execution.closed_loop import check_plan
+from cosim.inprocess import closed_loop
 from controller.result import Controller
 from cosim.bench.common import LoadWatch, Machine, bench_map
 from cosim.scenario import Scenario, load_scenario
@@ -165,7 +166,7 @@ def start_row(scenario: Scenario, overrides: dict[str, Any], controller: Control
     with open_plant(run.plant, run.base_dir) as plant:
         for _ in range(REPEATS):
             controller.reset()  # each applied plan checked on the fine grid, off the clock, as the logs have it
-            loops.append(simulate(controller, plant, run.x0, run.duration, run.Ts,
+            loops.append(closed_loop(controller, plant, run.x0, run.duration, run.Ts,
                                   observe=lambda result: check_plan(controller, result)))
     loop, m = loops[0], loops[0].metrics
     # The first sample is the warm-up (no budget, controller.budget): timed apart.

@@ -167,10 +167,10 @@ def scaling_row(nx: int, steps: int, duration: float) -> ScalingRow:
     controller = PMPController(problem, options)  # derives again, then generates, compiles, loads
     built = time.perf_counter()
     spec = PlantSpec(kind="python", model="plants.chained_lv:ChainedLotkaVolterra", params={"n": nx})
-    from cosim.execution.closed_loop import simulate
+    from cosim.inprocess import closed_loop
 
     with open_plant(spec) as plant:
-        result = simulate(controller, plant, chain_x0(nx), duration, problem.Ts)
+        result = closed_loop(controller, plant, chain_x0(nx), duration, problem.Ts)
     m = result.metrics
     s = m.solve_time
     derive_s = derived - start
@@ -197,7 +197,7 @@ def start_runs(scenario: Scenario, starts: Sequence[tuple[float, float]],
     Returns the runs and, per mode, every sample's solve time [us] over all starts.
     """
     from controller import make_controller
-    from cosim.execution.closed_loop import simulate
+    from cosim.inprocess import closed_loop
 
     runs, times = [], {}
     for mode in ("fast", "feasible"):
@@ -206,7 +206,7 @@ def start_runs(scenario: Scenario, starts: Sequence[tuple[float, float]],
         for x0 in starts:
             controller.reset()
             with open_plant(scenario.plant, scenario.base_dir) as plant:
-                result = simulate(controller, plant, np.array(x0), duration, scenario.Ts)
+                result = closed_loop(controller, plant, np.array(x0), duration, scenario.Ts)
             distance = float(np.min(np.linalg.norm(result.x - DISK_CENTRE, axis=1)))
             runs.append(StartRun(mode, tuple(x0), distance, float(np.median(result.solve_time)) * 1e6,
                                  float(np.max(result.solve_time)) * 1e6, result.metrics.fallbacks))

@@ -109,14 +109,14 @@ def stability_run(job: tuple[str, tuple[float, ...], float, float]) -> tuple[Sta
     """One run on a worker: ``(scenario, x0, p, duration)`` -> its row, the sample times (K,)
     [s] and the error ``||x_k - x_ref||`` (K,)."""
     from controller import make_controller
-    from cosim.execution.closed_loop import simulate
+    from cosim.inprocess import closed_loop
 
     name, x0, p, length = job
     scenario = load_scenario(name)
     problem = replace(scenario.problem, P=np.eye(scenario.problem.nx) * p)
     controller = make_controller(problem, scenario.solver)
     with open_plant(scenario.plant, scenario.base_dir) as plant:
-        result = simulate(controller, plant, np.array(x0, dtype=float), length, scenario.Ts)
+        result = closed_loop(controller, plant, np.array(x0, dtype=float), length, scenario.Ts)
     error = np.linalg.norm(result.x[:-1] - result.x_ref, axis=1)
     tail = error[int((1 - TAIL_FRACTION) * len(error)):]
     inside = np.flatnonzero(error < SETTLE_RADIUS)

@@ -1,16 +1,17 @@
-"""The closed loop as an :class:`~cosim.execution.Execution`: a controller and a plant component.
+"""The closed loop's components: :class:`ControllerComponent` and :class:`PlantComponent`.
 
-:func:`simulate` is the lockstep master every path runs: Gauss-Seidel in the order
-[controller, plant] at ``Ts``, so sample k's control is computed from ``y_k`` and the plant
-holds it over ``[t_k, t_k + Ts)`` (ZOH, eq. 21), the order of the plant and controller nodes
-over zenoh, which serve these same components. Its observers: the :class:`Recorder` (one
-:class:`~cosim.log.rows.Sample` per sample, assembled into the run's
-:class:`~cosim.log.rows.RunLog`) and, for the loops that log, the plan check
+An :class:`~cosim.execution.Execution` of the two, Gauss-Seidel in the order [controller,
+plant] at ``Ts``, is the closed loop: sample k's control is computed from ``y_k`` and the
+plant holds it over ``[t_k, t_k + Ts)`` (ZOH, eq. 21). In process both run here
+(:func:`cosim.inprocess.closed_loop`); over zenoh the plant node runs the same execution
+with a remote controller in place of :class:`ControllerComponent`, which the controller
+node steps (:mod:`cosim.service.nodes`), so a lockstep run over zenoh is the in-process run,
+bit for bit. :class:`PlanCheck` is the observer of the loops that log
 (``PMPController.check_plan``, off the controller's clock).
 """
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from time import perf_counter_ns
 from typing import Any, Protocol, runtime_checkable
 
@@ -18,11 +19,7 @@ import numpy as np
 
 from controller.result import Controller, ControlResult
 from cosim import messages
-from cosim.execution.algorithm import FixedStep
-from cosim.execution.connection import Connection
 from cosim.execution.execution import Execution
-from cosim.log.rows import RunEnd, RunLog, Sample, assemble
-from cosim.log.writer import RUN_RECORD
 
 
 class SteppablePlant(Protocol):
@@ -168,33 +165,6 @@ class PlantComponent:
         self.x = self.plant.step(self.u, self.Ts)
 
 
-class Recorder:
-    """Observer: one :class:`~cosim.log.rows.Sample` per sample, the rows :func:`assemble` turns into a RunLog.
-
-    After the start it opens sample 0 with the plant's state; after each step it closes
-    sample k with the controller's result and estimate and opens k + 1.
-    """
-
-    def __init__(self, controller: ControllerComponent, plant: PlantComponent) -> None:
-        self.controller, self.plant = controller, plant
-        self.samples: list[Sample] = []
-        self.results: list[ControlResult] = []
-        self.estimates: list[Any] = []
-
-    def observe(self, execution: Execution) -> None:
-        k = execution.steps
-        if k:
-            c = self.controller
-            last = self.samples[-1]
-            last.control = last.horizon = c.result
-            self.results.append(c.result)
-            if c.estimate is not None:
-                last.estimate = c.estimate
-                self.estimates.append(c.estimate)
-        plant = self.plant
-        self.samples.append(Sample(k, execution.t_ns, plant.x, plant.plant.measurement if plant.measured else ()))
-
-
 class PlanCheck:
     """Observer: ``check(result)`` for each sample's control, once it is taken (``check_plan``)."""
 
@@ -204,64 +174,6 @@ class PlanCheck:
     def observe(self, execution: Execution) -> None:
         if execution.steps:
             self.check(self.controller.result)
-
-
-def simulate(controller: Controller, plant: SteppablePlant, x0: np.ndarray, duration: float, Ts: float,
-             t0: float = 0.0, estimator: Estimator | None = None,
-             observe: Callable[[ControlResult], None] | None = None, *, run_id: str = "inprocess",
-             metadata: Mapping[str, Mapping[str, str]] | None = None) -> RunLog:
-    """Run the receding horizon against ``plant`` for ``duration`` seconds, lockstep, in this process.
-
-    Parameters
-    ----------
-    controller : Controller
-    plant : SteppablePlant
-        Integrates the true dynamics over each ``Ts`` with the held input (ZOH, eq. 21).
-    x0 : array_like, shape (nx,)
-    duration : float
-        [s]; ``K = round(duration / Ts)`` samples.
-    Ts : float
-        Sampling period [s].
-    t0 : float
-        Start time [s].
-    estimator : Estimator, optional
-        Turns each measurement into the state the controller solves from (reset first);
-        without one the controller solves from the measurement.
-    observe : callable, optional
-        Called with each sample's result once its control is taken: diagnostics off the
-        controller's clock (:func:`check_plan`).
-    run_id : str
-        The run's id in the result (and in its log, :meth:`RunLog.save`).
-    metadata : mapping, optional
-        The log's metadata records the result carries (:func:`cosim.inprocess.simulate`'s: names).
-
-    Returns
-    -------
-    RunLog
-        K + 1 states, K controls (:class:`~cosim.log.rows.RunLog`), ``results`` and ``estimates`` kept.
-    """
-    samples = int(round(duration / Ts))
-    nu = _width(controller, plant)
-    plant_c = PlantComponent(plant, x0, Ts, nu, t0=t0)
-    ctrl_c = ControllerComponent(controller, Ts, plant_c.outputs["y"], nu, estimator, t0)
-    recorder = Recorder(ctrl_c, plant_c)
-    observers: list[Any] = [] if observe is None else [PlanCheck(ctrl_c, observe)]
-    step_ns = messages.sample_time_ns(1, Ts)
-    execution = Execution([ctrl_c, plant_c], [Connection(("plant", "y"), ("controller", "y")),
-                                              Connection(("controller", "u"), ("plant", "u"))],
-                          FixedStep(step_ns, sequence=("controller", "plant")), round(t0 * 1e9),
-                          [*observers, recorder])
-    execution.initialize()
-    for _ in range(samples):
-        execution.step()
-    types = ["PlantState", "Control", "HorizonSolution", *(["Estimate"] if recorder.estimates else []), "EndOfRun"]
-    per_type = {"PlantState": samples + 1, "EndOfRun": 1}
-    counts = {messages.key(run_id, t): per_type.get(t, samples) for t in types}
-    end = RunEnd(samples, True, f"completed {samples} samples", "closed_loop", "completed")
-    records = {name: dict(record) for name, record in (metadata or {}).items()}
-    records.setdefault(RUN_RECORD, {}).setdefault("Ts", repr(Ts))
-    return assemble(recorder.samples, run_id=run_id, metadata=records,
-                    counts=counts, end=end, results=recorder.results, estimates=recorder.estimates)
 
 
 def check_plan(controller: Controller, result: ControlResult) -> None:
@@ -274,9 +186,3 @@ def check_plan(controller: Controller, result: ControlResult) -> None:
     check = getattr(controller, "check_plan", None)
     if check is not None:
         result.predicted_margin, result.predicted_fine = check(), True
-
-
-def _width(controller: Controller, plant: SteppablePlant) -> int:
-    """The control's length: the controller's problem's, else the plant's inputs'."""
-    problem = getattr(controller, "problem", None)
-    return int(problem.nu) if problem is not None else len(plant.input_names)

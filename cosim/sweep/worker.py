@@ -152,9 +152,7 @@ def _inprocess(scenario: Scenario, task: RunTask) -> tuple[str, str, RunMetrics,
         controller = _cached(_CONTROLLERS, controller_key, lambda: make_controller(scenario.problem, scenario.solver))
         plant = _cached(_PLANTS, plant_key, lambda: open_scenario_plant(scenario))
         estimator = _cached(_ESTIMATORS, estimator_key, lambda: make_estimator(scenario))
-        controller.reset()
-        if estimator is not None:
-            estimator.reset()
+        controller.reset()  # the estimator is reset by the loop's controller component
         result = run_scenario(scenario, controller, plant, estimator)  # the run cosim.simulate makes
     except BaseException:
         for cache, key in ((_CONTROLLERS, controller_key), (_PLANTS, plant_key), (_ESTIMATORS, estimator_key)):
