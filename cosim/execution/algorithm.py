@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal, Protocol
 
 from cosim.errors import ConfigError
+from cosim.execution.connection import pass_values
 
 if TYPE_CHECKING:
     from cosim.execution.execution import Execution
@@ -65,19 +66,32 @@ class FixedStep:
             raise ConfigError(f"step multiples must be positive integers: {bad}")
 
     def do_step(self, execution: Execution, t_ns: int) -> None:
+        step_ns, multiple = self.step_ns, self.multiple
+        if not multiple:  # every component every step: the bound plan alone
+            plan = execution.plan(self.sequence or execution.names)
+            if self.order == "jacobi":
+                for _, passes in plan:
+                    pass_values(passes)
+                for do_step, _ in plan:
+                    do_step(t_ns, step_ns)
+            else:
+                for do_step, passes in plan:
+                    pass_values(passes)
+                    do_step(t_ns, step_ns)
+            return
         elapsed = t_ns - execution.t0_ns
-        components, multiple, step_ns = execution.components, self.multiple, self.step_ns
         due = []
-        for name in self.sequence or components:
-            dt = step_ns * multiple[name] if name in multiple else step_ns
+        for name in self.sequence or execution.names:
+            dt = step_ns * multiple.get(name, 1)
             if elapsed % dt == 0:
                 due.append((name, dt))
         if self.order == "jacobi":
             for name, _ in due:
                 execution.pass_inputs(name)
             for name, dt in due:
-                components[name].do_step(t_ns, dt)
+                execution.components[name].do_step(t_ns, dt)
         else:
             for name, dt in due:
                 execution.pass_inputs(name)
-                components[name].do_step(t_ns, dt)
+                execution.components[name].do_step(t_ns, dt)
+

@@ -99,18 +99,17 @@ class ControllerComponent:
         return self.u
 
     def do_step(self, t_ns: int, dt_ns: int) -> None:
-        k = (t_ns - self._t0_ns) // self._step_ns
-        state = self.y
-        begin = perf_counter_ns()
+        t = self.t0 + (t_ns - self._t0_ns) // self._step_ns * self.Ts
         estimator = self.estimator
-        if estimator is not None:
+        if estimator is None:
+            self.result = result = self.controller.step(t, self.y)
+        else:
+            begin = perf_counter_ns()
             # The EKF predicts one Ts from the control it sent last (what the plant held in lockstep).
-            self.estimate = estimator.step(state, None if self.result is None else self.result.u)
-            state = self.estimate.x
-        result = self.controller.step(self.t0 + k * self.Ts, state)
-        if estimator is not None:  # the controller's time covers the estimator's update too
-            result.solve_time_ns = perf_counter_ns() - begin
-        self.result, self.u = result, result.u
+            self.estimate = estimator.step(self.y, None if self.result is None else self.result.u)
+            self.result = result = self.controller.step(t, self.estimate.x)
+            result.solve_time_ns = perf_counter_ns() - begin  # the controller's time covers the update too
+        self.u = result.u
 
 
 class PlantComponent:

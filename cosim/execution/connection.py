@@ -1,4 +1,4 @@
-"""A :class:`Connection` from one component's output port to another's input port."""
+"""A :class:`Connection` from one component's output port to another's input port, and passing values along."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -30,3 +30,11 @@ class Connection:
         if self.factor == 1.0 and self.offset == 0.0:
             return value
         return self.factor * value + self.offset
+
+
+def pass_values(passes: tuple) -> None:
+    """Set each input of ``passes`` (:meth:`~cosim.execution.Execution.plan`: ``(set_input, port,
+    get_output, source port, transform or None)``) from its source's current output."""
+    for set_input, port, get_output, out, transform in passes:
+        value = get_output(out)
+        set_input(port, value if transform is None else transform(value))

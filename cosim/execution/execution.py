@@ -1,13 +1,13 @@
 """The :class:`Execution`: the clock, the components, their connections and the observers."""
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Protocol
 
 from cosim.errors import ConfigError
 from cosim.execution.algorithm import Algorithm
 from cosim.execution.component import Component
-from cosim.execution.connection import Connection
+from cosim.execution.connection import Connection, pass_values
 
 
 class Observer(Protocol):
@@ -54,12 +54,22 @@ class Execution:
         self._check_connections()
         algorithm.check(self)
         # Bound once: the master's per-step Python is the loop's cost (no lookups per port per step).
+        self.names = tuple(self.components)
         self.passes: dict[str, tuple] = {
             name: tuple((self.components[name].set_input, c.target[1], self.components[c.source[0]].get_output,
                          c.source[1], None if c.factor == 1.0 and c.offset == 0.0 else c.transform)
                         for c in self._into[name])
             for name in self.components
         }
+        self._plans: dict[tuple[str, ...], list[tuple[Callable[[int, int], None], tuple]]] = {}
+
+    def plan(self, names: tuple[str, ...]) -> list[tuple[Callable[[int, int], None], tuple]]:
+        """``(do_step, passes)`` of the components ``names``, in that order, bound once: ``passes`` are
+        the ``(set_input, port, get_output, source port, transform or None)`` of each connected input."""
+        plan = self._plans.get(names)
+        if plan is None:
+            plan = self._plans[names] = [(self.components[name].do_step, self.passes[name]) for name in names]
+        return plan
 
     def _check_connections(self) -> None:
         fed: dict[tuple[str, str], Connection] = {}
@@ -82,9 +92,7 @@ class Execution:
 
     def pass_inputs(self, name: str) -> None:
         """Set every connected input of component ``name`` from its source's current output."""
-        for set_input, port, get_output, out, transform in self.passes[name]:
-            value = get_output(out)
-            set_input(port, value if transform is None else transform(value))
+        pass_values(self.passes[name])
 
     def initialize(self) -> None:
         """Initialize every component at ``t0_ns``, then let the observers see the start."""
@@ -96,12 +104,13 @@ class Execution:
 
     def step(self) -> int:
         """One base step of the algorithm; returns the new time [ns]."""
-        self.algorithm.do_step(self, self.t_ns)
-        self.steps += 1
-        self.t_ns = self.t0_ns + self.steps * self.algorithm.step_ns
+        algorithm = self.algorithm
+        algorithm.do_step(self, self.t_ns)
+        self.steps = steps = self.steps + 1
+        self.t_ns = t_ns = self.t0_ns + steps * algorithm.step_ns
         for observer in self.observers:
             observer.observe(self)
-        return self.t_ns
+        return t_ns
 
     def simulate_until(self, t_end_ns: int) -> None:
         """Step until ``t_ns >= t_end_ns``."""

@@ -321,19 +321,24 @@ def assemble(samples: Sequence[Sample], *, run_id: str, metadata: dict[str, dict
     controls = [s.control for s in controlled]
     horizons = [s.horizon for s in controlled]
     estimates_ = [s.estimate for s in controlled]
-    in_process = any(isinstance(c, ControlResult) for c in controls)
-
-    def width(rows: list[Any], name: str) -> int:
-        if rows and None not in rows and isinstance(getattr(rows[0], name, None), np.ndarray):
-            return max(map(len, map(attrgetter(name), rows)))  # in process: every row, every field
-        # getattr with a default: a log of an older schema decodes without the newer fields
-        return max((len(getattr(r, name, ())) for r in rows if r is not None), default=0)
-
-    nx = max(width(samples, "x"), width(controls, "x_ref"))
-    nu = width(controls, "u")
-    n1 = width(horizons, "t")
-    ny = width(samples, "y")
-    nx_est = width(estimates_, "x")
+    in_process = bool(controls) and isinstance(controls[0], ControlResult)
+    # Widths come from the stacked rows (one shape: the rows' own), else from the longest row.
+    x, x_ref = _matrix([s.x for s in samples]), _matrix(_field(controls, "x_ref"))
+    nx = max(x.shape[1], x_ref.shape[1])
+    x, x_ref = _widen(x, nx), _widen(x_ref, nx)
+    u = _matrix(_field(controls, "u"))
+    nu = u.shape[1]
+    horizon_t = _matrix(_field(horizons, "t"))
+    n1 = horizon_t.shape[1]
+    y = _matrix([s.y for s in samples])
+    x_est = _matrix(_field(estimates_, "x"))
+    if in_process:  # floats and ints of the results themselves, no per-row defaults to apply
+        optimizer_ns = _scalar(controls, "optimizer_time_ns", -1, float)
+        optimizer_ns[optimizer_ns < 0] = np.nan
+        margin = _scalar(controls, "predicted_margin", np.nan, float)
+    else:
+        optimizer_ns = np.full(K, np.nan)
+        margin = np.array([_margin(c) for c in controls], dtype=float)
     hu = "u_hat" if in_process else "u"
     resolved = _json(metadata.get(SCENARIO_RECORD, {}).get("resolved", ""))
     if end is not None and not isinstance(end, RunEnd):
@@ -343,29 +348,29 @@ def assemble(samples: Sequence[Sample], *, run_id: str, metadata: dict[str, dict
         k=np.array([s.k for s in samples], dtype=np.int64),
         t_ns=t_ns,
         t=t_ns * 1e-9,
-        x=_matrix([s.x for s in samples], nx),
-        y=_matrix([s.y for s in samples], ny),
+        x=x,
+        y=y,
         deadline_miss=np.array([s.deadline_miss for s in samples], dtype=bool),
         wall_time_ns=np.array([s.wall_time_ns for s in samples], dtype=np.int64),
-        x_ref=_matrix(_field(controls, "x_ref"), nx),
-        constraint=_matrix(_field(controls, "constraint"), width(controls, "constraint")),
-        u=_matrix(_field(controls, "u"), nu),
+        x_ref=x_ref,
+        constraint=_matrix(_field(controls, "constraint")),
+        u=u,
         solve_time=_scalar(controls, "solve_time_ns", np.nan, float) * 1e-9,
-        optimizer_time=np.array([_optimizer_ns(c) for c in controls], dtype=float) * 1e-9,
+        optimizer_time=optimizer_ns * 1e-9,
         iterations=_scalar(controls, "iterations", 0, np.int64),
         status=_scalar(controls, "status", "", str),
         candidate=_scalar(controls, "candidate", "", str),
         residual=_scalar(controls, "residual", np.nan, float),
         fallback=_scalar(controls, "fallback", False, bool),
         cost=_scalar(controls, "cost", np.nan, float),
-        predicted_margin=np.array([_margin(c) for c in controls], dtype=float),
-        horizon_t=_matrix(_field(horizons, "t"), n1),
+        predicted_margin=margin,
+        horizon_t=horizon_t,
         x_hat=_matrix(_field(horizons, "x"), n1 * nx).reshape(K, n1, nx),
         lam=_matrix(_field(horizons, "lam"), n1 * nx).reshape(K, n1, nx),
         u_hat=_matrix(_field(horizons, hu), n1 * nu).reshape(K, n1, nu),
-        x_est=_matrix(_field(estimates_, "x"), nx_est),
-        p_diag=_matrix(_field(estimates_, "p_diag"), nx_est),
-        innovation=_matrix(_field(estimates_, "innovation"), ny),
+        x_est=x_est,
+        p_diag=_matrix(_field(estimates_, "p_diag"), x_est.shape[1]),
+        innovation=_matrix(_field(estimates_, "innovation"), y.shape[1]),
         estimate_time=_scalar(estimates_, "time_ns", np.nan, float) * 1e-9,
         run_id=run_id,
         metadata=metadata,
@@ -385,24 +390,39 @@ def _field(rows: list[Any], name: str) -> list[Any]:
     return [getattr(row, name, ())[:] if row is not None else () for row in rows]  # [:]: a repeated field, fast
 
 
-def _matrix(values: list[Any], n: int) -> np.ndarray:
+def _matrix(values: list[Any], n: int | None = None) -> np.ndarray:
     """(len(values), n) of float from rows of n values each (arrays of any shape); short or missing rows
-    are NaN-padded."""
+    are NaN-padded. ``n`` None: the rows' width (the longest row's where they differ)."""
     rows = len(values)
-    if n == 0:
-        return np.empty((rows, 0))
+    if n == 0 or rows == 0:
+        return np.empty((rows, n or 0))
+    first = values[0]
+    if isinstance(first, np.ndarray) and first.size and (n is None or n == first.size):
+        # In process: arrays of one shape; concatenating them costs a third less than np.array.
+        flat = np.concatenate(values, axis=None)
+        if flat.size == rows * first.size:
+            return flat.reshape(rows, first.size).astype(float, copy=False)
     try:
         out = np.array(values)  # float64 from doubles; a dtype argument costs a third more
     except ValueError:  # ragged: some rows are short or missing
         out = None
-    if out is not None and out.ndim and out.shape[0] == rows and out.size == rows * n:
-        return out.reshape(rows, n).astype(float, copy=False)
+    if out is not None and out.ndim and out.shape[0] == rows:
+        if n is None and out.size == 0:
+            return np.empty((rows, 0))
+        if n is None or out.size == rows * n:
+            return out.reshape(rows, -1).astype(float, copy=False)
+    flat = [np.ravel(v) for v in values]
+    n = max(v.size for v in flat) if n is None else n
     out = np.full((rows, n), np.nan)
-    for i, v in enumerate(values):
-        v = np.ravel(v)
+    for i, v in enumerate(flat):
         used = min(v.size, n)
         out[i, :used] = v[:used]
     return out
+
+
+def _widen(a: np.ndarray, n: int) -> np.ndarray:
+    """``a`` (rows, m <= n) NaN-padded to n columns."""
+    return a if a.shape[1] == n else np.hstack([a, np.full((a.shape[0], n - a.shape[1]), np.nan)])
 
 
 def _scalar(rows: list[Any], name: str, fill: Any, dtype: Any) -> np.ndarray:
@@ -419,11 +439,6 @@ def _margin(control: Any) -> float:
     if isinstance(value, float):
         return value
     return float(value[0]) if len(value) else math.nan
-
-
-def _optimizer_ns(control: Any) -> float:
-    ns = getattr(control, "optimizer_time_ns", -1) if control is not None else -1
-    return float(ns) if ns >= 0 else math.nan
 
 
 def _json(text: str) -> Any:
