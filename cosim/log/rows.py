@@ -397,10 +397,14 @@ def _matrix(values: list[Any], n: int | None = None) -> np.ndarray:
     if n == 0 or rows == 0:
         return np.empty((rows, n or 0))
     first = values[0]
-    if isinstance(first, np.ndarray) and first.size and (n is None or n == first.size):
-        # In process: arrays of one shape; concatenating them costs a third less than np.array.
-        flat = np.concatenate(values, axis=None)
-        if flat.size == rows * first.size:
+    if isinstance(first, np.ndarray) and first.ndim and first.size and (n is None or n == first.size):
+        # In process: arrays of one shape; concatenated along their first axis (a third cheaper
+        # than np.array, and than flattening them first).
+        try:
+            flat = np.concatenate(values)
+        except ValueError:  # shapes that do not line up: the general path below
+            flat = None
+        if flat is not None and flat.size == rows * first.size:
             return flat.reshape(rows, first.size).astype(float, copy=False)
     try:
         out = np.array(values)  # float64 from doubles; a dtype argument costs a third more
