@@ -2,7 +2,7 @@
 
 The paper's scenario over 20 s (20 000 samples at Ts = 1 ms), lockstep:
 
-- **in process**: the lockstep master (``cosim.execution.closed_loop.simulate``: the controller
+- **in process**: the lockstep master (``cosim.inprocess.closed_loop``: the controller
   and plant components, the run's arrays assembled) in one process, no messages;
 - **zenoh floor**: two processes, pinned as ``cosim run`` pins the plant and the controller
   (``cosim.service.cpus.node_cpus``; also unpinned, to show what pinning buys), with the same compute and the same sessions and

@@ -1,6 +1,6 @@
 """The run's processes: plant, controller and recorder, each an importable ``run(config)``.
 
-The lockstep protocol, in the order of :func:`cosim.execution.closed_loop.simulate`:
+The lockstep protocol, in the order of :func:`cosim.inprocess.closed_loop`:
 
 1. every node declares its subscribers and publishers, then its liveliness token, and waits
    at the start barrier until its peers are up;
