@@ -40,15 +40,7 @@ class _EndedElsewhere(Exception):
 
 
 class _Plant:
-    """The remote controller, a component of the node's execution (inputs ``x``, ``y``; output ``u``),
-    with the node's counters.
-
-    Its step at sample k publishes the plant's state and waits for control k: until the
-    transport's timeout in lockstep, until the tick of the real-time ``clock`` else (the
-    late and held-control rules of the module docstring).
-    """
-
-    name = "controller"
+    """The loop state of the plant node (counters and the held input)."""
 
     def __init__(self, config: NodeConfig, session, nu: int) -> None:
         self.config = config
@@ -62,54 +54,12 @@ class _Plant:
         self.realtime_class = False  # set by common.settle
         self.state_pub = session.publisher("PlantState")
         self.end_pub = session.publisher("EndOfRun", required=False)
-        self.inputs: dict[str, int] = {}  # the plant component's outputs (:func:`_execution`)
-        self.outputs = {"u": nu}
-        self.measured = False
-        self.clock: WallClock | None = None  # real time
-        self.x = self.y = np.zeros(0)
-        self.u = np.zeros(nu)  # held when a real-time control misses its tick
-        self.last: np.ndarray | None = None  # the control applied last (published as held)
-        self.miss = False
 
-    def initialize(self, t0_ns: int) -> None:
-        pass
-
-    def set_input(self, port: str, value: np.ndarray) -> None:
-        if port == "x":
-            self.x = value
-        else:
-            self.y = value
-
-    def get_output(self, port: str) -> np.ndarray:
-        return self.u
-
-    def do_step(self, t_ns: int, dt_ns: int) -> None:
-        k = self.applied
-        common.check_stop()
-        self.publish_state(k)
-        clock = self.clock
-        if clock is None or clock.origin_ns is None:
-            # Lockstep, and real time's sample 0 (the clock starts when control 0 is in).
-            timeout = self.config.scenario.transport.timeout_s
-            u = self.wait_control(k, time.perf_counter_ns() + round(timeout * 1e9))
-            if u is None:
-                raise _silent(k, timeout)
-            if clock is not None:
-                clock.start()
-        else:
-            u = self.wait_control(k, clock.tick_ns(k))
-            self.miss = u is None
-            if self.miss:  # the newest control there is: one that came late, else the one held
-                self.misses += 1
-                u = self.u if self.late_control is None else self.late_control
-            self.late_control = None
-        self.u = self.last = u
-
-    def publish_state(self, k: int) -> None:
+    def publish_state(self, k: int, x: np.ndarray, held: np.ndarray | None, miss: bool, plant=None) -> None:
         # With [plant] noise, disturbances or measurement the controller gets y, the log both.
-        message = messages.plant_state(self.config.run_id, k, self.config.scenario.Ts, self.x,
-                                       held_control=self.last, deadline_miss=self.miss,
-                                       y=self.y if self.measured else None)
+        y = getattr(plant, "measurement", None)
+        message = messages.plant_state(self.config.run_id, k, self.config.scenario.Ts, x, held_control=held,
+                                       deadline_miss=miss, y=y)
         self.state_pub.put(message.SerializeToString())
 
     def publish_end(self, samples: int, ok: bool, code: str, reason: str) -> None:
@@ -215,41 +165,86 @@ def run(config: NodeConfig) -> NodeResult:
 
 
 def _lockstep(loop: _Plant, plant) -> None:
-    _run(loop, _execution(loop, plant, FixedStep(messages.sample_time_ns(1, loop.config.scenario.Ts),
-                                                 sequence=SEQUENCE)))
+    _run(loop, plant, FixedStep(messages.sample_time_ns(1, loop.config.scenario.Ts), sequence=SEQUENCE))
 
 
 def _realtime(loop: _Plant, plant) -> None:
-    algorithm = RealTime(FixedStep(messages.sample_time_ns(1, loop.config.scenario.Ts), sequence=SEQUENCE),
-                         TICK_SPIN_NS if loop.realtime_class else TICK_SPIN_NORMAL_NS, common.collect_if_due)
-    loop.clock = algorithm.clock
-    _run(loop, _execution(loop, plant, algorithm))
+    _run(loop, plant, RealTime(FixedStep(messages.sample_time_ns(1, loop.config.scenario.Ts), sequence=SEQUENCE),
+                               TICK_SPIN_NS if loop.realtime_class else TICK_SPIN_NORMAL_NS, common.collect_if_due))
 
 
 #: The protocol's order within a sample: the controller's answer to y_k, then the plant holds it.
 SEQUENCE = ("controller", "plant")
 
 
-def _execution(loop: _Plant, plant, algorithm) -> Execution:
-    """The node's execution: the local plant and the remote controller ``loop``, stepped by ``algorithm``."""
+class _RemoteController:
+    """The controller as the plant node's execution sees it: a component (input ``x``, output ``u``).
+
+    Its step at sample k publishes the plant's state (and measurement) and waits for control
+    k: until the transport's timeout in lockstep and for real time's sample 0 (the ``clock``
+    starts when control 0 is in), else until the tick, with the late and held-control rules
+    of the module docstring. The counters are the node's (``loop``).
+    """
+
+    name = "controller"
+
+    def __init__(self, loop: _Plant, plant, nx: int, clock: WallClock | None) -> None:
+        self.loop, self.plant, self.clock = loop, plant, clock
+        self.inputs, self.outputs = {"x": nx}, {"u": loop.nu}
+        self.x = np.zeros(nx)
+        self.u = np.zeros(loop.nu)  # held when a real-time control misses its tick
+        self.last: np.ndarray | None = None  # the control applied last (published as held)
+        self.miss = False
+
+    def initialize(self, t0_ns: int) -> None:
+        pass
+
+    def set_input(self, port: str, value: np.ndarray) -> None:
+        self.x = value
+
+    def get_output(self, port: str) -> np.ndarray:
+        return self.u
+
+    def publish(self, k: int) -> None:
+        """Publish sample k's state, with the control applied before it and whether it missed its tick."""
+        common.check_stop()
+        self.loop.publish_state(k, self.x, self.last, self.miss, self.plant)
+
+    def do_step(self, t_ns: int, dt_ns: int) -> None:
+        loop, clock = self.loop, self.clock
+        k = loop.applied
+        self.publish(k)
+        if clock is None or clock.origin_ns is None:
+            timeout = loop.config.scenario.transport.timeout_s
+            u = loop.wait_control(k, time.perf_counter_ns() + round(timeout * 1e9))
+            if u is None:
+                raise _silent(k, timeout)
+            if clock is not None:
+                clock.start()
+        else:
+            u = loop.wait_control(k, clock.tick_ns(k))
+            self.miss = u is None
+            if self.miss:  # the newest control there is: one that came late, else the one held
+                loop.misses += 1
+                u = self.u if loop.late_control is None else loop.late_control
+            loop.late_control = None
+        self.u = self.last = u
+
+
+def _run(loop: _Plant, plant, algorithm) -> None:
+    """The node's execution: the local plant and the remote controller, stepped by ``algorithm``;
+    samples 0 .. K-1 controlled, then the final state K published (logged, not controlled)."""
     scenario = loop.config.scenario
     local = PlantComponent(plant, scenario.x0, scenario.Ts, loop.nu)
-    loop.inputs, loop.measured = dict(local.outputs), local.measured
-    connections = [Connection(("plant", "x"), ("controller", "x")), Connection(("plant", "y"), ("controller", "y")),
-                   Connection(("controller", "u"), ("plant", "u"))]
-    return Execution([loop, local], connections, algorithm)
-
-
-def _run(loop: _Plant, execution: Execution) -> None:
-    """Samples 0 .. K-1 controlled, then the final state K published (logged, not controlled)."""
+    remote = _RemoteController(loop, plant, local.outputs["x"], getattr(algorithm, "clock", None))
+    execution = Execution([remote, local], [Connection(("plant", "x"), ("controller", "x")),
+                                            Connection(("controller", "u"), ("plant", "u"))], algorithm)
     execution.initialize()
-    samples = loop.config.samples
-    for _ in range(samples):
+    for _ in range(loop.config.samples):
         execution.step()
         loop.applied += 1
-    common.check_stop()
     execution.pass_inputs("controller")
-    loop.publish_state(samples)
+    remote.publish(loop.config.samples)
 
 
 def _silent(k: int, timeout: float) -> WaitTimeout:
