@@ -2,10 +2,11 @@
 
 The paper's scenario over 20 s (20 000 samples at Ts = 1 ms), lockstep, each row one layer more:
 
-- **in process**: ``controller.step`` and ``plant.step`` in one process, no messages;
+- **in process**: the lockstep master (``cosim.inprocess.closed_loop``: the controller
+  and plant components, the run's arrays assembled) in one process, no messages;
 - **raw zenoh floor**: two processes pinned as ``cosim run`` pins the plant and the controller
   (:func:`cosim.service.cpus.pin_node`), the same compute, the zenoh API alone (:func:`raw_node`:
-  a FIFO subscriber read with the blocking ``recv``, raw ``(k, x)`` / ``(k, u)`` bytes);
+  FIFO subscribers polled with ``try_recv`` and ``sched_yield``, raw ``(k, x)`` / ``(k, u)`` bytes);
 - **NodeSession floor**: the same, through the project's session and its waits
   (:class:`cosim.service.transport.NodeSession`), still raw bytes, no encoding, no log;
 - **cosim run**: the three node processes with logging, as a user starts them.
@@ -58,20 +59,17 @@ def _scenario(duration: float):
 
 
 def in_process(duration: float) -> float:
-    """Samples/s of the closed loop in one process."""
+    """Samples/s of the closed loop in one process: the lockstep master, result assembled, no log."""
     from controller import make_controller
+    from cosim.inprocess import closed_loop
     from plants.spec import open_plant
 
     scenario = _scenario(duration)
     controller = make_controller(scenario.problem, scenario.solver)
     plant = open_plant(scenario.plant, scenario.base_dir)
-    samples = int(round(duration / scenario.Ts))
-    x = plant.reset(np.asarray(scenario.x0, dtype=float), 0.0)
     start = time.perf_counter()
-    for k in range(samples):
-        result = controller.step(0.0 + k * scenario.Ts, x)
-        x = plant.step(result.u, scenario.Ts)
-    return samples / (time.perf_counter() - start)
+    run = closed_loop(controller, plant, scenario.x0, scenario.duration, scenario.Ts)
+    return run.u.shape[0] / (time.perf_counter() - start)
 
 
 def in_process_parts(duration: float) -> dict:

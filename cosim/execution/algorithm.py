@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal, Protocol
 
 from cosim.errors import ConfigError
+from cosim.execution.connection import pass_values
 
 if TYPE_CHECKING:
     from cosim.execution.execution import Execution
@@ -64,18 +65,26 @@ class FixedStep:
         if bad:
             raise ConfigError(f"step multiples must be positive integers: {bad}")
 
-    def steps(self, execution: Execution) -> list[str]:
-        """The components in stepping order."""
-        return list(self.sequence) if self.sequence is not None else list(execution.components)
-
-    def due(self, name: str, elapsed_ns: int) -> int:
-        """The step of component ``name`` if it is due after ``elapsed_ns`` of the execution, else 0 [ns]."""
-        dt = self.step_ns * self.multiple.get(name, 1)
-        return dt if elapsed_ns % dt == 0 else 0
-
     def do_step(self, execution: Execution, t_ns: int) -> None:
+        step_ns, multiple = self.step_ns, self.multiple
+        if not multiple:  # every component every step: the bound plan alone
+            plan = execution.plan(self.sequence or execution.names)
+            if self.order == "jacobi":
+                for _, passes in plan:
+                    pass_values(passes)
+                for do_step, _ in plan:
+                    do_step(t_ns, step_ns)
+            else:
+                for do_step, passes in plan:
+                    pass_values(passes)
+                    do_step(t_ns, step_ns)
+            return
         elapsed = t_ns - execution.t0_ns
-        due = [(name, dt) for name in self.steps(execution) if (dt := self.due(name, elapsed))]
+        due = []
+        for name in self.sequence or execution.names:
+            dt = step_ns * multiple.get(name, 1)
+            if elapsed % dt == 0:
+                due.append((name, dt))
         if self.order == "jacobi":
             for name, _ in due:
                 execution.pass_inputs(name)
@@ -85,3 +94,4 @@ class FixedStep:
             for name, dt in due:
                 execution.pass_inputs(name)
                 execution.components[name].do_step(t_ns, dt)
+

@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cosim.execution import Execution
-from plants.fmu.slave import FMUSlave
+
+if TYPE_CHECKING:  # fmpy loads with the first FMU, not with the scenario's plant opener
+    from plants.fmu.slave import FMUSlave
 
 NS_PER_S = 1_000_000_000
 
