@@ -105,6 +105,14 @@ def test_kill_9_of_a_node_stops_the_others_and_keeps_the_log(tmp_path, victim):
         assert run.end is not None and not run.end.ok and f"{victim} node" in run.end.reason
 
 
+def _is_node(process: psutil.Process, verb: str) -> bool:
+    """Whether ``process`` is the node ``verb`` (False for a process that has ended meanwhile)."""
+    try:
+        return process.name() == f"cosim-{verb}" or process.cmdline()[3:4] == [verb]
+    except psutil.NoSuchProcess:
+        return False
+
+
 def _run_children(proc: psutil.Process, timeout: float = 60.0) -> list[psutil.Process]:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -254,11 +262,12 @@ def _cosim_run_killing(tmp_path: Path, victim: str) -> tuple[dict, Path]:
         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
-        children = _run_children(psutil.Process(proc.pid))
+        _run_children(psutil.Process(proc.pid))
         _wait_for_chunks(log)
         verb = {"recorder": "record", "plant": "plant", "controller": "controller"}[victim]
         # Forked from cosim run: named cosim-VERB; a new interpreter: python -m cosim.cli VERB ...
-        (target,) = [c for c in children if c.name() == f"cosim-{verb}" or c.cmdline()[3:4] == [verb]]
+        # Listed now, not at the start: a child there may have been the compiler, gone since.
+        (target,) = [c for c in psutil.Process(proc.pid).children(recursive=True) if _is_node(c, verb)]
         target.send_signal(signal.SIGKILL)
         out, _ = proc.communicate(timeout=60)
     finally:
