@@ -189,3 +189,33 @@ def test_a_stalled_run_is_marked_where_its_judged_stretch_starts_and_ends(tmp_pa
     samples = sorted(s for batch in marks for s in batch.column("sample").to_pylist())
     K = int(run.controlled.sum())
     assert samples == [K - int(np.ceil(STALL_SHARE * K)), K - 1]
+
+
+@pytest.fixture(scope="module")
+def system(tmp_path_factory):
+    return _run(tmp_path_factory, "motor_load_sensor")
+
+
+def test_each_component_of_a_system_plant_has_its_own_entity_and_tab(system):
+    """The three-FMU plant: each state drawn again as its component's output, equal to the log's state,
+    in a tab per component; the motor's torque (no state) is not logged, so not drawn."""
+    run, temporal, static, blueprint = system
+    sources = {"motor/i": "current", "load/omega": "speed", "sensor/y": "measured"}
+    drawn = {path.removeprefix("/lab/system/") for path in temporal if path.startswith("/lab/system/")}
+    assert drawn == set(sources)
+    for entity, state in sources.items():
+        values = _sorted(temporal[f"/lab/system/{entity}"], "Scalars:scalars")
+        logged = run.by_row().x[:, run.state_names.index(state)]
+        np.testing.assert_array_equal(np.array([v[0] for v in values]), logged)
+        variable = entity.split("/")[1]
+        assert static[f"/lab/system/{entity}"]["SeriesLines:names"][0] == [f"{variable} (state {state})"]
+    views = _views(blueprint)
+    for component in ("motor", "load", "sensor"):
+        contents = blueprint[f"{views[f'component {component} · lab']}/ViewContents"]["ViewContents:query"][0]
+        assert contents == [f"+ /lab/system/{component}/**"]
+
+
+def test_a_run_without_a_system_plant_has_no_component_entity_nor_tab(keepout):
+    _, temporal, static, blueprint = keepout
+    assert not [p for p in (*temporal, *static) if p.startswith("/lab/system")]
+    assert not [t for t in _views(blueprint) if t.startswith("component ")]

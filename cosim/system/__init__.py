@@ -11,15 +11,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from cosim.system.build import build_system, builtin_systems, system_path
-from cosim.system.plant import SystemPlant, check_step, open_system_plant
+from cosim.system.plant import Port, SystemPlant, check_step, open_system_plant, state_sources
 from cosim.system.ssp import SystemDescription, read_system, unpack
 
 if TYPE_CHECKING:
     from plants.base import Plant
     from plants.spec import PlantSpec
 
-__all__ = ["SystemDescription", "SystemPlant", "build_system", "builtin_systems", "check_step", "open_plant",
-           "open_system_plant", "read_system", "system_path", "unpack"]
+__all__ = ["Port", "SystemDescription", "SystemPlant", "build_system", "builtin_systems", "check_step", "open_plant",
+           "open_system_plant", "read_system", "state_sources", "system_path", "unpack"]
 
 
 def open_plant(spec: PlantSpec, base_dir: str | Path | None = None) -> Plant:

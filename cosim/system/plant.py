@@ -21,6 +21,7 @@ import numpy as np
 from cosim.errors import ConfigError
 from cosim.execution import Connection, Execution, FixedStep
 from cosim.execution.loops import algebraic_loop
+from cosim.system.build import system_path
 from cosim.system.component import NS_PER_S, FMUComponent, initialize_system
 from cosim.system.ssp import SystemDescription, read_system, unpack
 from plants.base import PlantBase
@@ -30,7 +31,7 @@ ALGORITHMS = ("jacobi", "gauss-seidel")
 
 
 @dataclass(frozen=True)
-class _Port:
+class Port:
     """A component's variable behind a system-level name: ``system = factor * variable + offset``."""
 
     component: str
@@ -53,6 +54,44 @@ def check_step(step: float, Ts: float) -> None:
     if ts_ns % step_ns:
         raise ConfigError(f"the system's step {step!r} s does not divide Ts = {Ts!r} s ({ts_ns / step_ns:.6g} steps); "
                           f"choose a step of Ts / n, e.g. {Ts / max(1, round(ts_ns / step_ns))!r}")
+
+
+def readable(d: SystemDescription) -> list[str]:
+    """The names a state of ``d`` can map to: the system's outputs, then every component's Real output."""
+    system = [n for n, c in d.connectors.items() if c.kind == "output"]
+    return system + [f"{n}.{v}" for n, c in d.components.items() for v, var in c.variables.items()
+                     if var.causality == "output" and var.type in ("Real", "Float64")]
+
+
+def split(d: SystemDescription, dotted: str, role: str) -> tuple[str, str]:
+    """``"component.variable"`` of ``d`` as (component, variable), refused unless the component is one of ``d``."""
+    component, _, variable = dotted.partition(".")
+    if not variable or component not in d.components:
+        raise ConfigError(f"{role} {dotted!r} names no component of the system; use 'component.variable' with a "
+                          f"component among {', '.join(d.components)}")
+    return component, variable
+
+
+def state_port(d: SystemDescription, name: str, target: str) -> Port:
+    """The component output behind state ``name`` mapped to ``target`` (a system output or ``component.variable``)."""
+    if target in d.connectors and d.connectors[target].kind == "output":
+        feeding = [c for c in d.connections if c.end == (None, target)]
+        if not feeding:
+            raise ConfigError(f"state {name!r} maps to the system output {target!r}, which no connection feeds")
+        c = feeding[0]
+        if c.factor == 0.0:
+            raise ConfigError(f"state {name!r}: the connection {c} has factor 0, so reset(x0) cannot set it")
+        port = Port(c.start[0], c.start[1], c.factor, c.offset)
+    elif "." in target and target.partition(".")[0] in d.components:
+        port = Port(*split(d, target, f"state {name!r} maps to"))
+    else:
+        raise ConfigError(f"state {name!r} maps to {target!r}, which is not a system output or component.variable; "
+                          f"readable: {', '.join(readable(d))}. Map it in [plant] states")
+    var = d.components[port.component].variables.get(port.variable)
+    if var is None or var.causality != "output" or var.type not in ("Real", "Float64"):
+        raise ConfigError(f"state {name!r} maps to {port.component}.{port.variable}, which is not a Real output; "
+                          f"readable: {', '.join(readable(d))}")
+    return port
 
 
 class SystemPlant(PlantBase):
@@ -91,13 +130,13 @@ class SystemPlant(PlantBase):
         self.step_ns = to_ns(step, "step")
         if not states:
             raise ConfigError(f"the system plant maps no states; map each controller state to one of "
-                              f"{', '.join(self._readable())}")
+                              f"{', '.join(readable(self.description))}")
         self.state_names, self.input_names = tuple(states), tuple(inputs)
-        self._states = [self._state_port(name, target) for name, target in states.items()]
+        self._states = [state_port(description, name, target) for name, target in states.items()]
         self._inputs = [self._input_ports(name, target) for name, target in inputs.items()]
         settings = {name: dict(c.parameters) for name, c in description.components.items()}
         for dotted, value in (parameters or {}).items():
-            component, variable = self._split(dotted, "parameter")
+            component, variable = split(self.description, dotted, "parameter")
             if variable not in description.components[component].variables:
                 raise ConfigError(f"parameter {dotted!r}: {variable!r} is not a variable of component {component!r}")
             settings[component][variable] = value
@@ -124,12 +163,6 @@ class SystemPlant(PlantBase):
 
     # ---- mapping ------------------------------------------------------------------
 
-    def _readable(self) -> list[str]:
-        d = self.description
-        system = [n for n, c in d.connectors.items() if c.kind == "output"]
-        return system + [f"{n}.{v}" for n, c in d.components.items() for v, var in c.variables.items()
-                         if var.causality == "output" and var.type in ("Real", "Float64")]
-
     def _settable(self) -> list[str]:
         d = self.description
         fed = {c.end for c in d.connections}
@@ -137,47 +170,19 @@ class SystemPlant(PlantBase):
         return system + [f"{n}.{v}" for n, c in d.components.items() for v, var in c.variables.items()
                          if var.causality == "input" and (n, v) not in fed]
 
-    def _split(self, dotted: str, role: str) -> tuple[str, str]:
-        component, _, variable = dotted.partition(".")
-        if not variable or component not in self.description.components:
-            raise ConfigError(f"{role} {dotted!r} names no component of the system; use 'component.variable' with a "
-                              f"component among {', '.join(self.description.components)}")
-        return component, variable
-
-    def _state_port(self, name: str, target: str) -> _Port:
-        d = self.description
-        if target in d.connectors and d.connectors[target].kind == "output":
-            feeding = [c for c in d.connections if c.end == (None, target)]
-            if not feeding:
-                raise ConfigError(f"state {name!r} maps to the system output {target!r}, which no connection feeds")
-            c = feeding[0]
-            if c.factor == 0.0:
-                raise ConfigError(f"state {name!r}: the connection {c} has factor 0, so reset(x0) cannot set it")
-            port = _Port(c.start[0], c.start[1], c.factor, c.offset)
-        elif "." in target and target.partition(".")[0] in d.components:
-            port = _Port(*self._split(target, f"state {name!r} maps to"))
-        else:
-            raise ConfigError(f"state {name!r} maps to {target!r}, which is not a system output or component.variable; "
-                              f"readable: {', '.join(self._readable())}. Map it in [plant] states")
-        var = d.components[port.component].variables.get(port.variable)
-        if var is None or var.causality != "output" or var.type not in ("Real", "Float64"):
-            raise ConfigError(f"state {name!r} maps to {port.component}.{port.variable}, which is not a Real output; "
-                              f"readable: {', '.join(self._readable())}")
-        return port
-
-    def _settable_start(self, port: _Port) -> bool:
+    def _settable_start(self, port: Port) -> bool:
         var = self.description.components[port.component].variables[port.variable]
         return var.start is not None and var.initial in ("exact", "approx", None)
 
-    def _input_ports(self, name: str, target: str) -> list[_Port]:
+    def _input_ports(self, name: str, target: str) -> list[Port]:
         d = self.description
         if target in d.connectors and d.connectors[target].kind == "input":
-            ports = [_Port(c.end[0], c.end[1], c.factor, c.offset) for c in d.connections if c.start == (None, target)]
+            ports = [Port(c.end[0], c.end[1], c.factor, c.offset) for c in d.connections if c.start == (None, target)]
             if not ports:
                 raise ConfigError(f"input {name!r} maps to the system input {target!r}, which feeds no component")
             return ports
         if "." in target and target.partition(".")[0] in d.components and target in self._settable():
-            return [_Port(*self._split(target, f"input {name!r} maps to"))]
+            return [Port(*split(self.description, target, f"input {name!r} maps to"))]
         raise ConfigError(f"input {name!r} maps to {target!r}, which is not a system input or an unconnected "
                           f"component input; settable: {', '.join(self._settable())}. Map it in [plant] inputs")
 
@@ -270,3 +275,25 @@ def open_system_plant(path: str | Path, states: Mapping[str, str] | None = None,
     except BaseException:
         workdir.cleanup()
         raise
+
+
+def state_sources(path: str | Path, states: Mapping[str, str]) -> dict[str, Port]:
+    """The component output behind each state of a system plant, read from its SSD (no FMU instantiated).
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``[plant] path`` (``builtin:<name>``, an ``.ssp`` archive or a folder).
+    states : mapping of str to str
+        Controller state name -> system-level name, as the resolved ``[plant] states``.
+
+    Returns
+    -------
+    dict of str to Port
+        State name -> its component, variable and the connection's ``factor`` and ``offset``
+        (``state = factor * variable + offset``), in state order.
+    """
+    with tempfile.TemporaryDirectory(prefix="cosim-ssp-") as workdir:
+        where = system_path(str(path))
+        description = read_system(unpack(where, workdir), where)
+        return {name: state_port(description, name, target) for name, target in states.items()}

@@ -23,6 +23,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from cosim.view.components import SYSTEM
 from cosim.view.series import COSTATE_FROM, PALETTE_NAMES, TIMELINE, phase_bounds
 
 #: A layout (re-exported for the modules above Rerun's room).
@@ -60,7 +61,7 @@ def phase_view(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | Non
 
 
 def blueprint(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None = None, *,
-              estimation: bool = False) -> rrb.Blueprint:
+              estimation: bool = False, components: Sequence[str] = ()) -> rrb.Blueprint:
     """The layout for runs under ``/<name>/`` for each of ``names``.
 
     Parameters
@@ -72,6 +73,9 @@ def blueprint(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None
         Rerun fit it to the data as it comes (live).
     estimation : bool
         Add the view of the estimation error (runs with a state estimator).
+    components : sequence of str
+        The components of a system plant: a tab per component, its outputs under
+        ``/<name>/system/<component>/`` (:mod:`cosim.view.components`).
     """
     runs = runs_title(names)
 
@@ -103,6 +107,8 @@ def blueprint(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None
     ]
     if estimation:
         series.append(plot("estimation error (x_est - x, 2 sigma)", "estimation_error"))
+    if components:
+        series.append(rrb.Tabs(*(plot(f"component {c}", f"{SYSTEM}/{c}/**") for c in components), active_tab=0))
     status = rrb.TextLogView(name=titled("solver status"), origin="/",
                              contents=[*under("status"), f"+ /{VIEWER_NOTES}"])
     scenario = rrb.TextDocumentView(name="scenario", origin="/", contents=under("scenario"))

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 from cosim.log.reader import RunLog
 from cosim.view.blueprint import Blueprint, blueprint, phase_bounds
+from cosim.view.components import component_states
 from cosim.view.series import PALETTE, RecordingStream, RunSeries, histogram_edges, new_recording
 
 
@@ -28,9 +29,12 @@ def labels(runs: Sequence[RunLog]) -> list[str]:
 
 
 def layout(runs: Sequence[RunLog]) -> Blueprint:
-    """The shared layout, its phase plane fitted to the states and references of ``runs``."""
+    """The shared layout, its phase plane fitted to the states and references of ``runs``, a tab per
+    component of their system plants."""
     xy = [a[:, :2] for r in runs for a in (r.x, r.x_ref) if a.shape[1] >= 2]
-    return blueprint(labels(runs), phase_bounds(xy), estimation=any(r.x_est.shape[1] for r in runs))
+    components = list(dict.fromkeys(c for r in runs for c in component_states(r)))
+    return blueprint(labels(runs), phase_bounds(xy), estimation=any(r.x_est.shape[1] for r in runs),
+                     components=components)
 
 
 def recording(runs: Sequence[RunLog]) -> tuple[RecordingStream, Blueprint]:

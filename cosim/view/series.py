@@ -28,6 +28,8 @@ row) is kept here. Entities of a run ``L``, on two timelines, ``time`` (a durati
   cursor, line and nodes), ``L/phase/fan`` (one row every :data:`FAN_EVERY` samples: the
   last :data:`FAN_SIZE` predicted horizons, older ones fainter), ``L/phase/fallback`` and
   ``L/phase/plan_entered`` (the state at those samples, shown from the start to the cursor);
+- with a system plant (SSP): ``L/system/<component>/<variable>``, each state as the
+  output of its component (:mod:`cosim.view.components`);
 - static: ``L/phase/reference`` (the reference path so far), ``L/phase/forbidden`` (the
   disks ``C(x) > 0``), ``L/phase/grid``, ``L/phase/ticks`` (tick labels and the axes'
   state names), ``L/solve_time_histogram`` (log-spaced bins, drawn over
@@ -50,6 +52,7 @@ from cosim.log.margins import TRUE_STATE, solved_from, true_constraint
 from cosim.log.reader import RunLog
 from cosim.log.regions import disks
 from cosim.log.writer import SCENARIO_RECORD
+from cosim.view.components import SYSTEM, component_states
 
 #: A recording (re-exported: the modules above Rerun's room name it through this one).
 RecordingStream = rr.RecordingStream
@@ -238,6 +241,7 @@ class RunSeries:
         self._send_estimation(run, index)
         if run.x.shape[1] >= 2:
             self._send_phase(run, index)
+        self._send_components(run, index)
         if self._first is None:
             self._first = (int(run.k[0]), int(run.t_ns[0]))
         self._last = (int(run.k[-1]), int(run.t_ns[-1]))
@@ -310,6 +314,23 @@ class RunSeries:
             send("phase/estimate", rr.Points2D.columns(positions=run.x_est[:, :2]))
         if run.y.shape[1] >= 2 and run.output_names[:2] == tuple(run.state_names[:2]):
             send("phase/measured", rr.Points2D.columns(positions=run.y[:, :2]))
+
+    def _send_components(self, run: RunLog, index: list[rr.TimeColumn]) -> None:
+        """``L/system/<component>/<variable>``: each state of a system plant as its component's output."""
+        for component, outputs in component_states(run).items():
+            for o in outputs:
+                rr.send_columns(f"{self.label}/{SYSTEM}/{component}/{o.variable}", indexes=index,
+                                columns=rr.Scalars.columns(scalars=(run.x[:, o.index] - o.offset) / o.factor),
+                                recording=self.rec)
+
+    def _style_components(self, run: RunLog) -> None:
+        """Each component output named by its variable, with the state it is (static)."""
+        for component, outputs in component_states(run).items():
+            for i, o in enumerate(outputs):
+                state = run.state_names[o.index]
+                name = o.variable if state == f"{component}.{o.variable}" else f"{o.variable} (state {state})"
+                self.rec.log(f"{self.label}/{SYSTEM}/{component}/{o.variable}", rr.SeriesLines(
+                    names=[name], colors=[shade(self.color, i, len(outputs))], widths=[2.0]), static=True)
 
     def _send_phase(self, run: RunLog, index: list[rr.TimeColumn]) -> None:
         label, rec = self.label, self.rec
@@ -442,6 +463,7 @@ class RunSeries:
         if toml:
             rec.log(f"{label}/scenario", rr.TextDocument(f"```toml\n{toml}\n```", media_type="text/markdown"),
                     static=True)
+        self._style_components(run)
         self._names = names_x[:2]
         self._styled = True
 
