@@ -196,9 +196,9 @@ def system(tmp_path_factory):
     return _run(tmp_path_factory, "motor_load_sensor")
 
 
-def test_each_component_of_a_system_plant_has_its_own_entity_and_tab(system):
+def test_each_component_of_a_system_plant_has_its_own_entity_and_view(system):
     """The three-FMU plant: each state drawn again as its component's output, equal to the log's state,
-    in a tab per component; the motor's torque (no state) is not logged, so not drawn."""
+    in a view per component; the motor's torque (no state) is not logged, so not drawn."""
     run, temporal, static, blueprint = system
     sources = {"motor/i": "current", "load/omega": "speed", "sensor/y": "measured"}
     drawn = {path.removeprefix("/lab/system/") for path in temporal if path.startswith("/lab/system/")}
@@ -211,11 +211,11 @@ def test_each_component_of_a_system_plant_has_its_own_entity_and_tab(system):
         assert static[f"/lab/system/{entity}"]["SeriesLines:names"][0] == [f"{variable} (state {state})"]
     views = _views(blueprint)
     for component in ("motor", "load", "sensor"):
-        contents = blueprint[f"{views[f'component {component} · lab']}/ViewContents"]["ViewContents:query"][0]
+        contents = blueprint[f"{views[f'{component} · lab']}/ViewContents"]["ViewContents:query"][0]
         assert contents == [f"+ /lab/system/{component}/**"]
 
 
-def test_a_run_without_a_system_plant_has_no_component_entity_nor_tab(keepout):
+def test_a_run_without_a_system_plant_has_no_component_entity_nor_view(keepout, system):
     _, temporal, static, blueprint = keepout
     assert not [p for p in (*temporal, *static) if p.startswith("/lab/system")]
-    assert not [t for t in _views(blueprint) if t.startswith("component ")]
+    assert set(_views(system[3])) - set(_views(blueprint)) == {"motor · lab", "load · lab", "sensor · lab"}

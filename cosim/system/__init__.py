@@ -3,7 +3,8 @@
 :func:`~cosim.system.ssp.read_system` reads and checks an ``.ssp`` archive or folder;
 :func:`open_system_plant` makes it a :class:`~plants.base.Plant` whose FMUs are the
 components of a :class:`~cosim.execution.Execution`; :func:`open_plant` opens any
-scenario plant, a system here and every other kind through :func:`plants.spec.open_plant`.
+scenario plant, a system here and every other kind through :func:`plants.spec.open_plant`;
+:func:`state_sources` names the component output behind each state (for the views).
 """
 from __future__ import annotations
 

@@ -2,11 +2,19 @@
 
 :func:`run_master` and :func:`run_libcosim` take the same system, communication step and
 input sequences and return the same outputs, so a test compares them value for value and a
-benchmark times them in the same process. libcosim 0.0.6 reads a connection only between two
-components (one that starts or ends at the system's own connector fails with "No such
-node (<xmlattr>.startElement)"), so :func:`components_only` writes the copy it reads: the
-system's connectors and their connections removed; those only name values for the
-controller and change nothing the FMUs compute.
+benchmark times them in the same process. Two traps of libcosim, as measured with libcosimpy
+0.0.6:
+
+- It reads a connection only between two components: one that starts or ends at the
+  system's own connector fails with "No such node (<xmlattr>.startElement)". So
+  :func:`components_only` writes the copy it reads: the system's connectors and their
+  connections removed; those only name values for the controller and change nothing the
+  FMUs compute.
+- It initializes the FMUs inside its first step, not before: there are no outputs at t0 to
+  read (before ``step()`` its last-value observer reads 0.0 for every variable, parameters
+  included: on ``lv_split`` the prey's ``x1`` where the FMU starts at 40, ``alpha`` where
+  it is 0.25), so :func:`run_libcosim`'s row at t0 is NaN, the comparison starts after the
+  first step, and the first step's inputs are set through the override manipulator before it.
 """
 from __future__ import annotations
 

@@ -30,6 +30,8 @@ from cosim.view.series import COSTATE_FROM, PALETTE_NAMES, TIMELINE, phase_bound
 Blueprint = rrb.Blueprint
 #: Entity of the live viewer's own notes (e.g. "showing every 4th sample").
 VIEWER_NOTES = "viewer/notes"
+#: Up to this many components of a system plant get a view each side by side; more, a tab each.
+COMPONENTS_SIDE_BY_SIDE = 4
 __all__ = ["VIEWER_NOTES", "Blueprint", "blueprint", "phase_bounds", "phase_view", "runs_title"]
 
 
@@ -74,7 +76,8 @@ def blueprint(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None
     estimation : bool
         Add the view of the estimation error (runs with a state estimator).
     components : sequence of str
-        The components of a system plant: a tab per component, its outputs under
+        The components of a system plant: a view per component (side by side, or a tab
+        each beyond :data:`COMPONENTS_SIDE_BY_SIDE`), its outputs under
         ``/<name>/system/<component>/`` (:mod:`cosim.view.components`).
     """
     runs = runs_title(names)
@@ -107,15 +110,19 @@ def blueprint(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None
     ]
     if estimation:
         series.append(plot("estimation error (x_est - x, 2 sigma)", "estimation_error"))
-    if components:
-        series.append(rrb.Tabs(*(plot(f"component {c}", f"{SYSTEM}/{c}/**") for c in components), active_tab=0))
     status = rrb.TextLogView(name=titled("solver status"), origin="/",
                              contents=[*under("status"), f"+ /{VIEWER_NOTES}"])
     scenario = rrb.TextDocumentView(name="scenario", origin="/", contents=under("scenario"))
+    right = [rrb.Grid(*series, grid_columns=2), rrb.Tabs(status, scenario)]
+    if components:
+        # side by side below the run's series; a system of many components gets a tab each
+        views = [plot(c, f"{SYSTEM}/{c}/**") for c in components]
+        strip = rrb.Horizontal(*views) if len(views) <= COMPONENTS_SIDE_BY_SIDE else rrb.Tabs(*views, active_tab=0)
+        right.insert(1, strip)
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(phase, histogram, row_shares=[3, 2]),
-            rrb.Vertical(rrb.Grid(*series, grid_columns=2), rrb.Tabs(status, scenario), row_shares=[4, 1]),
+            rrb.Vertical(*right, row_shares=[4, 1.5, 1] if components else [4, 1]),
             column_shares=[2, 3],
         ),
         # The views get the window: the blueprint and selection panels folded away, the time
