@@ -9,9 +9,10 @@ import math
 import numpy as np
 import pytest
 
+import cosim
 from cosim.bench.common import to_json
 from cosim.bench.solver import DISK_CENTRE, DISK_RADIUS, format_solver, ring_starts, run_solver
-from cosim.bench.stability import run_stability
+from cosim.bench.stability import run_stability, stability_run
 from cosim.bench.table3 import PAPER, format_table3, run_table3
 from cosim.cli import main as cli_main
 from cosim.log.reader import read_log
@@ -152,3 +153,15 @@ def test_stability_limsup_falls_as_p_grows(tmp_path):
     assert all(r.final_error <= r.limsup for r in report.rows)
     assert all(r.fallbacks == 0 for r in report.rows)
     assert (tmp_path / "stability.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_bench_run_on_a_system_plant_is_the_scenarios_own_run(tmp_path):
+    """The stability bench on the three-FMU plant (opened as ``cosim run`` opens it): its error
+    is that of the in-process run of the same scenario with P = p I, bit for bit."""
+    row, t, error = stability_run(("motor_load_sensor", (0.0, 0.0, 0.0), 10.0, 0.2))
+    scenario = cosim.load_scenario("motor_load_sensor").with_overrides(
+        {"run.duration": 0.2, "run.x0": [0.0, 0.0, 0.0], "controller.P": [10.0, 10.0, 10.0]})
+    run = read_log(cosim.simulate(scenario).save(tmp_path / "run.mcap", run_id="ssp"))
+    np.testing.assert_allclose(t, run.t[:-1], rtol=0, atol=1e-15)  # k Ts, rounded apart
+    np.testing.assert_array_equal(error, np.linalg.norm(run.x[:-1] - run.x_ref, axis=1))
+    assert row.final_error == error[-1] and row.fallbacks == int(run.fallback.sum())

@@ -2,8 +2,9 @@
 machine header, statistics rows and JSON output.
 
 Every method gets the same scenario: the same controller model, cost, penalties and
-references (the scenario's problem), the same plant (``open_plant`` of the scenario: its
-error-controlled integrator), the same RK4 grid (``substeps``) and the same warm start (the
+references (the scenario's problem), the same plant (the scenario's, opened as ``cosim run``
+opens it, :func:`cosim.uncertainty.open_scenario_plant`: a Python model on its
+error-controlled integrator, an FMU or a system of FMUs), the same RK4 grid (``substeps``) and the same warm start (the
 previous solution shifted by Ts, each controller's own). Optimisers keep their library
 defaults: nothing is tuned per method.
 """

@@ -32,7 +32,7 @@ from controller.result import Controller
 from cosim.bench.common import LoadWatch, Machine, bench_map
 from cosim.scenario import Scenario, load_scenario
 from cosim.scenario.load import scenario_from_mapping
-from plants.spec import open_plant
+from cosim.uncertainty import open_scenario_plant
 
 #: Starts per model and formulation, by default.
 STARTS = 200
@@ -162,7 +162,7 @@ def start_row(scenario: Scenario, overrides: dict[str, Any], controller: Control
     run = scenario.with_overrides(overrides)
     controller = controller or make_controller(run.problem, run.solver)
     loops = []
-    with open_plant(run.plant, run.base_dir) as plant:
+    with open_scenario_plant(run) as plant:
         for _ in range(REPEATS):
             controller.reset()  # each applied plan checked on the fine grid, off the clock, as the logs have it
             loops.append(simulate(controller, plant, run.x0, run.duration, run.Ts,

@@ -24,6 +24,7 @@ from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
 from cosim.bench.common import BASELINE, LoadWatch, Machine, MethodRow, fmt, ratio, run_method
 from cosim.scenario import Scenario, load_scenario
+from cosim.uncertainty import open_scenario_plant
 from plants.chained_lv import ChainedLotkaVolterra
 from plants.spec import PlantSpec, open_plant
 
@@ -205,7 +206,7 @@ def start_runs(scenario: Scenario, starts: Sequence[tuple[float, float]],
         controller = make_controller(scenario.problem, replace(scenario.solver, method="pmp", mode=mode))
         for x0 in starts:
             controller.reset()
-            with open_plant(scenario.plant, scenario.base_dir) as plant:
+            with open_scenario_plant(scenario) as plant:
                 result = simulate(controller, plant, np.array(x0), duration, scenario.Ts)
             distance = float(np.min(np.linalg.norm(result.x - DISK_CENTRE, axis=1)))
             runs.append(StartRun(mode, tuple(x0), distance, float(np.median(result.solve_time)) * 1e6,
@@ -270,7 +271,7 @@ def run_solver(scenario_name: str = "paper", duration: float = 20.0, slow_durati
     for name in chosen:
         length = min(duration, slow_duration) if name == "solve_bvp" else duration
         timed.append(run_method(name, scenario.problem, scenario.solver,
-                                lambda: open_plant(scenario.plant, scenario.base_dir), scenario.x0, length))
+                                lambda: open_scenario_plant(scenario), scenario.x0, length))
         watch.sample()
     base = next(t for t in timed if t.method == BASELINE).result.metrics.solve_time.mean
     rows = [MethodRow.of(t, base) for t in timed]

@@ -17,7 +17,7 @@ import numpy as np
 
 from cosim.bench.common import LoadWatch, Machine, bench_map
 from cosim.scenario import load_scenario
-from plants.spec import open_plant
+from cosim.uncertainty import open_scenario_plant
 
 P_VALUES = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0)
 STARTS = ((2.0, 0.5), (0.5, 2.0), (3.0, 3.0))
@@ -115,7 +115,7 @@ def stability_run(job: tuple[str, tuple[float, ...], float, float]) -> tuple[Sta
     scenario = load_scenario(name)
     problem = replace(scenario.problem, P=np.eye(scenario.problem.nx) * p)
     controller = make_controller(problem, scenario.solver)
-    with open_plant(scenario.plant, scenario.base_dir) as plant:
+    with open_scenario_plant(scenario) as plant:
         result = simulate(controller, plant, np.array(x0, dtype=float), length, scenario.Ts)
     error = np.linalg.norm(result.x[:-1] - result.x_ref, axis=1)
     tail = error[int((1 - TAIL_FRACTION) * len(error)):]

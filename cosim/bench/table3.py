@@ -29,7 +29,7 @@ from cosim.bench.common import (
 )
 from cosim.errors import ConfigError
 from cosim.scenario import load_scenario
-from plants.spec import open_plant
+from cosim.uncertainty import open_scenario_plant
 
 #: The four readings: (scenario, what it is).
 VARIANTS = (
@@ -190,7 +190,7 @@ def table3_run(job: tuple[str, str, float]) -> tuple[MethodRow, bytes]:
     # The keep-out row: the keep-out scenario's problem and solver, feasible-first.
     scenario = load_scenario(KEEPOUT[name] if method == KEEPOUT_METHOD else name)
     timed = run_method("pmp-feasible" if method == KEEPOUT_METHOD else method, scenario.problem, scenario.solver,
-                       lambda: open_plant(scenario.plant, scenario.base_dir), scenario.x0, length)
+                       lambda: open_scenario_plant(scenario), scenario.x0, length)
     timed = dataclasses.replace(timed, method=method)
     with tempfile.TemporaryDirectory(prefix="cosim-table3-") as tmp:
         path = Path(tmp) / f"{method}.mcap"
