@@ -20,7 +20,8 @@ import numpy as np
 import rerun as rr
 
 from controller import make_controller
-from controller.closed_loop import ClosedLoopResult, simulate
+from cosim.inprocess import closed_loop
+from cosim.log.rows import RunLog
 from cosim import messages
 from cosim.log.reader import read_log
 from cosim.view.replay import recording, save, send
@@ -64,15 +65,15 @@ def per_sample_log(run, out: str) -> None:
     rec.disconnect()
 
 
-def closed_loop() -> ClosedLoopResult:
+def paper_run() -> RunLog:
     """The paper's scenario, in process, for SAMPLES samples."""
     scenario = load_scenario("paper")
     controller = make_controller(scenario.problem, scenario.solver)
     with open_plant(scenario.plant, scenario.base_dir) as plant:
-        return simulate(controller, plant, scenario.x0, SAMPLES * scenario.Ts, scenario.Ts)
+        return closed_loop(controller, plant, scenario.x0, SAMPLES * scenario.Ts, scenario.Ts)
 
 
-def write_cost(result: ClosedLoopResult, Ts: float, path: str) -> float:
+def write_cost(result: RunLog, Ts: float, path: str) -> float:
     """Cost of LogWriter.write for one sample's three messages (encoded beforehand) [s]."""
     prepared = []
     for k, step in enumerate(result.results):
@@ -90,7 +91,7 @@ def write_cost(result: ClosedLoopResult, Ts: float, path: str) -> float:
 def main() -> None:
     tmp = tempfile.mkdtemp(prefix="cosim-bench-replay-")
     log_path, rrd_path = os.path.join(tmp, "run.mcap"), os.path.join(tmp, "run.rrd")
-    result = closed_loop()
+    result = paper_run()
     Ts = float(result.t[1] - result.t[0])
     write_closed_loop(log_path, "bench", Ts, result)
     run = read_log(log_path)

@@ -6,19 +6,20 @@ import subprocess
 from pathlib import Path
 
 from controller import make_controller
-from controller.closed_loop import ClosedLoopResult, simulate
+from cosim.inprocess import closed_loop
+from cosim.log.rows import RunLog
 from cosim.scenario import Scenario, write_resolved
 from cosim.service.launch import node_commands
 from cosim.service.transport import NODES, free_port
 from plants.spec import open_plant
 
 
-def in_process(scenario: Scenario, plant=None) -> ClosedLoopResult:
+def in_process(scenario: Scenario, plant=None) -> RunLog:
     """The closed loop of ``scenario`` in this process (its own plant unless ``plant``): what a
     lockstep run over zenoh logs, bit for bit."""
     plant = open_plant(scenario.plant, scenario.base_dir) if plant is None else plant
-    return simulate(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration,
-                    scenario.Ts)
+    return closed_loop(make_controller(scenario.problem, scenario.solver), plant, scenario.x0, scenario.duration,
+                       scenario.Ts)
 
 
 def node_ports() -> dict[str, int]:

@@ -194,9 +194,11 @@ def test_gauss_seidel_couples_the_split_lv_too():
     single = _closed_loop(LV, 0.5)
     split = _closed_loop({"kind": "ssp", "path": "builtin:lv_split", "step": 1e-4, "algorithm": "gauss-seidel"}, 0.5)
     assert np.max(np.abs(split.x - single.x)) < 5e-3
-    assert split.scenario.plant == PlantSpec(kind="ssp", path="builtin:lv_split", step=1e-4, algorithm="gauss-seidel",
-                                             states={"prey": "prey", "predator": "predator"},
-                                             inputs={"u_prey": "u_prey", "u_predator": "u_predator"})
+    plant = split.scenario_resolved["plant"]
+    assert (plant["kind"], plant["path"], plant["step"], plant["algorithm"]) == ("ssp", "builtin:lv_split", 1e-4,
+                                                                                 "gauss-seidel")
+    assert (plant["states"], plant["inputs"]) == ({"prey": "prey", "predator": "predator"},
+                                                  {"u_prey": "u_prey", "u_predator": "u_predator"})
 
 
 def test_the_three_fmu_system_follows_its_python_model_within_the_coupling_error():

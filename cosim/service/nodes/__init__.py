@@ -4,7 +4,7 @@ Each node's ``run`` is its loop inside the one node life of :func:`.common.node_
 publishers, settle, start barrier, loop, end-of-run, linger, result); :func:`.entry.node_process`
 makes a process one of them, the same way for ``cosim <verb>`` and for a node forked by ``cosim run``.
 
-The lockstep protocol, in the order of :func:`controller.closed_loop.simulate`:
+The lockstep protocol, in the order of :func:`cosim.inprocess.closed_loop`:
 
 1. every node declares its subscribers and publishers, then its liveliness token, and waits
    at the start barrier until its peers are up;

@@ -48,11 +48,15 @@ def run(config: NodeConfig) -> NodeResult:
         ``samples`` is the number of controls sent.
     """
     from controller import make_controller
+    from cosim.execution.closed_loop import ControllerComponent
     from cosim.uncertainty import make_estimator
 
     scenario = config.scenario
-    return common.node_life(_Controller(config, make_controller(scenario.problem, scenario.solver),
-                                        make_estimator(scenario)))
+    controller = make_controller(scenario.problem, scenario.solver)
+    # The component the in-process master steps: the same calls, so the run is bit for bit the same.
+    component = ControllerComponent(controller, scenario.Ts, len(scenario.output_names), len(scenario.input_names),
+                                    make_estimator(scenario))
+    return common.node_life(_Controller(config, controller, component))
 
 
 class _Controller(common.NodeLoop):
@@ -63,12 +67,12 @@ class _Controller(common.NodeLoop):
     subscribe = ("PlantState", "EndOfRun")
     linger_for = ("recorder",)
 
-    def __init__(self, config: NodeConfig, controller, estimator) -> None:
-        from controller.closed_loop import check_plan  # imported here, before the start barrier
+    def __init__(self, config: NodeConfig, controller, component) -> None:
+        from cosim.execution.closed_loop import check_plan  # imported here, before the start barrier
 
         super().__init__(config)
         self.controller = controller
-        self.estimator = estimator
+        self.component = component
         self.check_plan = check_plan
         self.sent, self.rejected, self.skipped = 0, 0, 0
 
@@ -81,14 +85,14 @@ class _Controller(common.NodeLoop):
         self.end_pub = session.publisher("EndOfRun", required=False)
 
     def loop(self, session, realtime_class: bool) -> common.Ending:
-        config, controller, estimator, check_plan = self.config, self.controller, self.estimator, self.check_plan
+        config, controller, component, check_plan = self.config, self.controller, self.component, self.check_plan
+        component.initialize(0)
         control_pub, batcher = self.control_pub, self.batcher
         scenario = config.scenario
         realtime = scenario.mode == "realtime"
         spin_s, sleep_s = common.wait_steps(realtime_class)
         # What the plant measures: y when it sends one (noise, outputs, delay), else the state.
         ny = len(scenario.output_names)
-        u_previous = None
         run_id, Ts, timeout = config.run_id, scenario.Ts, scenario.transport.timeout_s
         expected, sent, rejected, skipped = 0, 0, 0, 0
         code, reason, origin = "", "", ""
@@ -130,15 +134,11 @@ class _Controller(common.NodeLoop):
                 if realtime and _newer_state_queued(session, queued):
                     skipped += 1
                     continue
-                # The same calls as controller.closed_loop.simulate, so the run is bit for bit the same.
                 # The EKF predicts one Ts from the control it sent last: in lockstep that is what the
                 # plant held; a real-time sample skipped or a control held late is not modelled.
-                estimate = None
-                if estimator is not None:
-                    estimate = estimator.step(x, u_previous)
-                    x = estimate.x
-                result = controller.step(0.0 + k * Ts, x)
-                u_previous = result.u
+                component.set_input("y", x)
+                component.do_step(messages.sample_time_ns(k, Ts), messages.sample_time_ns(1, Ts))
+                result, estimate = component.result, component.estimate
                 command = messages.command(run_id, k, Ts, result.u)
                 step_ns = time.perf_counter_ns() - received.received_ns
                 control_pub.put(command)
