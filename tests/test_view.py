@@ -153,6 +153,28 @@ def test_a_viewer_from_the_start_records_what_the_replay_of_the_log_shows(tmp_pa
     np.testing.assert_array_equal(np.array(live_t[root + "state"]["Scalars:scalars"]), run.x)
 
 
+
+def test_a_live_view_of_a_system_plant_draws_each_component_as_the_replay_and_lays_out_a_view_each(tmp_path):
+    live, replayed, log = tmp_path / "live.rrd", tmp_path / "replay.rrd", tmp_path / "run.mcap"
+    assert cli(["run", "motor_load_sensor", "--duration", "0.1", "--view", str(live), "--from-start",
+                "--log", str(log)]) == 0
+    assert cli(["replay", str(log), "--save", str(replayed)]) == 0
+    run = read_log(log)
+    root = f"/{run.run_id}/system/"
+    (live_t, _), (replay_t, _) = _columns(live), _columns(replayed)
+    drawn = {e for e in live_t if e.startswith(root)}
+    assert drawn == {root + e for e in ("motor/i", "load/omega", "sensor/y")}
+    for entity in drawn:
+        assert repr(live_t[entity]) == repr(replay_t[entity]), entity
+    titles = set()
+    reader = rrc.RrdReader(str(live))
+    for store in reader.blueprints():
+        for chunk in reader.stream(store=store).to_chunks():
+            batch = chunk.to_record_batch()
+            if "ViewBlueprint:display_name" in batch.schema.names:
+                titles |= {v[0] for v in batch.column("ViewBlueprint:display_name").to_pylist() if v}
+    assert {f"{c} · {run.run_id}" for c in ("motor", "load", "sensor")} <= titles
+
 def _costates_sent(path, by_type: dict[str, dict], batches: list[range], metadata) -> dict[str, list]:
     """The costate columns of a recording fed ``batches`` of rows of ``by_type``, as a live view feeds it."""
     rec = new_recording(f"batches-{path.stem}")

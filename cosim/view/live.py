@@ -34,6 +34,7 @@ from cosim.log.writer import RUN_RECORD
 from cosim.scenario import TransportConfig
 from cosim.service.transport import NodeSession, Received
 from cosim.view.blueprint import VIEWER_NOTES, blueprint
+from cosim.view.components import component_states
 from cosim.view.series import PALETTE, TIMELINE, RunSeries, new_recording, rows
 from cosim.view.sinks import Sinks, interrupt_flag
 
@@ -176,10 +177,12 @@ class _Stream:
         self.calm_since = time.monotonic()
         self.lags: list[np.ndarray] = []
         self.next_summary = time.monotonic() + SUMMARY_S
+        self.components: list[str] = []  # of a system plant, once laid out
 
     def send(self, run: RunLog, final: bool) -> None:
         if run.samples == 0:
             return
+        self._lay_out_components(run)
         run = run.by_row()  # thinned by k below: every array one row per sample
         keep = run.k % self.every == 0
         if final:
@@ -200,6 +203,15 @@ class _Stream:
             self.series.send_summary()
             self.next_summary = time.monotonic() + SUMMARY_S
         self._adapt(time.monotonic() - start, run)
+
+    def _lay_out_components(self, run: RunLog) -> None:
+        """The layout again with a view per component, once the rows show a system plant (the layout
+        is attached before the run's scenario is known)."""
+        if self.components:
+            return
+        self.components = list(component_states(run))
+        if self.components:
+            self.rec.send_blueprint(blueprint([self.run_id], components=self.components))
 
     def _adapt(self, took_s: float, run: RunLog) -> None:
         """Keep Rerun's share of the viewer's time under a half.
