@@ -29,7 +29,7 @@ from controller.budget import NS_PER_WORK, STEP_OVERHEAD_NS
 from cosim.bench.common import LoadWatch, Machine
 from cosim.bench.constraints import MODELS, SEED, with_choices
 from cosim.scenario import load_scenario
-from plants.spec import open_plant
+from cosim.uncertainty import open_scenario_plant
 
 #: Starts per model, by default.
 STARTS = 12
@@ -48,7 +48,7 @@ def _loop(controller, run) -> np.ndarray:
     """One closed loop; per sample (work, compiled call [ns], whole step [ns], state margin), shape (K, 4)."""
     controller.reset()
     rows = []
-    with open_plant(run.plant, run.base_dir) as plant:
+    with open_scenario_plant(run) as plant:
         x = plant.reset(np.asarray(run.x0, dtype=float), 0.0)
         for k in range(int(round(run.duration / run.Ts))):
             result = controller.step(k * run.Ts, x)

@@ -3,7 +3,8 @@
 :func:`~cosim.system.ssp.read_system` reads and checks an ``.ssp`` archive or folder;
 :func:`open_system_plant` makes it a :class:`~plants.base.Plant` whose FMUs are the
 components of a :class:`~cosim.execution.Execution`; :func:`open_plant` opens any
-scenario plant, a system here and every other kind through :func:`plants.spec.open_plant`.
+scenario plant, a system here and every other kind through :func:`plants.spec.open_plant`;
+:func:`state_sources` names the component output behind each state (for the views).
 """
 from __future__ import annotations
 
@@ -11,15 +12,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from cosim.system.build import build_system, builtin_systems, system_path
-from cosim.system.plant import SystemPlant, check_step, open_system_plant
+from cosim.system.plant import Port, SystemPlant, check_step, open_system_plant, state_sources
 from cosim.system.ssp import SystemDescription, read_system, unpack
 
 if TYPE_CHECKING:
     from plants.base import Plant
     from plants.spec import PlantSpec
 
-__all__ = ["SystemDescription", "SystemPlant", "build_system", "builtin_systems", "check_step", "open_plant",
-           "open_system_plant", "read_system", "system_path", "unpack"]
+__all__ = ["Port", "SystemDescription", "SystemPlant", "build_system", "builtin_systems", "check_step", "open_plant",
+           "open_system_plant", "read_system", "state_sources", "system_path", "unpack"]
 
 
 def open_plant(spec: PlantSpec, base_dir: str | Path | None = None) -> Plant:

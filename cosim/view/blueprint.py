@@ -23,12 +23,15 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from cosim.view.components import SYSTEM
 from cosim.view.series import COSTATE_FROM, PALETTE_NAMES, TIMELINE, phase_bounds
 
 #: A layout (re-exported for the modules above Rerun's room).
 Blueprint = rrb.Blueprint
 #: Entity of the live viewer's own notes (e.g. "showing every 4th sample").
 VIEWER_NOTES = "viewer/notes"
+#: Up to this many components of a system plant get a view each side by side; more, a tab each.
+COMPONENTS_SIDE_BY_SIDE = 4
 __all__ = ["VIEWER_NOTES", "Blueprint", "blueprint", "phase_bounds", "phase_view", "runs_title"]
 
 
@@ -60,7 +63,7 @@ def phase_view(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | Non
 
 
 def blueprint(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None = None, *,
-              estimation: bool = False) -> rrb.Blueprint:
+              estimation: bool = False, components: Sequence[str] = ()) -> rrb.Blueprint:
     """The layout for runs under ``/<name>/`` for each of ``names``.
 
     Parameters
@@ -72,6 +75,10 @@ def blueprint(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None
         Rerun fit it to the data as it comes (live).
     estimation : bool
         Add the view of the estimation error (runs with a state estimator).
+    components : sequence of str
+        The components of a system plant: a view per component (side by side, or a tab
+        each beyond :data:`COMPONENTS_SIDE_BY_SIDE`), its outputs under
+        ``/<name>/system/<component>/`` (:mod:`cosim.view.components`).
     """
     runs = runs_title(names)
 
@@ -106,10 +113,16 @@ def blueprint(names: Sequence[str], bounds: tuple[np.ndarray, np.ndarray] | None
     status = rrb.TextLogView(name=titled("solver status"), origin="/",
                              contents=[*under("status"), f"+ /{VIEWER_NOTES}"])
     scenario = rrb.TextDocumentView(name="scenario", origin="/", contents=under("scenario"))
+    right = [rrb.Grid(*series, grid_columns=2), rrb.Tabs(status, scenario)]
+    if components:
+        # side by side below the run's series; a system of many components gets a tab each
+        views = [plot(c, f"{SYSTEM}/{c}/**") for c in components]
+        strip = rrb.Horizontal(*views) if len(views) <= COMPONENTS_SIDE_BY_SIDE else rrb.Tabs(*views, active_tab=0)
+        right.insert(1, strip)
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(phase, histogram, row_shares=[3, 2]),
-            rrb.Vertical(rrb.Grid(*series, grid_columns=2), rrb.Tabs(status, scenario), row_shares=[4, 1]),
+            rrb.Vertical(*right, row_shares=[4, 1.5, 1] if components else [4, 1]),
             column_shares=[2, 3],
         ),
         # The views get the window: the blueprint and selection panels folded away, the time
