@@ -32,7 +32,8 @@ from cosim.service.nodes.common import RESULT_PREFIX, NodeConfig, NodeResult
 from cosim.service.transport import NODES, NodeSession, free_port
 
 Ts_NS = 1_000_000
-CHUNK_NS = 100_000_000
+BATCH_NS = 100_000_000  # the log batches' simulated time
+CHUNK_NS = 1_000_000_000  # the MCAP chunks' ([log] chunk_duration)
 
 
 @pytest.fixture(scope="module")
@@ -197,7 +198,7 @@ def test_a_batch_stays_within_one_zenoh_message_and_a_chunk(loop, background):
     receiver = NodeSession(run_id, "recorder", scenario.transport, [f"tcp/127.0.0.1:{free_port()}"],
                            [f"tcp/127.0.0.1:{port}"], peers=("controller",), subscribe=["LogBatch"])
     with sender, receiver:
-        batcher = LogBatcher(sender.publisher("LogBatch"), run_id, "controller", CHUNK_NS, background=background)
+        batcher = LogBatcher(sender.publisher("LogBatch"), run_id, "controller", 2 * BATCH_NS, background=background)
         receiver.announce()
         sender.start_barrier(60.0)
         receiver.start_barrier(60.0)
@@ -215,27 +216,30 @@ def test_a_batch_stays_within_one_zenoh_message_and_a_chunk(loop, background):
     batches = [messages.decode_batch(p)[0] for p in sent]
     assert max(len(p) for p in sent) <= MAX_BATCH_BYTES + 1024 and len(batches) > 3 * 2
     assert [b.seq for b in batches] == list(range(len(batches)))
-    # Every record once, in order; a batch holds records of one chunk, a chunk's last says chunk_end.
+    # Every record once, in order; a batch holds records of one batch of simulated time, a chunk's last says chunk_end.
     times = [t for b in batches for t in b.t_ns]
     assert times == sorted(times) and len(times) == 750
-    assert all(len({t // CHUNK_NS for t in b.t_ns}) <= 1 for b in batches)
-    assert [b.t_ns[-1] // CHUNK_NS for b in batches if b.chunk_end and b.t_ns] == [0, 1, 2]
+    assert all(len({t // BATCH_NS for t in b.t_ns}) <= 1 for b in batches)
+    # Chunks of two batches: the last batch of each says so, the one of 0.1 s before it does not.
+    assert [b.t_ns[-1] // (2 * BATCH_NS) for b in batches if b.chunk_end and b.t_ns] == [0, 1]
+    assert {b.t_ns[-1] // BATCH_NS for b in batches if b.chunk_end and b.t_ns} == {1, 2}
 
 
 # --- whole runs ---------------------------------------------------------------------------
 
 
 def test_chunks_of_a_run_hold_one_chunk_of_simulated_time_each_and_never_overlap(tmp_path, loop):
-    """Bug 8: the README promises 0.1 s chunks; a chunk is one batch's chunk of simulated time."""
+    """Bug 8: the README promises 1 s chunks, made of the 0.1 s batches of that second."""
     scenario, result = loop
     log = tmp_path / "run.mcap"
-    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", "--duration", "0.25", "--log", str(log), "--json"],
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", "--duration", "0.25", "--log", str(log), "--json",
+                           "--set", "log.chunk_duration=0.1"],
                           capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stderr
     with open(log, "rb") as f:
         chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.message_start_time)
     spans = [(c.message_start_time, c.message_end_time) for c in chunks]
-    assert all(start // CHUNK_NS == end // CHUNK_NS for start, end in spans), spans
+    assert len(spans) == 3 and all(start // BATCH_NS == end // BATCH_NS for start, end in spans), spans
     assert all(a[1] <= b[0] for a, b in itertools.pairwise(spans)), spans  # no overlap
     run = read_log(log)
     np.testing.assert_array_equal(run.x, result.x)  # bit for bit, the final state included
@@ -372,7 +376,7 @@ def test_the_start_barrier_holds_for_every_start_order_with_delays():
     assert not failures, [(order, err[-1000:]) for order, err in failures]
 
 
-def test_kill_9_of_the_controller_loses_at_most_one_chunk_and_the_log_reads(tmp_path):
+def test_kill_9_of_the_controller_loses_at_most_one_batch_and_the_log_reads(tmp_path):
     run_id, log = "k" + secrets.token_hex(3), tmp_path / "run.mcap"
     procs = start(hand_commands(load_scenario(None, {"run.duration": 60}), tmp_path, run_id, log)[0])
     try:
@@ -387,6 +391,6 @@ def test_kill_9_of_the_controller_loses_at_most_one_chunk_and_the_log_reads(tmp_
     plant = NodeResult.from_json(next(li for li in out.splitlines() if li.startswith(RESULT_PREFIX))[len(RESULT_PREFIX):])
     run = read_log(log)  # finished by the recorder: no recovery needed
     controls = run.counts[messages.key(run_id, "Control")]
-    # The plant applied `plant.samples` controls; the controller's unsent batch held at most one chunk.
-    assert plant.samples - CHUNK_NS // Ts_NS <= controls <= plant.samples + 1
+    # The plant applied `plant.samples` controls; the controller's unsent batch held at most 0.1 s.
+    assert plant.samples - BATCH_NS // Ts_NS <= controls <= plant.samples + 1
     assert run.end is not None and "controller node" in run.end.reason

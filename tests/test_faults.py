@@ -31,8 +31,10 @@ from cosim.scenario import load_scenario
 #: Seed of the random sample at which a node is killed (printed on failure via the id).
 SEED = 20240607
 NODES = ("plant", "controller", "recorder")
-#: MCAP chunks of the shipped scenarios close every 0.1 s of simulated time (Ts = 1 ms).
-CHUNK_SAMPLES = 100
+#: The controller's log batches of the shipped scenarios hold 0.1 s of simulated time (Ts = 1 ms);
+#: ten make one MCAP chunk (``[log] chunk_duration`` = 1 s).
+BATCH_SAMPLES = 100
+CHUNK_SAMPLES = 1000
 
 
 def _start_nodes(tmp_path: Path, scenario_arg: str | None = None, overrides: dict | None = None):
@@ -99,7 +101,7 @@ def test_kill_9_of_a_node_stops_the_others_and_keeps_the_log(tmp_path, victim):
         # A node killed between its two sends (to its peer, then to the recorder) takes its last
         # message to the recorder with it: the log may lack the plant's last state (which the
         # controller answered) or the controller's last control (which the plant applied).
-        assert n > kill_at - CHUNK_SAMPLES and states in (n - 1, n, n + 1, n + 2)
+        assert n > kill_at - BATCH_SAMPLES and states in (n - 1, n, n + 1, n + 2)
         assert run.samples == max(n, states)
         _check_prefix(run, min(n, states))
         assert run.end is not None and not run.end.ok and f"{victim} node" in run.end.reason

@@ -738,7 +738,7 @@ dictionary_file = "users.txt"
 def test_log_options():
     s = parse(edit('dir = "logs"', 'dir = "out"\npath = "run.mcap"\nchunk_size = 65536'))
     assert (s.log.dir, s.log.path, s.log.chunk_size, s.log.chunk_duration) == (Path("out"), Path("run.mcap"), 65536, None)
-    assert load_scenario("paper").log.chunk_duration == 0.1
+    assert load_scenario("paper").log.chunk_duration == 1.0
     assert "either chunk_size (bytes) or chunk_duration" in error(edit('dir = "logs"', "chunk_size = 10\nchunk_duration = 0.1"))
     assert "[log] chunk_size must be an integer number of bytes >= 1" in error(edit('dir = "logs"', "chunk_size = -1"))
 

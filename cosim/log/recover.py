@@ -3,8 +3,8 @@
 A writer killed with ``-9`` leaves a file without summary and footer, which the mcap
 seeking reader refuses. This module reads the file record by record from the start and
 copies the schemas, channels, metadata and the messages of every intact chunk into a new,
-finished file. The chunk in progress at the kill is lost (<= 0.1 s of simulated samples
-with :class:`cosim.log.writer.LogWriter`'s defaults); a damaged chunk (a flipped byte: its
+finished file. The chunk in progress at the kill is lost (<= 1 s of simulated samples
+and <= 1 MiB with the recorder's defaults); a damaged chunk (a flipped byte: its
 CRC or its compression fails) is skipped and named, with the log-time range it held, and
 every chunk after it is kept. A record whose length itself is damaged ends the salvage
 unless a later intact chunk is found by its framing.

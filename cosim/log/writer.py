@@ -6,8 +6,9 @@ Foxglove decode the log natively. The writer stores the very bytes that travelle
 zenoh. Log times are integer ns from ``k * Ts`` (simulated time, not wall clock).
 
 Crash safety: chunks are closed every ``chunk_duration_ns`` of simulated time (0.1 s
-by default, i.e. <= 100 samples of each channel at Ts = 1 ms) and pushed to the OS, so a
-writer killed with ``-9`` loses at most the chunk in progress (the recorder closes each
+by default here, 1 s as the recorder writes: ``[log] chunk_duration``) or at ``chunk_bytes``
+(1 MiB), whichever comes first, and pushed to the OS, so a writer killed with ``-9`` loses
+at most the chunk in progress (the recorder closes each
 chunk with :meth:`LogWriter.end_chunk` as soon as its last batch is written);
 :func:`cosim.log.recover.recover` turns the rest into a valid file.
 

@@ -119,13 +119,16 @@ class LogConfig:
     chunk_size : int or None
         MCAP chunk size [bytes]; a writer killed mid-run loses at most one chunk.
     chunk_duration : float or None
-        Or close a chunk every this much simulated time [s]; exactly one of the two is set.
+        Or close a chunk every this much simulated time [s] (and at 1 MiB); exactly one of the
+        two is set. The default 1 s keeps the recorder's memory flat on long runs (a chunk
+        costs the MCAP writer an index entry held to the end) and bounds what a killed
+        recorder loses: the chunk it was writing.
     """
 
     dir: Path = Path("logs")
     path: Path | None = None
     chunk_size: int | None = None
-    chunk_duration: float | None = 0.1
+    chunk_duration: float | None = 1.0
 
 
 @dataclass(frozen=True)

@@ -435,14 +435,14 @@ class LogTable(Table):
     dir: PathText = "logs"
     path: PathText | None = None
     chunk_size: integer(1, "an integer number of bytes") | None = None
-    chunk_duration: positive("seconds of simulated time, e.g. 0.1") | None = None
+    chunk_duration: positive("seconds of simulated time, e.g. 1.0") | None = None
 
     @model_validator(mode="after")
     def _one_chunking(self) -> LogTable:
         if self.chunk_size is not None and self.chunk_duration is not None:
             raise problem("give either chunk_size (bytes) or chunk_duration (seconds), not both")
         if self.chunk_size is None and self.chunk_duration is None:
-            self.chunk_duration = 0.1
+            self.chunk_duration = 1.0
         return self
 
 

@@ -1,15 +1,21 @@
-"""A node's log records, sent to the recorder in one message per chunk of simulated time.
+"""A node's log records, sent to the recorder in one message per batch of simulated time.
 
 The critical path (plant state -> control -> next state) carries only what the next step
 needs; everything the log wants (the state as received, the full control with its solver
 counters, the horizon solution) is kept as serialized records and published as
-:class:`cosim.messages.LogBatch` messages, one per MCAP chunk (0.1 s of simulated time by
-default, 100 samples at Ts = 1 ms), or a few when the chunk's records exceed
-:data:`MAX_BATCH_BYTES` (zenoh's low-latency transport does not fragment: a message must
-fit in one 64 KiB transport batch, and a larger one closes the link) or take longer than
-:data:`MAX_BATCH_AGE_S` of wall time to collect. The recorder writes each
-record's bytes unchanged, so the log is the same as if every message had travelled alone,
-and each chunk of batches becomes exactly one MCAP chunk.
+:class:`cosim.messages.LogBatch` messages, one per :data:`BATCH_NS` of simulated time (0.1 s,
+100 samples at Ts = 1 ms), or a few when its records exceed :data:`MAX_BATCH_BYTES` (zenoh's
+low-latency transport does not fragment: a message must fit in one 64 KiB transport batch,
+and a larger one closes the link) or take longer than :data:`MAX_BATCH_AGE_S` of wall time
+to collect. A batch that ends an MCAP chunk (``[log] chunk_duration``, 1 s of simulated
+time by default: 10 batches) says so (``chunk_end``), and the recorder writes the chunk
+through. The recorder writes each record's bytes unchanged, so the log is the same as if
+every message had travelled alone, and the batches of one chunk become exactly one MCAP chunk.
+
+Batches are shorter than chunks for the recorder's memory and the live view's lag at once:
+a chunk costs the MCAP writer an index entry it holds until the end (~700 B: 68 B per sample
+with 10 samples a chunk, 8 B with 100, measured), while a live viewer sees a sample only
+when its batch comes.
 
 In real time the batches are published from a thread of their own (``background``): a put
 blocks while the recorder's link is full (congestion control BLOCK), and a recorder that
@@ -17,7 +23,7 @@ fell behind must not hold the controller's next sample; zenoh releases the GIL w
 waits. The batch is encoded in the node's thread, right after the sample's command.
 
 Loss bound: a node killed with ``-9`` takes the batch it is filling with it, at most one
-chunk of simulated time (and in real time the batches still queued for the thread); a node
+batch of simulated time (and in real time the batches still queued for the thread); a node
 that ends any other way sends them all, the last marked ``final``.
 """
 from __future__ import annotations
@@ -38,6 +44,8 @@ MAX_BATCH_BYTES = 48 * 1024
 #: on a slow run the recorder (and a live viewer) still hear from the controller, so their
 #: silence timeout keeps its meaning.
 MAX_BATCH_AGE_S = 0.25
+#: Simulated time of one batch at most [ns] (shorter when the log's chunks are).
+BATCH_NS = 100_000_000
 
 
 class _Sender:
@@ -86,7 +94,8 @@ class LogBatcher:
         Of ``LogBatch``; None when the run has no recorder (nothing is kept).
     run_id, node : str
     chunk_ns : int
-        Simulated time covered by one batch [ns] (the log's chunk duration).
+        Simulated time of one MCAP chunk [ns] (the log's chunk duration): the batch whose
+        records end one says ``chunk_end``. A batch covers ``min(BATCH_NS, chunk_ns)``.
     background : bool
         Publish from a thread of its own (real time); :meth:`flush` with ``final`` waits
         until every batch is out.
@@ -99,6 +108,7 @@ class LogBatcher:
         self._publisher = publisher
         self._sender = _Sender(publisher) if background and publisher is not None else None
         self._run_id, self._node, self._chunk_ns = run_id, node, int(chunk_ns)
+        self._batch_ns = min(BATCH_NS, self._chunk_ns)
         self.seq = 0
         self._final_sent = False
         self._reset()
@@ -111,21 +121,18 @@ class LogBatcher:
         self._fallbacks = 0
         self._misses = 0
         self._last_k = -1
-        self._chunk: int | None = None
+        self._batch: int | None = None  # the batch of simulated time of the records kept
+        self._chunk: int | None = None  # and their chunk
         self._opened = 0.0  # time.monotonic() of the batch's first record
 
     def _add(self, message_type: str, t_ns: int, payload: bytes) -> None:
-        chunk = t_ns // self._chunk_ns
-        if not self._records:
-            self._opened = time.monotonic()
-        if self._chunk is None:
-            self._chunk = chunk
-        elif chunk > self._chunk:
-            self.flush()
-            self._chunk = chunk
+        if self._batch is not None and t_ns // self._batch_ns > self._batch:
+            self._publish(final=False, chunk_end=t_ns // self._chunk_ns > self._chunk)
         elif self._bytes + len(payload) > MAX_BATCH_BYTES:  # samples larger than send_if_due expects
             self._publish(final=False, chunk_end=False)
-            self._chunk = chunk
+        if not self._records:
+            self._opened = time.monotonic()
+            self._batch, self._chunk = t_ns // self._batch_ns, t_ns // self._chunk_ns
         self._records.append(Record(message_type, t_ns, payload))
         self._bytes += len(payload) + 16  # the record's type, time and framing
 
@@ -152,14 +159,14 @@ class LogBatcher:
     def send_if_due(self, next_t_ns: int) -> None:
         """Publish now, after a sample's command and off the next one's path, if it is time.
 
-        It is when the next sample (at ``next_t_ns`` [ns]) starts a new chunk, when the
-        next two samples' records might not fit in this batch, or when the batch is
-        :data:`MAX_BATCH_AGE_S` old.
+        It is when the next sample (at ``next_t_ns`` [ns]) starts a new batch (``chunk_end``
+        if it starts a new chunk too), when the next two samples' records might not fit in
+        this batch, or when the batch is :data:`MAX_BATCH_AGE_S` old.
         """
-        if self._chunk is None:
+        if self._batch is None:
             return
-        if next_t_ns // self._chunk_ns > self._chunk:
-            self.flush()
+        if next_t_ns // self._batch_ns > self._batch:
+            self._publish(final=False, chunk_end=next_t_ns // self._chunk_ns > self._chunk)
         elif (self._bytes + 2 * (self._bytes - self._mark) > MAX_BATCH_BYTES
               or time.monotonic() - self._opened >= MAX_BATCH_AGE_S):
             self._publish(final=False, chunk_end=False)

@@ -160,9 +160,9 @@ class NodeResult:
 
 
 def chunk_ns(scenario: Scenario) -> int:
-    """Simulated time of one log chunk, and so of one log batch [ns] (0.1 s for a log chunked by size)."""
+    """Simulated time of one log chunk [ns] (1 s for a log chunked by size: the recorder then ignores it)."""
     duration = scenario.log.chunk_duration
-    return max(1, int(round((0.1 if duration is None else duration) * 1e9)))
+    return max(1, int(round((1.0 if duration is None else duration) * 1e9)))
 
 
 #: Garbage-collection thresholds inside a node's loop. Per sample a node allocates a handful

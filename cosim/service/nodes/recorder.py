@@ -2,9 +2,10 @@
 
 It subscribes to the run's log batches (:mod:`cosim.service.logbatch`) and end-of-run
 messages only, so it is on no critical path: the plant and the controller do not send it
-their per-sample messages. Each batch holds one chunk of simulated time and becomes one
-MCAP chunk, closed and pushed to the OS with the chunk's last batch, so chunks never
-overlap in time and a recorder killed with ``-9`` loses only the chunk it was writing. After the run's end (an
+their per-sample messages. The batches of one chunk of simulated time (``[log]
+chunk_duration``, 1 s by default) become one MCAP chunk, closed and pushed to the OS with
+the chunk's last batch, so chunks never overlap in time and a recorder killed with ``-9``
+loses only the chunk it was writing. After the run's end (an
 end-of-run, or a node that vanished) it logs until every other node's stream is over (its
 final batch or end-of-run, or its liveliness gone) and then drains what is pending, so no
 record sent before the end is lost; the end-of-run messages are written last. Optional
@@ -28,7 +29,7 @@ from cosim.service.nodes.common import NodeConfig, NodeResult
 NAME = "recorder"
 #: The recorder is off the critical path: it sleeps this long when nothing is pending [s],
 #: then drains everything that came meanwhile. A batch comes every 0.1 s of simulated time
-#: (or 0.25 s of wall time), so a longer sleep costs no latency that matters, only wake-ups.
+#: at most (or 0.25 s of wall time), so a longer sleep costs no latency that matters, only wake-ups.
 POLL_S = 0.01
 #: What the recorder subscribes to.
 SUBSCRIBE = ("LogBatch", "EndOfRun")
