@@ -18,6 +18,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(serve; its URL printed) or a recording of the live view (a .rrd path)")
     parser.add_argument("--from-start", action="store_true",
                         help="with --view: the nodes wait for the viewer, so it shows sample 0")
+    parser.add_argument("--listen", default=None, metavar="ADDR",
+                        help="address the nodes listen on, so a viewer on another host can join: HOST or "
+                             "PROTO/HOST:PORT, e.g. 10.0.0.2 or tcp/10.0.0.2:0 (port 0: picked free; default: "
+                             "the scenario's [transport] listen, else 127.0.0.1)")
     parser.add_argument("--bind", default="127.0.0.1", metavar="ADDRESS",
                         help="address the --view serve web viewer listens on (default 127.0.0.1)")
 
@@ -26,7 +30,7 @@ def main(args: argparse.Namespace) -> int:
     """``cosim run``: exit status 0 if every node completed and the log is whole."""
     scenario = scenario_from_args(args, log_path=args.log)
     if args.view is None:
-        summary = run(scenario, log=args.log)
+        summary = run(scenario, log=args.log, listen=args.listen, scenario_name=args.scenario)
         print(summary.to_json() if args.json else summary.to_text(), flush=True)
         return 0 if summary.ok else 1
     from cosim.view.sinks import view_sinks, wait_for_interrupt
@@ -35,7 +39,8 @@ def main(args: argparse.Namespace) -> int:
     with view_sinks(args.view, args.bind) as (sinks, viewer):
         if "web" in sinks.urls:
             print(f"cosim run: web viewer at {sinks.urls['web']}", file=sys.stderr, flush=True)
-        summary = run(scenario, log=args.log, viewer=viewer, from_start=args.from_start)
+        summary = run(scenario, log=args.log, viewer=viewer, from_start=args.from_start, listen=args.listen,
+                      scenario_name=args.scenario)
         print(summary.to_json() if args.json else summary.to_text(), flush=True)
         if "web" in sinks.urls and sys.stdin.isatty():
             print(f"cosim run: still serving {sinks.urls['web']} - Ctrl-C to stop", file=sys.stderr, flush=True)

@@ -20,6 +20,17 @@ from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, T
 PLAIN_PERIOD_S = 2.0
 
 
+def start_block(run_id: str, endpoints: dict[str, str], join: str) -> str:
+    """The lines ``cosim run`` prints before the first sample: the run id, each node's endpoint
+    (``endpoints``: node name to zenoh endpoint) and ``join``, the command that follows the run live."""
+    width = max(len(node) for node in endpoints)
+    lines = [f"cosim run: run {run_id}", *(f"  {node:<{width}}  listens on {e}" for node, e in endpoints.items()),
+             f"  follow it live: {join}"]
+    if any("/0.0.0.0:" in e or "/[::]:" in e for e in endpoints.values()):
+        lines.append("  (0.0.0.0: every interface; from another host connect to this host's address)")
+    return "\n".join(lines)
+
+
 def progress_text(progress: dict[str, float], duration: float) -> str:
     """One line of the recorder's progress report ``progress`` for a run of ``duration`` [s]."""
     return (

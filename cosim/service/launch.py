@@ -1,8 +1,9 @@
 """``cosim run``: one command that runs a scenario as three zenoh processes and sums it up.
 
 The scenario is validated first (nothing starts on bad input). Then a fresh run id and
-free loopback ports are picked and the plant, controller and recorder start, fully meshed
-over ``tcp/127.0.0.1``: forked from this process where that is safe, each calling its
+free ports are picked (on loopback, or on the address of ``--listen``: :func:`listen_endpoints`),
+printed with the command that joins a viewer from another host, and the plant, controller and
+recorder start, fully meshed: forked from this process where that is safe, each calling its
 node's ``run`` with the Scenario object; else each a new interpreter running
 ``cosim <verb>`` on the scenario as resolved, in a file (:mod:`.spawn`). Each reports its
 result, and the recorder its progress, on a pipe of its own (:mod:`.reports`); the progress
@@ -30,9 +31,10 @@ from pathlib import Path
 from types import FrameType
 from typing import IO
 
+from cosim.errors import ConfigError
 from cosim.scenario import Scenario, write_resolved
 from cosim.scenario.build import check_plant
-from cosim.service.console import RunConsole
+from cosim.service.console import RunConsole, start_block
 from cosim.service.nodes.common import NodeConfig, NodeResult
 from cosim.service.nodes.entry import node_process
 from cosim.service.reports import read_reports
@@ -53,31 +55,96 @@ def new_run_id() -> str:
     return time.strftime("%Y%m%d-%H%M%S", time.gmtime()) + "-" + secrets.token_hex(3)
 
 
-def node_configs(scenario: Scenario, run_id: str, ports: dict[str, int], wait_for_viewer: bool = False,
+def listen_endpoints(scenario: Scenario, listen: str | None = None) -> dict[str, str]:
+    """Each node's listening endpoint, its port picked free: ``listen``, else the scenario's one
+    ``[transport] listen``, else loopback.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its ``[transport]``: TLS (with a certificate and key) makes the default protocol ``tls``.
+    listen : str, optional
+        ``PROTO/HOST:PORT`` or ``HOST`` (e.g. ``tcp/10.0.0.2:0``, ``10.0.0.2``): the nodes listen
+        on ``HOST``, port 0 or none meaning ports picked free, another ``PORT`` the ports
+        ``PORT``, ``PORT + 1``, ``PORT + 2`` (recorder, controller, plant).
+
+    Raises
+    ------
+    ConfigError
+        More than one listen endpoint in the scenario, a malformed address, or ``HOST`` is no
+        address of this host.
+    """
+    if listen is None and len(scenario.transport.listen) > 1:
+        raise ConfigError(f"cosim run listens on one address, the scenario's [transport] listen names "
+                          f"{len(scenario.transport.listen)}; keep one (the nodes' ports are picked on it)")
+    address = listen or (scenario.transport.listen[0] if scenario.transport.listen else "127.0.0.1")
+    tls = scenario.transport.tls
+    proto = "tls" if tls is not None and tls.cert is not None and tls.key is not None else "tcp"
+    if "/" in address:
+        proto, address = address.split("/", 1)
+    host, _, port_text = address.rpartition(":") if address.count(":") == 1 or address.startswith("[") \
+        else (address, "", "0")
+    host = host.strip("[]")
+    if not host or not port_text.isdigit():
+        raise ConfigError(f"--listen {listen or address!r}: give PROTO/HOST:PORT or HOST, e.g. tcp/10.0.0.2:0")
+    port = int(port_text)
+    if port:
+        return {node: f"{proto}/{_bracketed(host)}:{port + i}" for i, node in enumerate(VERBS)}
+    ports: dict[str, int] = {}
+    try:
+        while len(set(ports.values())) < len(VERBS):
+            ports = {node: free_port(host) for node in VERBS}
+    except OSError as exc:
+        raise ConfigError(f"cannot listen on {host}: {exc.strerror} (give an address of this host, "
+                          "or 0.0.0.0 for every interface)") from None
+    return {node: f"{proto}/{_bracketed(host)}:{port}" for node, port in ports.items()}
+
+
+def _bracketed(host: str) -> str:
+    return f"[{host}]" if ":" in host else host
+
+
+def connect_endpoint(endpoint: str) -> str:
+    """Where a node on this host reaches ``endpoint``: the same, but loopback for every-interface
+    addresses (``0.0.0.0``, ``[::]``)."""
+    for wildcard, local in (("/0.0.0.0:", "/127.0.0.1:"), ("/[::]:", "/[::1]:")):
+        endpoint = endpoint.replace(wildcard, local)
+    return endpoint
+
+
+def node_configs(scenario: Scenario, run_id: str, endpoints: dict[str, str], wait_for_viewer: bool = False,
                  pin: bool = False) -> dict[str, NodeConfig]:
-    """Each node's configuration: its own listening port and a connection to each other node's
-    (``wait_for_viewer``: the start barrier also waits for a live viewer; ``pin``: each node
-    pins its CPUs at the barrier, :mod:`cosim.service.cpus`)."""
+    """Each node's configuration: its own listening endpoint (of :func:`listen_endpoints`) and a
+    connection to each other node's (``wait_for_viewer``: the start barrier also waits for a live
+    viewer; ``pin``: each node pins its CPUs at the barrier, :mod:`cosim.service.cpus`)."""
     return {node: NodeConfig(
-        scenario, run_id, listen=(f"tcp/127.0.0.1:{ports[node]}",),
-        connect=tuple(f"tcp/127.0.0.1:{port}" for other, port in ports.items() if other != node),
+        scenario, run_id, listen=(endpoints[node],),
+        connect=tuple(connect_endpoint(e) for other, e in endpoints.items() if other != node),
         peers=NODES, watchers=("viewer",) if wait_for_viewer else (), pin=pin,
     ) for node in VERBS}
 
 
+def loopback_endpoints(ports: dict[str, int]) -> dict[str, str]:
+    """``tcp/127.0.0.1:PORT`` of each node's port."""
+    return {node: f"tcp/127.0.0.1:{port}" for node, port in ports.items()}
+
+
 def node_commands(scenario_file: str | Path, run_id: str, log_path: Path, ports: dict[str, int],
-                  wait_for_viewer: bool = False, pin: bool = False) -> dict[str, list[str]]:
+                  wait_for_viewer: bool = False, pin: bool = False,
+                  endpoints: dict[str, str] | None = None) -> dict[str, list[str]]:
     """The command line of each node, as a user types it on this host or another: the scenario
     file (a scenario built in Python: :func:`cosim.scenario.write_resolved` it first), its own
-    listening port and a connection to each other node's, the recorder's progress lines on
-    stdout (``wait_for_viewer``, ``pin``: as for :func:`node_configs`)."""
+    listening endpoint and a connection to each other node's, the recorder's progress lines on
+    stdout (``endpoints``: each node's, default ``tcp/127.0.0.1`` on its port of ``ports``;
+    ``wait_for_viewer``, ``pin``: as for :func:`node_configs`)."""
+    endpoints = endpoints or loopback_endpoints(ports)
     commands = {}
     for node, verb in VERBS.items():
         command = [sys.executable, "-m", "cosim.cli", verb, str(scenario_file)]
-        command += ["--run-id", run_id, "--listen", f"tcp/127.0.0.1:{ports[node]}"]
-        for other, port in ports.items():
+        command += ["--run-id", run_id, "--listen", endpoints[node]]
+        for other, endpoint in endpoints.items():
             if other != node:
-                command += ["--connect", f"tcp/127.0.0.1:{port}"]
+                command += ["--connect", connect_endpoint(endpoint)]
         if verb == "record":
             command += ["--log", str(log_path), "--progress"]
         if wait_for_viewer:
@@ -86,6 +153,16 @@ def node_commands(scenario_file: str | Path, run_id: str, log_path: Path, ports:
             command += ["--pin"]
         commands[node] = command
     return commands
+
+
+def join_command(run_id: str, endpoints: dict[str, str], scenario_name: str | None = None,
+                 secured: bool = False) -> str:
+    """The ``cosim view`` command that joins run ``run_id`` from another host (``secured``: the
+    run uses TLS or a password, so the viewer takes the scenario's ``[transport]`` too)."""
+    command = f"cosim view {run_id}" + "".join(f" --connect {e}" for e in endpoints.values())
+    if secured:
+        command += f" --scenario {scenario_name or 'SCENARIO'}"
+    return command
 
 
 class _Child:
@@ -151,7 +228,8 @@ def _start(node: str, config: NodeConfig, command: list[str] | None) -> tuple[su
 
 
 def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = True,
-        viewer: Sequence[str] | None = None, from_start: bool = False, fork: bool | None = None) -> RunSummary:
+        viewer: Sequence[str] | None = None, from_start: bool = False, fork: bool | None = None,
+        listen: str | None = None, scenario_name: str | None = None) -> RunSummary:
     """Run ``scenario`` as three zenoh processes on this host and return the summary.
 
     Forked nodes get ``scenario`` itself; nodes in a new interpreter load it as resolved
@@ -165,7 +243,8 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
     log : str or Path, optional
         The MCAP file; default ``[log] path``, else ``<[log] dir>/<run-id>.mcap``.
     progress : bool
-        Show the progress bar on stderr.
+        Show on stderr, before any node starts, the run id, the nodes' endpoints and the
+        ``cosim view`` command that joins the run (one block), then the progress bar.
     viewer : sequence of str, optional
         Also start a live viewer, ``cosim view <run-id>`` connected to every node, with these
         arguments (e.g. ``["--to", URL]``); it is no node of the run (it may fail or be killed
@@ -175,9 +254,16 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
     fork : bool, optional
         Fork the nodes from this process (True) or start each in a new interpreter (False);
         default: fork when :func:`cosim.service.spawn.can_fork` (no thread running here).
+    listen : str, optional
+        The address the nodes listen on (:func:`listen_endpoints`; default the scenario's
+        ``[transport] listen``, else loopback), so a viewer on another host can join.
+    scenario_name : str, optional
+        The scenario as the user named it, for the join command of a run with TLS or a password.
 
     Raises
     ------
+    ConfigError
+        ``listen`` is malformed or no address of this host.
     plants.errors.PlantError
         The plant cannot be built as the scenario says (checked before any process starts).
     """
@@ -191,9 +277,7 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
     else:
         log_path = Path(scenario.log.dir) / f"{run_id}.mcap"
     scenario = dataclasses.replace(scenario, log=dataclasses.replace(scenario.log, path=str(log_path)))
-    ports: dict[str, int] = {}
-    while len(set(ports.values())) < 3:
-        ports = {node: free_port() for node in ("plant", "controller", "recorder")}
+    endpoints = listen_endpoints(scenario, listen)
     samples = int(round(scenario.duration / scenario.Ts))
     stop = threading.Event()
 
@@ -201,14 +285,19 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
         stop.set()
 
     wait_for_viewer = viewer is not None and from_start
-    configs = node_configs(scenario, run_id, ports, wait_for_viewer, pin=True)
+    configs = node_configs(scenario, run_id, endpoints, wait_for_viewer, pin=True)
     # Every node is started before this process starts a thread (the console's, the pipes'
     # readers): then each may be forked from it (cosim.service.spawn). A start that fails
     # (or Ctrl-C meanwhile) takes the nodes already started with it.
     fork = can_fork() if fork is None else fork
     folder = None if fork else Path(tempfile.mkdtemp(prefix="cosim-run-"))
     commands = {} if folder is None else node_commands(
-        write_resolved(scenario, folder / f"{run_id}.json"), run_id, log_path, ports, wait_for_viewer, pin=True)
+        write_resolved(scenario, folder / f"{run_id}.json"), run_id, log_path, {}, wait_for_viewer, pin=True,
+        endpoints=endpoints)
+    if progress:
+        secured = scenario.transport.tls is not None or scenario.transport.auth is not None
+        print(start_block(run_id, endpoints, join_command(run_id, endpoints, scenario_name, secured)),
+              file=sys.stderr, flush=True)
     processes: dict[str, tuple[subprocess.Popen[str] | ForkedNode, IO[str]]] = {}
     try:
         for node, config in configs.items():
@@ -230,7 +319,7 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
         if viewer is not None:
             command = [sys.executable, "-m", "cosim.cli", "view", run_id, *viewer, "--timeout",
                        f"{3 * scenario.transport.timeout_s:g}"]
-            command += [arg for port in ports.values() for arg in ("--connect", f"tcp/127.0.0.1:{port}")]
+            command += [arg for e in endpoints.values() for arg in ("--connect", connect_endpoint(e))]
             watcher.append(_Child("viewer", start_process(command), None, console))
         failed_at: float | None = None
         while any(c.running for c in children):
