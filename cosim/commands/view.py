@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 from cosim import messages
 from cosim.errors import CosimError
+from cosim.scenario import load_scenario
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeResult
 from cosim.view.live import NAME, follow
@@ -17,6 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run_id", metavar="RUN-ID", help="the run to follow (as printed by cosim run)")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="zenoh endpoint of one of the run's nodes, e.g. tcp/10.0.0.2:7449 (repeatable)")
+    parser.add_argument("--scenario", default=None, metavar="SCENARIO",
+                        help="the run's scenario (file or shipped name): its [transport] TLS, user/password and "
+                             "timeout (needed to join a run that uses TLS or a password)")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                         help="zenoh endpoint to listen on (default: loopback, a free port)")
     parser.add_argument("--save", metavar="LIVE.rrd",
@@ -44,6 +49,9 @@ def main(args: argparse.Namespace) -> int:
     samples shown, the thinning, the lag) on stdout and a summary on stderr.
     """
     messages.check_run_id(args.run_id)
+    # The scenario's security and timeout; its endpoints are the nodes' (this host's are on the command line).
+    transport = None if args.scenario is None else \
+        dataclasses.replace(load_scenario(args.scenario).transport, listen=(), connect=())
     off_the_loop()
     spawn = not (args.serve or args.save or args.to)
     try:
@@ -55,7 +63,7 @@ def main(args: argparse.Namespace) -> int:
     with sinks:
         if "web" in sinks.urls:
             print(f"web viewer: {sinks.urls['web']}", flush=True)
-        result = follow(args.run_id, connect=tuple(args.connect), listen=tuple(args.listen), sinks=sinks,
+        result = follow(args.run_id, connect=tuple(args.connect), listen=tuple(args.listen), transport=transport, sinks=sinks,
                         from_start=args.from_start, timeout_s=args.timeout)
         status = 0 if result.ended != "nodes_gone" else 1
         code = {"run_ended": "completed", "detached": "interrupted", "nodes_gone": "peer_lost"}[result.ended]

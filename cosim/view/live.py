@@ -32,7 +32,7 @@ from cosim.errors import MessageError, TransportError
 from cosim.log.reader import RunLog, from_messages
 from cosim.log.writer import RUN_RECORD
 from cosim.scenario import TransportConfig
-from cosim.service.transport import NodeSession, Received
+from cosim.service.transport import NodeSession, Received, refusals
 from cosim.view.blueprint import VIEWER_NOTES, blueprint
 from cosim.view.series import PALETTE, TIMELINE, RunSeries, new_recording, rows
 from cosim.view.sinks import Sinks, interrupt_flag, off_the_loop
@@ -64,6 +64,10 @@ INFO_WAIT_S = 3.0
 #: A viewer that sees nodes of the run but not the controller (whose batches it shows) says so
 #: after this long [s]: zenoh's gossip was seen not to link a late peer on a loaded machine.
 UNLINKED_HINT_S = 10.0
+#: A viewer that sees no node of the run this long asks its endpoints why (wrong password,
+#: untrusted certificate, another run: :mod:`cosim.service.transport.refusal`), then again this
+#: often while nothing listens there yet [s].
+REFUSAL_CHECK_S, REFUSAL_RECHECK_S = 0.5, 5.0
 
 
 @dataclass
@@ -271,7 +275,9 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
     Raises
     ------
     TransportError
-        No message of the run came within ``timeout_s``.
+        No message of the run came within ``timeout_s``, or an endpoint refuses the viewer
+        (wrong user or password, untrusted certificate, another run on it: said within about
+        :data:`REFUSAL_CHECK_S` plus a probe).
     """
     say = progress or (lambda line: print(line, file=sys.stderr, flush=True))
     result = ViewerResult(run_id, urls=dict(sinks.urls))
@@ -292,6 +298,7 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
         next_flush = time.monotonic() + FLUSH_S
         interrupted = interrupt_flag()
         hinted = False
+        next_probe = started + REFUSAL_CHECK_S
         done = ""
         while not done:
             drain_until = time.monotonic() + stream.interval / 2
@@ -324,6 +331,11 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
             if not done and not pending.top and not seen_nodes and time.monotonic() - started > timeout_s:
                 raise TransportError(f"viewer: no node of run {run_id} seen within {timeout_s:g} s; check the run "
                                      "id and --connect (an endpoint of one of the run's nodes)")
+            if not done and not pending.top and not seen_nodes and time.monotonic() >= next_probe:
+                absent = _refused(run_id, connect or transport.connect, transport)
+                if absent and next_probe == started + REFUSAL_CHECK_S:
+                    say(f"viewer: {absent}; waiting up to {timeout_s:g} s for run {run_id}")
+                next_probe = time.monotonic() + REFUSAL_RECHECK_S
             if (not done and not hinted and seen_nodes and "controller" not in seen_nodes and not pending.top
                     and time.monotonic() - started > UNLINKED_HINT_S):
                 hinted = True
@@ -349,6 +361,17 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
         stream.finish()
     result.ended, result.rejected = done, pending.rejected
     return result
+
+
+def _refused(run_id: str, connect: tuple[str, ...], transport: TransportConfig) -> str:
+    """Raise :class:`TransportError` with the reason, in one line, if an endpoint of ``connect``
+    refuses the viewer for good (credentials, certificate, another run); else why none links
+    yet ("" if one may)."""
+    found = refusals(connect, transport, run_id)
+    for refusal in found:
+        if refusal.final:
+            raise TransportError(f"viewer: {refusal.reason}")
+    return "; ".join(r.reason for r in found) if found and len(found) == len(connect) else ""
 
 
 def _over(pending: _Pending, alive: set[str], seen: set[str], interrupted: list[bool]) -> str:
