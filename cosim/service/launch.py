@@ -40,7 +40,7 @@ from cosim.service.nodes.entry import node_process
 from cosim.service.reports import read_reports
 from cosim.service.spawn import ForkedNode, can_fork, start_process
 from cosim.service.summary import RunSummary, summarize
-from cosim.service.transport import NODES, free_port
+from cosim.service.transport import NODES, free_port, session_config
 
 #: The nodes in start order, with their verbs.
 VERBS = {"recorder": "record", "controller": "controller", "plant": "plant"}
@@ -278,6 +278,7 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
         log_path = Path(scenario.log.dir) / f"{run_id}.mcap"
     scenario = dataclasses.replace(scenario, log=dataclasses.replace(scenario.log, path=str(log_path)))
     endpoints = listen_endpoints(scenario, listen)
+    session_config(scenario.transport, list(endpoints.values()))  # TLS files and password: one line, nothing started
     samples = int(round(scenario.duration / scenario.Ts))
     stop = threading.Event()
 

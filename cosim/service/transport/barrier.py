@@ -19,13 +19,17 @@ from typing import TYPE_CHECKING
 import zenoh
 
 from cosim import messages
-from cosim.errors import MessageError, WaitTimeout
+from cosim.errors import MessageError, TransportError, WaitTimeout
+from cosim.service.transport.refusal import refusals
 
 if TYPE_CHECKING:
     from cosim.service.transport.session import NodeSession
 
 #: The start barrier repeats this node's Hello this often [s].
 HELLO_S = 0.02
+#: A node still waiting for peers this long asks its connect endpoints why (a wrong password,
+#: an untrusted certificate, another run: :mod:`.refusal`), then again this often [s].
+REFUSAL_CHECK_S, REFUSAL_RECHECK_S = 1.0, 5.0
 
 
 class Hellos:
@@ -105,6 +109,10 @@ def start_barrier(
         A peer did not appear (or a publisher found no subscriber) within the timeout.
     PeerLostError
         A peer appeared and vanished again.
+    TransportError
+        A connect endpoint refuses this node (wrong user or password, untrusted certificate,
+        another run on it), said in one line about :data:`REFUSAL_CHECK_S` plus a probe after
+        the start.
     """
     session.announce()
     hellos = session.hellos
@@ -113,6 +121,7 @@ def start_barrier(
     deadline = start + timeout_s
     next_hello = next_query = start
     next_report = start + report_every_s
+    next_probe = start + REFUSAL_CHECK_S
     while True:
         if poll is not None:
             poll()
@@ -133,6 +142,9 @@ def start_barrier(
             session.query_liveliness()
             next_query = now + 5 * HELLO_S
         absent = [p for p in awaited if p in missing or p in unseen]
+        if absent and session.connect and now >= next_probe:
+            _refused(session)
+            next_probe = time.monotonic() + REFUSAL_RECHECK_S
         if report is not None and now >= next_report and absent:
             report(absent, now - start)
             next_report = now + report_every_s
@@ -147,3 +159,11 @@ def start_barrier(
                 f"after {timeout_s:g} s"
             )
         time.sleep(0.002)
+
+
+def _refused(session: NodeSession) -> None:
+    """Raise :class:`TransportError` with the reason if a connect endpoint of ``session`` refuses
+    it for good (an endpoint where nothing listens yet may still start)."""
+    for refusal in refusals(session.connect, session.transport, session.run_id):
+        if refusal.final:
+            raise TransportError(f"{session.name}: {refusal.reason}")

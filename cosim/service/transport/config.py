@@ -8,6 +8,7 @@ transport, a link lease and handshake timeouts that notice a frozen peer; the sc
 from __future__ import annotations
 
 import json
+import re
 import socket
 from collections.abc import Sequence
 from pathlib import Path
@@ -58,6 +59,7 @@ def session_config(
     """
     listen = list(listen) or list(transport.listen) or [DEFAULT_LISTEN]
     connect = list(connect) or list(transport.connect)
+    _check_tls_files(transport, listen)
     config = zenoh.Config()
     timeout_ms = int(transport.timeout_s * 1000)
     items: dict[str, object] = {
@@ -112,6 +114,30 @@ def _security_items(transport: TransportConfig) -> dict[str, object]:
         if auth.dictionary_file is not None:
             items["transport/auth/usrpwd/dictionary_file"] = str(auth.dictionary_file)
     return items
+
+
+def _check_tls_files(transport: TransportConfig, listen: Sequence[str]) -> None:
+    """A node that listens on TLS has its certificate and a PEM private key (zenoh's own error
+    says so with Rust source paths)."""
+    secure = [e for e in listen if e.split("/", 1)[0] in ("tls", "quic")]
+    tls = transport.tls
+    if not secure and not (tls is not None and tls.mtls):
+        return
+    if tls is None or tls.cert is None or tls.key is None:
+        raise ConfigError(f"listening on {secure[0] if secure else 'mutual TLS'} needs this node's certificate and "
+                          "private key: give [transport.tls] cert and key")
+    for path, marker, what in ((tls.cert, "CERTIFICATE-----", "certificate"), (tls.key, "PRIVATE KEY-----", "private key")):
+        try:
+            text = Path(path).read_text(encoding="utf-8", errors="replace")
+        except OSError as exc:
+            raise ConfigError(f"cannot read the TLS {what} file {str(path)!r}: {exc.strerror}") from exc
+        if marker not in text:
+            raise ConfigError(f"the TLS {what} file {str(path)!r} holds no PEM {what}")
+
+
+def plain_error(exc: Exception) -> str:
+    """zenoh's error text without the Rust source locations it carries (`` at /…/x.rs:42.``)."""
+    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(exc)).strip()
 
 
 def _password(path: Path) -> str:

@@ -26,7 +26,7 @@ from cosim import messages
 from cosim.errors import PeerLostError, TransportError
 from cosim.scenario import TransportConfig
 from cosim.service.transport.barrier import Hellos, start_barrier
-from cosim.service.transport.config import session_config
+from cosim.service.transport.config import plain_error, session_config
 
 #: The node names of a run.
 NODES = ("plant", "controller", "recorder")
@@ -153,13 +153,15 @@ class NodeSession:
         self.peers = tuple(p for p in peers if p != name)
         self.await_also = tuple(p for p in await_also if p != name and p not in self.peers)
         self.timeout_s = float(transport.timeout_s)
+        self.transport = transport
+        self.connect = tuple(connect) or tuple(transport.connect)  # as in session_config
         self._prefix = f"cosim/{self.run_id}/"
         self._types = {topic: message_type for message_type, topic in messages.TOPICS.items()}
         config = session_config(transport, listen, connect)
         try:
             self._session = zenoh.open(config)
         except zenoh.ZError as exc:
-            raise TransportError(f"{name}: cannot open a zenoh session: {exc}") from exc
+            raise TransportError(f"{name}: cannot open a zenoh session: {plain_error(exc)}") from None
         self._closed = False
         self._alive: set[str] = set()
         self._lost: list[str] = []
