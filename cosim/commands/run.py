@@ -17,7 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="follow the run live in Rerun: a viewer window (the default), a web viewer "
                              "(serve; its URL printed) or a recording of the live view (a .rrd path)")
     parser.add_argument("--from-start", action="store_true",
-                        help="with --view: the nodes wait for the viewer, so it shows sample 0")
+                        help="the nodes wait for a viewer (--view's, or a cosim view joining with the printed "
+                             "command, within [transport] timeout_s), so it shows sample 0")
     parser.add_argument("--listen", default=None, metavar="ADDR",
                         help="address the nodes listen on, so a viewer on another host can join: HOST or "
                              "PROTO/HOST:PORT, e.g. 10.0.0.2 or tcp/10.0.0.2:0 (port 0: picked free; default: "
@@ -30,7 +31,8 @@ def main(args: argparse.Namespace) -> int:
     """``cosim run``: exit status 0 if every node completed and the log is whole."""
     scenario = scenario_from_args(args, log_path=args.log)
     if args.view is None:
-        summary = run(scenario, log=args.log, listen=args.listen, scenario_name=args.scenario)
+        summary = run(scenario, log=args.log, from_start=args.from_start, listen=args.listen,
+                      scenario_name=args.scenario)
         print(summary.to_json() if args.json else summary.to_text(), flush=True)
         return 0 if summary.ok else 1
     from cosim.view.sinks import view_sinks, wait_for_interrupt

@@ -250,7 +250,8 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
         arguments (e.g. ``["--to", URL]``); it is no node of the run (it may fail or be killed
         without effect on the run) and gets until :data:`KILL_GRACE_S` after the run to finish.
     from_start : bool
-        The nodes' start barrier also waits for the viewer, so it shows sample 0.
+        The nodes' start barrier also waits for a viewer (``viewer``'s, or one that joins
+        from elsewhere with the printed command), so it shows sample 0.
     fork : bool, optional
         Fork the nodes from this process (True) or start each in a new interpreter (False);
         default: fork when :func:`cosim.service.spawn.can_fork` (no thread running here).
@@ -285,7 +286,7 @@ def run(scenario: Scenario, *, log: str | Path | None = None, progress: bool = T
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stop.set()
 
-    wait_for_viewer = viewer is not None and from_start
+    wait_for_viewer = from_start
     configs = node_configs(scenario, run_id, endpoints, wait_for_viewer, pin=True)
     # Every node is started before this process starts a thread (the console's, the pipes'
     # readers): then each may be forked from it (cosim.service.spawn). A start that fails
