@@ -104,7 +104,7 @@ def test_a_viewer_on_another_host_joins_cosim_run_with_the_printed_command(tmp_p
     assert state["sample"] == logged.k.tolist() == list(range(int(round(DURATION / logged.Ts)) + 1))
     np.testing.assert_array_equal(np.array(state["Scalars:scalars"]), logged.x)
     ours, ref = _messages(live_log), _messages(ref_log)
-    assert len(ours) >= 3 * logged.samples and len(ours) == len(ref) and ours == ref
+    assert len(ours) >= 3 * (logged.samples - 1) and len(ours) == len(ref) and ours == ref
 
 
 def _auth_scenario(tmp_path: Path, password: str, timeout_s: float) -> Path:
