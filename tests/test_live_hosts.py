@@ -9,6 +9,8 @@ and a viewer with a wrong password must be told so in one line while the run sti
 """
 from __future__ import annotations
 
+import datetime
+import ipaddress
 import shlex
 import subprocess
 import sys
@@ -16,6 +18,7 @@ import threading
 from pathlib import Path
 
 import numpy as np
+import pytest
 from test_two_hosts import HOST_B, hosts  # noqa: F401 (the fixture)
 from test_view import _columns
 
@@ -29,11 +32,12 @@ PASSWORD = "correct horse battery staple"
 
 
 class _Run:
-    """``cosim run`` in a namespace: its stderr read on a thread, the join command it prints."""
+    """``cosim run`` in a namespace: its output (stderr, then the summary) read on a thread, the
+    join command it prints."""
 
     def __init__(self, ns: str, args: list[str]) -> None:
         self.proc = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "cosim.cli", "run", *args],
-                                     stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      text=True)
         self.lines: list[str] = []
         self.joined = threading.Event()
@@ -41,7 +45,7 @@ class _Run:
         self._thread.start()
 
     def _read(self) -> None:
-        for line in self.proc.stderr:
+        for line in self.proc.stdout:
             self.lines.append(line.rstrip())
             if "follow it live:" in line:
                 self.joined.set()
@@ -107,8 +111,44 @@ def test_a_viewer_on_another_host_joins_cosim_run_with_the_printed_command(tmp_p
     assert len(ours) >= 3 * (logged.samples - 1) and len(ours) == len(ref) and ours == ref
 
 
-def _auth_scenario(tmp_path: Path, password: str, timeout_s: float) -> Path:
-    """The paper's scenario with user/password authentication on plain tcp."""
+def _tls_table(tmp_path: Path) -> str:
+    """A ``[transport.tls]`` table: a CA and one certificate for host B's address, made here."""
+    x509 = pytest.importorskip("cryptography.x509", reason="the cryptography package generates the test certificates")
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    now = datetime.datetime.now(datetime.timezone.utc)
+    ca_key, key = ec.generate_private_key(ec.SECP256R1()), ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "cosim test CA")])
+
+    def issue(subject: x509.Name, public_key, ca: bool) -> bytes:
+        builder = (x509.CertificateBuilder().subject_name(subject).issuer_name(ca_name).public_key(public_key)
+                   .serial_number(x509.random_serial_number()).not_valid_before(now - datetime.timedelta(minutes=5))
+                   .not_valid_after(now + datetime.timedelta(days=1))
+                   .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True))
+        if not ca:
+            builder = builder.add_extension(
+                x509.SubjectAlternativeName([x509.IPAddress(ipaddress.ip_address(HOST_B))]), critical=False)
+        return builder.sign(ca_key, hashes.SHA256()).public_bytes(serialization.Encoding.PEM)
+
+    files = {"ca.pem": issue(ca_name, ca_key.public_key(), True),
+             "node.pem": issue(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "host B")]), key.public_key(), False),
+             "node.key": key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                           serialization.NoEncryption())}
+    for name, data in files.items():
+        (tmp_path / name).write_bytes(data)
+    return f'''[transport.tls]
+root_ca = "{tmp_path / "ca.pem"}"
+cert = "{tmp_path / "node.pem"}"
+key = "{tmp_path / "node.key"}"
+
+'''
+
+
+def _auth_scenario(tmp_path: Path, password: str, timeout_s: float, tls: str = "") -> Path:
+    """The paper's scenario with user/password authentication (on plain tcp unless ``tls``: a
+    ``[transport.tls]`` table)."""
     (tmp_path / f"{password[:5]}.txt").write_text(password + "\n")
     (tmp_path / "dictionary.txt").write_text(f"cosim:{PASSWORD}\n")
     text = (Path(__file__).parents[1] / "cosim" / "scenario" / "shipped" / "paper.toml").read_text()
@@ -117,7 +157,7 @@ def _auth_scenario(tmp_path: Path, password: str, timeout_s: float) -> Path:
     path.write_text(f'''{head}[transport]
 timeout_s = {timeout_s}
 
-[transport.auth]
+{tls}[transport.auth]
 user = "cosim"
 password_file = "{tmp_path / f"{password[:5]}.txt"}"
 dictionary_file = "{tmp_path / "dictionary.txt"}"
@@ -151,3 +191,24 @@ def test_a_viewer_with_a_wrong_password_is_told_in_one_line_while_the_run_still_
     assert "refused the zenoh handshake: wrong user or password (user 'cosim'" in lines[0], err
     assert ".rs:" not in err
     assert still_waiting, run.lines[-5:]
+
+
+def test_a_viewer_on_another_host_joins_a_run_over_tls_with_a_password(tmp_path, hosts):  # noqa: F811
+    a, b = hosts["plant"], hosts["recorder"]
+    scenario = _auth_scenario(tmp_path, PASSWORD, 30.0, tls=_tls_table(tmp_path))
+    live_log, live = tmp_path / "live.mcap", tmp_path / "live.rrd"
+    run = _Run(b, [str(scenario), "--duration", str(DURATION), "--listen", HOST_B, "--from-start",
+                   "--log", str(live_log)])
+    try:
+        command = run.join_command()
+        assert command[-2:] == ["--scenario", str(scenario)], command
+        assert all(e.startswith(f"tls/{HOST_B}:") for e in command[command.index("--connect") + 1:-2:2]), command
+        viewer = subprocess.run(["ip", "netns", "exec", a, *command, "--save", str(live), "--timeout", "60"],
+                                capture_output=True, text=True, timeout=120)
+    finally:
+        code = run.finish()
+    assert code == 0 and viewer.returncode == 0, "\n".join(run.lines[-12:]) + "\n" + viewer.stderr[-1500:]
+    logged = read_log(live_log)
+    state = _columns(live)[0][f"/{logged.run_id}/state"]
+    assert state["sample"] == logged.k.tolist() == list(range(int(round(DURATION / logged.Ts)) + 1))
+    np.testing.assert_array_equal(np.array(state["Scalars:scalars"]), logged.x)

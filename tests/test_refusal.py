@@ -7,8 +7,10 @@ source paths, and a node's start barrier must stop on it well before its timeout
 from __future__ import annotations
 
 import secrets
+import shlex
 import subprocess
 import sys
+import time
 
 import pytest
 from test_security import Credentials, _scenario, _transport, creds  # noqa: F401 (the fixture)
@@ -111,3 +113,36 @@ def test_zenoh_errors_lose_their_rust_paths(tmp_path):
     with pytest.raises(TransportError) as raised:
         NodeSession("ref1", "plant", config, [f"tls/127.0.0.1:{free_port()}"], peers=())
     assert str(raised.value).startswith("plant: cannot open a zenoh session: ") and ".rs:" not in str(raised.value)
+
+
+def test_probes_of_a_forked_run_over_tls_leave_its_nodes_running(tmp_path, creds):  # noqa: F811
+    # A probe's TLS handshake closes at once; a node that then writes to it must not die (SIGPIPE).
+    scenario = _scenario(tmp_path, creds, mtls=False)
+    run = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", str(scenario), "--duration", "0.1",
+                            "--from-start", "--log", str(tmp_path / "run.mcap")],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        while not lines or "follow it live:" not in lines[-1]:
+            line = run.stdout.readline()
+            assert line, lines
+            lines.append(line.rstrip())
+        command = shlex.split(lines[-1].split("follow it live:", 1)[1])
+        endpoints = command[command.index("--connect") + 1:-2:2]
+        probes = 0
+        deadline = time.monotonic() + 60  # the block is printed before the nodes listen
+        while probes < len(endpoints) and time.monotonic() < deadline:
+            for endpoint in endpoints:
+                refusal = probe(endpoint, _transport(creds, auth=False), "nosuchrun")
+                assert refusal is not None, endpoint
+                probes += refusal.final
+                assert not refusal.final or "refused the zenoh handshake" in refusal.reason, refusal
+        assert probes >= len(endpoints)
+        viewer = subprocess.run([sys.executable, "-m", "cosim.cli", *command[1:], "--save", str(tmp_path / "x.rrd"),
+                                 "--timeout", "60"], capture_output=True, text=True, timeout=120)
+        out, _ = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode == 0 and viewer.returncode == 0, "\n".join(lines) + out + viewer.stderr

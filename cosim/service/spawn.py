@@ -151,8 +151,11 @@ def _child(name: str, main: Callable[[ReportWriter], int], out_fd: int, err_fd: 
         os.setpgid(0, 0)
         die_with_parent()
         Path("/proc/self/comm").write_text(f"cosim-{name}"[:15])  # what ps -o comm and top show
-        for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGPIPE):
+        for sig in (signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, signal.SIG_DFL)
+        # As the interpreter sets it at start: a write to a socket its peer closed is an error, not
+        # the end of the node (zenoh's TLS links write to sockets a peer may have just closed).
+        signal.signal(signal.SIGPIPE, signal.SIG_IGN)
         signal.signal(signal.SIGINT, signal.default_int_handler)
         devnull = os.open(os.devnull, os.O_RDONLY)
         os.dup2(devnull, 0)

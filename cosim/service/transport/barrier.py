@@ -142,7 +142,7 @@ def start_barrier(
             session.query_liveliness()
             next_query = now + 5 * HELLO_S
         absent = [p for p in awaited if p in missing or p in unseen]
-        if absent and session.connect and now >= next_probe:
+        if session.connect and now >= next_probe and any(p in session.peers for p in absent):
             _refused(session)
             next_probe = time.monotonic() + REFUSAL_RECHECK_S
         if report is not None and now >= next_report and absent:
