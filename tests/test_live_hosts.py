@@ -212,3 +212,23 @@ def test_a_viewer_on_another_host_joins_a_run_over_tls_with_a_password(tmp_path,
     state = _columns(live)[0][f"/{logged.run_id}/state"]
     assert state["sample"] == logged.k.tolist() == list(range(int(round(DURATION / logged.Ts)) + 1))
     np.testing.assert_array_equal(np.array(state["Scalars:scalars"]), logged.x)
+
+
+def test_listen_takes_a_host_or_an_endpoint_and_refuses_an_address_of_no_interface_here():
+    from cosim.errors import ConfigError
+    from cosim.scenario import load_scenario
+    from cosim.service.launch import listen_endpoints
+
+    scenario = load_scenario(None)
+    assert listen_endpoints(scenario, "tcp/127.0.0.1:7000") == {
+        "recorder": "tcp/127.0.0.1:7000", "controller": "tcp/127.0.0.1:7001", "plant": "tcp/127.0.0.1:7002"}
+    picked = listen_endpoints(scenario, "127.0.0.1")
+    assert len(set(picked.values())) == 3 and all(e.startswith("tcp/127.0.0.1:") for e in picked.values())
+    assert not any(e.endswith(":0") for e in picked.values())
+    with pytest.raises(ConfigError, match=r"^cannot listen on 192\.0\.2\.1: .*give an address of this host"):
+        listen_endpoints(scenario, "192.0.2.1")  # TEST-NET-1: on no interface here
+    with pytest.raises(ConfigError, match="give PROTO/HOST:PORT or HOST"):
+        listen_endpoints(scenario, "tcp/127.0.0.1:x")
+    two = scenario.with_overrides({"transport.listen": ["tcp/127.0.0.1:0", "tcp/127.0.0.1:0"]})
+    with pytest.raises(ConfigError, match="cosim run listens on one address"):
+        listen_endpoints(two)
