@@ -43,6 +43,9 @@ def test_tls_and_user_password_reach_the_zenoh_config(tmp_path: Path):
     files = {name: tmp_path / name for name in ("ca.pem", "cert.pem", "key.pem", "pw", "dict")}
     for path in files.values():
         path.write_text("secret\n")
+    # Shaped as PEM (session_config checks a listening node's certificate and key are), not real ones.
+    files["cert.pem"].write_text("-----BEGIN CERTIFICATE-----\n-----END CERTIFICATE-----\n")
+    files["key.pem"].write_text("-----BEGIN PRIVATE KEY-----\n-----END PRIVATE KEY-----\n")
     transport = TransportConfig(
         tls=TLSConfig(files["ca.pem"], files["cert.pem"], files["key.pem"], mtls=True),
         auth=AuthConfig("alice", files["pw"], files["dict"]),
