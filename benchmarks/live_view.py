@@ -34,8 +34,9 @@ from cosim.view.sinks import Sinks
 
 #: Target of issue 14: a viewer makes the lockstep run at most this much slower.
 TARGET = 0.05
-#: Target of issue 14: the viewer's lag behind the plant [s].
-LAG_TARGET_S = 0.25
+#: Targets of issue 26 on one quiet host (load < 1): the viewer's lag behind the plant, median
+#: and max [s].
+LAG_MEDIAN_TARGET_S, LAG_MAX_TARGET_S = 0.10, 0.25
 
 
 def _result(out: str) -> NodeResult:
@@ -106,9 +107,12 @@ def main() -> None:
     print()
     print(f"median run wall: with a viewer {on:.3f} s, without {off:.3f} s; the viewer makes the run "
           f"{slower * 100:+.1f} % slower (target <= {TARGET * 100:.0f} %: {'met' if slower <= TARGET else 'MISSED'})")
-    print(f"viewer lag behind the plant: median {lag_median * 1e3:.0f} ms (median of the runs' medians), "
-          f"max {lag_max * 1e3:.0f} ms (target < {LAG_TARGET_S * 1e3:.0f} ms: "
-          f"{'met' if lag_max < LAG_TARGET_S else 'MISSED'})")
+    quiet = load_before[0] < 1.0
+    print(f"viewer lag behind the plant: median {lag_median * 1e3:.0f} ms (median of the runs' medians; target <= "
+          f"{LAG_MEDIAN_TARGET_S * 1e3:.0f} ms: {'met' if lag_median <= LAG_MEDIAN_TARGET_S else 'MISSED'}), "
+          f"max {lag_max * 1e3:.0f} ms (target <= {LAG_MAX_TARGET_S * 1e3:.0f} ms: "
+          f"{'met' if lag_max <= LAG_MAX_TARGET_S else 'MISSED'})"
+          + ("" if quiet else f"; NOT a quiet host (load {load_before[0]:.2f} >= 1 at the start): no verdict on the targets"))
     print(json.dumps({"with_s": on, "without_s": off, "slower": slower, "lag_median_s": lag_median,
                       "lag_max_s": lag_max}))
 
