@@ -108,11 +108,14 @@ def main() -> None:
     print(f"median run wall: with a viewer {on:.3f} s, without {off:.3f} s; the viewer makes the run "
           f"{slower * 100:+.1f} % slower (target <= {TARGET * 100:.0f} %: {'met' if slower <= TARGET else 'MISSED'})")
     quiet = load_before[0] < 1.0
+
+    def verdict(ok: bool) -> str:
+        return ("met" if ok else "MISSED") if quiet else "not judged"
+
     print(f"viewer lag behind the plant: median {lag_median * 1e3:.0f} ms (median of the runs' medians; target <= "
-          f"{LAG_MEDIAN_TARGET_S * 1e3:.0f} ms: {'met' if lag_median <= LAG_MEDIAN_TARGET_S else 'MISSED'}), "
-          f"max {lag_max * 1e3:.0f} ms (target <= {LAG_MAX_TARGET_S * 1e3:.0f} ms: "
-          f"{'met' if lag_max <= LAG_MAX_TARGET_S else 'MISSED'})"
-          + ("" if quiet else f"; NOT a quiet host (load {load_before[0]:.2f} >= 1 at the start): no verdict on the targets"))
+          f"{LAG_MEDIAN_TARGET_S * 1e3:.0f} ms: {verdict(lag_median <= LAG_MEDIAN_TARGET_S)}), max "
+          f"{lag_max * 1e3:.0f} ms (target <= {LAG_MAX_TARGET_S * 1e3:.0f} ms: {verdict(lag_max <= LAG_MAX_TARGET_S)})"
+          + ("" if quiet else f"; load {load_before[0]:.2f} >= 1 at the start: not a quiet host"))
     print(json.dumps({"with_s": on, "without_s": off, "slower": slower, "lag_median_s": lag_median,
                       "lag_max_s": lag_max}))
 
