@@ -63,8 +63,8 @@ def main(args: argparse.Namespace) -> int:
     with sinks:
         if "web" in sinks.urls:
             print(f"web viewer: {sinks.urls['web']}", flush=True)
-        result = follow(args.run_id, connect=tuple(args.connect), listen=tuple(args.listen), transport=transport, sinks=sinks,
-                        from_start=args.from_start, timeout_s=args.timeout)
+        result = follow(args.run_id, connect=tuple(args.connect), listen=tuple(args.listen), transport=transport,
+                        sinks=sinks, from_start=args.from_start, timeout_s=args.timeout)
         status = 0 if result.ended != "nodes_gone" else 1
         code = {"run_ended": "completed", "detached": "interrupted", "nodes_gone": "peer_lost"}[result.ended]
         extra = {"first_k": result.first_k, "last_k": result.last_k, "every": result.every,

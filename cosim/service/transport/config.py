@@ -126,7 +126,8 @@ def _check_tls_files(transport: TransportConfig, listen: Sequence[str]) -> None:
     if tls is None or tls.cert is None or tls.key is None:
         raise ConfigError(f"listening on {secure[0] if secure else 'mutual TLS'} needs this node's certificate and "
                           "private key: give [transport.tls] cert and key")
-    for path, marker, what in ((tls.cert, "CERTIFICATE-----", "certificate"), (tls.key, "PRIVATE KEY-----", "private key")):
+    for path, marker, what in ((tls.cert, "CERTIFICATE-----", "certificate"),
+                               (tls.key, "PRIVATE KEY-----", "private key")):
         try:
             text = Path(path).read_text(encoding="utf-8", errors="replace")
         except OSError as exc:

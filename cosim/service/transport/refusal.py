@@ -103,7 +103,8 @@ def _tls_refusal(sock: socket.socket, host: str, endpoint: str, transport: Trans
         if "certificate required" in text or "unknown ca" in text or "bad certificate" in text:
             given = "no client certificate was given" if tls.cert is None or not tls.mtls else \
                 f"it does not trust the client certificate {tls.cert}"
-            return f"{endpoint} asks for a client certificate (mutual TLS) and {given} ([transport.tls] cert, key, mtls)"
+            return (f"{endpoint} asks for a client certificate (mutual TLS) and {given} "
+                    "([transport.tls] cert, key, mtls)")
         return f"the TLS handshake with {endpoint} failed: {exc.reason or text}"
     except (ConnectionError, TimeoutError, socket.timeout) as exc:
         return f"{endpoint} closed the TLS handshake ({type(exc).__name__}): is it a tls endpoint?"
