@@ -179,6 +179,7 @@ class _Stream:
         self.every = 1
         self.interval = FLUSH_S
         self.calm_since = time.monotonic()
+        self.slow_before = False  # whether the last batch took over half the interval
         self.lags: list[np.ndarray] = []
         self.next_summary = time.monotonic() + SUMMARY_S
         self.components: list[str] = []  # of a system plant, once laid out
@@ -203,10 +204,12 @@ class _Stream:
         if self.result.first_k < 0:
             self.result.first_k = int(shown.k[0])
         self.result.last_k = int(shown.k[-1])
+        # The rows' cost alone decides the pace: the statics below grow with the run (4-21 ms
+        # a second into a 20 s run, measured) and would double the interval, and the lag, for one batch.
+        self._adapt(time.monotonic() - start, run)
         if time.monotonic() >= self.next_summary:
             self.series.send_summary()
             self.next_summary = time.monotonic() + SUMMARY_S
-        self._adapt(time.monotonic() - start, run)
 
     def _lay_out_components(self, run: RunLog) -> None:
         """The layout again with a view per component, once the rows show a system plant (the layout
@@ -220,21 +223,27 @@ class _Stream:
     def _adapt(self, took_s: float, run: RunLog) -> None:
         """Keep Rerun's share of the viewer's time under a half.
 
-        A batch costs mostly per entity, not per row (``send_columns`` per entity), so a
-        batch that takes more than half the interval first doubles the interval (up to
-        :data:`MAX_FLUSH_S`), then halves the rows shown (every 2nd, 4th, ... sample, up to
-        :data:`MAX_EVERY`) - unless only a file is written, which gets every sample; after 2 s of batches under an eighth of the interval it steps back.
+        A batch costs mostly per entity, not per row (``send_columns`` per entity), so two
+        batches in a row that take more than half the interval first double the interval (up
+        to :data:`MAX_FLUSH_S`), then halve the rows shown (every 2nd, 4th, ... sample, up to
+        :data:`MAX_EVERY`) - unless only a file is written, which gets every sample; after 2 s
+        of batches under a quarter of the interval it steps back. One slow batch alone changes
+        nothing: a doubled interval doubles the lag (measured, 20 s runs: one 23 ms batch held
+        the interval at 80 ms for the rest of the run, lag max 268 ms; 98-154 ms without).
         """
         now = time.monotonic()
-        if took_s > self.interval / 2:
+        slow = took_s > self.interval / 2
+        twice, self.slow_before = slow and self.slow_before, slow
+        if slow:
             self.calm_since = now
+        if twice:
             if self.interval < MAX_FLUSH_S:
                 self.interval = min(MAX_FLUSH_S, 2 * self.interval)
             elif self.thin and self.every < MAX_EVERY:
                 self.every *= 2
                 self.note(run, f"Rerun cannot keep up (a batch took {took_s * 1e3:.0f} ms): "
                                f"showing every {self.every}th sample", "WARN")
-        elif took_s < self.interval / 8 and now - self.calm_since > 2.0:
+        elif took_s < self.interval / 4 and now - self.calm_since > 2.0:
             self.calm_since = now
             if self.every > 1:
                 self.every //= 2
