@@ -66,7 +66,8 @@ def _check_prefix(run, n_controls: int, name: str | None = None) -> None:
 
 @pytest.mark.parametrize("victim", NODES)
 def test_kill_9_of_a_node_stops_the_others_and_keeps_the_log(tmp_path, victim):
-    kill_at = random.Random(f"{SEED}-{victim}").randint(200, 800)
+    # A recorder killed in its first chunk leaves no complete one: killed in its second, it keeps the first.
+    kill_at = random.Random(f"{SEED}-{victim}").randint(200, 800) + (CHUNK_SAMPLES if victim == "recorder" else 0)
     run_id, log, procs = _start_nodes(tmp_path)
     survivors = [n for n in NODES if n != victim]
     try:
