@@ -22,6 +22,8 @@ FIRST_ROW_CAP_S, SWEEP_CAP_S = 300.0, 600.0
 
 #: A run takes the node down with it only if it is in flight when the node goes: a run can end
 #: in the moment between seeing it busy and removing the node; then the sweep is made again.
+#: Runs of 5 s (0.3 s of work each): with 1 s runs, a suite beside two CPU burners saw all
+#: three attempts' runs end before their node went.
 ATTEMPTS = 3
 
 
@@ -38,7 +40,7 @@ def _sweep_losing_a_node(folder) -> tuple[list[dict], str]:
             [grid]
             "run.x0" = [[40, 40], [30, 45], [60, 50], [50, 60], [45, 35], [35, 55]]
             [execution]
-            duration = 1.0
+            duration = 5.0
             logs = "none"
         """))
         root = folder / "sweeps"
@@ -74,5 +76,5 @@ def test_a_run_on_a_lost_node_is_retried_elsewhere_and_its_row_counts_two_attemp
             break
     assert retried and all(row["node_id"] != doomed for row in retried)
     for row in retried:
-        single = cosim.simulate(cosim.load_scenario("paper", {"run.duration": 1.0, "run.x0": row["run.x0"]}))
+        single = cosim.simulate(cosim.load_scenario("paper", {"run.duration": 5.0, "run.x0": row["run.x0"]}))
         assert (row["samples"], row["tracking_error"]) == (single.metrics.samples, single.metrics.tracking_error)
