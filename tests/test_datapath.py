@@ -327,12 +327,22 @@ with NodeSession(run_id, name, TransportConfig(), [listen], connect, peers=peers
     pub = s.publisher("EndOfRun")
     s.start_barrier(120.0)
     pub.put(messages.end_of_run(run_id, 0, True, "completed", "hello", name).SerializeToString())
-    heard = set()
+    heard, done = set(), set()  # peers whose hello came; peers that heard every hello (their "bye")
     while not set(peers) <= heard:
         received = s.receive(60.0, check_peers=False)
         assert received is not None, f"{name} heard only {heard}"
-        heard.add(messages.decode("EndOfRun", received.payload).node)  # its own put too
-    s.wait_gone(peers, 60.0)
+        end = messages.decode("EndOfRun", received.payload)
+        (done if end.reason == "bye" else heard).add(end.node)  # its own puts too
+    pub.put(messages.end_of_run(run_id, 0, True, "completed", "bye", name).SerializeToString())
+    # Leave once each peer heard every hello (said bye) or left: closing earlier could drop
+    # this node's hello still on its way to a peer.
+    deadline = time.monotonic() + 60.0
+    while not set(peers) <= done | (set(peers) - s.alive()) and time.monotonic() < deadline:
+        received = s.receive(0.05, check_peers=False)
+        if received is not None:
+            end = messages.decode("EndOfRun", received.payload)
+            if end.reason == "bye":
+                done.add(end.node)
 print("ok", name, flush=True)
 """
 

@@ -203,11 +203,16 @@ def test_a_viewer_on_another_host_joins_a_run_over_tls_with_a_password(tmp_path,
         command = run.join_command()
         assert command[-2:] == ["--scenario", str(scenario)], command
         assert all(e.startswith(f"tls/{HOST_B}:") for e in command[command.index("--connect") + 1:-2:2]), command
-        viewer = subprocess.run(["ip", "netns", "exec", a, *command, "--save", str(live), "--timeout", "60"],
-                                capture_output=True, text=True, timeout=120)
+        viewer = subprocess.Popen(["ip", "netns", "exec", a, *command, "--save", str(live), "--timeout", "60"],
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            _, err = viewer.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            viewer.kill()
+            _, err = viewer.communicate()
     finally:
         code = run.finish()
-    assert code == 0 and viewer.returncode == 0, "\n".join(run.lines[-12:]) + "\n" + viewer.stderr[-1500:]
+    assert code == 0 and viewer.returncode == 0, "\n".join(run.lines[-12:]) + "\n" + err[-1500:]
     logged = read_log(live_log)
     state = _columns(live)[0][f"/{logged.run_id}/state"]
     assert state["sample"] == logged.k.tolist() == list(range(int(round(DURATION / logged.Ts)) + 1))

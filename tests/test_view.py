@@ -250,6 +250,9 @@ def test_a_viewer_linked_to_the_run_but_not_to_its_controller_says_whose_endpoin
         viewer = _viewer(run_id, [f"tcp/127.0.0.1:{port}"], tmp_path / "live.rrd")
         hint = viewer.wait_line("but not to its controller", {"recorder": recorder})
         assert f"linked to the recorder node of run {run_id}" in hint and "--connect" in hint
+        recorder.process.terminate()  # the only node it saw goes: the viewer must not wait on
+        assert viewer.process.wait(CAP_S) == 1, viewer.lines[-5:]
+        assert any("viewer: nodes gone" in line for line in viewer.lines), viewer.lines[-5:]
     finally:
         for proc in [recorder, *([viewer] if viewer else [])]:
             proc.kill()

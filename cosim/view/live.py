@@ -408,6 +408,9 @@ def _over(pending: _Pending, alive: set[str], seen: set[str], interrupted: list[
     # the streams are over once their publishers are gone (zenoh keeps each link in order)
     if seen & {"plant", "controller"} and not alive & {"plant", "controller"}:
         return "run_ended" if end is not None else "nodes_gone"
+    # linked to none of the publishers (the recorder alone): over when what it saw is gone
+    if seen and not alive:
+        return "run_ended" if end is not None else "nodes_gone"
     return ""
 
 
