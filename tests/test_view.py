@@ -258,6 +258,34 @@ def test_a_viewer_linked_to_the_run_but_not_to_its_controller_says_whose_endpoin
             proc.kill()
 
 
+def test_a_viewer_that_gets_messages_but_no_node_token_stops_after_its_timeout_of_silence(tmp_path):
+    """Log batches of states published by a session that never announces itself (no liveliness
+    token), then silence: the viewer must not wait for an end that no node will send."""
+    from cosim import messages
+    from cosim.scenario import TransportConfig
+    from cosim.service.transport import NodeSession
+
+    run_id, port = "silent" + os.urandom(3).hex(), free_port()
+    with NodeSession(run_id, "plant", TransportConfig(), [f"tcp/127.0.0.1:{port}"]) as session:
+        publisher = session.publisher("LogBatch")
+        viewer = _Proc([sys.executable, "-m", "cosim.cli", "view", run_id, "--connect", f"tcp/127.0.0.1:{port}",
+                        "--save", str(tmp_path / "live.rrd"), "--timeout", "3"])
+        try:
+            deadline = time.monotonic() + CAP_S
+            while not publisher.matched:
+                assert time.monotonic() < deadline and viewer.process.poll() is None, viewer.lines[-5:]
+                time.sleep(0.01)
+            for k in range(100):
+                state = messages.plant_state(run_id, k, 0.01, np.zeros(2))
+                record = messages.Record("PlantState", state.t_ns, state.SerializeToString())
+                publisher.put(messages.log_batch(run_id, "controller", k, [record]))
+                time.sleep(0.005)
+            code = viewer.process.wait(CAP_S)
+        finally:
+            viewer.kill()
+    assert code == 1 and any("viewer: nodes gone" in line for line in viewer.lines), viewer.lines[-5:]
+
+
 def test_nodes_waiting_only_for_the_viewer_say_so(tmp_path):
     procs, _ = _start_run(tmp_path, 0.1, True, "awaitv" + os.urandom(3).hex())
     try:

@@ -289,7 +289,8 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
         Say so if the first sample seen is not 0 (the nodes must be started with
         ``--wait-for-viewer`` for that to be guaranteed).
     timeout_s : float
-        How long to wait for the run's first message [s].
+        How long to wait for the run's first message [s]; also how long a viewer that got
+        messages but sees no node of the run alive waits in silence before it stops.
     progress : callable, optional
         Called with each line the viewer has to say (default: print to stderr).
 
@@ -321,9 +322,12 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
         hinted = False
         next_probe = started + REFUSAL_CHECK_S
         done = ""
+        last_heard = started
         while not done:
             drain_until = time.monotonic() + stream.interval / 2
             received = session.receive(0.001, check_peers=False, spin_s=0.0, sleep_s=0.001)
+            if received is not None:
+                last_heard = time.monotonic()
             while received is not None:
                 take(pending, received, run_id)
                 if time.monotonic() >= drain_until:
@@ -349,6 +353,9 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
                 # description is in keeps a run shorter than a round of asking from ending unstyled.
                 session.announce()
             done = _over(pending, alive, seen_nodes, interrupted)
+            if not done and pending.top and not alive and time.monotonic() - last_heard > timeout_s:
+                # Messages came but no node's token ever did (or it went unseen): silence ends it.
+                done = "run_ended" if pending.end is not None else "nodes_gone"
             if not done and not pending.top and not seen_nodes and time.monotonic() - started > timeout_s:
                 raise TransportError(f"viewer: no node of run {run_id} seen within {timeout_s:g} s; check the run "
                                      "id and --connect (an endpoint of one of the run's nodes)")
