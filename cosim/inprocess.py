@@ -108,7 +108,8 @@ class Recorder:
                 last.estimate = c.estimate
                 self.estimates.append(c.estimate)
         plant = self.plant
-        self.samples.append(Sample(k, execution.t_ns, plant.x, plant.plant.measurement if plant.measured else ()))
+        self.samples.append(Sample(k, execution.t_ns, plant.x, plant.plant.measurement if plant.measured else (),
+                                   plant.signals))
 
 
 def simulate(scenario: Scenario) -> RunLog:

@@ -48,7 +48,8 @@ _SCALAR = {
 
 #: Version of :data:`SCHEMA`, logged in each run's metadata (``schema_version``; a log without
 #: it is version 1). 2: ``PlantState.y`` and the ``Estimate`` message (measurement, estimation).
-SCHEMA_VERSION = 2
+#: 3: ``PlantState.signals`` (a system plant's other component outputs).
+SCHEMA_VERSION = 3
 
 #: Message name -> fields as (name, type, repeated). Field numbers follow the order;
 #: append new fields at the end to stay wire-compatible.
@@ -66,6 +67,9 @@ SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
         # Version 2: x above is the true state; y is what the controller receives (noisy,
         # partial, delayed); empty when the plant measures exactly its state.
         ("y", "double", True),             # (ny,) measurement delivered at sample k
+        # Version 3: a system plant's component outputs behind no state (run metadata
+        # ``signal_names``); empty for other plants.
+        ("signals", "double", True),       # (nsignals,) at sample k
     ],
     # Controller -> plant, the answer to PlantState k.
     "Control": [
@@ -244,13 +248,16 @@ def sample_time_ns(k: int, Ts: float) -> int:
 
 
 def plant_state(run_id: str, k: int, Ts: float, x: np.ndarray, *, held_control: np.ndarray | None = None,
-                deadline_miss: bool = False, status: str = "ok", y: np.ndarray | None = None):
-    """The PlantState message of sample ``k``: true state ``x`` (nx,), measurement ``y`` (ny,) if any."""
+                deadline_miss: bool = False, status: str = "ok", y: np.ndarray | None = None,
+                signals: np.ndarray | None = None):
+    """The PlantState message of sample ``k``: true state ``x`` (nx,), measurement ``y`` (ny,) and a
+    system plant's ``signals`` (nsignals,) if any."""
     return PlantState(
         run_id=run_id, k=k, t_ns=sample_time_ns(k, Ts), wall_time_ns=time.time_ns(),
         x=np.asarray(x, dtype=float).tolist(), deadline_miss=deadline_miss,
         held_control=[] if held_control is None else np.asarray(held_control, dtype=float).tolist(),
         status=status, y=[] if y is None else np.asarray(y, dtype=float).tolist(),
+        signals=[] if signals is None else np.asarray(signals, dtype=float).tolist(),
     )
 
 

@@ -319,6 +319,11 @@ class UncertainPlant(PlantBase):
         self.measurement = np.empty(len(self.output_names))
         self._reset_streams()
 
+    @property
+    def signals(self) -> np.ndarray:
+        """The wrapped plant's outputs beside its state (a system's component outputs), shape (nsignals,)."""
+        return getattr(self.plant, "signals", np.empty(0))
+
     def _reset_streams(self) -> None:
         u = self.uncertainty
         self._noise = stream(u.seed, NOISE_STREAM)

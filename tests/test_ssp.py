@@ -241,6 +241,7 @@ def test_the_three_fmu_scenario_runs_over_zenoh_bit_for_bit_as_in_process(tmp_pa
     log, res = cosim.read_log(summary.log), cosim.simulate(scenario)
     assert summary.ok and summary.samples == 30
     assert np.array_equal(log.x, res.x) and np.array_equal(log.u, res.u)
+    assert log.signal_names == res.signal_names == ("motor.tau",) and np.array_equal(log.signals, res.signals)
     assert log.scenario_resolved["plant"]["kind"] == "ssp"
 
 
@@ -260,3 +261,11 @@ def test_a_system_plant_takes_the_scenarios_measurement_noise_and_refuses_a_stat
     disturbed = {**plant, "disturbance": [{"target": "dx:prey", "shape": "step", "value": 1.0}]}
     with pytest.raises(ConfigError, match=r"takes disturbances on its inputs only \('u_prey', 'u_predator'\)"):
         _closed_loop(disturbed, 0.05)
+
+
+def test_a_plant_without_components_logs_no_signals_and_a_system_of_states_only_none_either():
+    assert cosim.load_scenario("paper").signal_names == ()
+    split = {"plant": {"kind": "ssp", "path": "builtin:lv_split"}}
+    assert cosim.load_scenario("paper", split).signal_names == ()  # prey.x1 and predator.x2 are both states
+    run = _closed_loop(split["plant"], 0.05)
+    assert run.signals.shape == (run.samples, 0) and run.signal_names == ()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import cosim
 from cosim.system import build_system
 from cosim.system.reference import run_libcosim, run_master
 from tests.ssp_systems import archive, component, connection, ssd
@@ -42,3 +43,19 @@ def test_a_chain_that_feeds_through_starts_and_steps_as_under_libcosim(tmp_path)
     # written out: y1 = 2 u_k after step k; y2 = 2 (3 y1 + 1) with y1 of the step before (Jacobi), 2 at t0
     np.testing.assert_array_equal(ours.outputs[:, 0], np.r_[0.0, 2 * u])
     np.testing.assert_array_equal(ours.outputs[:, 1], np.r_[2.0, 2 * (3 * np.r_[0.0, 2 * u[:-1]] + 1)])
+
+
+def test_a_closed_loop_logs_every_component_output_as_libcosim_steps_the_system_under_the_logged_controls():
+    """The shipped three-FMU scenario in process (Jacobi, libcosim's algorithm): its states and its
+    one output behind no state (``motor.tau``, logged as a signal) equal libcosim's run of the same
+    system fed the logged voltages, at every sample."""
+    scenario = cosim.load_scenario("motor_load_sensor", {"run.duration": 0.3, "plant.algorithm": "jacobi"})
+    run = cosim.simulate(scenario)
+    assert run.signal_names == ("motor.tau",)
+    per = round(scenario.Ts / scenario.plant.step)
+    outputs = [("motor", "i"), ("load", "omega"), ("sensor", "y"), ("motor", "tau")]
+    theirs = run_libcosim(build_system("motor_load_sensor"), round(scenario.plant.step * 1e9),
+                          {("motor", "V"): np.repeat(run.u[:, 0], per)}, outputs)
+    logged = np.hstack([run.x, run.signals])[1:]  # after each sample's Ts
+    assert np.max(np.abs(logged - theirs.outputs[per::per])) < 1e-9
+    assert np.ptp(run.signals[:, 0]) > 0.1  # the torque moved: the comparison compared something

@@ -83,8 +83,9 @@ def test_the_controller_receives_the_measurement_of_d_samples_before(reference):
 
 
 def test_a_log_of_schema_version_1_still_reads(tmp_path):
-    # The schema before version 2: today's without PlantState.y and the Estimate message.
-    schema = {name: [f for f in fields if f[0] != "y"] for name, fields in messages.SCHEMA.items() if name != "Estimate"}
+    # The schema before version 2: today's without PlantState.y and .signals, and the Estimate message.
+    schema = {name: [f for f in fields if f[0] not in ("y", "signals")] for name, fields in messages.SCHEMA.items()
+              if name != "Estimate"}
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
     proto = messages._file_descriptor(schema)
@@ -108,6 +109,7 @@ def test_a_log_of_schema_version_1_still_reads(tmp_path):
     assert np.array_equal(log.x, [[40.0, 41.0], [41.0, 41.0], [42.0, 41.0]])
     # states only: y is state-side (3 rows); x_est is control-side, which ends before the final state
     assert log.y.shape == (3, 0) and log.x_est.shape == (2, 0) and log.output_names == ()
+    assert log.signals.shape == (3, 0) and log.signal_names == ()
 
 
 def test_cosim_check_refuses_a_bad_uncertainty_before_anything_starts(tmp_path):

@@ -163,7 +163,7 @@ def test_a_live_view_of_a_system_plant_draws_each_component_as_the_replay_and_la
     root = f"/{run.run_id}/system/"
     (live_t, _), (replay_t, _) = _columns(live), _columns(replayed)
     drawn = {e for e in live_t if e.startswith(root)}
-    assert drawn == {root + e for e in ("motor/i", "load/omega", "sensor/y")}
+    assert drawn == {root + e for e in ("motor/i", "motor/tau", "load/omega", "sensor/y")}
     for entity in drawn:
         assert repr(live_t[entity]) == repr(replay_t[entity]), entity
     titles = set()

@@ -198,17 +198,20 @@ def system(tmp_path_factory):
 
 def test_each_component_of_a_system_plant_has_its_own_entity_and_view(system):
     """The three-FMU plant: each state drawn again as its component's output, equal to the log's state,
-    in a view per component; the motor's torque (no state) is not logged, so not drawn."""
+    and the motor's torque (no state, logged as a signal) beside its current, in a view per component."""
     run, temporal, static, blueprint = system
     sources = {"motor/i": "current", "load/omega": "speed", "sensor/y": "measured"}
     drawn = {path.removeprefix("/lab/system/") for path in temporal if path.startswith("/lab/system/")}
-    assert drawn == set(sources)
+    assert drawn == {*sources, "motor/tau"}
     for entity, state in sources.items():
         values = _sorted(temporal[f"/lab/system/{entity}"], "Scalars:scalars")
         logged = run.by_row().x[:, run.state_names.index(state)]
         np.testing.assert_array_equal(np.array([v[0] for v in values]), logged)
         variable = entity.split("/")[1]
         assert static[f"/lab/system/{entity}"]["SeriesLines:names"][0] == [f"{variable} (state {state})"]
+    torque = _sorted(temporal["/lab/system/motor/tau"], "Scalars:scalars")
+    np.testing.assert_array_equal(np.array([v[0] for v in torque]), run.signals[:, run.signal_names.index("motor.tau")])
+    assert static["/lab/system/motor/tau"]["SeriesLines:names"][0] == ["tau"]
     views = _views(blueprint)
     for component in ("motor", "load", "sensor"):
         contents = blueprint[f"{views[f'{component} · lab']}/ViewContents"]["ViewContents:query"][0]

@@ -151,6 +151,11 @@ class PlantComponent:
         """What the controller receives now, shape (ny,)."""
         return self.plant.measurement if self.measured else self.x
 
+    @property
+    def signals(self) -> np.ndarray:
+        """The plant's outputs beside its state now (a system's component outputs), shape (nsignals,)."""
+        return getattr(self.plant, "signals", np.empty(0))
+
     def initialize(self, t0_ns: int) -> None:
         self.x = self.plant.reset(self.x0, self.t0)
 

@@ -107,8 +107,8 @@ def samples_of(by_type: dict[str, dict[int, Any]]) -> list[Sample]:
         if state is None:
             rows.append(Sample(k, control.t_ns, control=control, horizon=horizons.get(k), estimate=estimates.get(k)))
         else:
-            rows.append(Sample(k, state.t_ns, state.x, getattr(state, "y", ()), state.deadline_miss, state.wall_time_ns,
-                               control, horizons.get(k), estimates.get(k)))
+            rows.append(Sample(k, state.t_ns, state.x, getattr(state, "y", ()), getattr(state, "signals", ()),
+                               state.deadline_miss, state.wall_time_ns, control, horizons.get(k), estimates.get(k)))
     return rows
 
 

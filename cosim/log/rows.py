@@ -53,6 +53,8 @@ class Sample:
         The plant's true state.
     y : sequence of float, shape (ny,)
         What the controller received; empty when it received ``x``.
+    signals : sequence of float, shape (nsignals,)
+        A system plant's component outputs behind no state; empty for other plants.
     deadline_miss : bool
         Real time: the control of sample ``k - 1`` missed its tick.
     wall_time_ns : int
@@ -73,6 +75,7 @@ class Sample:
     t_ns: int
     x: Sequence[float] = ()
     y: Sequence[float] = ()
+    signals: Sequence[float] = ()
     deadline_miss: bool = False
     wall_time_ns: int = 0
     control: Any = None
@@ -154,6 +157,9 @@ class RunLog:
     innovation : ndarray, shape (K, ny)
     estimate_time : ndarray, shape (K,)
         Wall time of the estimator's step [s] (NaN where none).
+    signals : ndarray, shape (K+1, nsignals)
+        A system plant's component outputs behind no state (:attr:`signal_names`); no
+        columns for other plants and in logs of schema version < 3.
     results : tuple of ControlResult
         In process only: the controller's result per controlled sample, as returned (empty
         when read from a log, which keeps their arrays above).
@@ -195,6 +201,7 @@ class RunLog:
     p_diag: np.ndarray
     innovation: np.ndarray
     estimate_time: np.ndarray
+    signals: np.ndarray
     truncated: bool = False
     results: tuple[ControlResult, ...] = field(default=(), repr=False)
     estimates: tuple[Any, ...] = field(default=(), repr=False)
@@ -258,6 +265,11 @@ class RunLog:
     def output_names(self) -> tuple[str, ...]:
         """Names of the measurement columns ``y`` (``y1 ... yny`` for a log that does not name them)."""
         return names(_json(self.metadata.get(RUN_RECORD, {}).get("output_names", "")), "y", self.y.shape[1])
+
+    @property
+    def signal_names(self) -> tuple[str, ...]:
+        """Names of the columns of ``signals`` (``component.variable``; ``s1 ...`` for a log that does not name them)."""
+        return names(_json(self.metadata.get(RUN_RECORD, {}).get("signal_names", "")), "s", self.signals.shape[1])
 
     @property
     def constraint_names(self) -> tuple[str, ...]:
@@ -331,6 +343,7 @@ def assemble(samples: Sequence[Sample], *, run_id: str, metadata: dict[str, dict
     horizon_t = _matrix(_field(horizons, "t"))
     n1 = horizon_t.shape[1]
     y = _matrix([s.y for s in samples])
+    signals = _matrix([s.signals for s in samples])
     x_est = _matrix(_field(estimates_, "x"))
     if in_process:  # floats and ints of the results themselves, no per-row defaults to apply
         optimizer_ns = _scalar(controls, "optimizer_time_ns", -1, float)
@@ -372,6 +385,7 @@ def assemble(samples: Sequence[Sample], *, run_id: str, metadata: dict[str, dict
         p_diag=_matrix(_field(estimates_, "p_diag"), x_est.shape[1]),
         innovation=_matrix(_field(estimates_, "innovation"), y.shape[1]),
         estimate_time=_scalar(estimates_, "time_ns", np.nan, float) * 1e-9,
+        signals=signals,
         run_id=run_id,
         metadata=metadata,
         state_names=names(_find_key(resolved, "state_names"), "x", nx),

@@ -210,13 +210,13 @@ def run_metadata(scenario: Scenario, mode: str, **extra: str) -> dict[str, str]:
     """The ``cosim.run`` items every log of ``scenario`` carries (``mode``: how it ran).
 
     ``constraint_names`` (JSON) names the columns of the logged constraint values,
-    ``output_names`` (JSON) those of the measurements; ``schema_version`` is
-    :data:`cosim.messages.SCHEMA_VERSION`.
+    ``output_names`` (JSON) those of the measurements, ``signal_names`` (JSON) a system
+    plant's other component outputs; ``schema_version`` is :data:`cosim.messages.SCHEMA_VERSION`.
     """
     return {"scenario": scenario.name, "mode": mode, "Ts": repr(scenario.Ts),
             "constraint_names": jsonable.dumps(scenario.constraint_names),
             "schema_version": str(messages.SCHEMA_VERSION), "output_names": jsonable.dumps(scenario.output_names),
-            **extra}
+            "signal_names": jsonable.dumps(scenario.signal_names), **extra}
 
 
 def _run_record(run_id: str, metadata: Mapping[str, str] | None) -> dict[str, str]:
@@ -262,13 +262,14 @@ def write_closed_loop(path, run_id: str, Ts: float, run, *, metadata=None, scena
     estimator, the same ``PlantState.y`` and ``Estimate`` messages as the nodes send.
     """
     samples = len(run.results)
-    measured = run.y.shape[1] > 0
+    measured, signalled = run.y.shape[1] > 0, run.signals.shape[1] > 0
     with LogWriter(path, run_id, metadata, scenario_toml=scenario_toml, scenario_resolved=scenario_resolved) as log:
         for k in range(samples + 1):
             t_ns = messages.sample_time_ns(k, Ts)
             held = None if k == 0 else run.u[k - 1]
-            log.write("PlantState", t_ns, messages.plant_state(run_id, k, Ts, run.x[k], held_control=held,
-                                                               y=run.y[k] if measured else None).SerializeToString())
+            log.write("PlantState", t_ns, messages.plant_state(
+                run_id, k, Ts, run.x[k], held_control=held, y=run.y[k] if measured else None,
+                signals=run.signals[k] if signalled else None).SerializeToString())
             if k < samples:
                 step = run.results[k]
                 log.write("Control", t_ns, messages.control(run_id, k, Ts, step).SerializeToString())

@@ -238,6 +238,16 @@ class Scenario:
         return self.uncertainty.measurement.names(self.state_names)
 
     @property
+    def signal_names(self) -> tuple[str, ...]:
+        """The plant's outputs it logs beside its states: a system's component outputs behind no
+        state (``component.variable``, :func:`cosim.system.signal_names`); none for other plants."""
+        if self.plant.kind != "ssp":
+            return ()
+        from cosim.system import signal_names
+
+        return signal_names(self.plant.path, self.plant.states)
+
+    @property
     def input_names(self) -> tuple[str, ...]:
         """Names of the inputs, in order."""
         return tuple(self.problem.model.input_names)

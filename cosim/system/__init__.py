@@ -4,7 +4,8 @@
 :func:`open_system_plant` makes it a :class:`~plants.base.Plant` whose FMUs are the
 components of a :class:`~cosim.execution.Execution`; :func:`open_plant` opens any
 scenario plant, a system here and every other kind through :func:`plants.spec.open_plant`;
-:func:`state_sources` names the component output behind each state (for the views).
+:func:`state_sources` names the component output behind each state and :func:`signal_names`
+the other component outputs a run logs (for the log and the views).
 """
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from cosim.system.build import build_system, builtin_systems, system_path
-from cosim.system.plant import Port, SystemPlant, check_step, open_system_plant, state_sources
+from cosim.system.plant import Port, SystemPlant, check_step, open_system_plant, signal_names, state_sources
 from cosim.system.ssp import SystemDescription, read_system, unpack
 
 if TYPE_CHECKING:
@@ -20,7 +21,7 @@ if TYPE_CHECKING:
     from plants.spec import PlantSpec
 
 __all__ = ["Port", "SystemDescription", "SystemPlant", "build_system", "builtin_systems", "check_step", "open_plant",
-           "open_system_plant", "read_system", "state_sources", "system_path", "unpack"]
+           "open_system_plant", "read_system", "signal_names", "state_sources", "system_path", "unpack"]
 
 
 def open_plant(spec: PlantSpec, base_dir: str | Path | None = None) -> Plant:

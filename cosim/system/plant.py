@@ -94,6 +94,14 @@ def state_port(d: SystemDescription, name: str, target: str) -> Port:
     return port
 
 
+def signal_ports(d: SystemDescription, states: list[Port]) -> list[Port]:
+    """Every component's Real output that is behind no state, in the SSD's order: what a run of
+    the system logs beside its states (``signals``), so each component's outputs are all seen."""
+    behind = {(p.component, p.variable) for p in states}
+    return [Port(n, v) for n, c in d.components.items() for v, var in c.variables.items()
+            if var.causality == "output" and var.type in ("Real", "Float64") and (n, v) not in behind]
+
+
 class SystemPlant(PlantBase):
     """A :class:`plants.base.Plant` made of the FMUs of an SSP system; open one with :func:`open_system_plant`.
 
@@ -117,6 +125,11 @@ class SystemPlant(PlantBase):
         Tolerance passed to every FMU.
     workdir : TemporaryDirectory, optional
         Where the archive was unpacked; removed on :meth:`close`.
+
+    Attributes
+    ----------
+    signal_names : tuple of str
+        ``component.variable`` of each of :attr:`signals` (:func:`signal_ports`).
     """
 
     def __init__(self, description: SystemDescription, states: Mapping[str, str], inputs: Mapping[str, str],
@@ -134,6 +147,8 @@ class SystemPlant(PlantBase):
         self.state_names, self.input_names = tuple(states), tuple(inputs)
         self._states = [state_port(description, name, target) for name, target in states.items()]
         self._inputs = [self._input_ports(name, target) for name, target in inputs.items()]
+        self._signals = signal_ports(description, self._states)
+        self.signal_names = tuple(f"{p.component}.{p.variable}" for p in self._signals)
         settings = {name: dict(c.parameters) for name, c in description.components.items()}
         for dotted, value in (parameters or {}).items():
             component, variable = split(self.description, dotted, "parameter")
@@ -230,6 +245,11 @@ class SystemPlant(PlantBase):
         self.execution.simulate_until(self.execution.t_ns + dt_ns)
         return self._read()
 
+    @property
+    def signals(self) -> np.ndarray:
+        """The components' outputs behind no state (:attr:`signal_names`) now, shape (nsignals,)."""
+        return np.array([self._components[p.component].get_output(p.variable)[0] for p in self._signals])
+
     def _read(self) -> np.ndarray:
         for k, p in enumerate(self._states):
             self._x[k] = p.factor * self._components[p.component].get_output(p.variable)[0] + p.offset
@@ -275,6 +295,16 @@ def open_system_plant(path: str | Path, states: Mapping[str, str] | None = None,
     except BaseException:
         workdir.cleanup()
         raise
+
+
+def signal_names(path: str | Path, states: Mapping[str, str]) -> tuple[str, ...]:
+    """The :attr:`SystemPlant.signal_names` of the system at ``path`` with ``states`` mapped as
+    given (see :func:`state_sources`), read from its SSD (no FMU instantiated)."""
+    with tempfile.TemporaryDirectory(prefix="cosim-ssp-") as workdir:
+        where = system_path(str(path))
+        description = read_system(unpack(where, workdir), where)
+        ports = [state_port(description, name, target) for name, target in states.items()]
+        return tuple(f"{p.component}.{p.variable}" for p in signal_ports(description, ports))
 
 
 def state_sources(path: str | Path, states: Mapping[str, str]) -> dict[str, Port]:

@@ -7,8 +7,8 @@ offset``). :func:`component_states` reads that from the system's SSD
 (:func:`cosim.system.state_sources`) so the views draw each state again under its component,
 as that variable's value: ``L/system/<component>/<variable>``
 (:meth:`cosim.view.series.RunSeries.send`), one view per component
-(:func:`cosim.view.blueprint.blueprint`). A component output that is no state of the
-controller is not in the log, so it is not drawn.
+(:func:`cosim.view.blueprint.blueprint`). The component outputs behind no state are logged
+beside the states (``RunLog.signals``, named ``component.variable``) and drawn there too.
 """
 from __future__ import annotations
 
@@ -24,13 +24,15 @@ SYSTEM = "system"
 
 
 class ComponentState(NamedTuple):
-    """One logged state as one component's output: ``variable = (x[:, index] - offset) / factor``."""
+    """One logged column as one component's output: ``variable = (run.<column>[:, index] - offset) / factor``,
+    ``column`` ``"x"`` (a state) or ``"signals"`` (an output behind no state)."""
 
     component: str
     variable: str
     index: int
     factor: float
     offset: float
+    column: str = "x"
 
 
 @functools.lru_cache(maxsize=16)
@@ -44,8 +46,8 @@ def _sources(path: str, states: tuple[tuple[str, str], ...]) -> tuple[Port, ...]
 
 
 def component_states(run: RunLog) -> dict[str, list[ComponentState]]:
-    """Each component of ``run``'s system plant -> its outputs among the logged states (components in the
-    order of their first state).
+    """Each component of ``run``'s system plant -> its logged outputs: those among the states, then
+    those logged as signals (components in the order of their first output).
 
     Empty unless the plant is a system whose SSD can be read at its logged ``[plant] path``.
     """
@@ -62,4 +64,8 @@ def component_states(run: RunLog) -> dict[str, list[ComponentState]]:
     for index, port in enumerate(ports):
         out.setdefault(port.component, []).append(
             ComponentState(port.component, port.variable, index, port.factor, port.offset))
+    for index, name in enumerate(run.signal_names):
+        component, _, variable = name.partition(".")
+        if variable:  # a log that does not name its signals ("s1", ...) has no component to draw them under
+            out.setdefault(component, []).append(ComponentState(component, variable, index, 1.0, 0.0, "signals"))
     return out

@@ -316,18 +316,19 @@ class RunSeries:
             send("phase/measured", rr.Points2D.columns(positions=run.y[:, :2]))
 
     def _send_components(self, run: RunLog, index: list[rr.TimeColumn]) -> None:
-        """``L/system/<component>/<variable>``: each state of a system plant as its component's output."""
+        """``L/system/<component>/<variable>``: each output of a system plant's components, a state
+        or a signal, under its component."""
         for component, outputs in component_states(run).items():
             for o in outputs:
+                values = getattr(run, o.column)[:, o.index]
                 rr.send_columns(f"{self.label}/{SYSTEM}/{component}/{o.variable}", indexes=index,
-                                columns=rr.Scalars.columns(scalars=(run.x[:, o.index] - o.offset) / o.factor),
-                                recording=self.rec)
+                                columns=rr.Scalars.columns(scalars=(values - o.offset) / o.factor), recording=self.rec)
 
     def _style_components(self, run: RunLog) -> None:
         """Each component output named by its variable, with the state it is (static)."""
         for component, outputs in component_states(run).items():
             for i, o in enumerate(outputs):
-                state = run.state_names[o.index]
+                state = run.state_names[o.index] if o.column == "x" else f"{component}.{o.variable}"
                 name = o.variable if state == f"{component}.{o.variable}" else f"{o.variable} (state {state})"
                 self.rec.log(f"{self.label}/{SYSTEM}/{component}/{o.variable}", rr.SeriesLines(
                     names=[name], colors=[shade(self.color, i, len(outputs))], widths=[2.0]), static=True)

@@ -90,8 +90,9 @@ class _Plant(common.NodeLoop):
     def publish_state(self, k: int, x: np.ndarray, held: np.ndarray | None, miss: bool, plant=None) -> None:
         # With [plant] noise, disturbances or measurement the controller gets y, the log both.
         y = getattr(plant, "measurement", None)
+        signals = getattr(plant, "signals", None)  # a system's component outputs beside the state
         message = messages.plant_state(self.config.run_id, k, self.config.scenario.Ts, x, held_control=held,
-                                       deadline_miss=miss, y=y)
+                                       deadline_miss=miss, y=y, signals=signals)
         self.state_pub.put(message.SerializeToString())
 
     def publish_end(self, samples: int, ok: bool, code: str, reason: str) -> None:
