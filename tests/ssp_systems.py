@@ -21,9 +21,13 @@ def connectors(types: Mapping[str, str] | None = None, **kinds: str) -> str:
     ) + "</ssd:Connectors>"
 
 
-def component(name: str, fmu: str, inner: str = "", types: Mapping[str, str] | None = None, **kinds: str) -> str:
-    """An ``ssd:Component`` of the built-in FMU ``fmu`` with connectors ``name=kind`` and ``inner`` XML."""
-    return f'<ssd:Component name="{name}" source="resources/{fmu}.fmu">{connectors(types, **kinds)}{inner}</ssd:Component>'
+def component(name: str, fmu: str, inner: str = "", types: Mapping[str, str] | None = None,
+              implementation: str | None = None, **kinds: str) -> str:
+    """An ``ssd:Component`` of the built-in FMU ``fmu`` with connectors ``name=kind``, ``inner`` XML and
+    SSP's ``implementation`` attribute if given."""
+    asks = "" if implementation is None else f' implementation="{implementation}"'
+    return (f'<ssd:Component name="{name}" source="resources/{fmu}.fmu"{asks}>{connectors(types, **kinds)}{inner}'
+            '</ssd:Component>')
 
 
 def connection(start_element: str | None, start: str, end_element: str | None, end: str, inner: str = "") -> str:

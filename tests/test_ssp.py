@@ -105,7 +105,37 @@ def test_a_system_of_one_fmu_steps_bit_for_bit_as_that_fmu_as_a_plant(tmp_path, 
         np.testing.assert_allclose(system.step(u, 5e-3), [plant.step(u, 1e-3) for _ in range(5)][-1], rtol=1e-12, atol=0)
 
 
+def test_a_model_exchange_component_steps_as_that_fmu_as_a_model_exchange_plant(tmp_path):
+    """``implementation="ModelExchange"``: the LV FMU (it offers both) integrated here, as the single-FMU
+    plant integrates it (dop853, the same loose tolerance); its Co-Simulation solver gives other values."""
+    lv = dict(x1="output", x2="output", u1="input", u2="input")
+    text = ssd(component("lv", "lotka_volterra", implementation="ModelExchange", **lv),
+               "".join(connection(None, f"u{k}", "lv", f"u{k}") + connection("lv", f"x{k}", None, f"x{k}") for k in (1, 2)),
+               connectors(u1="input", u2="input", x1="output", x2="output"))
+    ssp = archive(tmp_path / "me.ssp", text, ("lotka_volterra",))
+    mapping = {"states": {"x1": "x1", "x2": "x2"}, "inputs": {"u1": "u1", "u2": "u2"}}
+    me = PlantSpec(kind="fmu", path="builtin:lotka_volterra", interface="me", rtol=1e-6, **mapping)
+    cs = PlantSpec(kind="fmu", path="builtin:lotka_volterra", interface="cs", rtol=1e-6, **mapping)
+    with open_system_plant(ssp, step=0.1, rtol=1e-6) as system, open_plant(me) as plant, open_plant(cs) as other:
+        assert system.description.components["lv"].interface == "me"
+        for side in (system, plant, other):
+            side.reset(np.array([30.0, 45.0]))
+        u = np.array([0.02, -0.01])
+        runs = np.array([(system.step(u, 0.1), plant.step(u, 0.1), other.step(u, 0.1)) for _ in range(50)])
+    np.testing.assert_allclose(runs[:, 0], runs[:, 1], rtol=1e-12, atol=0)
+    assert np.max(np.abs(runs[:, 0] - runs[:, 2]) / np.abs(runs[:, 2])) > 1e-10  # CS would not have passed
+
+
 # ---- refusals, one line each, before any step ---------------------------------------------
+
+
+def test_model_exchange_asked_of_an_fmu_without_it_and_an_unknown_implementation_are_refused(tmp_path):
+    message = refusal(tmp_path, ssd(component("g", "gain", implementation="ModelExchange", u="input", y="output"), ""),
+                      fmus=("gain",))
+    assert "component 'g'" in message and "Model Exchange" in message, message
+    message = refusal(tmp_path, ssd(component("g", "gain", implementation="ScheduledExecution", u="input", y="output"),
+                                    ""), fmus=("gain",))
+    assert "asks for implementation 'ScheduledExecution'; supported are any, CoSimulation, ModelExchange" in message
 
 
 def test_an_fmu_missing_from_the_archive_is_refused(tmp_path):

@@ -167,7 +167,7 @@ class SystemPlant(PlantBase):
 
         try:
             for name, c in description.components.items():
-                self._components[name] = FMUComponent(name, open_slave(c.fmu, rtol), settings[name])
+                self._components[name] = FMUComponent(name, open_slave(c.fmu, rtol, c.interface), settings[name])
             self.execution = Execution(list(self._components.values()), connections,
                                        FixedStep(self.step_ns, "gauss-seidel" if algorithm == "gauss-seidel" else "jacobi"))
             self._x = np.zeros(len(self._states))

@@ -95,7 +95,7 @@ def run_master(ssp: str | Path, step_ns: int, inputs: Mapping[Port, np.ndarray],
 
     with tempfile.TemporaryDirectory(prefix="cosim-ssp-") as tmp:
         d = read_system(unpack(ssp, tmp), ssp)
-        components = [FMUComponent(n, open_slave(c.fmu), c.parameters) for n, c in d.components.items()]
+        components = [FMUComponent(n, open_slave(c.fmu, interface=c.interface), c.parameters) for n, c in d.components.items()]
         try:
             execution = Execution(components, [Connection(c.start, c.end, c.factor, c.offset) for c in d.connections
                                                if c.start[0] is not None and c.end[0] is not None],

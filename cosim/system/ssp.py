@@ -1,7 +1,8 @@
 """Read a system of FMUs from SSP 1.0: an ``.ssp`` archive, or a folder holding ``SystemStructure.ssd``.
 
-What is read: the system's components (Co-Simulation FMUs, their ``source`` inside the
-archive or folder), their connectors (kind ``input``, ``output`` or ``parameter``; type
+What is read: the system's components (FMUs, their ``source`` inside the archive or folder;
+Co-Simulation, or FMI 2.0 Model Exchange integrated here, as the component's SSP
+``implementation`` asks: ``any``, the default, takes Co-Simulation where the FMU offers it), their connectors (kind ``input``, ``output`` or ``parameter``; type
 ``Real`` where connected), the system's own input and output connectors, the connections
 (with an ``ssc:LinearTransformation``'s factor and offset, or the linear conversion between
 the connectors' units from ``ssd:Units``), and each component's parameter bindings (an
@@ -39,6 +40,8 @@ TYPES = {
     "Enumeration": ("Enumeration",),
 }
 COMPONENT_KINDS = ("input", "output", "parameter")
+#: SSP's ``implementation`` of a component -> the FMI interfaces it may run through, in preference order
+IMPLEMENTATIONS = {"any": ("cs", "me"), "CoSimulation": ("cs",), "ModelExchange": ("me",)}
 SYSTEM_KINDS = ("input", "output")
 #: the exponents of a unit's BaseUnit, in SSP's order
 BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
@@ -90,6 +93,8 @@ class ComponentDescription:
         Every variable its modelDescription.xml declares.
     feedthrough : dict of str to tuple of str
         Output -> the inputs it depends on directly.
+    interface : {"cs", "me"}
+        How it runs: Co-Simulation, or Model Exchange (:data:`IMPLEMENTATIONS`).
     """
 
     name: str
@@ -98,6 +103,7 @@ class ComponentDescription:
     parameters: dict[str, float | int | bool]
     variables: dict[str, Variable]
     feedthrough: dict[str, tuple[str, ...]]
+    interface: str = "cs"
 
 
 @dataclass(frozen=True)
@@ -238,9 +244,6 @@ def _connectors(parent: ElementTree.Element, owner: str, kinds: tuple[str, ...])
 
 
 def _component(element: ElementTree.Element, folder: Path, label: str) -> ComponentDescription:
-    from plants.errors import FMUError
-    from plants.fmu import read_fmu
-
     name, source = element.get("name"), element.get("source")
     if not name or not source:
         raise ConfigError(f"{label}: every ssd:Component needs a name and a source (the FMU)")
@@ -251,10 +254,11 @@ def _component(element: ElementTree.Element, folder: Path, label: str) -> Compon
     if not fmu.is_file():
         raise ConfigError(f"{label}: component {name!r} names the FMU {source!r}, which is not in the archive; add it "
                           f"(as {source}) or correct the source")
-    try:
-        md = read_fmu(fmu, "cs")
-    except FMUError as exc:
-        raise ConfigError(f"{label}: component {name!r}: {exc}") from exc
+    implementation = element.get("implementation", "any")
+    if implementation not in IMPLEMENTATIONS:
+        raise ConfigError(f"{label}: component {name!r} asks for implementation {implementation!r}; supported are "
+                          f"{', '.join(IMPLEMENTATIONS)}")
+    interface, md = _interface(fmu, IMPLEMENTATIONS[implementation], f"{label}: component {name!r}")
     variables = {
         v.name: Variable(v.causality, v.type, v.initial, float(v.start) if v.type in TYPES["Real"] and v.start is not None else None)
         for v in md.modelVariables
@@ -281,7 +285,21 @@ def _component(element: ElementTree.Element, folder: Path, label: str) -> Compon
     parameters: dict[str, float | int | bool] = {}
     for binding in element.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
         parameters |= _binding(binding, name, folder, variables, label)
-    return ComponentDescription(name, fmu, connectors, parameters, variables, feedthrough)
+    return ComponentDescription(name, fmu, connectors, parameters, variables, feedthrough, interface)
+
+
+def _interface(fmu: Path, interfaces: tuple[str, ...], where: str):
+    """The first of ``interfaces`` the FMU offers and its model description; else the first's refusal."""
+    from plants.errors import FMUError
+    from plants.fmu import read_fmu
+
+    first: FMUError | None = None
+    for interface in interfaces:
+        try:
+            return interface, read_fmu(fmu, interface)
+        except FMUError as exc:
+            first = first or exc
+    raise ConfigError(f"{where}: {first}") from first
 
 
 def _binding(binding: ElementTree.Element, component: str, folder: Path, variables: Mapping[str, Variable],

@@ -1,11 +1,13 @@
-"""One co-simulation FMU of a system: its Real variables by name, stepped by a master.
+"""One FMU of a system: its Real variables by name, stepped by a master.
 
 A :class:`FMUSlave` is what libcosim calls a slave: an FMI 2.0 or FMI 3.0 Co-Simulation
-instance whose Real inputs and outputs are set and read by name, in bulk, on buffers
-allocated once (one ``SetReal`` before a step, one ``GetReal`` after it). It shares the
-instantiation, initialization, stepping and status checks of the single-FMU plants
-(:mod:`plants.fmu.fmi2_cs`, :mod:`plants.fmu.fmi3_cs`); what it does not share is the
-mapping onto a controller's states and inputs, which a system makes at its own level.
+instance, or an FMI 2.0 Model Exchange one integrated here, whose Real inputs and outputs
+are set and read by name, in bulk, on buffers allocated once (one ``SetReal`` before a
+step, one ``GetReal`` after it). It shares the instantiation, initialization, stepping (the
+integrator and event handling of Model Exchange included) and status checks of the
+single-FMU plants (:mod:`plants.fmu.fmi2_cs`, :mod:`plants.fmu.fmi3_cs`,
+:mod:`plants.fmu.fmi2_me`); what it does not share is the mapping onto a controller's states
+and inputs, which a system makes at its own level.
 """
 from __future__ import annotations
 
@@ -20,11 +22,12 @@ from fmpy.model_description import ModelDescription
 from plants.fmu.base import FMUPlant
 from plants.fmu.description import REAL_TYPES, read_fmu
 from plants.fmu.fmi2_cs import FMI2CoSimulationPlant
+from plants.fmu.fmi2_me import FMI2ModelExchangePlant
 from plants.fmu.fmi3_cs import FMI3CoSimulationPlant
 
 
 class FMUSlave:
-    """A Co-Simulation FMU whose Real inputs and outputs are ports; open one with :func:`open_slave`.
+    """An FMU whose Real inputs and outputs are ports; open one with :func:`open_slave`.
 
     Attributes
     ----------
@@ -40,13 +43,14 @@ class FMUSlave:
         Every variable of the FMU by name (what parameters and start values may name).
     """
 
-    def __init__(self, path: Path, md: ModelDescription, rtol: float = 1e-10) -> None:
+    def __init__(self, path: Path, md: ModelDescription, rtol: float = 1e-10, interface: str = "cs") -> None:
         self.path = Path(path)
         self.variables = {v.name: v for v in md.modelVariables}
         real = [v for v in md.modelVariables if v.type in REAL_TYPES]
         self.input_names = tuple(v.name for v in real if v.causality == "input")
         self.output_names = tuple(v.name for v in real if v.causality == "output")
-        flavour = {"2.0": _FMI2Instance, "3.0": _FMI3Instance}[md.fmiVersion]
+        flavour = {("2.0", "cs"): _FMI2Instance, ("3.0", "cs"): _FMI3Instance,
+                   ("2.0", "me"): _FMI2ModelExchangeInstance}[md.fmiVersion, interface]
         self._instance = instance = flavour(self.path, md, rtol)
         instance.before_initialization_mode = self._set_inputs
         n_in, n_out = len(self.input_names), len(self.output_names)
@@ -105,25 +109,27 @@ class FMUSlave:
         self.close()
 
 
-def open_slave(path: str | Path, rtol: float = 1e-10) -> FMUSlave:
-    """Check the Co-Simulation FMU at ``path`` and instantiate it as a :class:`FMUSlave`.
+def open_slave(path: str | Path, rtol: float = 1e-10, interface: str = "cs") -> FMUSlave:
+    """Check the FMU at ``path`` and instantiate it as a :class:`FMUSlave` through ``interface``.
 
     Parameters
     ----------
     path : str or Path
-        An FMI 2.0 or FMI 3.0 ``.fmu`` offering Co-Simulation.
+        An FMI 2.0 or FMI 3.0 ``.fmu`` offering Co-Simulation, or an FMI 2.0 one offering Model Exchange.
     rtol : float
-        Tolerance passed to the FMU.
+        Tolerance passed to the FMU (and, in Model Exchange, the integrator's relative tolerance).
+    interface : {"cs", "me"}
     """
     path = Path(path)
-    return FMUSlave(path, read_fmu(path, "cs"), rtol)
+    return FMUSlave(path, read_fmu(path, interface), rtol, interface)
 
 
 class _Instance(FMUPlant):
     """The single-FMU plant's FMI life without its mapping: no states; the slave's inputs set before initialization."""
 
     def __init__(self, path: Path, md: ModelDescription, rtol: float) -> None:
-        self.path, self.rtol, self.atol, self.method = path, float(rtol), 0.0, "dop853"
+        # the integrator's settings (Model Exchange) as a single-FMU plant's defaults (plants.spec.PlantSpec)
+        self.path, self.rtol, self.atol, self.method = path, float(rtol), 1e-12, "dop853"
         self._fmu, self._unzipped, self._initialized, self._log, self._md = None, None, False, [], md
         self._state_vars, self._input_vars, self._settings = (), (), ()
         self._t = 0.0
@@ -141,3 +147,7 @@ class _FMI2Instance(_Instance, FMI2CoSimulationPlant):
 
 class _FMI3Instance(_Instance, FMI3CoSimulationPlant):
     """An FMI 3.0 Co-Simulation instance of a slave."""
+
+
+class _FMI2ModelExchangeInstance(_Instance, FMI2ModelExchangePlant):
+    """An FMI 2.0 Model Exchange instance of a slave, integrated from step to step."""
