@@ -13,6 +13,9 @@ from cosim.service.launch import node_commands
 from cosim.service.transport import NODES, free_port
 from plants.spec import open_plant
 
+#: Addresses of hosts A and B, inside the two network namespaces of the ``hosts`` fixture only.
+HOST_A, HOST_B = "10.231.7.1", "10.231.7.2"
+
 
 def in_process(scenario: Scenario, plant=None) -> RunLog:
     """The closed loop of ``scenario`` in this process (its own plant unless ``plant``): what a

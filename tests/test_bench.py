@@ -17,6 +17,8 @@ from cosim.bench.table3 import PAPER, format_table3, run_table3
 from cosim.cli import main as cli_main
 from cosim.log.reader import read_log
 
+pytestmark = pytest.mark.cluster
+
 TABLE3_METHODS = ["pmp", "solve_bvp", "SQP-1", "casadi-sqp-ms10"]
 TABLE3_SCENARIOS = ["paper", "paper_literal_unconstrained"]
 

@@ -10,6 +10,8 @@ from plants.chained_lv import ChainedLotkaVolterra
 from plants.errors import PlantConfigError
 from plants.lotka_volterra import LotkaVolterra
 
+pytestmark = pytest.mark.unit
+
 RNG = np.random.default_rng(7)
 
 

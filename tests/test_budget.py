@@ -19,6 +19,8 @@ from controller.options import SolverOptions
 from cosim.scenario import load_scenario
 from plants.spec import open_plant
 
+pytestmark = pytest.mark.unit
+
 #: Starts of paper_keepout whose samples near the disk need more work than the default budget.
 HARD_STARTS = ([80.75, 51.59], [62.66, 55.36], [90.0, 51.5])
 

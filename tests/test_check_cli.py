@@ -24,6 +24,8 @@ from cosim.scenario import shipped_scenarios
 
 from plants.fmu import build_fmu
 
+pytestmark = pytest.mark.process
+
 
 def run_check(*args: str) -> tuple[int, dict]:
     done = subprocess.run([sys.executable, "-m", "cosim.cli", "check", *args, "--json"],

@@ -8,9 +8,12 @@ import sys
 import tomllib
 from importlib import metadata
 
+import pytest
 from user_models import BRANCHY_SOURCE, PENDULUM_SCENARIO
 
 from cosim.scenario import load_scenario, shipped_scenarios
+
+pytestmark = pytest.mark.process
 
 
 def cosim(*args: str) -> subprocess.CompletedProcess:

@@ -3,7 +3,11 @@ from __future__ import annotations
 
 import io
 
+import pytest
+
 from cosim.service.console import RunConsole, progress_text
+
+pytestmark = pytest.mark.unit
 
 
 def _report(k: int) -> dict[str, float]:

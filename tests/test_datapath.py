@@ -31,6 +31,8 @@ from cosim.service.nodes import recorder as recorder_node
 from cosim.service.nodes.common import RESULT_PREFIX, NodeConfig, NodeResult
 from cosim.service.transport import NODES, NodeSession, free_port
 
+pytestmark = pytest.mark.process
+
 Ts_NS = 1_000_000
 BATCH_NS = 100_000_000  # the log batches' simulated time
 CHUNK_NS = 1_000_000_000  # the MCAP chunks' ([log] chunk_duration)

@@ -12,37 +12,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg
+from problems import SYSTEMS, Linear, LogDecay, paper_problem
 
 from controller.direct import DirectOptions, direct_method_names, make_direct_controller
 from controller.direct.transcription import Transcription
 from controller.errors import ProblemError, StateError
 from controller.options import SolverOptions
-from controller.problem import GaussianPenalty, OptimalControlProblem
-from plants.lotka_volterra import LotkaVolterra
+from controller.problem import OptimalControlProblem
+
+pytestmark = pytest.mark.unit
 
 TIGHT = DirectOptions(tolerance=1e-12, max_iterations=500)
-
-
-class Linear:
-    """``x' = A x + B u`` written with arithmetic only, so it evaluates on CasADi symbols."""
-
-    def __init__(self, A, B) -> None:
-        self.A, self.B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
-        self.state_names = tuple(f"x{i}" for i in range(self.A.shape[0]))
-        self.input_names = tuple(f"u{i}" for i in range(self.B.shape[1]))
-
-    def f(self, x):
-        return [sum(self.A[i, j] * x[j] for j in range(self.A.shape[1])) for i in range(self.A.shape[0])]
-
-    def g(self, x):
-        return self.B.tolist()
-
-
-# An oscillator (stable) and an unstable pair with two inputs.
-SYSTEMS = {
-    "stable": (np.array([[0.0, 1.0], [-2.0, -0.5]]), np.array([[0.0], [1.0]]), [1.0, 0.5], [0.2], [2.0, 1.0]),
-    "unstable": (np.array([[0.6, 1.0], [0.0, 0.3]]), np.array([[1.0, 0.0], [0.5, 1.0]]), [2.0, 1.0], [0.5, 0.3], [5.0, 5.0]),
-}
 X0 = np.array([1.5, -0.7])
 
 
@@ -138,20 +118,6 @@ def test_one_piece_methods_equal_exact_constant_input_optimum(system: str, metho
     assert result.cost == pytest.approx(J_exact, rel=1e-6)
 
 
-def disk(x):
-    return 5 - np.sqrt((x[0] - 100) ** 2 + (x[1] - 51.5) ** 2)
-
-
-def paper_problem(**changes) -> OptimalControlProblem:
-    settings = dict(
-        model=LotkaVolterra(), Q=[10, 35], R=[500, 500], P=[10, 35],
-        x_ref=lambda t: [10 * np.cos(t) + 100, 10 * np.sin(t) + 50],
-        Ts=1e-3, horizon_steps=10, u_ref="feedforward", penalties=(GaussianPenalty(disk, 5e5, 10.0, "disk"),),
-    )
-    settings.update(changes)
-    return OptimalControlProblem(**settings)
-
-
 def numpy_cost(x0: np.ndarray, t0: float, U: np.ndarray, substeps: int = 2) -> float:
     """The paper's cost (7)+(19), RK4 on the same grid, written out by hand in numpy."""
     a, b, g, d = 0.25, 0.25, 0.008, 0.008
@@ -229,19 +195,6 @@ def test_box_is_respected_and_box_kkt_signs_hold(method: str) -> None:
     assert np.all(grad[:, 0] < 0)  # ... where raising u1 would lower the cost: multiplier >= 0
     assert np.all(np.abs(grad[:, 1]) <= 1e-3 * scale)  # interior: stationary
     assert np.all(np.abs(U[:-1, 1]) < 50.0 - 1.0)
-
-
-class LogDecay:
-    """``x' = -x + log(x) + u``: finite for x > 0, NaN below, to force a solver failure."""
-
-    state_names = ("x",)
-    input_names = ("u",)
-
-    def f(self, x):
-        return [-x[0] + np.log(x[0])]
-
-    def g(self, x):
-        return [[1.0]]
 
 
 @pytest.mark.parametrize("method", ["SQP-10", "IP-10", "NM-10", "casadi-ipopt-ms10", "casadi-sqp-ms10"])

@@ -20,6 +20,7 @@ import warnings
 import numpy as np
 import pytest
 import scipy.optimize
+from problems import SYSTEMS, Linear, LogDecay, paper_problem
 
 from controller.derivation import derive
 from controller.direct import DirectOptions, direct_method_names, make_direct_controller, peer_method_names
@@ -27,7 +28,8 @@ from controller.direct.do_mpc import DoMPCController
 from controller.errors import ProblemError, StateError
 from controller.options import SolverOptions
 from controller.problem import GaussianPenalty, OptimalControlProblem
-from tests.test_direct import SYSTEMS, Linear, LogDecay, paper_problem
+
+pytestmark = pytest.mark.process
 
 A, B, Q, R, P = SYSTEMS["unstable"]  # two inputs, B invertible: the feed-forward input exists; diagonal weights
 TS, N, T0 = 0.1, 10, 0.4

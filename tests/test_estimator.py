@@ -11,6 +11,8 @@ from controller.errors import ProblemError
 from controller.estimator import EKFSpec, ExtendedKalmanFilter, covariance
 from controller.problem import OptimalControlProblem
 
+pytestmark = pytest.mark.unit
+
 A = np.array([[0.0, 1.0], [-2.0, -0.3]])
 B = np.array([[0.0], [1.0]])
 C = np.array([[1.0, 0.5]])  # y = x1 + x2 / 2

@@ -10,6 +10,8 @@ import pytest
 from cosim.errors import ConfigError
 from cosim.execution import Connection, Execution, FixedStep, RealTime
 
+pytestmark = pytest.mark.unit
+
 
 class Integrator:
     """x' = u held over each step: x(t + dt) = x(t) + dt u, exact."""

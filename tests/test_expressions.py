@@ -17,6 +17,8 @@ from cosim.scenario.expressions import (
     time_vector,
 )
 
+pytestmark = pytest.mark.unit
+
 NAMES = ("prey", "predator")
 
 # (text, the same written as a Python lambda of (x1, x2)) covering every function and operator

@@ -28,6 +28,8 @@ from cosim.log.reader import read_log
 from cosim.log.recover import recover
 from cosim.scenario import load_scenario
 
+pytestmark = pytest.mark.process
+
 #: Seed of the random sample at which a node is killed (printed on failure via the id).
 SEED = 20240607
 NODES = ("plant", "controller", "recorder")

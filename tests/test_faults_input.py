@@ -15,6 +15,8 @@ from importlib import resources
 
 import pytest
 
+pytestmark = pytest.mark.process
+
 PAPER = resources.files("cosim.scenario").joinpath("shipped", "paper.toml").read_text()
 FMU_PLANT = '[plant]\nkind = "fmu"\npath = "builtin:lotka_volterra"\n'
 

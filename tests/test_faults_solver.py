@@ -14,12 +14,15 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from controller import make_controller
 from cosim.inprocess import closed_loop
 from cosim.log.reader import read_log
 from cosim.scenario import load_scenario
 from plants.spec import open_plant
+
+pytestmark = pytest.mark.process
 
 #: The model becomes NaN from this time on [s] (a sample boundary of Ts = 1 ms, not hit exactly).
 NAN_AFTER_S = 0.0505

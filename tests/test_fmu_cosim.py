@@ -20,6 +20,8 @@ from cosim.log.reader import read_log
 from cosim.scenario import load_scenario
 from plants.spec import PlantSpec, open_plant
 
+pytestmark = pytest.mark.process
+
 SCENARIO = "paper_unconstrained"
 DURATION = 0.2
 #: Relative agreement of the closed loops' states on the two plants (measured: 7e-12 over 0.2 s).

@@ -27,6 +27,8 @@ from cosim.scenario import load_scenario, parse_scenario
 from cosim.scenario.load import load_source, scenario_from_mapping
 from plants.spec import open_plant
 
+pytestmark = pytest.mark.cluster
+
 MU, DELTA, CUTOFF = 1e5, 1.0, 2.0
 
 

@@ -1,16 +1,14 @@
 """``cosim run --listen`` on one host, ``cosim view`` joining it from another, as printed.
 
-Uses the two-hosts fixture of ``tests/test_two_hosts.py`` (two network namespaces joined by
-a veth pair; skipped with its reason where namespaces cannot be made). ``cosim run`` runs in
-namespace B, listening on B's address; the test reads the join command from the block it
+Uses the ``hosts`` fixture of ``conftest.py`` (two network namespaces joined by a veth pair;
+skipped with its reason where namespaces cannot be made) and the suite's credentials
+(``creds``). ``cosim run`` runs in namespace B, listening on B's address; the test reads the join command from the block it
 prints before the first sample and runs it in namespace A. The viewer must show every sample,
 the run's log must equal a run without a viewer in every message but the wall-clock fields,
 and a viewer with a wrong password must be told so in one line while the run still waits.
 """
 from __future__ import annotations
 
-import datetime
-import ipaddress
 import shlex
 import subprocess
 import sys
@@ -19,16 +17,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_two_hosts import HOST_B, hosts  # noqa: F401 (the fixture)
-from test_view import _columns
+from credentials import secured_scenario
+from helpers import HOST_B
+from viewing import rrd_columns
 
 from cosim.log.reader import iter_decoded, read_log
+
+pytestmark = pytest.mark.process
 
 DURATION = 0.3
 #: Fields set from a wall clock (publication times, solve times, the estimator's step time)
 #: and the run id, which differs between two runs.
 UNEQUAL_FIELDS = ("run_id", "wall_time_ns", "solve_time_ns", "time_ns")
-PASSWORD = "correct horse battery staple"
 
 
 class _Run:
@@ -84,7 +84,7 @@ def _messages(log: Path) -> list[tuple[str, int, bytes]]:
     return sorted(out)
 
 
-def test_a_viewer_on_another_host_joins_cosim_run_with_the_printed_command(tmp_path, hosts):  # noqa: F811
+def test_a_viewer_on_another_host_joins_cosim_run_with_the_printed_command(tmp_path, hosts):
     a, b = hosts["plant"], hosts["recorder"]
     live_log, ref_log, live = tmp_path / "live.mcap", tmp_path / "ref.mcap", tmp_path / "live.rrd"
     run = _Run(b, ["--duration", str(DURATION), "--listen", HOST_B, "--from-start", "--log", str(live_log)])
@@ -103,7 +103,7 @@ def test_a_viewer_on_another_host_joins_cosim_run_with_the_printed_command(tmp_p
     subprocess.run([sys.executable, "-m", "cosim.cli", "run", "--duration", str(DURATION), "--log", str(ref_log)],
                    check=True, capture_output=True, text=True, timeout=120)
     logged = read_log(live_log)
-    temporal, _ = _columns(live)
+    temporal, _ = rrd_columns(live)
     state = temporal[f"/{logged.run_id}/state"]
     assert state["sample"] == logged.k.tolist() == list(range(int(round(DURATION / logged.Ts)) + 1))
     np.testing.assert_array_equal(np.array(state["Scalars:scalars"]), logged.x)
@@ -111,65 +111,11 @@ def test_a_viewer_on_another_host_joins_cosim_run_with_the_printed_command(tmp_p
     assert len(ours) >= 3 * (logged.samples - 1) and len(ours) == len(ref) and ours == ref
 
 
-def _tls_table(tmp_path: Path) -> str:
-    """A ``[transport.tls]`` table: a CA and one certificate for host B's address, made here."""
-    x509 = pytest.importorskip("cryptography.x509", reason="the cryptography package generates the test certificates")
-    from cryptography.hazmat.primitives import hashes, serialization
-    from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import NameOID
-
-    now = datetime.datetime.now(datetime.timezone.utc)
-    ca_key, key = ec.generate_private_key(ec.SECP256R1()), ec.generate_private_key(ec.SECP256R1())
-    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "cosim test CA")])
-
-    def issue(subject: x509.Name, public_key, ca: bool) -> bytes:
-        builder = (x509.CertificateBuilder().subject_name(subject).issuer_name(ca_name).public_key(public_key)
-                   .serial_number(x509.random_serial_number()).not_valid_before(now - datetime.timedelta(minutes=5))
-                   .not_valid_after(now + datetime.timedelta(days=1))
-                   .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True))
-        if not ca:
-            builder = builder.add_extension(
-                x509.SubjectAlternativeName([x509.IPAddress(ipaddress.ip_address(HOST_B))]), critical=False)
-        return builder.sign(ca_key, hashes.SHA256()).public_bytes(serialization.Encoding.PEM)
-
-    files = {"ca.pem": issue(ca_name, ca_key.public_key(), True),
-             "node.pem": issue(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "host B")]), key.public_key(), False),
-             "node.key": key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                           serialization.NoEncryption())}
-    for name, data in files.items():
-        (tmp_path / name).write_bytes(data)
-    return f'''[transport.tls]
-root_ca = "{tmp_path / "ca.pem"}"
-cert = "{tmp_path / "node.pem"}"
-key = "{tmp_path / "node.key"}"
-
-'''
-
-
-def _auth_scenario(tmp_path: Path, password: str, timeout_s: float, tls: str = "") -> Path:
-    """The paper's scenario with user/password authentication (on plain tcp unless ``tls``: a
-    ``[transport.tls]`` table)."""
-    (tmp_path / f"{password[:5]}.txt").write_text(password + "\n")
-    (tmp_path / "dictionary.txt").write_text(f"cosim:{PASSWORD}\n")
-    text = (Path(__file__).parents[1] / "cosim" / "scenario" / "shipped" / "paper.toml").read_text()
-    head, tail = text.split("[transport]\n", 1)
-    path = tmp_path / f"auth-{password[:5]}.toml"
-    path.write_text(f'''{head}[transport]
-timeout_s = {timeout_s}
-
-{tls}[transport.auth]
-user = "cosim"
-password_file = "{tmp_path / f"{password[:5]}.txt"}"
-dictionary_file = "{tmp_path / "dictionary.txt"}"
-
-[log]{tail.split("[log]", 1)[1]}''')
-    return path
-
-
-def test_a_viewer_with_a_wrong_password_is_told_in_one_line_while_the_run_still_waits(tmp_path, hosts):  # noqa: F811
+def test_a_viewer_with_a_wrong_password_is_told_in_one_line_while_the_run_still_waits(tmp_path, hosts, creds):
     a, b = hosts["plant"], hosts["recorder"]
     barrier_s = 30.0
-    right, wrong = _auth_scenario(tmp_path, PASSWORD, barrier_s), _auth_scenario(tmp_path, "guess", barrier_s)
+    right, wrong = (secured_scenario(tmp_path / f"{which}.toml", creds, tls=False, wrong_password=which == "wrong",
+                                     timeout_s=barrier_s) for which in ("right", "wrong"))
     run = _Run(b, [str(right), "--duration", str(DURATION), "--listen", HOST_B, "--from-start",
                    "--log", str(tmp_path / "run.mcap")])
     try:
@@ -193,9 +139,9 @@ def test_a_viewer_with_a_wrong_password_is_told_in_one_line_while_the_run_still_
     assert still_waiting, run.lines[-5:]
 
 
-def test_a_viewer_on_another_host_joins_a_run_over_tls_with_a_password(tmp_path, hosts):  # noqa: F811
+def test_a_viewer_on_another_host_joins_a_run_over_tls_with_a_password(tmp_path, hosts, creds):
     a, b = hosts["plant"], hosts["recorder"]
-    scenario = _auth_scenario(tmp_path, PASSWORD, 30.0, tls=_tls_table(tmp_path))
+    scenario = secured_scenario(tmp_path / "secure.toml", creds, timeout_s=30.0)
     live_log, live = tmp_path / "live.mcap", tmp_path / "live.rrd"
     run = _Run(b, [str(scenario), "--duration", str(DURATION), "--listen", HOST_B, "--from-start",
                    "--log", str(live_log)])
@@ -214,7 +160,7 @@ def test_a_viewer_on_another_host_joins_a_run_over_tls_with_a_password(tmp_path,
         code = run.finish()
     assert code == 0 and viewer.returncode == 0, "\n".join(run.lines[-12:]) + "\n" + err[-1500:]
     logged = read_log(live_log)
-    state = _columns(live)[0][f"/{logged.run_id}/state"]
+    state = rrd_columns(live)[0][f"/{logged.run_id}/state"]
     assert state["sample"] == logged.k.tolist() == list(range(int(round(DURATION / logged.Ts)) + 1))
     np.testing.assert_array_equal(np.array(state["Scalars:scalars"]), logged.x)
 

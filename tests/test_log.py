@@ -29,6 +29,8 @@ from cosim.log.regions import disks
 from cosim.log.writer import MAGIC, RUN_RECORD, SCENARIO_RECORD, VERSIONS_RECORD, LogWriter
 from cosim.scenario import load_scenario, scenario_from_mapping
 
+pytestmark = pytest.mark.process
+
 SYNTH = Path(__file__).with_name("synthetic_log.py")
 
 

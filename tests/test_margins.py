@@ -16,6 +16,8 @@ from cosim.log.margins import named_metrics, true_constraint
 from cosim.log.reader import read_log
 from cosim.service.summary import summarize as summarize_run
 
+pytestmark = pytest.mark.unit
+
 CENTER, RADIUS = (100.0, 51.5), 5.0  # the disk of paper_keepout*.toml
 
 

@@ -24,6 +24,8 @@ from cosim.service.nodes.common import NodeConfig
 from cosim.service.transport import NodeSession, free_port
 from plants.spec import open_plant
 
+pytestmark = pytest.mark.process
+
 PEERS = ("plant", "controller")
 
 

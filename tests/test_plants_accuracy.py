@@ -8,6 +8,8 @@ from scipy.integrate import solve_ivp
 from plants.lotka_volterra import LotkaVolterra
 from plants.spec import PlantSpec, open_plant
 
+pytestmark = pytest.mark.process
+
 TS, T_END = 1e-3, 20.0
 N = round(T_END / TS)
 X0 = np.array([2.0, 1.5])

@@ -15,6 +15,8 @@ from plants.errors import FMICallError, FMUError
 from plants.fmu import FMI2CoSimulationPlant, FMI2ModelExchangePlant, FMI3CoSimulationPlant, build_fmu, open_fmu
 from plants.spec import PlantSpec, open_plant
 
+pytestmark = pytest.mark.process
+
 STATES = {"prey": "x1", "predator": "x2"}
 INPUTS = {"u_prey": "u1", "u_predator": "u2"}
 

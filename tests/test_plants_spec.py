@@ -14,6 +14,8 @@ from plants.loading import construct, instantiate, load_class
 from plants.lotka_volterra import LotkaVolterra
 from plants.spec import PlantSpec, open_plant
 
+pytestmark = pytest.mark.unit
+
 USER_MODEL = '''
 import math
 

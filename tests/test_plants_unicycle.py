@@ -13,6 +13,8 @@ from cosim.scenario import load_scenario
 from plants.spec import PlantSpec, open_plant
 from plants.unicycle import Unicycle
 
+pytestmark = pytest.mark.unit
+
 SPEC = PlantSpec(kind="python", model="plants.unicycle:Unicycle")
 
 

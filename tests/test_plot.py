@@ -16,6 +16,8 @@ from cosim.log.plot import FIGURES, OVERLAY, controls, phase_plane, solve_time_h
 from cosim.log.reader import read_log
 from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):

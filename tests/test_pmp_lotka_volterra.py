@@ -17,6 +17,8 @@ from controller.problem import GaussianPenalty, OptimalControlProblem, Quadratic
 from plants.lotka_volterra import LotkaVolterra
 from plants.python_model import PythonModelPlant
 
+pytestmark = pytest.mark.unit
+
 ALPHA, BETA, GAMMA, DELTA = 0.25, 0.25, 0.008, 0.008
 CENTRE = np.array([100.0, 51.5])
 

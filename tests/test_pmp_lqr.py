@@ -15,6 +15,8 @@ from controller import make_controller
 from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
 
+pytestmark = pytest.mark.unit
+
 
 @dataclass(frozen=True)
 class Linear:

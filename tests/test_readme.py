@@ -6,9 +6,12 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from cosim import simulate
 from cosim.scenario import parse_scenario
+
+pytestmark = pytest.mark.process
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

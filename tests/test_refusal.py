@@ -1,7 +1,7 @@
 """Why an endpoint refuses a node, in one line: the probes of ``cosim.service.transport.refusal``.
 
-Real zenoh sessions on 127.0.0.1 with the certificates and passwords of
-``tests/test_security.py``; each refused case must name its cause, never zenoh's Rust
+Real zenoh sessions on 127.0.0.1 with the suite's certificates and passwords (the ``creds``
+fixture, :mod:`credentials`); each refused case must name its cause, never zenoh's Rust
 source paths, and a node's start barrier must stop on it well before its timeout.
 """
 from __future__ import annotations
@@ -13,46 +13,48 @@ import sys
 import time
 
 import pytest
-from test_security import Credentials, _scenario, _transport, creds  # noqa: F401 (the fixture)
+from credentials import Credentials, secured_scenario, secured_transport
 
 from cosim.errors import TransportError, WaitTimeout
 from cosim.scenario import TLSConfig, TransportConfig
 from cosim.service.transport import NodeSession, free_port, refusals
 from cosim.service.transport.refusal import probe
 
+pytestmark = pytest.mark.process
+
 #: (the listener: mutual TLS?, the prober's settings, protocol, run id asked, words of the reason)
 CASES = {
-    "wrong password": (False, lambda c: _transport(c, wrong_password=True), "tls", None,
+    "wrong password": (False, lambda c: secured_transport(c, wrong_password=True), "tls", None,
                        "refused the zenoh handshake: wrong user or password"),
-    "no password": (False, lambda c: _transport(c, auth=False), "tls", None,
+    "no password": (False, lambda c: secured_transport(c, auth=False), "tls", None,
                     "refused the zenoh handshake: it needs a user and password"),
     "root CA that did not sign it": (False, lambda c: TransportConfig(tls=TLSConfig(c.impostor_cert)), "tls", None,
                                      "is not trusted"),
-    "plain tcp to the tls port": (False, lambda c: _transport(c, tls=False, auth=False), "tcp", None,
+    "plain tcp to the tls port": (False, lambda c: secured_transport(c, tls=False, auth=False), "tcp", None,
                                   "speaks TLS: connect to tls/127.0.0.1:"),
-    "mtls, no client certificate": (True, lambda c: _transport(c, mtls=True, client_cert=False), "tls", None,
+    "mtls, no client certificate": (True, lambda c: secured_transport(c, mtls=True, client_cert=False), "tls", None,
                                     "asks for a client certificate (mutual TLS) and no client certificate was given"),
-    "mtls, certificate of another CA": (True, lambda c: _transport(c, mtls=True, impostor=True), "tls", None,
+    "mtls, certificate of another CA": (True, lambda c: secured_transport(c, mtls=True, impostor=True), "tls", None,
                                         "asks for a client certificate (mutual TLS) and it does not trust"),
-    "another run": (False, _transport, "tls", "other", "it carries run"),
+    "another run": (False, secured_transport, "tls", "other", "it carries run"),
 }
 
 
-def _listener(creds: Credentials, run_id: str, mtls: bool) -> tuple[NodeSession, str]:  # noqa: F811
+def _listener(creds: Credentials, run_id: str, mtls: bool) -> tuple[NodeSession, str]:
     endpoint = f"tls/127.0.0.1:{free_port()}"
-    node = NodeSession(run_id, "plant", _transport(creds, mtls=mtls), [endpoint], peers=["controller"])
+    node = NodeSession(run_id, "plant", secured_transport(creds, mtls=mtls), [endpoint], peers=["controller"])
     node.announce()
     return node, endpoint
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_a_refused_endpoint_is_named_with_its_cause_in_one_line(creds, case):  # noqa: F811
+def test_a_refused_endpoint_is_named_with_its_cause_in_one_line(creds, case):
     mtls, settings, proto, asked, words = CASES[case]
     run_id = "ref" + secrets.token_hex(3)
     node, endpoint = _listener(creds, run_id, mtls)
     with node:
         if case == "another run":  # the listener's liveliness token must be up to be seen
-            assert probe(endpoint, _transport(creds), run_id) is None
+            assert probe(endpoint, secured_transport(creds), run_id) is None
         target = endpoint.replace("tls/", f"{proto}/")
         refusal = probe(target, settings(creds), asked or run_id)
     assert refusal is not None and refusal.final and refusal.endpoint == target
@@ -60,21 +62,21 @@ def test_a_refused_endpoint_is_named_with_its_cause_in_one_line(creds, case):  #
     assert "\n" not in refusal.reason and ".rs:" not in refusal.reason
 
 
-def test_a_right_peer_passes_and_an_empty_port_is_not_final(creds):  # noqa: F811
+def test_a_right_peer_passes_and_an_empty_port_is_not_final(creds):
     run_id = "ref" + secrets.token_hex(3)
     node, endpoint = _listener(creds, run_id, mtls=True)
     empty = f"tcp/127.0.0.1:{free_port()}"
     with node:
-        found = refusals([endpoint, empty], _transport(creds, mtls=True), run_id)
+        found = refusals([endpoint, empty], secured_transport(creds, mtls=True), run_id)
     assert [(r.endpoint, r.final) for r in found] == [(empty, False)]
     assert found[0].reason == f"nothing listens on {empty}"
 
 
-def test_a_node_with_a_wrong_password_stops_its_barrier_on_the_refusal(creds):  # noqa: F811
+def test_a_node_with_a_wrong_password_stops_its_barrier_on_the_refusal(creds):
     run_id = "ref" + secrets.token_hex(3)
     node, endpoint = _listener(creds, run_id, mtls=False)
     timeout_s = 60.0
-    with node, NodeSession(run_id, "controller", _transport(creds, wrong_password=True),
+    with node, NodeSession(run_id, "controller", secured_transport(creds, wrong_password=True),
                            [f"tcp/127.0.0.1:{free_port()}"], [endpoint], peers=["plant"]) as peer:
         with pytest.raises(TransportError) as raised:
             peer.start_barrier(timeout_s)
@@ -84,8 +86,8 @@ def test_a_node_with_a_wrong_password_stops_its_barrier_on_the_refusal(creds):  
 
 
 @pytest.mark.parametrize("what", ["no cert and key", "no PEM key in the file"])
-def test_a_tls_node_without_its_key_says_so_in_one_line(tmp_path, creds, what):  # noqa: F811
-    path = _scenario(tmp_path, creds, mtls=False)
+def test_a_tls_node_without_its_key_says_so_in_one_line(tmp_path, creds, what):
+    path = secured_scenario(tmp_path / "secure.toml", creds)
     text = path.read_text()
     if what == "no cert and key":
         text = "\n".join(line for line in text.splitlines() if not line.startswith(("cert =", "key =")))
@@ -115,9 +117,9 @@ def test_zenoh_errors_lose_their_rust_paths(tmp_path):
     assert str(raised.value).startswith("plant: cannot open a zenoh session: ") and ".rs:" not in str(raised.value)
 
 
-def test_probes_of_a_forked_run_over_tls_leave_its_nodes_running(tmp_path, creds):  # noqa: F811
+def test_probes_of_a_forked_run_over_tls_leave_its_nodes_running(tmp_path, creds):
     # A probe's TLS handshake closes at once; a node that then writes to it must not die (SIGPIPE).
-    scenario = _scenario(tmp_path, creds, mtls=False)
+    scenario = secured_scenario(tmp_path / "secure.toml", creds)
     run = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", str(scenario), "--duration", "0.1",
                             "--from-start", "--log", str(tmp_path / "run.mcap")],
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -133,7 +135,7 @@ def test_probes_of_a_forked_run_over_tls_leave_its_nodes_running(tmp_path, creds
         deadline = time.monotonic() + 60  # the block is printed before the nodes listen
         while probes < len(endpoints) and time.monotonic() < deadline:
             for endpoint in endpoints:
-                refusal = probe(endpoint, _transport(creds, auth=False), "nosuchrun")
+                refusal = probe(endpoint, secured_transport(creds, auth=False), "nosuchrun")
                 assert refusal is not None, endpoint
                 probes += refusal.final
                 assert not refusal.final or "refused the zenoh handshake" in refusal.reason, refusal

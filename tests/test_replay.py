@@ -14,6 +14,8 @@ from cosim.cli import main as cli
 from cosim.log.reader import read_log
 from cosim.view.replay import labels
 
+pytestmark = pytest.mark.process
+
 PER_SAMPLE = ("state", "reference", "error", "control", "costate", "solve_time", "iterations", "status",
               "phase/trajectory", "phase/state", "phase/reference_point", "phase/horizon")
 

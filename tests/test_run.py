@@ -18,6 +18,8 @@ from cosim.log.reader import read_log
 from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD
 from cosim.scenario import DEFAULT_SCENARIO, load_scenario, load_source, parse_scenario
 
+pytestmark = pytest.mark.process
+
 DURATION = 0.25
 
 

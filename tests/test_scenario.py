@@ -30,6 +30,8 @@ from plants.fmu import build_fmu
 from plants.lotka_volterra import LotkaVolterra
 from plants.spec import PlantSpec
 
+pytestmark = pytest.mark.unit
+
 PAPER = (resources.files("cosim.scenario") / "shipped" / "paper.toml").read_text(encoding="utf-8")
 
 

@@ -16,12 +16,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from cosim.errors import ConfigError
 from cosim.scenario import Scenario, format_override, parse_override, parse_scenario, scenario_from_mapping
 from cosim.scenario.expressions import compile_expression, state_variables
+
+pytestmark = pytest.mark.unit
 
 PAPER = (resources.files("cosim.scenario") / "shipped" / "paper.toml").read_text(encoding="utf-8")
 PAPER_DOC = tomllib.loads(PAPER)

@@ -1,97 +1,29 @@
 """Security of the zenoh links: loopback-only defaults, TLS, user/password and mutual-TLS authentication.
 
-Certificates are generated for the test with the ``cryptography`` package (a CA, a node
-certificate for 127.0.0.1, and an impostor CA). Real zenoh sessions and node processes on
-127.0.0.1; a peer without credentials must never see the run's liveliness or samples.
+Certificates are generated for the suite with the ``cryptography`` package (the ``creds``
+fixture, :mod:`credentials`: a CA, a node certificate for 127.0.0.1, and an impostor CA).
+Real zenoh sessions and node processes on 127.0.0.1; a peer without credentials must never
+see the run's liveliness or samples.
 """
 from __future__ import annotations
 
-import datetime
-import ipaddress
 import os
 import secrets
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import psutil
 import pytest
+from credentials import secured_scenario, secured_transport
 from helpers import hand_commands, in_process, reap, start
 
 from cosim.log.reader import read_log
-from cosim.scenario import AuthConfig, TLSConfig, TransportConfig, load_scenario
+from cosim.scenario import TransportConfig, load_scenario
 from cosim.service.transport import NodeSession, free_port
 
-x509 = pytest.importorskip("cryptography.x509", reason="the cryptography package generates the test certificates")
-from cryptography.hazmat.primitives import hashes, serialization  # noqa: E402
-from cryptography.hazmat.primitives.asymmetric import ec  # noqa: E402
-from cryptography.x509.oid import NameOID  # noqa: E402
-
-PASSWORD = "correct horse battery staple"
-
-
-@dataclass(frozen=True)
-class Credentials:
-    ca: Path
-    cert: Path
-    key: Path
-    impostor_cert: Path
-    impostor_key: Path
-    password: Path
-    wrong_password: Path
-    dictionary: Path
-
-
-def _name(cn: str):
-    return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)])
-
-
-def _issue(subject: str, issuer_key, issuer_name, key, *, ca: bool):
-    now = datetime.datetime.now(datetime.timezone.utc)
-    builder = (
-        x509.CertificateBuilder().subject_name(_name(subject)).issuer_name(issuer_name or _name(subject))
-        .public_key(key.public_key()).serial_number(x509.random_serial_number())
-        .not_valid_before(now - datetime.timedelta(minutes=5)).not_valid_after(now + datetime.timedelta(days=1))
-        .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True)
-    )
-    if not ca:
-        builder = builder.add_extension(
-            x509.SubjectAlternativeName([x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
-            critical=False,
-        )
-    return builder.sign(issuer_key, hashes.SHA256())
-
-
-def _pem(cert) -> bytes:
-    return cert.public_bytes(serialization.Encoding.PEM)
-
-
-def _key_pem(key) -> bytes:
-    return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
-
-
-@pytest.fixture(scope="module")
-def creds(tmp_path_factory) -> Credentials:
-    d = tmp_path_factory.mktemp("creds")
-    ca_key, node_key, rogue_ca_key, rogue_key = (ec.generate_private_key(ec.SECP256R1()) for _ in range(4))
-    ca = _issue("cosim test CA", ca_key, None, ca_key, ca=True)
-    rogue_ca = _issue("impostor CA", rogue_ca_key, None, rogue_ca_key, ca=True)
-    files = {
-        "ca": _pem(ca), "cert": _pem(_issue("cosim node", ca_key, ca.subject, node_key, ca=False)),
-        "key": _key_pem(node_key),
-        "impostor_cert": _pem(_issue("cosim node", rogue_ca_key, rogue_ca.subject, rogue_key, ca=False)),
-        "impostor_key": _key_pem(rogue_key),
-        "password": f"{PASSWORD}\n".encode(), "wrong_password": b"guess\n",
-        "dictionary": f"cosim:{PASSWORD}\n".encode(),
-    }
-    paths = {}
-    for name, data in files.items():
-        paths[name] = d / f"{name}.pem"
-        paths[name].write_bytes(data)
-    return Credentials(**paths)
+pytestmark = pytest.mark.process
 
 
 def _listening(pid: int) -> list[tuple[str, str, int]]:
@@ -126,19 +58,6 @@ def test_a_default_node_listens_on_loopback_only_and_does_not_scout(tmp_path):
     assert not [s for s in sockets if s[0] == "udp"], sockets
 
 
-def _transport(creds: Credentials, *, tls: bool = True, auth: bool = True, mtls: bool = False,
-               impostor: bool = False, wrong_password: bool = False, client_cert: bool = True) -> TransportConfig:
-    cert, key = (creds.impostor_cert, creds.impostor_key) if impostor else (creds.cert, creds.key)
-    if not client_cert:
-        cert = key = None
-    return TransportConfig(
-        timeout_s=5.0,
-        tls=TLSConfig(creds.ca, cert, key, mtls=mtls and client_cert) if tls else None,
-        auth=AuthConfig("cosim", creds.wrong_password if wrong_password else creds.password, creds.dictionary)
-        if auth else None,
-    )
-
-
 def _secured_pair(run_id: str, transport: TransportConfig, proto: str = "tls"):
     """The plant and controller sessions and their two ports."""
     ports = (free_port(), free_port())
@@ -166,7 +85,7 @@ def test_a_peer_without_credentials_never_sees_the_run(creds, case):
     server, settings, proto = CASES[case]
     run_id = "sec" + secrets.token_hex(3)
     # mTLS alone authenticates in the mtls cases: the intruders there know the password.
-    ports, plant, controller = _secured_pair(run_id, _transport(creds, mtls=server == "mtls"))
+    ports, plant, controller = _secured_pair(run_id, secured_transport(creds, mtls=server == "mtls"))
     with plant, controller:
         state = plant.publisher("PlantState")
         controller.publisher("Control")
@@ -174,7 +93,7 @@ def test_a_peer_without_credentials_never_sees_the_run(creds, case):
         plant.start_barrier(10.0)
         # The intruder listens on plain tcp (it may have no certificate to listen with) and knocks
         # at both nodes (given one, zenoh's gossip was seen not to link the other on a loaded machine).
-        peer = NodeSession(run_id, "recorder", _transport(creds, **settings), [f"tcp/127.0.0.1:{free_port()}"],
+        peer = NodeSession(run_id, "recorder", secured_transport(creds, **settings), [f"tcp/127.0.0.1:{free_port()}"],
                            [f"{proto}/127.0.0.1:{port}" for port in ports], subscribe=["PlantState"])
         with peer:
             if case.endswith("(control)"):
@@ -214,33 +133,8 @@ def _alive_within(session: NodeSession, nodes: set[str], timeout_s: float) -> fr
     return seen
 
 
-def _scenario(tmp_path: Path, creds: Credentials, mtls: bool) -> Path:
-    from importlib import resources
-
-    text = resources.files("cosim.scenario").joinpath("shipped", "paper.toml").read_text()
-    head, tail = text.split("[transport]\n", 1)
-    transport = f'''[transport]
-timeout_s = 10.0
-
-[transport.tls]
-root_ca = "{creds.ca}"
-cert = "{creds.cert}"
-key = "{creds.key}"
-mtls = {"true" if mtls else "false"}
-
-[transport.auth]
-user = "cosim"
-password_file = "{creds.password}"
-dictionary_file = "{creds.dictionary}"
-
-[log]{tail.split("[log]", 1)[1]}'''
-    path = tmp_path / "secure.toml"
-    path.write_text(head + transport)
-    return path
-
-
 def test_a_run_over_tls_with_authentication_works_end_to_end(tmp_path, creds):
-    scenario = load_scenario(_scenario(tmp_path, creds, mtls=True), {"run.duration": 0.1})
+    scenario = load_scenario(secured_scenario(tmp_path / "secure.toml", creds, mtls=True), {"run.duration": 0.1})
     run_id = "sec" + os.urandom(3).hex()
     log = tmp_path / "secure.mcap"
     commands, _ = hand_commands(scenario, tmp_path, run_id, log)

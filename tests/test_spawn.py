@@ -10,8 +10,11 @@ import time
 
 import numpy as np
 import psutil
+import pytest
 
 from cosim.log.reader import read_log
+
+pytestmark = pytest.mark.process
 
 _RUN = """
 import json, sys

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ssp_systems import archive, component, connection, connectors, ssd
 
 import cosim
 from cosim.errors import ConfigError
@@ -18,7 +19,8 @@ from plants.errors import SimulationError
 from plants.motor_load_sensor import MotorLoadSensor
 from plants.python_model import PythonModelPlant
 from plants.spec import PlantSpec, open_plant
-from tests.ssp_systems import archive, component, connection, connectors, ssd
+
+pytestmark = pytest.mark.process
 
 LV = {"kind": "fmu", "path": "builtin:lotka_volterra"}
 

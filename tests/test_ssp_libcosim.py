@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from ssp_systems import archive, component, connection, ssd
 
 import cosim
 from cosim.system import build_system
 from cosim.system.reference import run_libcosim, run_master
-from tests.ssp_systems import archive, component, connection, ssd
+
+pytestmark = pytest.mark.unit
 
 STEP_NS = 1_000_000
 STEPS = 2000

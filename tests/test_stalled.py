@@ -25,6 +25,8 @@ from cosim.sweep.driver import sweep_spec  # noqa: E402
 from cosim.sweep.engine import Engine  # noqa: E402
 from cosim.sweep.results import read_table  # noqa: E402
 
+pytestmark = pytest.mark.cluster
+
 K = 100
 #: The start the former reach parked (tests/test_keepout.py), and one it did not.
 PARKED, PASSES = [0.0, 0.42, 0.0], [0.0, -0.6, 0.0]

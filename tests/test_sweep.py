@@ -32,6 +32,8 @@ from cosim.sweep.engine import Engine  # noqa: E402
 from cosim.sweep.results import metric_fields, read_table  # noqa: E402
 from cosim.sweep.worker import RunTask, make_run  # noqa: E402
 
+pytestmark = pytest.mark.cluster
+
 #: Columns that do not depend on timing or placement.
 DETERMINISTIC = ("run_id", "index", "status", "samples", "tracking_error", "constraint_margin", "violations",
                  "fallbacks", "not_converged", "statuses", "constraints")

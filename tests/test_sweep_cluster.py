@@ -23,6 +23,8 @@ from cosim.service.transport import free_port  # noqa: E402
 from cosim.sweep import run_sweep  # noqa: E402
 from cosim.sweep.engine import Engine  # noqa: E402
 
+pytestmark = pytest.mark.cluster
+
 SWEEP = """
     scenario = "paper"
     [grid]

@@ -10,11 +10,14 @@ import textwrap  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 
+import pytest  # noqa: E402
 from ray.cluster_utils import Cluster  # noqa: E402
 from ray_tasks import executing_tasks  # noqa: E402
 
 import cosim  # noqa: E402
 from cosim.sweep import run_sweep  # noqa: E402
+
+pytestmark = pytest.mark.cluster
 
 #: Generous caps [s]: Ray and its workers start slowly on a loaded 2-core machine.
 FIRST_ROW_CAP_S, SWEEP_CAP_S = 300.0, 600.0

@@ -3,7 +3,11 @@ from __future__ import annotations
 
 import io
 
+import pytest
+
 from cosim.sweep.progress import SweepProgress
+
+pytestmark = pytest.mark.unit
 
 
 def test_off_a_terminal_a_plain_line_at_the_start_after_a_run_when_due_and_at_the_end():

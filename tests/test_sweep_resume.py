@@ -11,8 +11,12 @@ import textwrap
 import time
 from pathlib import Path
 
+import pytest
+
 import cosim
 from cosim.sweep.results import read_results
+
+pytestmark = pytest.mark.process
 
 ROOT = Path(__file__).resolve().parents[1]
 X0 = [[40, 40], [30, 45], [60, 50], [50, 60], [45, 35], [35, 55], [55, 45], [65, 40], [42, 58], [38, 38]]

@@ -17,6 +17,8 @@ from cosim.scenario import load_scenario
 from cosim.service.cpus import node_cpus
 from plants.spec import open_plant
 
+pytestmark = pytest.mark.unit
+
 DURATION = 0.05
 
 

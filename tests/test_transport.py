@@ -16,6 +16,8 @@ from cosim.errors import PeerLostError, TransportError
 from cosim.scenario import AuthConfig, TLSConfig, TransportConfig
 from cosim.service.transport import NodeSession, free_port, session_config
 
+pytestmark = pytest.mark.process
+
 
 def _get(config, key):
     return json.loads(config.get_json(key))

@@ -17,6 +17,8 @@ from plants.base import PlantBase
 from plants.python_model import PythonModelPlant
 from plants.uncertainty import Disturbance, DisturbedModel, Measurement, UncertainPlant, Uncertainty
 
+pytestmark = pytest.mark.unit
+
 LEVEL = 1e-3
 SAMPLES = 10_000
 

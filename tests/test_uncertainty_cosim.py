@@ -14,6 +14,8 @@ import cosim
 from cosim import messages
 from cosim.log.reader import read_log
 
+pytestmark = pytest.mark.process
+
 OVERRIDES = {
     "run.duration": 0.05,
     "plant.measurement": {"outputs": ["predator"], "delay": 2},

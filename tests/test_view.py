@@ -7,138 +7,36 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 import sys
-import threading
 import time
 from urllib.parse import urlsplit
 
 import numpy as np
 import psutil
-import pyarrow as pa
 import pytest
 import rerun as rr
 import rerun.chunk as rrc
-from helpers import hand_commands, in_process
+from helpers import in_process
 from synthetic_log import synth, write_run
+from viewing import CAP_S, Proc, finish, rrd_columns, start_run, viewed_scenario, viewer_process
 
 from cosim.cli import main as cli
 from cosim.log.reader import from_messages, iter_decoded, read_log
-from cosim.scenario import load_scenario
 from cosim.service.transport import free_port
 from cosim.view.series import RunSeries, new_recording
 from cosim.view.sinks import Sinks
 
+pytestmark = pytest.mark.process
+
 #: Every temporal entity of a run the viewer and the replay both write (``Ts``: two rows).
 PER_SAMPLE = ("state", "reference", "error", "control", "costate", "solve_time", "iterations", "status",
               "phase/trajectory", "phase/state", "phase/reference_point", "phase/horizon")
-#: Generous cap of every wait on a process [s] (a loaded 2-core machine).
-CAP_S = 120.0
-
-
-def _columns(path) -> tuple[dict[str, dict[str, list]], dict[str, dict[str, list]]]:
-    """Temporal columns by entity (rows sorted by sample) and the last static columns by entity."""
-    temporal: dict[str, dict[str, list]] = {}
-    static: dict[str, dict[str, list]] = {}
-    for chunk in rrc.RrdReader(str(path)).store().stream().to_chunks():
-        batch = chunk.to_record_batch()
-        values = {}
-        for name in batch.schema.names:
-            if name == "rerun.controls.RowId":
-                continue
-            column = batch.column(name)
-            if pa.types.is_duration(column.type):
-                column = column.cast(pa.int64())
-            values[name] = column.to_pylist()
-        if chunk.is_static:  # the last write wins (a live view re-sends the growing statics)
-            static.setdefault(chunk.entity_path, {}).update({name: column[-1:] for name, column in values.items()})
-            continue
-        target = temporal.setdefault(chunk.entity_path, {})
-        for name, column in values.items():
-            target.setdefault(name, []).extend(column)
-    for entity, cols in temporal.items():
-        order = np.argsort(cols["sample"], kind="stable")
-        temporal[entity] = {name: [column[i] for i in order] for name, column in cols.items()}
-    return temporal, static
-
-
-def _scenario(duration: float):
-    # A start barrier of 2 min (3 x timeout_s): a viewer importing Rerun on a loaded machine, in
-    # another network namespace, has been seen to take more than the default 30 s to arrive.
-    return load_scenario("paper", overrides={"run.duration": duration, "transport.timeout_s": 40.0})
-
-
-class _Proc:
-    """A process whose output lines are collected by threads (so its pipes never fill)."""
-
-    def __init__(self, command: list[str]) -> None:
-        self.lines: list[str] = []
-        self.process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                        stderr=subprocess.PIPE, text=True)
-        self._threads = [threading.Thread(target=self._read, args=(s,), daemon=True)
-                         for s in (self.process.stdout, self.process.stderr)]
-        for thread in self._threads:
-            thread.start()
-
-    def _read(self, stream) -> None:
-        for line in stream:
-            self.lines.append(line.rstrip())
-
-    def wait_line(self, text: str, others: dict[str, _Proc] | None = None) -> str:
-        """The first line holding ``text``; a failure also shows the last lines of ``others``."""
-        deadline = time.monotonic() + CAP_S
-        while time.monotonic() < deadline:
-            found = [line for line in self.lines if text in line]
-            if found:
-                return found[0]
-            assert self.process.poll() is None or any(text in line for line in self.lines), self.lines[-20:]
-            time.sleep(0.02)
-        context = {name: proc.lines[-10:] for name, proc in (others or {}).items()}
-        raise AssertionError(f"no line with {text!r} within {CAP_S} s: {self.lines[-20:]}; the others said {context}")
-
-    def wait(self) -> int:
-        rc = self.process.wait(timeout=CAP_S)
-        for thread in self._threads:
-            thread.join(timeout=5)
-        return rc
-
-    def kill(self) -> None:
-        if self.process.poll() is None:
-            self.process.kill()
-            self.process.wait()
-
-
-def _start_run(tmp_path, duration: float, wait_for_viewer: bool, run_id: str, prefix: list[str] | None = None,
-               host: str = "127.0.0.1") -> tuple[dict[str, _Proc], dict[str, int]]:
-    """The three node processes of a run on ``host``, as ``cosim run`` starts them."""
-    commands, ports = hand_commands(_scenario(duration), tmp_path, run_id, tmp_path / "run.mcap", wait_for_viewer)
-    procs = {}
-    for node, command in commands.items():
-        command = [c.replace("127.0.0.1", host) if c.startswith("tcp/") else c for c in command]
-        procs[node] = _Proc([*(prefix or []), *command])
-    return procs, ports
-
-
-def _viewer(run_id: str, endpoints: list[str], out, prefix: list[str] | None = None) -> _Proc:
-    connect = [a for endpoint in endpoints for a in ("--connect", endpoint)]
-    return _Proc([*(prefix or []), sys.executable, "-m", "cosim.cli", "view", run_id, *connect,
-                  "--save", str(out), "--timeout", "60"])
-
-
-def _finish(procs: dict[str, _Proc]) -> dict[str, int]:
-    try:
-        return {node: proc.wait() for node, proc in procs.items()}
-    finally:
-        for proc in procs.values():
-            proc.kill()
-
-
 def test_a_viewer_from_the_start_records_what_the_replay_of_the_log_shows(tmp_path):
     live, replayed, log = tmp_path / "live.rrd", tmp_path / "replay.rrd", tmp_path / "run.mcap"
     assert cli(["run", "paper", "--duration", "0.3", "--view", str(live), "--from-start", "--log", str(log)]) == 0
     assert cli(["replay", str(log), "--save", str(replayed)]) == 0
     run = read_log(log)
-    (live_t, live_s), (replay_t, replay_s) = _columns(live), _columns(replayed)
+    (live_t, live_s), (replay_t, replay_s) = rrd_columns(live), rrd_columns(replayed)
     root = f"/{run.run_id}/"
     for entity in PER_SAMPLE:
         assert live_t[root + entity]["sample"] == run.k.tolist(), entity  # one row per sample, none missing
@@ -161,7 +59,7 @@ def test_a_live_view_of_a_system_plant_draws_each_component_as_the_replay_and_la
     assert cli(["replay", str(log), "--save", str(replayed)]) == 0
     run = read_log(log)
     root = f"/{run.run_id}/system/"
-    (live_t, _), (replay_t, _) = _columns(live), _columns(replayed)
+    (live_t, _), (replay_t, _) = rrd_columns(live), rrd_columns(replayed)
     drawn = {e for e in live_t if e.startswith(root)}
     assert drawn == {root + e for e in ("motor/i", "motor/tau", "load/omega", "sensor/y")}
     for entity in drawn:
@@ -185,7 +83,7 @@ def _costates_sent(path, by_type: dict[str, dict], batches: list[range], metadat
                                   "synth", metadata))
     rec.flush()
     rec.disconnect()
-    return _columns(path)[0]["/run/costate"]
+    return rrd_columns(path)[0]["/run/costate"]
 
 
 def test_costates_in_a_live_view_do_not_depend_on_how_the_rows_were_batched(tmp_path):
@@ -211,25 +109,25 @@ def test_costates_in_a_live_view_do_not_depend_on_how_the_rows_were_batched(tmp_
 
 def test_a_viewer_attached_mid_run_holds_every_sample_from_its_attach_point_on(tmp_path):
     run_id = "midrun" + os.urandom(3).hex()
-    procs, ports = _start_run(tmp_path, 60.0, False, run_id)
+    procs, ports = start_run(tmp_path, 60.0, False, run_id)
     out = tmp_path / "live.rrd"
     viewer = None
     try:
         procs["recorder"].wait_line('"k": 5')  # the run is going
         # Every node's endpoint: with one, zenoh's gossip did not link the controller 1 run in 7
         # beside a test suite (the hint for that case: the next test).
-        viewer = _viewer(run_id, [f"tcp/127.0.0.1:{port}" for port in ports.values()], out)
+        viewer = viewer_process(run_id, [f"tcp/127.0.0.1:{port}" for port in ports.values()], out)
         first = int(viewer.wait_line("viewer: showing run", procs).rsplit(" ", 1)[1])
         assert first > 0
         time.sleep(0.5)
         procs["plant"].process.send_signal(signal.SIGTERM)  # end the run: a finished log
-        _finish(procs)
+        finish(procs)
         assert viewer.wait() == 0, viewer.lines[-10:]
     finally:
         for proc in [*procs.values(), *([viewer] if viewer else [])]:
             proc.kill()
     run = read_log(tmp_path / "run.mcap")
-    temporal, _ = _columns(out)
+    temporal, _ = rrd_columns(out)
     shown = np.array(temporal[f"/{run_id}/state"]["sample"])
     assert shown[0] == first and shown[-1] == run.k[-1] > first
     np.testing.assert_array_equal(shown, np.arange(first, run.k[-1] + 1))
@@ -241,13 +139,13 @@ def test_a_viewer_attached_mid_run_holds_every_sample_from_its_attach_point_on(t
 def test_a_viewer_linked_to_the_run_but_not_to_its_controller_says_whose_endpoint_to_give(tmp_path):
     run_id = "nolink" + os.urandom(3).hex()
     port = free_port()
-    recorder = _Proc([sys.executable, "-m", "cosim.cli", "record", "paper", "--run-id", run_id, "--listen",
+    recorder = Proc([sys.executable, "-m", "cosim.cli", "record", "paper", "--run-id", run_id, "--listen",
                       f"tcp/127.0.0.1:{port}", "--log", str(tmp_path / "run.mcap"),
                       "--set", "transport.timeout_s=60"])  # waits for the others (3 x 60 s)
     viewer = None
     try:
         recorder.wait_line("waiting for the")
-        viewer = _viewer(run_id, [f"tcp/127.0.0.1:{port}"], tmp_path / "live.rrd")
+        viewer = viewer_process(run_id, [f"tcp/127.0.0.1:{port}"], tmp_path / "live.rrd")
         hint = viewer.wait_line("but not to its controller", {"recorder": recorder})
         assert f"linked to the recorder node of run {run_id}" in hint and "--connect" in hint
         recorder.process.terminate()  # the only node it saw goes: the viewer must not wait on
@@ -268,7 +166,7 @@ def test_a_viewer_that_gets_messages_but_no_node_token_stops_after_its_timeout_o
     run_id, port = "silent" + os.urandom(3).hex(), free_port()
     with NodeSession(run_id, "plant", TransportConfig(), [f"tcp/127.0.0.1:{port}"]) as session:
         publisher = session.publisher("LogBatch")
-        viewer = _Proc([sys.executable, "-m", "cosim.cli", "view", run_id, "--connect", f"tcp/127.0.0.1:{port}",
+        viewer = Proc([sys.executable, "-m", "cosim.cli", "view", run_id, "--connect", f"tcp/127.0.0.1:{port}",
                         "--save", str(tmp_path / "live.rrd"), "--timeout", "3"])
         try:
             deadline = time.monotonic() + CAP_S
@@ -287,7 +185,7 @@ def test_a_viewer_that_gets_messages_but_no_node_token_stops_after_its_timeout_o
 
 
 def test_nodes_waiting_only_for_the_viewer_say_so(tmp_path):
-    procs, _ = _start_run(tmp_path, 0.1, True, "awaitv" + os.urandom(3).hex())
+    procs, _ = start_run(tmp_path, 0.1, True, "awaitv" + os.urandom(3).hex())
     try:
         procs["recorder"].wait_line("waiting for the viewer node of run", procs)
     finally:
@@ -300,19 +198,19 @@ def test_nodes_waiting_only_for_the_viewer_say_so(tmp_path):
 def test_kill_9_of_the_viewer_changes_nothing_for_the_run(tmp_path):
     run_id = "kill9v" + os.urandom(3).hex()
     duration = 2.0
-    procs, ports = _start_run(tmp_path, duration, True, run_id)  # the viewer is in the barrier: it sees the run
-    viewer = _viewer(run_id, [f"tcp/127.0.0.1:{p}" for p in ports.values()], tmp_path / "live.rrd")
+    procs, ports = start_run(tmp_path, duration, True, run_id)  # the viewer is in the barrier: it sees the run
+    viewer = viewer_process(run_id, [f"tcp/127.0.0.1:{p}" for p in ports.values()], tmp_path / "live.rrd")
     try:
         viewer.wait_line("viewer: showing run", procs)
         viewer.process.send_signal(signal.SIGKILL)
         viewer.wait()
-        codes = _finish(procs)
+        codes = finish(procs)
     finally:
         viewer.kill()
         for proc in procs.values():
             proc.kill()
     assert codes == {"plant": 0, "controller": 0, "recorder": 0}, {n: p.lines[-5:] for n, p in procs.items()}
-    run, ref = read_log(tmp_path / "run.mcap"), in_process(_scenario(duration))
+    run, ref = read_log(tmp_path / "run.mcap"), in_process(viewed_scenario(duration))
     K = len(ref.u)
     assert run.end is not None and run.end.ok and run.end.samples == K
     assert np.array_equal(run.x, ref.x) and np.array_equal(run.u[:K], ref.u)
@@ -367,7 +265,7 @@ def test_replay_serve_listens_on_loopback_only(tmp_path):
     log = tmp_path / "s.mcap"
     write_run(str(log), synth(50, seed=4), run_id="serve")
     grpc_port, web_port = free_port(), free_port()
-    child = _Proc([sys.executable, "-m", "cosim.cli", "replay", str(log), "--serve", "--port", str(grpc_port),
+    child = Proc([sys.executable, "-m", "cosim.cli", "replay", str(log), "--serve", "--port", str(grpc_port),
                    "--web-port", str(web_port)])
     try:
         child.wait_line(f"serving rerun+http://127.0.0.1:{grpc_port}/proxy")

@@ -20,6 +20,8 @@ from cosim.log.reader import read_log
 from cosim.view.blueprint import phase_bounds
 from cosim.view.series import COSTATE_FROM
 
+pytestmark = pytest.mark.unit
+
 DURATION = 0.4  # [s]: 400 samples of Ts = 1 ms
 
 

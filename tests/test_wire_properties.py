@@ -25,6 +25,8 @@ from cosim.service.nodes.common import NodeConfig
 from cosim.service.transport import NodeSession, free_port
 from plants.spec import open_plant
 
+pytestmark = pytest.mark.process
+
 TYPES = list(messages.SCHEMA)
 
 
