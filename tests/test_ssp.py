@@ -134,7 +134,8 @@ def test_a_model_exchange_component_steps_as_that_fmu_as_a_model_exchange_plant(
 def test_model_exchange_asked_of_an_fmu_without_it_and_an_unknown_implementation_are_refused(tmp_path):
     message = refusal(tmp_path, ssd(component("g", "gain", implementation="ModelExchange", u="input", y="output"), ""),
                       fmus=("gain",))
-    assert "component 'g'" in message and "Model Exchange" in message, message
+    assert message.endswith("component 'g' asks for implementation 'ModelExchange', but gain.fmu offers only "
+                            'CoSimulation; set implementation="CoSimulation" (or "any") in the SSD'), message
     message = refusal(tmp_path, ssd(component("g", "gain", implementation="ScheduledExecution", u="input", y="output"),
                                     ""), fmus=("gain",))
     assert "asks for implementation 'ScheduledExecution'; supported are any, CoSimulation, ModelExchange" in message

@@ -258,7 +258,7 @@ def _component(element: ElementTree.Element, folder: Path, label: str) -> Compon
     if implementation not in IMPLEMENTATIONS:
         raise ConfigError(f"{label}: component {name!r} asks for implementation {implementation!r}; supported are "
                           f"{', '.join(IMPLEMENTATIONS)}")
-    interface, md = _interface(fmu, IMPLEMENTATIONS[implementation], f"{label}: component {name!r}")
+    interface, md = _interface(fmu, implementation, f"{label}: component {name!r}")
     variables = {
         v.name: Variable(v.causality, v.type, v.initial, float(v.start) if v.type in TYPES["Real"] and v.start is not None else None)
         for v in md.modelVariables
@@ -288,17 +288,30 @@ def _component(element: ElementTree.Element, folder: Path, label: str) -> Compon
     return ComponentDescription(name, fmu, connectors, parameters, variables, feedthrough, interface)
 
 
-def _interface(fmu: Path, interfaces: tuple[str, ...], where: str):
-    """The first of ``interfaces`` the FMU offers and its model description; else the first's refusal."""
+def _interface(fmu: Path, implementation: str, where: str):
+    """The first interface of ``implementation`` (:data:`IMPLEMENTATIONS`) the FMU offers, and its
+    model description; else the refusal: which implementation to ask for instead, or why it cannot run."""
+    from fmpy import read_model_description
+
     from plants.errors import FMUError
     from plants.fmu import read_fmu
 
     first: FMUError | None = None
-    for interface in interfaces:
+    for interface in IMPLEMENTATIONS[implementation]:
         try:
             return interface, read_fmu(fmu, interface)
         except FMUError as exc:
             first = first or exc
+    if implementation != "any":
+        try:
+            md = read_model_description(str(fmu), validate=False)
+        except Exception:  # fmpy raises bare Exceptions; read_fmu's refusal says what is wrong
+            md = None
+        offered = [n for n, part in (("CoSimulation", getattr(md, "coSimulation", None)),
+                                     ("ModelExchange", getattr(md, "modelExchange", None))) if part is not None]
+        if offered and implementation not in offered:
+            raise ConfigError(f"{where} asks for implementation {implementation!r}, but {fmu.name} offers only "
+                              f"{offered[0]}; set implementation=\"{offered[0]}\" (or \"any\") in the SSD") from first
     raise ConfigError(f"{where}: {first}") from first
 
 
