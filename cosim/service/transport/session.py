@@ -17,8 +17,8 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from types import TracebackType
+from typing import NamedTuple
 
 import zenoh
 
@@ -49,8 +49,7 @@ def node_key(run_id: str, name: str) -> str:
     return f"cosim/{messages.check_run_id(run_id)}/node/{name}"
 
 
-@dataclass(frozen=True)
-class Received:
+class Received(NamedTuple):
     """One sample as received: its message type, the payload bytes, untouched, and when this
     node took it off its channel (``time.perf_counter_ns()``) [ns]."""
 
@@ -170,6 +169,8 @@ class NodeSession:
         self._held: dict[int, zenoh.Sample] = {}  # channel index -> a sample taken, returned later
         try:
             self._channels = [self._declare_subscriber(t) for t in subscribe]
+            # the message type each channel carries; None: read from the key (a "**" subscription)
+            self._channel_types = [None if t == "**" else t for t in subscribe]
             self._liveliness = self._session.liveliness().declare_subscriber(
                 f"{self._prefix}node/*", zenoh.handlers.FifoChannel(1024), history=True
             )
@@ -311,23 +312,26 @@ class NodeSession:
         put just before its end-of-run, that reached its channel after that channel was
         looked at and before the end-of-run's was) is returned first.
         """
+        held = self._held
         for i, channel in enumerate(self._channels):
-            sample = self._held.pop(i, None)
+            sample = held.pop(i, None) if held else None
             if sample is None:
                 sample = channel.try_recv()
             if sample is None:
                 continue
-            for earlier in self._channels[:i]:
+            for j, earlier in enumerate(self._channels[:i]):
                 first = earlier.try_recv()
                 if first is not None:
-                    self._held[i] = sample
-                    return self._received(first)
-            return self._received(sample)
+                    held[i] = sample
+                    return self._received(first, j)
+            return self._received(sample, i)
         return None
 
-    def _received(self, sample: zenoh.Sample) -> Received:
-        topic = str(sample.key_expr)
-        message_type = self._types.get(topic[len(self._prefix):], "") if topic.startswith(self._prefix) else ""
+    def _received(self, sample: zenoh.Sample, channel: int) -> Received:
+        message_type = self._channel_types[channel]
+        if message_type is None:
+            topic = str(sample.key_expr)
+            message_type = self._types.get(topic[len(self._prefix):], "") if topic.startswith(self._prefix) else ""
         return Received(message_type, sample.payload.to_bytes(), time.perf_counter_ns())
 
     def receive(
