@@ -291,10 +291,8 @@ def _component(element: ElementTree.Element, folder: Path, label: str) -> Compon
 def _interface(fmu: Path, implementation: str, where: str):
     """The first interface of ``implementation`` (:data:`IMPLEMENTATIONS`) the FMU offers, and its
     model description; else the refusal: which implementation to ask for instead, or why it cannot run."""
-    from fmpy import read_model_description
-
     from plants.errors import FMUError
-    from plants.fmu import read_fmu
+    from plants.fmu import offered_interfaces, read_fmu
 
     first: FMUError | None = None
     for interface in IMPLEMENTATIONS[implementation]:
@@ -303,12 +301,7 @@ def _interface(fmu: Path, implementation: str, where: str):
         except FMUError as exc:
             first = first or exc
     if implementation != "any":
-        try:
-            md = read_model_description(str(fmu), validate=False)
-        except Exception:  # fmpy raises bare Exceptions; read_fmu's refusal says what is wrong
-            md = None
-        offered = [n for n, part in (("CoSimulation", getattr(md, "coSimulation", None)),
-                                     ("ModelExchange", getattr(md, "modelExchange", None))) if part is not None]
+        offered = [{"cs": "CoSimulation", "me": "ModelExchange"}[k] for k in offered_interfaces(fmu)]
         if offered and implementation not in offered:
             raise ConfigError(f"{where} asks for implementation {implementation!r}, but {fmu.name} offers only "
                               f"{offered[0]}; set implementation=\"{offered[0]}\" (or \"any\") in the SSD") from first

@@ -14,14 +14,14 @@ from typing import Any
 
 from plants.fmu.base import FMUPlant
 from plants.fmu.build import build_fmu, builtin_fmus
-from plants.fmu.description import default_mapping, map_by_name, read_fmu
+from plants.fmu.description import default_mapping, map_by_name, offered_interfaces, read_fmu
 from plants.fmu.fmi2_cs import FMI2CoSimulationPlant
 from plants.fmu.fmi2_me import FMI2ModelExchangePlant
 from plants.fmu.fmi3_cs import FMI3CoSimulationPlant
 
 __all__ = [
     "FMI2CoSimulationPlant", "FMI2ModelExchangePlant", "FMI3CoSimulationPlant", "FMUPlant",
-    "build_fmu", "builtin_fmus", "default_mapping", "map_by_name", "open_fmu", "read_fmu",
+    "build_fmu", "builtin_fmus", "default_mapping", "map_by_name", "offered_interfaces", "open_fmu", "read_fmu",
 ]
 
 #: (FMI version, interface) -> the plant class that runs it

@@ -88,6 +88,16 @@ def read_fmu(path: str | Path, interface: str) -> ModelDescription:
     return md
 
 
+def offered_interfaces(path: str | Path) -> tuple[str, ...]:
+    """The interfaces (of :data:`INTERFACES`) the FMU at ``path`` declares; empty if its
+    modelDescription.xml cannot be read (:func:`read_fmu` says why)."""
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception:  # fmpy raises bare Exceptions for malformed descriptions
+        return ()
+    return tuple(k for k, part in (("cs", md.coSimulation), ("me", md.modelExchange)) if part is not None)
+
+
 def default_mapping(path: str | Path, interface: str) -> tuple[dict[str, str], dict[str, str]]:
     """The mapping used when a scenario gives none: the FMU's Real outputs and inputs by name.
 
