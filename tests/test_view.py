@@ -140,8 +140,8 @@ def test_a_viewer_linked_to_the_run_but_not_to_its_controller_says_whose_endpoin
     run_id = "nolink" + os.urandom(3).hex()
     port = free_port()
     recorder = Proc([sys.executable, "-m", "cosim.cli", "record", "paper", "--run-id", run_id, "--listen",
-                      f"tcp/127.0.0.1:{port}", "--log", str(tmp_path / "run.mcap"),
-                      "--set", "transport.timeout_s=60"])  # waits for the others (3 x 60 s)
+                     f"tcp/127.0.0.1:{port}", "--log", str(tmp_path / "run.mcap"),
+                     "--set", "transport.timeout_s=60"])  # waits for the others (3 x 60 s)
     viewer = None
     try:
         recorder.wait_line("waiting for the")
@@ -167,7 +167,7 @@ def test_a_viewer_that_gets_messages_but_no_node_token_stops_after_its_timeout_o
     with NodeSession(run_id, "plant", TransportConfig(), [f"tcp/127.0.0.1:{port}"]) as session:
         publisher = session.publisher("LogBatch")
         viewer = Proc([sys.executable, "-m", "cosim.cli", "view", run_id, "--connect", f"tcp/127.0.0.1:{port}",
-                        "--save", str(tmp_path / "live.rrd"), "--timeout", "3"])
+                       "--save", str(tmp_path / "live.rrd"), "--timeout", "3"])
         try:
             deadline = time.monotonic() + CAP_S
             while not publisher.matched:

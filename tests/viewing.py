@@ -45,8 +45,9 @@ def rrd_columns(path) -> tuple[dict[str, dict[str, list]], dict[str, dict[str, l
 
 
 def viewed_scenario(duration: float):
-    # A start barrier of 2 min (3 x timeout_s): a viewer importing Rerun on a loaded machine, in
-    # another network namespace, has been seen to take more than the default 30 s to arrive.
+    """The paper's scenario over ``duration`` [s] with a start barrier of 2 min (3 x timeout_s): a
+    viewer importing Rerun on a loaded machine, in another network namespace, has been seen to
+    take more than the default 30 s to arrive."""
     return load_scenario("paper", overrides={"run.duration": duration, "transport.timeout_s": 40.0})
 
 
@@ -91,7 +92,7 @@ class Proc:
 
 
 def start_run(tmp_path, duration: float, wait_for_viewer: bool, run_id: str, prefix: list[str] | None = None,
-               host: str = "127.0.0.1") -> tuple[dict[str, Proc], dict[str, int]]:
+              host: str = "127.0.0.1") -> tuple[dict[str, Proc], dict[str, int]]:
     """The three node processes of a run on ``host``, as ``cosim run`` starts them."""
     commands, ports = hand_commands(viewed_scenario(duration), tmp_path, run_id, tmp_path / "run.mcap", wait_for_viewer)
     procs = {}
@@ -102,12 +103,14 @@ def start_run(tmp_path, duration: float, wait_for_viewer: bool, run_id: str, pre
 
 
 def viewer_process(run_id: str, endpoints: list[str], out, prefix: list[str] | None = None) -> Proc:
+    """``cosim view`` of run ``run_id`` connected to ``endpoints``, recording into ``out`` (.rrd)."""
     connect = [a for endpoint in endpoints for a in ("--connect", endpoint)]
     return Proc([*(prefix or []), sys.executable, "-m", "cosim.cli", "view", run_id, *connect,
-                  "--save", str(out), "--timeout", "60"])
+                 "--save", str(out), "--timeout", "60"])
 
 
 def finish(procs: dict[str, Proc]) -> dict[str, int]:
+    """Each process's exit status once it ended (within :data:`CAP_S`); every one killed after."""
     try:
         return {node: proc.wait() for node, proc in procs.items()}
     finally:
