@@ -139,6 +139,7 @@ class PlantComponent:
         self.plant, self.Ts, self.t0 = plant, Ts, t0
         self.x0 = np.asarray(x0, dtype=float)
         self.measured = isinstance(plant, MeasuredPlant)
+        self.signalled = len(getattr(plant, "signals", ())) > 0
         nx = self.x0.size
         if ny is None:
             ny = len(plant.measurement) if self.measured else nx
@@ -152,9 +153,10 @@ class PlantComponent:
         return self.plant.measurement if self.measured else self.x
 
     @property
-    def signals(self) -> np.ndarray:
-        """The plant's outputs beside its state now (a system's component outputs), shape (nsignals,)."""
-        return getattr(self.plant, "signals", np.empty(0))
+    def signals(self) -> np.ndarray | tuple:
+        """The plant's outputs beside its state now (a system's component outputs), shape (nsignals,);
+        ``()`` for a plant without any."""
+        return self.plant.signals if self.signalled else ()
 
     def initialize(self, t0_ns: int) -> None:
         self.x = self.plant.reset(self.x0, self.t0)

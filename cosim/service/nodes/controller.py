@@ -94,6 +94,7 @@ class _Controller(common.NodeLoop):
         # What the plant measures: y when it sends one (noise, outputs, delay), else the state.
         ny = len(scenario.output_names)
         run_id, Ts, timeout = config.run_id, scenario.Ts, scenario.transport.timeout_s
+        Ts_ns = messages.sample_time_ns(1, Ts)
         expected, sent, rejected, skipped = 0, 0, 0, 0
         code, reason, origin = "", "", ""
         queued: deque = deque()  # real time: messages taken off the bus while looking for a newer state
@@ -137,7 +138,7 @@ class _Controller(common.NodeLoop):
                 # The EKF predicts one Ts from the control it sent last: in lockstep that is what the
                 # plant held; a real-time sample skipped or a control held late is not modelled.
                 component.set_input("y", x)
-                component.do_step(messages.sample_time_ns(k, Ts), messages.sample_time_ns(1, Ts))
+                component.do_step(k * Ts_ns, Ts_ns)
                 result, estimate = component.result, component.estimate
                 command = messages.command(run_id, k, Ts, result.u)
                 step_ns = time.perf_counter_ns() - received.received_ns

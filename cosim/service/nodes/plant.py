@@ -49,6 +49,8 @@ class _Plant(common.NodeLoop):
     def __init__(self, config: NodeConfig, plant) -> None:
         super().__init__(config)
         self.plant = plant
+        # a system plant's component outputs beside the state, sent with it (known once, not per sample)
+        self.signalled = len(getattr(plant, "signals", ())) > 0
         self.nu = len(config.scenario.input_names)
         self.rejected = 0
         self.late = 0
@@ -90,9 +92,8 @@ class _Plant(common.NodeLoop):
     def publish_state(self, k: int, x: np.ndarray, held: np.ndarray | None, miss: bool, plant=None) -> None:
         # With [plant] noise, disturbances or measurement the controller gets y, the log both.
         y = getattr(plant, "measurement", None)
-        signals = getattr(plant, "signals", None)  # a system's component outputs beside the state
         message = messages.plant_state(self.config.run_id, k, self.config.scenario.Ts, x, held_control=held,
-                                       deadline_miss=miss, y=y, signals=signals)
+                                       deadline_miss=miss, y=y, signals=plant.signals if self.signalled else None)
         self.state_pub.put(message.SerializeToString())
 
     def publish_end(self, samples: int, ok: bool, code: str, reason: str) -> None:
