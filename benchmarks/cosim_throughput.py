@@ -12,7 +12,8 @@ The paper's scenario over 20 s (20 000 samples at Ts = 1 ms), lockstep, each row
 - **cosim run**: the three node processes with logging, as a user starts them.
 
 Reported: each row's rate and us per sample, the difference to the row above (what the layer
-costs), the per-sample wall time of the lockstep loop (from the logged ``PlantState.wall_time_ns``),
+costs), where each row's time goes (CPU per sample by node and thread, :class:`ThreadClocks`),
+the per-sample wall time of the lockstep loop (from the logged ``PlantState.wall_time_ns``),
 the start-up overhead of ``cosim run`` (nodes forked from ``cosim run`` against new interpreters,
 alternating), the CPU and the load average. With a 1-minute load >= 1 at the start the targets
 read "loaded: rerun" instead of met / MISSED.
@@ -34,6 +35,7 @@ import struct
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -127,6 +129,102 @@ def report_in_process(duration: float, repeat: int) -> None:
           f"-> {ratio:.1%} ({'met' if ratio >= 0.9 else 'MISSED'})")
 
 
+#: How often :class:`ThreadClocks` reads the threads' CPU times [s].
+CLOCK_PERIOD_S = 0.2
+#: The share of a loop's wall time left out at each end of the window CPU times are taken over.
+WINDOW_MARGIN = 0.15
+
+
+class ThreadClocks:
+    """The CPU time of every thread of a run's processes over its loop, per sample.
+
+    A thread of its own reads ``/proc/<pid>/task/<tid>/schedstat`` (run time in ns) of each
+    process every :data:`CLOCK_PERIOD_S`, with the wall clock (``time.time_ns``); the
+    processes are found by ``pids`` (``{node: pid}``, asked again until every node has one).
+    A main thread's time includes its waits for the peer, which spin with ``sched_yield``.
+
+    Parameters
+    ----------
+    pids : callable
+        Returns ``{node: pid}`` of the processes found so far.
+    nodes : int
+        How many processes to expect.
+    """
+
+    def __init__(self, pids, nodes: int) -> None:
+        self._pids, self._nodes = pids, nodes
+        self._found: dict[str, int] = {}
+        self.snapshots: list[tuple[int, dict[tuple[str, str], int]]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(CLOCK_PERIOD_S):
+            if len(self._found) < self._nodes:
+                self._found = self._pids()
+            now, times = time.time_ns(), {}
+            for node, pid in self._found.items():
+                try:
+                    tids = os.listdir(f"/proc/{pid}/task")
+                except OSError:
+                    continue  # the process has ended
+                for tid in tids:
+                    try:
+                        with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
+                            ns = int(f.read().split()[0])
+                        with open(f"/proc/{pid}/task/{tid}/comm") as f:
+                            name = _thread_kind(f.read().strip(), tid == str(pid))
+                    except OSError:
+                        continue  # the thread has ended
+                    times[(node, name)] = times.get((node, name), 0) + ns
+            self.snapshots.append((now, times))
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def per_sample(self, begin_ns: int, end_ns: int, samples_between) -> dict[tuple[str, str], float]:
+        """``{(node, thread kind): us of CPU per sample}`` over the snapshots inside the loop
+        ``[begin_ns, end_ns]`` less :data:`WINDOW_MARGIN` at each end; ``samples_between(a_ns, b_ns)``
+        counts the samples of the loop between two wall times."""
+        margin = int((end_ns - begin_ns) * WINDOW_MARGIN)
+        inside = [(t, times) for t, times in self.snapshots if begin_ns + margin <= t <= end_ns - margin]
+        if len(inside) < 2:
+            return {}
+        (t0, first), (t1, last) = inside[0], inside[-1]
+        samples = samples_between(t0, t1)
+        return {key: (ns - first.get(key, 0)) * 1e-3 / samples for key, ns in last.items() if samples > 0}
+
+
+def _thread_kind(comm: str, main: bool) -> str:
+    """A thread's kind: ``main``, a zenoh runtime's (``zenoh rx``, ``zenoh net``, ...), or ``other``."""
+    if main:
+        return "main"
+    runtime = comm.split("-")[0]
+    return f"zenoh {runtime}" if runtime in ("rx", "tx", "net", "acc", "app") else "other"
+
+
+def _children(pid: int) -> dict[str, int]:
+    """``{node: pid}`` of the nodes ``cosim run`` (``pid``) forked, by their process names."""
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            kids = [int(k) for k in f.read().split()]
+    except OSError:
+        return {}
+    nodes = {}
+    for kid in kids:
+        try:
+            with open(f"/proc/{kid}/comm") as f:
+                comm = f.read().strip()
+        except OSError:
+            continue
+        for node in ("plant", "controller", "recorder"):
+            if comm.startswith("cosim-" + node[:6]):
+                nodes[node] = kid
+    return nodes
+
+
 def _cpu() -> str:
     from cosim.bench.common import cpu_name
 
@@ -169,14 +267,15 @@ def raw_node(role: str, duration: float, run_id: str, listen: str, connect: str)
                 raise SystemExit(f"raw {role}: no peer within 60 s")
             time.sleep(0.001)
         time.sleep(0.2)  # the other side's publisher matches too
-        start = time.perf_counter()
+        start, begin_ns = time.perf_counter(), time.time_ns()
         if role == "plant":
             x = model.reset(np.asarray(scenario.x0, dtype=float), 0.0)
             for k in range(samples):
                 publisher.put(_HEADER.pack(k) + x.tobytes())
                 payload = _poll(subscriber)
                 x = model.step(np.frombuffer(payload, dtype=float, offset=_HEADER.size), scenario.Ts)
-            print(json.dumps({"samples_per_s": samples / (time.perf_counter() - start)}), flush=True)
+            print(json.dumps({"samples_per_s": samples / (time.perf_counter() - start),
+                              "loop_ns": [begin_ns, time.time_ns()]}), flush=True)
             time.sleep(0.2)
         else:
             for _ in range(samples):
@@ -212,7 +311,7 @@ def floor_node(role: str, duration: float, run_id: str, listen: str, connect: st
         pub = session.publisher(mine)
         settle()
         session.start_barrier(60.0)
-        start = time.perf_counter()
+        start, begin_ns = time.perf_counter(), time.time_ns()
         if role == "plant":
             x = model.reset(np.asarray(scenario.x0, dtype=float), 0.0)
             for k in range(samples):
@@ -220,7 +319,8 @@ def floor_node(role: str, duration: float, run_id: str, listen: str, connect: st
                 received = session.receive(10.0)
                 u = np.frombuffer(received.payload, dtype=float, offset=_HEADER.size)
                 x = model.step(u, scenario.Ts)
-            print(json.dumps({"samples_per_s": samples / (time.perf_counter() - start)}), flush=True)
+            print(json.dumps({"samples_per_s": samples / (time.perf_counter() - start),
+                              "loop_ns": [begin_ns, time.time_ns()]}), flush=True)
             session.wait_gone((other,), 5.0)
         else:
             for _ in range(samples):
@@ -231,9 +331,10 @@ def floor_node(role: str, duration: float, run_id: str, listen: str, connect: st
                 pub.put(_HEADER.pack(k) + result.u.tobytes())
 
 
-def zenoh_floor(duration: float, pinned: bool = True, raw: bool = False) -> float:
-    """Samples/s of the floor's ping-pong (two processes, pinned as ``cosim run`` pins the pair;
-    ``raw``: the zenoh API alone, :func:`raw_node`, else through :class:`NodeSession`)."""
+def zenoh_floor(duration: float, pinned: bool = True, raw: bool = False) -> tuple[float, dict]:
+    """(samples/s, CPU per sample by thread: :meth:`ThreadClocks.per_sample`) of the floor's ping-pong
+    (two processes, pinned as ``cosim run`` pins the pair; ``raw``: the zenoh API alone,
+    :func:`raw_node`, else through :class:`NodeSession`)."""
     from cosim.service.cpus import pin_node
     from cosim.service.launch import new_run_id
     from cosim.service.transport import free_port
@@ -246,32 +347,42 @@ def zenoh_floor(duration: float, pinned: bool = True, raw: bool = False) -> floa
                    "--listen", f"tcp/127.0.0.1:{ports[role]}", "--connect", f"tcp/127.0.0.1:{ports[other]}"]
         procs[role] = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                        preexec_fn=functools.partial(pin_node, role) if pinned else None, process_group=0)
+    clocks = ThreadClocks(lambda: {role: proc.pid for role, proc in procs.items()}, len(procs))
     outs = {role: proc.communicate(timeout=600) for role, proc in procs.items()}
+    clocks.stop()
     for role, proc in procs.items():
         if proc.returncode != 0:
             raise SystemExit(f"floor {role} failed: {outs[role][1][-2000:]}")
-    return float(json.loads(outs["plant"][0].strip().splitlines()[-1])["samples_per_s"])
+    report = json.loads(outs["plant"][0].strip().splitlines()[-1])
+    rate = float(report["samples_per_s"])
+    return rate, clocks.per_sample(*report["loop_ns"], lambda a, b: rate * (b - a) * 1e-9)
 
 
-def over_zenoh(duration: float, folder: Path) -> tuple[dict, np.ndarray, float]:
-    """(summary, per-sample wall [s] from the log, wall of the whole command [s])."""
+def over_zenoh(duration: float, folder: Path) -> tuple[dict, np.ndarray, float, dict]:
+    """(summary, per-sample wall [s] from the log, wall of the whole command [s], CPU per sample
+    by thread: :meth:`ThreadClocks.per_sample`)."""
     log = folder / f"bench-{time.time_ns()}.mcap"
     start = time.perf_counter()
-    proc = subprocess.run(
+    proc = subprocess.Popen(
         [sys.executable, "-m", "cosim.cli", "run", "--duration", repr(duration), "--log", str(log), "--json"],
-        capture_output=True, text=True, check=False,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
+    clocks = ThreadClocks(lambda: _children(proc.pid), 3)
+    out, err = proc.communicate(timeout=600)
+    clocks.stop()
     total = time.perf_counter() - start
     if proc.returncode != 0:
-        raise SystemExit(f"cosim run failed: {proc.stderr}")
-    summary = json.loads(proc.stdout)
-    wall = sorted(
-        (m.k, m.wall_time_ns) for _, channel, _, m in iter_decoded(log)
+        raise SystemExit(f"cosim run failed: {err}")
+    summary = json.loads(out)
+    wall = np.array(sorted(
+        m.wall_time_ns for _, channel, _, m in iter_decoded(log)
         if channel.topic.endswith("/" + messages.TOPICS["PlantState"])
-    )
-    per = np.diff(np.array([w for _, w in wall], dtype=float)) * 1e-9
+    ))
+    per = np.diff(wall.astype(float)) * 1e-9
     log.unlink()
-    return summary, per, total
+    cpu = clocks.per_sample(int(wall[0]), int(wall[-1]),
+                            lambda a, b: float(np.searchsorted(wall, b) - np.searchsorted(wall, a)))
+    return summary, per, total, cpu
 
 
 _START = """
@@ -320,15 +431,16 @@ def main() -> None:
     if args.in_process_only:
         report_in_process(args.duration, max(args.repeat, 3))
         return
-    rows = []
+    rows, cpus = [], []
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.repeat):
             rate_ip = in_process(args.duration)
-            rate_raw = zenoh_floor(args.duration, raw=True)
-            rate_floor = zenoh_floor(args.duration)
-            summary, per, total = over_zenoh(args.duration, Path(tmp))
+            rate_raw, cpu_raw = zenoh_floor(args.duration, raw=True)
+            rate_floor, cpu_floor = zenoh_floor(args.duration)
+            summary, per, total, cpu_run = over_zenoh(args.duration, Path(tmp))
             rows.append((rate_ip, rate_raw, rate_floor, summary, per, total))
+            cpus.append({"raw zenoh floor": cpu_raw, "NodeSession floor": cpu_floor, "cosim run": cpu_run})
         starts = {fork: [] for fork in (True, False)}
         for _ in range(args.start_ups):  # alternating, so both see the same load
             for fork in (True, False):
@@ -361,6 +473,20 @@ def main() -> None:
     for i, (_, _, _, summary, per, total) in enumerate(rows):
         startup = summary["total_s"] - summary["wall_s"]
         print(f"| {i} | {np.median(per) * 1e6:.1f} | {np.percentile(per, 99) * 1e6:.1f} | {total:.2f} | {startup:.2f} |")
+    print()
+    print("Where each layer's time goes: CPU time per sample by node and thread, over the middle "
+          f"{1 - 2 * WINDOW_MARGIN:.0%} of each loop, from /proc schedstat (a main thread's time includes its "
+          "waits, which spin with sched_yield; zenoh's runtime threads by runtime; the recorder alone on the other CPU):")
+    print()
+    kinds = ("main", "zenoh rx", "zenoh net", "zenoh acc", "zenoh tx", "zenoh app", "other")
+    print("| run | layer | node | " + " | ".join(kinds) + " | node total [us] |")
+    print("|---|---|---|" + "---|" * (len(kinds) + 1))
+    for i, layers in enumerate(cpus):
+        for layer, cpu in layers.items():
+            for node in ("plant", "controller", "recorder"):
+                values = [cpu.get((node, kind), 0.0) for kind in kinds]
+                if any(values):
+                    print(f"| {i} | {layer} | {node} | " + " | ".join(f"{v:.1f}" for v in values) + f" | {sum(values):.1f} |")
     print()
     print(f"start-up of the default scenario (`cosim run`, 0.2 s simulated), {args.start_ups} alternating pairs, medians:")
     print()
