@@ -34,7 +34,9 @@ from plants.uncertainty import Measurement, UncertainPlant, Uncertainty
 
 def loop_times(problem, spec: EKFSpec, outputs, plant_spec: PlantSpec, x0, samples: int, std: float):
     """(EKF step times, solve times) [s] per sample of an in-process closed loop with noise and the EKF."""
-    controller = make_controller(problem, SolverOptions())
+    # No work budget: the EKF is set against the solve it takes, not one cut at 0.5 Ts (at nx = 16
+    # the default budget is spent on the hardest samples, the plan is held and the loop diverges).
+    controller = make_controller(problem, SolverOptions(time_budget=0.0))
     ekf = ExtendedKalmanFilter(problem, spec, outputs, SolverOptions().substeps)
     ny = len(outputs)
     measurement = Measurement(outputs=tuple(f"y{i}" for i in range(ny)), functions=tuple(outputs))

@@ -157,11 +157,13 @@ def chain_x0(nx: int) -> np.ndarray:
 
 
 def scaling_row(nx: int, steps: int, duration: float) -> ScalingRow:
-    """Build (timed) and run our solver on the chain for ``duration`` [s]."""
+    """Build (timed) and run our solver on the chain for ``duration`` [s], without a work budget:
+    the scaling of the solve itself (at the default 0.5 Ts the budget is spent from nx = 16 on,
+    the plan is held and the chain diverges)."""
     from controller.derivation import derive
     from controller.pmp import PMPController
 
-    problem, options = chain_problem(nx, steps), SolverOptions()
+    problem, options = chain_problem(nx, steps), SolverOptions(time_budget=0.0)
     start = time.perf_counter()
     derive(problem, options)
     derived = time.perf_counter()
