@@ -1,6 +1,7 @@
 """The PMP-NMPC controller (Algorithm 1) on the compiled multiple-shooting solver."""
 from __future__ import annotations
 
+import logging
 from time import perf_counter_ns
 
 import numpy as np
@@ -12,6 +13,11 @@ from controller.derivation import PMPEquations, derive
 from controller.options import SolverOptions
 from controller.problem import OptimalControlProblem
 from controller.result import ControlResult
+
+#: Samples in a row on the plan held because the budget ran out, after which the controller says
+#: so (once until its next reset): a budget too small for the problem, not one hard sample.
+HELD_IN_A_ROW = 20
+_log = logging.getLogger(__name__)
 
 
 class PMPController:
@@ -52,6 +58,7 @@ class PMPController:
         buffer[o["B_HOM_STEPS"]] = self.options.homotopy_steps
         buffer[o["B_NEAR"]] = self.options.candidate_margin
         buffer[o["B_RESET"]] = 1.0
+        self._held, self._warned, self._warm_up_work = 0, False, 0.0
         self._o = o
         self._scalars = self._solver.buffer[:len(SCALARS)]
         report = self._solver.view("B_CAND_REPORT", len(CANDIDATES) * len(REPORT_FIELDS))
@@ -69,6 +76,7 @@ class PMPController:
         """Forget the warm starts; the next sample starts cold."""
         self._solver.buffer[self._o["B_RESET"]] = 1.0
         self.last = None
+        self._held, self._warned = 0, False
 
     def step(self, t: float, x: np.ndarray) -> ControlResult:
         """Control to hold over ``[t, t + Ts)`` for the state ``x`` (nx,) measured at ``t`` [s].
@@ -107,8 +115,26 @@ class PMPController:
             work=b[o["B_WORK"]],
         )
         result.solve_time_ns = perf_counter_ns() - start  # the clock stops once the result exists
+        if self.last is None:
+            self._warm_up_work = result.work  # the warm-up has no budget: what a cold sample needs
+        if candidate == HOLD and status == "time_budget":
+            self._held += 1
+            if self._held == HELD_IN_A_ROW and not self._warned:
+                self._warned = True
+                self._say_budget_too_small()
+        else:
+            self._held = 0
         self.last = result
         return result
+
+    def _say_budget_too_small(self) -> None:
+        units = self._solver.buffer[self._o["B_WORK_BUDGET"]]
+        _log.warning(
+            "the solver's budget ran out on %d samples in a row and it held its previous plan each time: "
+            "%.3g ms a sample is %.3g work units at %g ns a unit, and this problem's warm-up took %.3g; "
+            "raise [solver] time_budget (0: no budget), or measure this machine's ns_per_work with "
+            "cosim bench budget", HELD_IN_A_ROW, 1e3 * self.time_budget, units, self.options.ns_per_work,
+            self._warm_up_work)
 
     def check_plan(self) -> float:
         """The last step's plan checked on the fine grid, off the critical path: its constraint margin.

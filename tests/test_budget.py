@@ -16,6 +16,7 @@ from controller.budget import time_budget, work_budget
 from controller.check import predicted_margin
 from controller.compiled import _theta_matters
 from controller.options import SolverOptions
+from controller.pmp import HELD_IN_A_ROW
 from cosim.scenario import load_scenario
 from plants.spec import open_plant
 
@@ -81,6 +82,28 @@ def test_a_budget_too_small_for_any_pass_holds_the_shifted_plan():
         assert result.fallback and result.status == "time_budget" and result.candidate == "hold"
         np.testing.assert_array_equal(result.u, previous.u_hat[1])
         previous = result
+
+
+def test_a_budget_held_sample_after_sample_is_said_once_with_what_to_change(caplog):
+    """20 samples in a row on the held plan: one warning naming the budget and the key to raise; a
+    run that holds its plan only now and then (the paper's at its default budget) says nothing."""
+    with caplog.at_level("WARNING", logger="controller.pmp"):
+        _, rows = run("paper", (40.0, 40.0), 0.05, time_budget=1e-9)
+    held = [r for r, _, _ in rows if r.candidate == "hold" and r.status == "time_budget"]
+    assert len(held) == len(rows) - 1 >= 2 * HELD_IN_A_ROW  # every sample but the warm-up
+    said = [record.getMessage() for record in caplog.records if record.name == "controller.pmp"]
+    assert len(said) == 1, said
+    assert f"ran out on {HELD_IN_A_ROW} samples in a row" in said[0] and "[solver] time_budget" in said[0]
+    assert f"warm-up took {rows[0][0].work:.3g}" in said[0]
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="controller.pmp"):
+        _, rows = run("paper", (40.0, 40.0), 0.05)
+    longest, streak = 0, 0
+    for result, _, _ in rows:
+        streak = streak + 1 if result.candidate == "hold" and result.status == "time_budget" else 0
+        longest = max(longest, streak)
+    assert 0 < longest < HELD_IN_A_ROW  # it holds, but never that long
+    assert not [record for record in caplog.records if record.name == "controller.pmp"]
 
 
 def test_partial_roots_are_applied_only_with_a_plan_that_keeps_out_on_the_fine_grid():

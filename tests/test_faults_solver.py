@@ -154,3 +154,15 @@ def test_non_converging_solver_falls_back_and_the_run_goes_on(tmp_path):
     ref = _reference(scenario, 0.3)
     assert list(run.status[:300]) == list(ref.status)
     assert np.array_equal(run.u[:300], ref.u) and np.array_equal(run.x, ref.x)
+
+
+def test_a_budget_too_small_for_the_problem_is_said_on_stderr_and_the_run_goes_on(tmp_path):
+    # A budget too small for any pass: every sample but the warm-up holds the shifted plan, and
+    # the controller node says once, on cosim run's stderr, which key to raise.
+    scenario = _paper_with(tmp_path, solver="time_budget = 1e-9")
+    code, summary, err = _cosim_run(scenario, tmp_path / "run.mcap", 0.05)
+    assert code == 0 and summary["ok"], err
+    said = [line for line in err.splitlines() if "budget ran out" in line]
+    assert len(said) == 1 and "cosim controller:" in said[0] and "[solver] time_budget" in said[0], err
+    run = read_log(tmp_path / "run.mcap")
+    assert summary["fallbacks"] == int(np.count_nonzero(run.fallback)) == 49

@@ -179,10 +179,11 @@ def _newer_state_queued(session, queued: deque) -> bool:
 def enter_process() -> None:
     """Make this process the controller node's (``cosim controller``, or forked by ``cosim run``):
     SIGTERM ends it as Ctrl-C does, and it says on stderr when the solver is compiled (a
-    problem's first run), as its peers wait meanwhile."""
+    problem's first run), as its peers wait meanwhile, and when its budget is too small for the
+    problem (:data:`controller.pmp.HELD_IN_A_ROW`)."""
     common.stop_on_sigterm()
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter(f"cosim {NAME}: %(message)s"))
-    log = logging.getLogger("controller.compiled")
+    log = logging.getLogger("controller")  # controller.compiled (the compile), controller.pmp (a budget too small)
     log.addHandler(handler)
     log.setLevel(logging.INFO)
