@@ -2,7 +2,8 @@
 
 1. Each controller runs the ``paper`` scenario's closed loop from its x0 = (40, 40) against the
    scenario's own plant (``plants.spec.open_plant``: dop853 at rtol = atol = 1e-10) for 2 pi s
-   (``--duration``): our PMP in fast and feasible mode and do-mpc as ``cosim bench`` builds it
+   (``--duration``): our PMP in fast and feasible mode (at the default work budget and without
+   it, :data:`METHODS`) and do-mpc as ``cosim bench`` builds it
    (``make_direct_controller("do-mpc", ...)``). do-mpc's time is ``make_step`` (what its user
    waits for) and, apart, the IPOPT call inside it (CasADi's ``t_wall_total``).
 2. do-mpc's own log of every sample (its default, which :class:`DoMPCController` clears before
@@ -15,6 +16,7 @@ Run: ``python benchmarks/dompc_peer.py > benchmarks/dompc_peer.txt``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 
@@ -35,10 +37,18 @@ from plants.spec import open_plant  # noqa: E402
 DISK_CENTRE, DISK_RADIUS = np.array([100.0, 51.5]), 5.0
 
 
-def run(method: str, scenario, duration: float) -> tuple[RunLog, float]:
-    """Build bench method ``method`` and run it closed loop; returns the run and the build time [s]."""
+#: Rows of the table: name -> (bench method, solver options replaced). The last row is feasible
+#: mode without the work budget (0.5 Ts by default): the Gaussian's feasible search needs up to
+#: ~1 ms a sample here, more than the budget, within which the state enters the disk.
+METHODS = {"pmp": ("pmp", {}), "pmp-feasible": ("pmp-feasible", {}),
+           "pmp-feas-nobud": ("pmp-feasible", {"time_budget": 0.0}), "do-mpc": ("do-mpc", {})}
+
+
+def run(method: str, scenario, duration: float, **options) -> tuple[RunLog, float]:
+    """Build bench method ``method`` (its solver options replaced by ``options``) and run it closed
+    loop; returns the run and the build time [s]."""
     start = time.perf_counter()
-    controller = make_method(method, scenario.problem, scenario.solver)
+    controller = make_method(method, scenario.problem, dataclasses.replace(scenario.solver, **options))
     built = time.perf_counter() - start
     with open_plant(scenario.plant, scenario.base_dir) as plant:
         return closed_loop(controller, plant, np.asarray(scenario.x0, dtype=float), duration, scenario.Ts), built
@@ -84,8 +94,8 @@ def main() -> None:
     scenario = load_scenario("paper")
     problem, options = scenario.problem, scenario.solver
     runs = {}
-    for name in ("pmp", "pmp-feasible", "do-mpc"):
-        runs[name] = run(name, scenario, args.duration)
+    for name, (method, replaced) in METHODS.items():
+        runs[name] = run(method, scenario, args.duration, **replaced)
         watch.sample()
     extra, same = log_study(problem, options, runs["do-mpc"][0])
     machine = watch.machine()
@@ -106,8 +116,9 @@ def main() -> None:
     print("  mean/median of the IPOPT call alone inside make_step (CasADi's t_wall_total); ratio, IPOPT rt: mean over")
     print("  the mean of pmp (fast mode) in this run; track: mean ||x - x_ref||; margin: min over samples of -C(x) =")
     print("  min d - 5 (negative: inside the disk); min d: min distance to the disk centre (100, 51.5); fallb:")
-    print("  samples on the shifted previous solution; !conv: samples not converged; build: construction [s]")
-    for ours in ("pmp", "pmp-feasible"):
+    print("  samples on the shifted previous solution; !conv: samples not converged; build: construction [s];")
+    print("  pmp-feas-nobud: feasible mode without the work budget (time_budget = 0; the default is 0.5 Ts)")
+    for ours in ("pmp", "pmp-feasible", "pmp-feas-nobud"):
         print(f"do-mpc over {ours}: make_step mean {means['do-mpc'] / means[ours]:.0f}x, median "
               f"{medians['do-mpc'] / medians[ours]:.0f}x; IPOPT alone mean {ipopt.mean() / means[ours]:.0f}x, "
               f"median {np.median(ipopt) / medians[ours]:.0f}x")
