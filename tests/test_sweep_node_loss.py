@@ -10,9 +10,10 @@ import textwrap  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 
+import psutil  # noqa: E402
 import pytest  # noqa: E402
 from ray.cluster_utils import Cluster  # noqa: E402
-from ray_tasks import executing_tasks  # noqa: E402
+from ray_tasks import computing, executing_tasks  # noqa: E402
 
 import cosim  # noqa: E402
 from cosim.sweep import run_sweep  # noqa: E402
@@ -25,8 +26,10 @@ FIRST_ROW_CAP_S, SWEEP_CAP_S = 300.0, 600.0
 
 #: A run takes the node down with it only if it is in flight when the node goes: a run can end
 #: in the moment between seeing it busy and removing the node; then the sweep is made again.
-#: Runs of 5 s (0.3 s of work each): with 1 s runs, a suite beside two CPU burners saw all
-#: three attempts' runs end before their node went.
+#: Runs of 20 s (about 1 s of work each; with 5 s runs, 0.3 s of work, a quiet machine saw all
+#: three attempts miss, and with 1 s runs a suite beside two CPU burners), and the node goes
+#: only while its worker computes (:func:`ray_tasks.computing`): a worker that has just ended
+#: its task still bears the task's title for a moment.
 ATTEMPTS = 3
 
 
@@ -43,7 +46,7 @@ def _sweep_losing_a_node(folder) -> tuple[list[dict], str]:
             [grid]
             "run.x0" = [[40, 40], [30, 45], [60, 50], [50, 60], [45, 35], [35, 55]]
             [execution]
-            duration = 5.0
+            duration = 20.0
             logs = "none"
         """))
         root = folder / "sweeps"
@@ -52,10 +55,17 @@ def _sweep_losing_a_node(folder) -> tuple[list[dict], str]:
         sweep.start()
         deadline = time.monotonic() + FIRST_ROW_CAP_S
         # A run has finished (its part is written), and the doomed node is in the middle of one.
-        while not (list(root.glob("*/parts/part-*.parquet")) and executing_tasks(doomed)):
+        while not (list(root.glob("*/parts/part-*.parquet")) and computing(workers := executing_tasks(doomed))):
             assert sweep.is_alive() and time.monotonic() < deadline
             time.sleep(0.01)
+        # The node goes as a machine does, its workers with it: a worker that outlived its raylet
+        # for a moment could still hand its result to the driver, and nothing would be lost.
         cluster.remove_node(doomed, allow_graceful=False)
+        for worker in workers:
+            try:
+                worker.kill()
+            except psutil.Error:
+                pass  # gone with its raylet already
         sweep.join(timeout=SWEEP_CAP_S)
         (result,) = results
         return result.rows, doomed.node_id
@@ -63,15 +73,19 @@ def _sweep_losing_a_node(folder) -> tuple[list[dict], str]:
         cluster.shutdown()
 
 
-def test_a_run_on_a_lost_node_is_retried_elsewhere_and_its_row_counts_two_attempts(tmp_path, capfd):
+def test_a_run_on_a_lost_node_is_retried_elsewhere_and_its_row_counts_two_attempts(tmp_path, capsys):
     for attempt in range(ATTEMPTS):
         folder = tmp_path / f"attempt-{attempt}"
         folder.mkdir()
         rows, doomed = _sweep_losing_a_node(folder)
-        # Ray's own report of the lost node (its raylet log) goes to the sweep folder, not the terminal
+        # Ray's own report of the lost node (its raylet log, which Ray's listener prints through
+        # sys.stdout) goes to the sweep folder, not the terminal. Python's streams, not the file
+        # descriptors: the test's own cluster lives in this process, and its gRPC channels write
+        # to fd 2 when a node goes (once a line naming the raylet), which a sweep joining a
+        # cluster from a terminal does not host.
         (sweep,) = (folder / "sweeps").iterdir()
         assert (sweep / "ray.log").is_file()
-        out, err = capfd.readouterr()
+        out, err = capsys.readouterr()
         assert "raylet" not in out.lower() and "raylet" not in err.lower(), (out + err)[-3000:]
         assert [row["status"] for row in rows] == ["ok"] * 6, [(row["run_id"], row["message"]) for row in rows]
         retried = [row for row in rows if row["attempts"] > 1]
@@ -79,5 +93,5 @@ def test_a_run_on_a_lost_node_is_retried_elsewhere_and_its_row_counts_two_attemp
             break
     assert retried and all(row["node_id"] != doomed for row in retried)
     for row in retried:
-        single = cosim.simulate(cosim.load_scenario("paper", {"run.duration": 5.0, "run.x0": row["run.x0"]}))
+        single = cosim.simulate(cosim.load_scenario("paper", {"run.duration": 20.0, "run.x0": row["run.x0"]}))
         assert (row["samples"], row["tracking_error"]) == (single.metrics.samples, single.metrics.tracking_error)
