@@ -80,9 +80,9 @@ def test_a_run_on_a_lost_node_is_retried_elsewhere_and_its_row_counts_two_attemp
         rows, doomed = _sweep_losing_a_node(folder)
         # Ray's own report of the lost node (its raylet log, which Ray's listener prints through
         # sys.stdout) goes to the sweep folder, not the terminal. Python's streams, not the file
-        # descriptors: the test's own cluster lives in this process, and its gRPC channels write
-        # to fd 2 when a node goes (once a line naming the raylet), which a sweep joining a
-        # cluster from a terminal does not host.
+        # descriptors: the test's own cluster lives in this process and writes to fd 2 as a node
+        # goes (gRPC's "Got goaway" lines; once, in a full suite, a line naming the raylet), which
+        # a sweep joining a cluster from a terminal does not host.
         (sweep,) = (folder / "sweeps").iterdir()
         assert (sweep / "ray.log").is_file()
         out, err = capsys.readouterr()
