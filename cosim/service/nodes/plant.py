@@ -49,8 +49,6 @@ class _Plant(common.NodeLoop):
     def __init__(self, config: NodeConfig, plant) -> None:
         super().__init__(config)
         self.plant = plant
-        # a system plant's component outputs beside the state, sent with it (known once, not per sample)
-        self.signalled = len(getattr(plant, "signals", ())) > 0
         self.nu = len(config.scenario.input_names)
         self.rejected = 0
         self.late = 0
@@ -89,11 +87,12 @@ class _Plant(common.NodeLoop):
             late=self.late, deadline_misses=self.misses, wall_s=wall_s,
         )
 
-    def publish_state(self, k: int, x: np.ndarray, held: np.ndarray | None, miss: bool, plant=None) -> None:
-        # With [plant] noise, disturbances or measurement the controller gets y, the log both.
-        y = getattr(plant, "measurement", None)
+    def publish_state(self, k: int, x: np.ndarray, held: np.ndarray | None, miss: bool, local: PlantComponent) -> None:
+        # With [plant] noise, disturbances or measurement the controller gets y, the log both; a
+        # system plant's component outputs beside the state go with it.
+        y = getattr(local.plant, "measurement", None)
         message = messages.plant_state(self.config.run_id, k, self.config.scenario.Ts, x, held_control=held,
-                                       deadline_miss=miss, y=y, signals=plant.signals if self.signalled else None)
+                                       deadline_miss=miss, y=y, signals=local.signals if local.signalled else None)
         self.state_pub.put(message.SerializeToString())
 
     def publish_end(self, samples: int, ok: bool, code: str, reason: str) -> None:
@@ -191,8 +190,9 @@ class _RemoteController:
 
     name = "controller"
 
-    def __init__(self, loop: _Plant, plant, nx: int, clock: WallClock | None) -> None:
-        self.loop, self.plant, self.clock = loop, plant, clock
+    def __init__(self, loop: _Plant, local: PlantComponent, clock: WallClock | None) -> None:
+        self.loop, self.local, self.clock = loop, local, clock
+        nx = local.outputs["x"]
         self.inputs, self.outputs = {"x": nx}, {"u": loop.nu}
         self.x = np.zeros(nx)
         self.u = np.zeros(loop.nu)  # held when a real-time control misses its tick
@@ -211,7 +211,7 @@ class _RemoteController:
     def publish(self, k: int) -> None:
         """Publish sample k's state, with the control applied before it and whether it missed its tick."""
         common.check_stop()
-        self.loop.publish_state(k, self.x, self.last, self.miss, self.plant)
+        self.loop.publish_state(k, self.x, self.last, self.miss, self.local)
 
     def do_step(self, t_ns: int, dt_ns: int) -> None:
         loop, clock = self.loop, self.clock
@@ -239,7 +239,7 @@ def _run(loop: _Plant, plant, algorithm) -> None:
     samples 0 .. K-1 controlled, then the final state K published (logged, not controlled)."""
     scenario = loop.config.scenario
     local = PlantComponent(plant, scenario.x0, scenario.Ts, loop.nu)
-    remote = _RemoteController(loop, plant, local.outputs["x"], getattr(algorithm, "clock", None))
+    remote = _RemoteController(loop, local, getattr(algorithm, "clock", None))
     execution = Execution([remote, local], [Connection(("plant", "x"), ("controller", "x")),
                                             Connection(("controller", "u"), ("plant", "u"))], algorithm)
     execution.initialize()
