@@ -70,7 +70,7 @@ def read_fmu(path: str | Path, interface: str) -> ModelDescription:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises bare Exceptions for malformed descriptions
         raise FMUError(f"{path}: modelDescription.xml cannot be read: {exc}") from exc
-    kinds = [k for k, present in (("cs", md.coSimulation), ("me", md.modelExchange)) if present is not None]
+    kinds = _interfaces(md)
     if interface not in kinds:
         offered = " and ".join({"cs": "Co-Simulation", "me": "Model Exchange"}[k] for k in kinds) or "no interface"
         raise FMUError(
@@ -95,6 +95,11 @@ def offered_interfaces(path: str | Path) -> tuple[str, ...]:
         md = read_model_description(str(path), validate=False)
     except Exception:  # fmpy raises bare Exceptions for malformed descriptions
         return ()
+    return _interfaces(md)
+
+
+def _interfaces(md: ModelDescription) -> tuple[str, ...]:
+    """The interfaces (of :data:`INTERFACES`) a model description declares, Co-Simulation first."""
     return tuple(k for k, part in (("cs", md.coSimulation), ("me", md.modelExchange)) if part is not None)
 
 
