@@ -145,6 +145,20 @@ class PMPController:
         """
         return self._solver.check_plan()
 
+    def check_logged_plan(self, t: float, x: np.ndarray, lam: np.ndarray) -> float:
+        """:meth:`check_plan` of a plan another instance of this controller made, from its log.
+
+        Where the log is written (the recorder, a live viewer), off the controller's CPU: the
+        plan of sample time ``t`` [s] as its ``HorizonSolution`` holds it, nodes ``x`` and
+        ``lam`` (n+1, nx). The same inputs, so the same margin, bit for bit. It overwrites
+        this instance's own last plan.
+        """
+        self._solver.buffer[self._o["B_T"]] = t
+        nx = self.problem.nx
+        self._nodes[:, :nx] = x
+        self._nodes[:, nx:] = lam
+        return self._solver.check_plan()
+
     def candidate_report(self) -> dict[str, CandidateReport]:
         """What the last :meth:`step` did with each candidate start, by name."""
         return self._solver.candidate_report()

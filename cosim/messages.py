@@ -141,6 +141,9 @@ WIRE_SCHEMA: dict[str, list[tuple[str, str, bool]]] = {
         ("deadline_misses", "uint32", False),  # states in this batch flagged deadline_miss
         ("last_k", "int64", False),         # highest state k in this batch, -1 if none
         ("chunk_end", "bool", False),       # the last batch of its chunk (a chunk may take several)
+        # Its Control records without predicted_margin leave the fine-grid check of their plan to
+        # the batch's readers (cosim.service.plancheck), off the controller's CPU.
+        ("plans_unchecked", "bool", False),
     ],
     # Wire only. Every node -> all, repeated during the start barrier until each peer answers.
     "Hello": [
@@ -352,12 +355,13 @@ class Record(NamedTuple):
 
 def log_batch(run_id: str, node: str, seq: int, records: Sequence[Record], *, final: bool = False,
               chunk_end: bool = True, solve_time_ns: Iterable[int] = (), fallbacks: int = 0,
-              deadline_misses: int = 0, last_k: int = -1) -> bytes:
+              deadline_misses: int = 0, last_k: int = -1, plans_unchecked: bool = False) -> bytes:
     """A serialized LogBatch of ``records`` (in log order), batch ``seq`` of ``node``."""
     return LogBatch(
         run_id=run_id, node=node, seq=seq, final=final, types=[r.message_type for r in records],
         t_ns=[r.t_ns for r in records], records=[r.payload for r in records], solve_time_ns=list(solve_time_ns),
         fallbacks=fallbacks, deadline_misses=deadline_misses, last_k=last_k, chunk_end=chunk_end,
+        plans_unchecked=plans_unchecked,
     ).SerializeToString()
 
 

@@ -23,6 +23,7 @@ from mcap.writer import CompressionType, Writer
 
 from cosim import messages
 from cosim.errors import MessageError
+from cosim.inprocess import simulate
 from cosim.log.reader import read_log
 from cosim.scenario import load_scenario
 from cosim.service.cpus import node_cpus
@@ -188,12 +189,14 @@ def test_the_recorder_logs_a_stream_that_ends_after_the_plant_ended(tmp_path, lo
     assert run.end is not None and run.end.ok and run.end.samples == K
 
 
-@pytest.mark.parametrize("background", [False, True])
-def test_a_batch_stays_within_one_zenoh_message_and_a_chunk(loop, background):
+@pytest.mark.parametrize("background, due", [(False, True), (True, True), (False, False)])
+def test_a_batch_stays_within_one_zenoh_message_and_a_chunk(loop, background, due):
     """Long horizons make large samples: the batcher splits a chunk rather than exceed what the
     low-latency transport carries in one message (a larger one would close the link). Published
     from a thread of its own (real time), the batches come in the same order, the last one
-    sent before the final flush returns."""
+    sent before the final flush returns. Split before a sample (``due``) or while it is kept
+    (not: no sample told it was coming), a sample's Control and plan share a batch (its
+    readers check the plan: :mod:`cosim.service.plancheck`)."""
     run_id, port = "t" + secrets.token_hex(4), free_port()
     scenario = loop[0]
     sender = NodeSession(run_id, "controller", scenario.transport, [f"tcp/127.0.0.1:{port}"], [], peers=("recorder",))
@@ -208,7 +211,8 @@ def test_a_batch_stays_within_one_zenoh_message_and_a_chunk(loop, background):
         for k in range(250):
             batcher.state(k * Ts_NS, b"s" * 60, k, False)
             batcher.control(k * Ts_NS, b"c" * 130, big, 1, False)
-            batcher.send_if_due((k + 1) * Ts_NS)
+            if due:
+                batcher.send_if_due((k + 1) * Ts_NS)
         batcher.flush(final=True)
         sent = []
         while not (sent and messages.decode_batch(sent[-1])[0].final):
@@ -217,6 +221,9 @@ def test_a_batch_stays_within_one_zenoh_message_and_a_chunk(loop, background):
             sent.append(received.payload)
     batches = [messages.decode_batch(p)[0] for p in sent]
     assert max(len(p) for p in sent) <= MAX_BATCH_BYTES + 1024 and len(batches) > 3 * 2
+    for b in batches:
+        kinds = "".join(t[0] for t in b.types)  # PlantState, Control, HorizonSolution: P, C, H
+        assert kinds.replace("CH", "") == kinds.replace("CH", "").replace("C", "").replace("H", ""), kinds
     assert [b.seq for b in batches] == list(range(len(batches)))
     # Every record once, in order; a batch holds records of one batch of simulated time, a chunk's last says chunk_end.
     times = [t for b in batches for t in b.t_ns]
@@ -245,6 +252,22 @@ def test_chunks_of_a_run_hold_one_chunk_of_simulated_time_each_and_never_overlap
     assert all(a[1] <= b[0] for a, b in itertools.pairwise(spans)), spans  # no overlap
     run = read_log(log)
     np.testing.assert_array_equal(run.x, result.x)  # bit for bit, the final state included
+
+
+def test_the_recorder_logs_the_margins_the_controller_checks_in_process(tmp_path):
+    """The controller node leaves its plans' fine-grid check to the recorder
+    (:mod:`cosim.service.plancheck`): the log's predicted margins are those of the in-process
+    loop, where the controller checks each plan itself, bit for bit."""
+    scenario = load_scenario("paper_keepout").with_overrides({"run.duration": 0.3})
+    log = tmp_path / "keepout.mcap"
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", "paper_keepout", "--duration", "0.3",
+                           "--log", str(log), "--json"], capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr
+    run, expected, unchecked = read_log(log), simulate(scenario), in_process(scenario)
+    assert np.isfinite(expected.predicted_margin).all() and expected.predicted_margin.size == 300
+    assert not np.array_equal(unchecked.predicted_margin, expected.predicted_margin)  # the check counts
+    np.testing.assert_array_equal(run.predicted_margin, expected.predicted_margin)
+    np.testing.assert_array_equal(run.x, expected.x)
 
 
 def test_node_processes_import_neither_rerun_nor_matplotlib(tmp_path):

@@ -99,16 +99,20 @@ class LogBatcher:
     background : bool
         Publish from a thread of its own (real time); :meth:`flush` with ``final`` waits
         until every batch is out.
+    plans_unchecked : bool
+        Say in every batch that its Control records without a margin leave their plan's check
+        to the batch's readers (:mod:`cosim.service.plancheck`).
     """
 
     def __init__(self, publisher: Publisher | None, run_id: str, node: str, chunk_ns: int, *,
-                 background: bool = False) -> None:
+                 background: bool = False, plans_unchecked: bool = False) -> None:
         if chunk_ns <= 0:
             raise ValueError(f"chunk_ns must be positive, got {chunk_ns}")
         self._publisher = publisher
         self._sender = _Sender(publisher) if background and publisher is not None else None
         self._run_id, self._node, self._chunk_ns = run_id, node, int(chunk_ns)
         self._batch_ns = min(BATCH_NS, self._chunk_ns)
+        self._plans_unchecked = plans_unchecked
         self.seq = 0
         self._final_sent = False
         self._reset()
@@ -125,22 +129,26 @@ class LogBatcher:
         self._chunk: int | None = None  # and their chunk
         self._opened = 0.0  # time.monotonic() of the batch's first record
 
-    def _add(self, message_type: str, t_ns: int, payload: bytes) -> None:
+    def _add(self, *records: Record) -> None:
+        """Keep one sample's records (of one time), all in one batch: a Control's reader finds
+        its HorizonSolution beside it (:mod:`cosim.service.plancheck`)."""
+        t_ns = records[0].t_ns
+        size = sum(len(r.payload) for r in records) + 16 * len(records)  # with each record's type, time, framing
         if self._batch is not None and t_ns // self._batch_ns > self._batch:
             self._publish(final=False, chunk_end=t_ns // self._chunk_ns > self._chunk)
-        elif self._bytes + len(payload) > MAX_BATCH_BYTES:  # samples larger than send_if_due expects
+        elif self._records and self._bytes + size > MAX_BATCH_BYTES:  # samples larger than send_if_due expects
             self._publish(final=False, chunk_end=False)
         if not self._records:
             self._opened = time.monotonic()
             self._batch, self._chunk = t_ns // self._batch_ns, t_ns // self._chunk_ns
-        self._records.append(Record(message_type, t_ns, payload))
-        self._bytes += len(payload) + 16  # the record's type, time and framing
+        self._records.extend(records)
+        self._bytes += size
 
     def state(self, t_ns: int, payload: bytes, k: int, deadline_miss: bool) -> None:
         """Keep a PlantState record (the bytes as received)."""
         if self._publisher is None:
             return
-        self._add("PlantState", t_ns, payload)
+        self._add(Record("PlantState", t_ns, payload))
         self._last_k = max(self._last_k, k)
         self._misses += bool(deadline_miss)
 
@@ -149,10 +157,11 @@ class LogBatcher:
         """Keep the Control, Estimate (when the controller estimates) and HorizonSolution records of one sample."""
         if self._publisher is None:
             return
-        self._add("Control", t_ns, control)
-        if estimate is not None:
-            self._add("Estimate", t_ns, estimate)
-        self._add("HorizonSolution", t_ns, horizon)
+        if estimate is None:
+            self._add(Record("Control", t_ns, control), Record("HorizonSolution", t_ns, horizon))
+        else:
+            self._add(Record("Control", t_ns, control), Record("Estimate", t_ns, estimate),
+                      Record("HorizonSolution", t_ns, horizon))
         self._solve_ns.append(solve_time_ns)
         self._fallbacks += bool(fallback)
 
@@ -185,7 +194,7 @@ class LogBatcher:
         payload = messages.log_batch(
             self._run_id, self._node, self.seq, self._records, final=final, chunk_end=chunk_end,
             solve_time_ns=self._solve_ns, fallbacks=self._fallbacks, deadline_misses=self._misses,
-            last_k=self._last_k,
+            last_k=self._last_k, plans_unchecked=self._plans_unchecked,
         )
         (self._publisher if self._sender is None else self._sender).put(payload)
         self.seq += 1

@@ -11,7 +11,9 @@ description (the scenario, whose constraint disks it draws). It runs off the run
 Each loop drains what zenoh received (decoded by :mod:`cosim.messages` in :func:`take`),
 and every :data:`FLUSH_S` of wall time releases the samples whose messages are all in and
 sends them as one batch of columns (:class:`cosim.view.series.RunSeries`, the code
-``cosim replay`` uses). When Rerun cannot keep up - a batch takes more than half the
+``cosim replay`` uses). The controller leaves its plans' fine-grid check to its log's
+readers (:mod:`cosim.service.plancheck`): once the run's description is in, the viewer builds
+the same controller and gives each released Control its margin, as the recorder does. When Rerun cannot keep up - a batch takes more than half the
 interval, even at the longest interval - the viewer shows only every 2nd, 4th, ... sample
 and says so in the viewer; it never makes the
 run wait (it holds the messages, not the publishers).
@@ -21,17 +23,22 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import rerun as rr
 
+from controller.errors import ControllerError
 from cosim import messages
-from cosim.errors import MessageError, TransportError
+from cosim.errors import CosimError, MessageError, TransportError
 from cosim.log.reader import RunLog, from_messages
-from cosim.log.writer import RUN_RECORD
+from cosim.log.writer import RUN_RECORD, SCENARIO_RECORD
 from cosim.scenario import TransportConfig
+from cosim.scenario.load import scenario_from_mapping
+from cosim.service.plancheck import PlanChecker
 from cosim.service.transport import NodeSession, Received, refusals
 from cosim.view.blueprint import VIEWER_NOTES, blueprint
 from cosim.view.components import component_states
@@ -309,6 +316,7 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
     pending = _Pending()
     stream = _Stream(rec, run_id, result, thin=sinks.watched)
     metadata: dict[str, dict[str, str]] | None = None
+    checker: PlanChecker | None = None
     transport = transport or TransportConfig()
     with NodeSession(run_id, NAME, transport, listen, connect, peers=(), subscribe=SUBSCRIBE) as session:
         request = session.ask_info(1.0)
@@ -340,6 +348,7 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
                 if answer is not None:
                     metadata = _records(answer)
                     _describe(rec, run_id, metadata)
+                    checker = _plan_checker(metadata, say)
                 elif request.expired and time.monotonic() >= next_ask:
                     request = session.ask_info(1.0)
                     next_ask = time.monotonic() + ASK_EVERY_S
@@ -378,7 +387,7 @@ def follow(run_id: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...
                     take(pending, received, run_id)
                 if done == "nodes_gone" and pending.end is not None:
                     done = "run_ended"  # its end-of-run was still queued when the nodes left
-                batch = from_messages(pending.release(final), run_id, metadata or {})
+                batch = from_messages(_checked(pending.release(final), checker), run_id, metadata or {})
                 if from_start and result.first_k < 0 and batch.samples and batch.k[0] != 0:
                     say(f"viewer: the run was already at sample {batch.k[0]} when the viewer joined; start the "
                         "nodes with --wait-for-viewer to see it from sample 0")
@@ -428,6 +437,28 @@ def _records(answer: bytes) -> dict[str, dict[str, str]] | None:
         return None
     ok = isinstance(records, dict) and all(isinstance(v, dict) for v in records.values())
     return records if ok else None
+
+
+def _plan_checker(metadata: dict[str, dict[str, str]] | None, say: Callable[[str], None]) -> PlanChecker | None:
+    """The checker of the run's plans, from its resolved scenario; None, said once, if this host
+    cannot build its controller (the margins are then not shown)."""
+    try:
+        resolved = json.loads((metadata or {}).get(SCENARIO_RECORD, {}).get("resolved", ""))
+        scenario = scenario_from_mapping(resolved, base_dir=Path.cwd(), name=str(resolved.get("name", "live")))
+        return PlanChecker.of(scenario)
+    except (json.JSONDecodeError, AttributeError, CosimError, ControllerError, OSError) as exc:
+        say(f"viewer: the plans' predicted margins are not shown: the run's controller cannot be built here ({exc})")
+        return None
+
+
+def _checked(rows: dict[str, dict[int, Any]], checker: PlanChecker | None) -> dict[str, dict[int, Any]]:
+    """``rows`` (messages by type and k), each Control without a margin given its plan's."""
+    if checker is not None:
+        horizons = rows.get("HorizonSolution", {})
+        for k, control in rows.get("Control", {}).items():
+            if not len(control.predicted_margin) and k in horizons:
+                checker.give_margin(control, horizons[k])
+    return rows
 
 
 def _describe(rec: rr.RecordingStream, run_id: str, metadata: dict[str, dict[str, str]] | None) -> None:

@@ -5,7 +5,9 @@ announces itself, so the start barrier also waits for the compile. The plant get
 what its next step needs (``k``, ``u``: :func:`cosim.messages.command`); the state as
 received, the full control with its solver counters and the horizon solution go to the
 recorder in one :class:`cosim.messages.LogBatch` per log chunk (:mod:`cosim.service.logbatch`),
-built after the command is sent.
+built after the command is sent. The fine-grid check of each plan (``predicted_margin``) is
+left to the log's readers, off this CPU (:mod:`cosim.service.plancheck`); a run without a
+recorder logs nothing, so it checks nothing.
 
 The logged solve time (``Control.solve_time_ns``) is the node's clock: from the moment it
 took the state off its channel to the command's bytes, the state's decoding, the log's
@@ -20,6 +22,7 @@ that fell behind once catches up at the next solve instead of staying behind.
 from __future__ import annotations
 
 import logging
+import math
 import sys
 import time
 from collections import deque
@@ -30,6 +33,7 @@ from cosim import messages
 from cosim.errors import MessageError, WaitTimeout
 from cosim.service.logbatch import LogBatcher
 from cosim.service.nodes import common
+from cosim.service.plancheck import leaves_check_to_log
 from cosim.service.nodes.common import NodeConfig, NodeResult
 
 NAME = "controller"
@@ -80,12 +84,15 @@ class _Controller(common.NodeLoop):
         scenario = self.config.scenario
         self.control_pub = session.publisher("Control")
         recording = "recorder" in self.config.peers
+        self.leaves_check = recording and leaves_check_to_log(scenario)
         self.batcher = LogBatcher(session.publisher("LogBatch") if recording else None, self.config.run_id, NAME,
-                                  common.chunk_ns(scenario), background=scenario.mode == "realtime")
+                                  common.chunk_ns(scenario), background=scenario.mode == "realtime",
+                                  plans_unchecked=self.leaves_check)
         self.end_pub = session.publisher("EndOfRun", required=False)
 
     def loop(self, session, realtime_class: bool) -> common.Ending:
-        config, controller, component, check_plan = self.config, self.controller, self.component, self.check_plan
+        config, component = self.config, self.component
+        recording = "recorder" in config.peers
         component.initialize(0)
         control_pub, batcher = self.control_pub, self.batcher
         scenario = config.scenario
@@ -144,18 +151,27 @@ class _Controller(common.NodeLoop):
                 step_ns = time.perf_counter_ns() - received.received_ns
                 control_pub.put(command)
                 sent += 1
-                check_plan(controller, result)  # off the critical path: the control is out
-                estimated = None if estimate is None else messages.estimate(run_id, k, Ts, estimate).SerializeToString()
-                batcher.control(state.t_ns,
-                                messages.control(run_id, k, Ts, result, solve_time_ns=step_ns).SerializeToString(),
-                                messages.horizon_bytes(run_id, k, Ts, result), step_ns, result.fallback,
-                                estimate=estimated)
-                batcher.send_if_due(messages.sample_time_ns(k + 1, Ts))
+                if recording:  # else nothing is logged: no margin to check, no record to keep
+                    self._log(state.t_ns, k, result, estimate, step_ns)
                 if realtime:
                     common.collect_if_due()
         finally:
             self.sent, self.rejected, self.skipped = sent, rejected, skipped
         return common.Ending(code, reason, origin)
+
+    def _log(self, t_ns: int, k: int, result, estimate, step_ns: int) -> None:
+        """Keep sample ``k``'s control, estimate and horizon for the recorder, its plan checked
+        finely here or left to the recorder (:mod:`cosim.service.plancheck`)."""
+        run_id, Ts = self.config.run_id, self.config.scenario.Ts
+        if not self.leaves_check:
+            self.check_plan(self.controller, result)  # off the critical path: the control is out
+        else:  # the recorder checks it, as check_plan would (the solve's own fine margin may be an earlier iterate's)
+            result.predicted_margin = math.nan
+        estimated = None if estimate is None else messages.estimate(run_id, k, Ts, estimate).SerializeToString()
+        self.batcher.control(t_ns, messages.control(run_id, k, Ts, result, solve_time_ns=step_ns).SerializeToString(),
+                             messages.horizon_bytes(run_id, k, Ts, result), step_ns, result.fallback,
+                             estimate=estimated)
+        self.batcher.send_if_due(messages.sample_time_ns(k + 1, Ts))
 
     def end(self, session, ending: common.Ending) -> common.Ending:
         self.batcher.flush(final=True)  # the end of this node's log stream, before any end-of-run

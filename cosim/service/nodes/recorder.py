@@ -10,6 +10,11 @@ end-of-run, or a node that vanished) it logs until every other node's stream is 
 final batch or end-of-run, or its liveliness gone) and then drains what is pending, so no
 record sent before the end is lost; the end-of-run messages are written last. Optional
 progress reports feed ``cosim run``'s progress bar.
+
+The controller leaves the fine-grid check of its plans to the recorder (``plans_unchecked``
+batches, :mod:`cosim.service.plancheck`): the recorder builds the same controller before the
+start barrier and gives each such Control its margin before writing it, so the log holds the
+bytes the controller would have sent.
 """
 from __future__ import annotations
 
@@ -25,6 +30,7 @@ from cosim.errors import CosimError, MessageError, PeerLostError, TransportError
 from cosim.log.writer import LogWriter, run_metadata
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeConfig, NodeResult
+from cosim.service.plancheck import PlanChecker
 
 NAME = "recorder"
 #: The recorder is off the critical path: it sleeps this long when nothing is pending [s],
@@ -96,6 +102,7 @@ def run(config: NodeConfig, progress: Callable[[dict[str, float]], None] | None 
         ``extra`` holds the count per message type and the recorder's CPU time.
     """
     scenario = config.scenario
+    checker = PlanChecker.of(scenario)  # the controller's compile may still run: built before the file opens
     path = log_path(config)
     writer = LogWriter(
         path, config.run_id,
@@ -103,7 +110,7 @@ def run(config: NodeConfig, progress: Callable[[dict[str, float]], None] | None 
         scenario_toml=scenario.source_text, scenario_resolved=scenario.resolved(),
         **_chunking(config),
     )
-    node = _Recorder(config, writer, progress)
+    node = _Recorder(config, writer, progress, checker)
     try:
         return common.node_life(node)
     except KeyboardInterrupt:  # before the loop: at the start barrier
@@ -124,9 +131,10 @@ class _Recorder(common.NodeLoop):
     settles = False
 
     def __init__(self, config: NodeConfig, writer: LogWriter,
-                 progress: Callable[[dict[str, float]], None] | None) -> None:
+                 progress: Callable[[dict[str, float]], None] | None, checker: PlanChecker | None) -> None:
         super().__init__(config)
         self.writer = writer
+        self.checker = checker
         self.stats = _Stats()
         self.progress = progress
         self.start = time.monotonic()
@@ -135,7 +143,8 @@ class _Recorder(common.NodeLoop):
     def loop(self, session, realtime_class: bool) -> common.Ending:
         self.start = time.monotonic()
         cpu0, main0 = time.process_time(), time.thread_time()
-        code, reason, origin = _record(self.config, session, self.writer, self.stats, self.progress, self.start)
+        code, reason, origin = _record(self.config, session, self.writer, self.stats, self.progress, self.start,
+                                       self.checker)
         self.stats.cpu = (time.process_time() - cpu0, time.thread_time() - main0)
         self.recorded = True
         return common.Ending(code, reason, origin)
@@ -174,8 +183,11 @@ def _chunking(config: NodeConfig) -> dict[str, int]:
 
 
 def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats,
-            progress: Callable[[dict[str, float]], None] | None, start: float) -> tuple[str, str, str]:
+            progress: Callable[[dict[str, float]], None] | None, start: float,
+            checker: PlanChecker | None) -> tuple[str, str, str]:
     """Log records until the end; (end code, reason, origin node).
+
+    The Controls of a ``plans_unchecked`` batch get their margins from ``checker`` first.
 
     After an end-of-run or a lost peer the recorder keeps logging until every other node's
     stream is over - it sent its final batch or an end-of-run, or its liveliness is gone -
@@ -212,6 +224,8 @@ def _record(config: NodeConfig, session, writer: LogWriter, stats: _Stats,
         except MessageError:
             stats.rejected += 1
             return
+        if received.message_type == "LogBatch" and batch.plans_unchecked and checker is not None:
+            records = checker.complete(records)
         if received.message_type == "EndOfRun":
             ends.append(received.payload)
             ended.add(message.node)
