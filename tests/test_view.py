@@ -81,6 +81,7 @@ def _costates_sent(path, by_type: dict[str, dict], batches: list[range], metadat
     for rows in batches:
         series.send(from_messages({t: {k: m for k, m in msgs.items() if k in rows} for t, msgs in by_type.items()},
                                   "synth", metadata))
+    series.send_Ts()  # the end of a live view: the rows known at the end, whatever the batches were
     rec.flush()
     rec.disconnect()
     return rrd_columns(path)[0]["/run/costate"]

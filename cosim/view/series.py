@@ -532,9 +532,11 @@ class RunSeries:
 
     def _send_stall(self) -> None:
         """``L/marks/stalled``: the first and last sample of a stalled run's judged stretch."""
-        t_ns, k, x, x_ref, constraint = (np.concatenate(c) for c in zip(*self._controlled, strict=True))
-        if k.size == 0:
+        # A batch without controls (a live view's last: the final state alone) has no widths to join.
+        batches = [rows for rows in self._controlled if rows.k.size]
+        if not batches:
             return
+        t_ns, k, x, x_ref, constraint = (np.concatenate(c) for c in zip(*batches, strict=True))
         stalled = RunMetrics.of(x, x_ref, constraint, np.zeros(k.size), np.zeros(k.size, dtype=bool),
                                 np.full(k.size, "converged")).stalled
         if not stalled:
