@@ -2,9 +2,10 @@
 
 The bytes of each log record are the bytes that travelled on zenoh: the plant's state as
 the controller received it, the controller's full control and horizon solution as it
-serialized them, carried to the recorder in a :class:`LogBatch` (:func:`decode_batch`
-gives them back, for the recorder and any live viewer alike) and written to MCAP
-unchanged, so Rerun and Foxglove decode the log natively. The critical path carries a
+would serialize them, carried to the recorder in a :class:`LogBatch` (:func:`decode_batch`
+gives them back, for the recorder and any live viewer alike: the controller packs a
+sample's two as numbers, :func:`control_sample`, and the reader encodes them) and written
+to MCAP unchanged, so Rerun and Foxglove decode the log natively. The critical path carries a
 :func:`command` (a ``Control`` with ``k`` and ``u`` only). The schema is built in code from
 descriptor protos (no generated ``_pb2`` files, no ``protoc`` at install time);
 :func:`file_descriptor_set` gives the serialized ``FileDescriptorSet`` of the log's
@@ -14,13 +15,14 @@ messages (:data:`SCHEMA`) that MCAP stores as each channel's schema; the wire-on
 Keys: every key of a run lives under ``cosim/<run_id>/``; :func:`key` builds them and
 the MCAP topic of a message is its zenoh key. The encoders (:func:`plant_state`,
 :func:`control`, :func:`command`, :func:`horizon`, :func:`horizon_bytes`,
-:func:`end_of_run`, :func:`log_batch`, :func:`hello`) are the only places a message is
-built, by the nodes and by the in-process log alike; times are integer nanoseconds from
+:func:`end_of_run`, :func:`log_batch`, :func:`hello`, and :func:`control_sample` with its
+expansion in :func:`decode_batch`) are the only places a message is built, by the nodes and by the in-process log alike; times are integer nanoseconds from
 ``k`` and ``Ts``, never accumulated floats.
 """
 from __future__ import annotations
 
 import re
+import struct
 import time
 from collections.abc import Iterable, Sequence
 from typing import NamedTuple
@@ -280,8 +282,12 @@ def control(run_id: str, k: int, Ts: float, result: ControlResult, *, solve_time
     from the state's receipt to the command's bytes (:mod:`cosim.service.nodes.controller`).
     """
     solve_ns = result.solve_time_ns if solve_time_ns is None else solve_time_ns
+    return _control(run_id, k, sample_time_ns(k, Ts), time.time_ns(), result, solve_ns)
+
+
+def _control(run_id: str, k: int, t_ns: int, wall_time_ns: int, result: ControlResult, solve_ns: int):
     return Control(
-        run_id=run_id, k=k, t_ns=sample_time_ns(k, Ts), wall_time_ns=time.time_ns(),
+        run_id=run_id, k=k, t_ns=t_ns, wall_time_ns=wall_time_ns,
         u=result.u.tolist(), solve_time_ns=int(solve_ns), iterations=int(result.iterations),
         status=result.status, message=result.message, residual=float(result.residual),
         fallback=bool(result.fallback), cost=float(result.cost), x_ref=result.x_ref.tolist(),
@@ -315,10 +321,81 @@ def horizon_bytes(run_id: str, k: int, Ts: float, result: ControlResult) -> byte
     appended from numpy in field order after the scalar fields that protobuf encodes;
     ``tests/test_logbatch.py`` checks the bytes are identical. ~4x cheaper at N = 10.
     """
-    head = HorizonSolution(run_id=run_id, k=k, t_ns=sample_time_ns(k, Ts), nx=result.x.shape[1],
+    return _horizon_bytes(run_id, k, sample_time_ns(k, Ts), result)
+
+
+def _horizon_bytes(run_id: str, k: int, t_ns: int, result: ControlResult) -> bytes:
+    head = HorizonSolution(run_id=run_id, k=k, t_ns=t_ns, nx=result.x.shape[1],
                            nu=result.u_hat.shape[1]).SerializeToString()
     return b"".join((head, _packed_doubles(6, result.t), _packed_doubles(7, result.x),
                      _packed_doubles(8, result.lam), _packed_doubles(9, result.u_hat)))
+
+
+#: A LogBatch record type that is no message: one sample's Control and HorizonSolution as the
+#: controller node packs them (:func:`control_sample`), numbers as bytes, without protobuf;
+#: :func:`decode_batch` expands it into the two records :func:`control` and
+#: :func:`horizon_bytes` make, bytes for bytes, on the reader's CPU.
+CONTROL_SAMPLE = "ControlSample"
+#: Its head: k, t_ns, wall_time_ns, solve_time_ns, iterations, residual, cost, predicted_margin,
+#: fallback; the lengths of u, x_ref, constraint, the nodes, nx, and of the three strings.
+_SAMPLE_HEAD = struct.Struct("<qqqqqdddBHHHHHHHH")
+
+
+class _Packed(NamedTuple):
+    """What :func:`control` and :func:`horizon_bytes` read of a ``ControlResult``, unpacked."""
+
+    u: np.ndarray
+    iterations: int
+    status: str
+    message: str
+    residual: float
+    fallback: bool
+    cost: float
+    x_ref: np.ndarray
+    constraint: np.ndarray
+    candidate: str
+    predicted_margin: float
+    t: np.ndarray
+    x: np.ndarray
+    lam: np.ndarray
+    u_hat: np.ndarray
+
+
+def control_sample(k: int, Ts: float, result: ControlResult, *, solve_time_ns: int) -> bytes:
+    """Sample ``k``'s Control (logged solve time ``solve_time_ns`` [ns]) and HorizonSolution in one
+    :data:`CONTROL_SAMPLE` record: a struct head, three strings, then the arrays as little-endian
+    doubles (u, x_ref, constraint, t, x, lam, u_hat). A third of the two encoders' time."""
+    strings = (result.status.encode(), result.message.encode(), result.candidate.encode())
+    head = _SAMPLE_HEAD.pack(
+        k, sample_time_ns(k, Ts), time.time_ns(), solve_time_ns, result.iterations, result.residual, result.cost,
+        result.predicted_margin, result.fallback, result.u.size, result.x_ref.size, result.constraint.size,
+        result.t.size, result.x.shape[1], *map(len, strings))
+    arrays = np.concatenate((result.u, result.x_ref, result.constraint, result.t, result.x.ravel(),
+                             result.lam.ravel(), result.u_hat.ravel()))
+    return b"".join((head, *strings, arrays.astype("<f8", copy=False).tobytes()))
+
+
+def _expand(run_id: str, t_ns: int, payload: bytes) -> tuple[Record, Record]:
+    """The Control and HorizonSolution records of a :data:`CONTROL_SAMPLE` record of run ``run_id``."""
+    try:
+        (k, t, wall_ns, solve_ns, iterations, residual, cost, margin, fallback, nu, nr, nc, nodes, nx,
+         *lengths) = _SAMPLE_HEAD.unpack_from(payload)
+        at, strings = _SAMPLE_HEAD.size, []
+        for n in lengths:
+            strings.append(bytes(payload[at:at + n]).decode())
+            at += n
+        status, message, candidate = strings
+        values = np.frombuffer(payload, "<f8", offset=at)
+        ends = np.cumsum([nu, nr, nc, nodes, nodes * nx, nodes * nx])
+        if values.size != ends[-1] + nodes * nu:
+            raise ValueError(f"{values.size} values for {ends[-1] + nodes * nu}")
+    except (struct.error, ValueError, UnicodeDecodeError) as exc:
+        raise MessageError(f"a {CONTROL_SAMPLE} record that cannot be unpacked: {exc}") from exc
+    u, x_ref, constraint, times, x, lam, u_hat = np.split(values, ends)
+    result = _Packed(u, iterations, status, message, residual, bool(fallback), cost, x_ref, constraint, candidate,
+                     margin, times, x.reshape(nodes, nx), lam.reshape(nodes, nx), u_hat.reshape(nodes, nu))
+    return (Record("Control", t_ns, _control(run_id, k, t, wall_ns, result, solve_ns).SerializeToString()),
+            Record("HorizonSolution", t_ns, _horizon_bytes(run_id, k, t, result)))
 
 
 def _varint(value: int) -> bytes:
@@ -366,7 +443,8 @@ def log_batch(run_id: str, node: str, seq: int, records: Sequence[Record], *, fi
 
 
 def decode_batch(payload: bytes, *, run_id: str | None = None) -> tuple[Message, list[Record]]:
-    """A LogBatch and its records, checked: one call for the recorder and any live viewer.
+    """A LogBatch and its records, checked: one call for the recorder and any live viewer. A
+    :data:`CONTROL_SAMPLE` record comes back as its Control and HorizonSolution records.
 
     Raises
     ------
@@ -379,10 +457,16 @@ def decode_batch(payload: bytes, *, run_id: str | None = None) -> tuple[Message,
     if not len(types) == len(times) == len(payloads):
         raise MessageError(f"LogBatch {batch.seq} of {batch.node!r} has {len(types)} types, {len(times)} times "
                            f"and {len(payloads)} records; they must be equal")
-    unknown = set(types) - set(LOGGED)
+    unknown = set(types) - {*LOGGED, CONTROL_SAMPLE}
     if unknown:
         raise MessageError(f"LogBatch {batch.seq} carries unknown record types {sorted(unknown)}; known: {LOGGED}")
-    return batch, [Record(t, n, p) for t, n, p in zip(types, times, payloads)]
+    records: list[Record] = []
+    for t, n, p in zip(types, times, payloads):
+        if t == CONTROL_SAMPLE:
+            records.extend(_expand(batch.run_id, n, p))
+        else:
+            records.append(Record(t, n, p))
+    return batch, records
 
 
 def hello(run_id: str, node: str, heard: Iterable[str]) -> bytes:

@@ -21,6 +21,7 @@ from helpers import hand_commands, in_process, reap, start
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+from controller.result import ControlResult
 from cosim import messages
 from cosim.errors import MessageError
 from cosim.inprocess import simulate
@@ -71,6 +72,40 @@ def test_horizon_bytes_are_protobufs_own_encoding(loop):
         step = result.results[k]
         assert messages.horizon_bytes("r1", k, scenario.Ts, step) == \
             messages.horizon("r1", k, scenario.Ts, step).SerializeToString()
+
+
+def _long_horizon(nx: int, N: int) -> ControlResult:
+    """A control result of a long horizon (nx states and inputs, N intervals), its numbers random."""
+    rng = np.random.default_rng(7)
+    return ControlResult(
+        u=rng.normal(size=nx), status="converged", message="warm start converged", iterations=3, residual=1e-11,
+        solve_time_ns=5, fallback=False, cost=2.5, candidate="warm", t=1e-3 * np.arange(N + 1),
+        x=rng.normal(size=(N + 1, nx)), lam=rng.normal(size=(N + 1, nx)), u_hat=rng.normal(size=(N + 1, nx)),
+        x_ref=rng.normal(size=nx), constraint=rng.normal(size=3), predicted_margin=0.25)
+
+
+@pytest.mark.parametrize("name", ["paper_keepout", "paper_keepout_noise_ekf", "unicycle_obstacle"])
+def test_a_packed_sample_expands_to_the_bytes_of_the_control_and_horizon_encoders(name):
+    """The controller node packs each sample's Control and HorizonSolution as numbers; the
+    reader's expansion must give the bytes :func:`messages.control` and
+    :func:`messages.horizon_bytes` make (the wall time is the packer's, stamped when it packs)."""
+    scenario = load_scenario(name).with_overrides({"run.duration": 0.2})
+    steps = [*in_process(scenario).results, _long_horizon(nx=16, N=35)]
+    steps[1].predicted_margin = float("nan")  # a margin left to the reader: none in the Control
+    statuses = set()
+    for k, step in enumerate(steps):
+        sample = messages.control_sample(k, scenario.Ts, step, solve_time_ns=4321 + k)
+        payload = messages.log_batch("r1", "controller", 0, [messages.Record(messages.CONTROL_SAMPLE, 7, sample)])
+        _, (control, horizon) = messages.decode_batch(payload, run_id="r1")
+        expected = messages.control("r1", k, scenario.Ts, step, solve_time_ns=4321 + k)
+        expected.wall_time_ns = control.decode().wall_time_ns
+        assert control == messages.Record("Control", 7, expected.SerializeToString())
+        assert horizon == messages.Record("HorizonSolution", 7, messages.horizon_bytes("r1", k, scenario.Ts, step))
+        statuses.add((step.status, step.candidate, np.isnan(step.predicted_margin)))
+    assert len(statuses) >= 2
+    broken = messages.log_batch("r1", "controller", 0, [messages.Record(messages.CONTROL_SAMPLE, 7, sample[:-8])])
+    with pytest.raises(MessageError, match="cannot be unpacked"):
+        messages.decode_batch(broken)
 
 
 def test_the_command_carries_k_and_u_and_decodes_as_a_control(loop):
@@ -176,9 +211,9 @@ def test_the_recorder_logs_a_stream_that_ends_after_the_plant_ended(tmp_path, lo
             if r.message_type == "PlantState":
                 batcher.state(r.t_ns, r.payload, r.t_ns // Ts_NS, False)
             elif r.message_type == "Control":
-                control = r
-            else:
-                batcher.control(r.t_ns, control.payload, r.payload, 1000, False)
+                k = r.t_ns // Ts_NS
+                batcher.control(r.t_ns, messages.control_sample(k, scenario.Ts, result.results[k], solve_time_ns=1000),
+                                1000, False)
                 batcher.send_if_due(r.t_ns + Ts_NS)
         batcher.flush(final=True)
         thread.join(60.0)
@@ -195,8 +230,7 @@ def test_a_batch_stays_within_one_zenoh_message_and_a_chunk(loop, background, du
     low-latency transport carries in one message (a larger one would close the link). Published
     from a thread of its own (real time), the batches come in the same order, the last one
     sent before the final flush returns. Split before a sample (``due``) or while it is kept
-    (not: no sample told it was coming), a sample's Control and plan share a batch (its
-    readers check the plan: :mod:`cosim.service.plancheck`)."""
+    (not: no sample told it was coming)."""
     run_id, port = "t" + secrets.token_hex(4), free_port()
     scenario = loop[0]
     sender = NodeSession(run_id, "controller", scenario.transport, [f"tcp/127.0.0.1:{port}"], [], peers=("recorder",))
@@ -207,10 +241,10 @@ def test_a_batch_stays_within_one_zenoh_message_and_a_chunk(loop, background, du
         receiver.announce()
         sender.start_barrier(60.0)
         receiver.start_barrier(60.0)
-        big = b"\x00" * 9000  # a horizon of nx = 16, N = 35
+        big = _long_horizon(nx=16, N=35)  # ~10 kB a sample
         for k in range(250):
             batcher.state(k * Ts_NS, b"s" * 60, k, False)
-            batcher.control(k * Ts_NS, b"c" * 130, big, 1, False)
+            batcher.control(k * Ts_NS, messages.control_sample(k, 1e-3, big, solve_time_ns=1), 1, False)
             if due:
                 batcher.send_if_due((k + 1) * Ts_NS)
         batcher.flush(final=True)
@@ -221,17 +255,17 @@ def test_a_batch_stays_within_one_zenoh_message_and_a_chunk(loop, background, du
             sent.append(received.payload)
     batches = [messages.decode_batch(p)[0] for p in sent]
     assert max(len(p) for p in sent) <= MAX_BATCH_BYTES + 1024 and len(batches) > 3 * 2
-    for b in batches:
-        kinds = "".join(t[0] for t in b.types)  # PlantState, Control, HorizonSolution: P, C, H
-        assert kinds.replace("CH", "") == kinds.replace("CH", "").replace("C", "").replace("H", ""), kinds
+    assert all(set(b.types) <= {"PlantState", messages.CONTROL_SAMPLE} for b in batches)
     assert [b.seq for b in batches] == list(range(len(batches)))
     # Every record once, in order; a batch holds records of one batch of simulated time, a chunk's last says chunk_end.
     times = [t for b in batches for t in b.t_ns]
-    assert times == sorted(times) and len(times) == 750
+    assert times == sorted(times) and len(times) == 500
     assert all(len({t // BATCH_NS for t in b.t_ns}) <= 1 for b in batches)
     # Chunks of two batches: the last batch of each says so, the one of 0.1 s before it does not.
-    assert [b.t_ns[-1] // (2 * BATCH_NS) for b in batches if b.chunk_end and b.t_ns] == [0, 1]
-    assert {b.t_ns[-1] // BATCH_NS for b in batches if b.chunk_end and b.t_ns} == {1, 2}
+    # (The final batch may come empty when the one before it was full: the end of the last chunk.)
+    ends = [b.t_ns[-1] if b.t_ns else batches[i - 1].t_ns[-1] for i, b in enumerate(batches) if b.chunk_end]
+    assert [t // (2 * BATCH_NS) for t in ends] == [0, 1]
+    assert {t // BATCH_NS for t in ends} == {1, 2}
 
 
 # --- whole runs ---------------------------------------------------------------------------
@@ -343,6 +377,7 @@ def test_a_node_pins_its_cpus_at_its_barrier_only_when_asked(tmp_path):
 
 _BARRIER_NODE = """
 import sys, time
+from controller.result import ControlResult
 from cosim import messages
 from cosim.scenario import TransportConfig
 from cosim.service.transport import NodeSession

@@ -2,15 +2,17 @@
 
 The critical path (plant state -> control -> next state) carries only what the next step
 needs; everything the log wants (the state as received, the full control with its solver
-counters, the horizon solution) is kept as serialized records and published as
+counters and the horizon solution, packed as numbers: :func:`cosim.messages.control_sample`)
+is kept as records and published as
 :class:`cosim.messages.LogBatch` messages, one per :data:`BATCH_NS` of simulated time (0.1 s,
 100 samples at Ts = 1 ms), or a few when its records exceed :data:`MAX_BATCH_BYTES` (zenoh's
 low-latency transport does not fragment: a message must fit in one 64 KiB transport batch,
 and a larger one closes the link) or take longer than :data:`MAX_BATCH_AGE_S` of wall time
 to collect. A batch that ends an MCAP chunk (``[log] chunk_duration``, 1 s of simulated
 time by default: 10 batches) says so (``chunk_end``), and the recorder writes the chunk
-through. The recorder writes each record's bytes unchanged, so the log is the same as if
-every message had travelled alone, and the batches of one chunk become exactly one MCAP chunk.
+through. The recorder writes each record's bytes unchanged (a packed sample as the two
+messages' bytes its encoders make), so the log is the same as if every message had travelled
+alone, and the batches of one chunk become exactly one MCAP chunk.
 
 Batches are shorter than chunks for the recorder's memory and the live view's lag at once:
 a chunk costs the MCAP writer an index entry it holds until the end (~700 B: 68 B per sample
@@ -130,8 +132,7 @@ class LogBatcher:
         self._opened = 0.0  # time.monotonic() of the batch's first record
 
     def _add(self, *records: Record) -> None:
-        """Keep one sample's records (of one time), all in one batch: a Control's reader finds
-        its HorizonSolution beside it (:mod:`cosim.service.plancheck`)."""
+        """Keep one sample's records (of one time), all in one batch."""
         t_ns = records[0].t_ns
         size = sum(len(r.payload) for r in records) + 16 * len(records)  # with each record's type, time, framing
         if self._batch is not None and t_ns // self._batch_ns > self._batch:
@@ -152,16 +153,16 @@ class LogBatcher:
         self._last_k = max(self._last_k, k)
         self._misses += bool(deadline_miss)
 
-    def control(self, t_ns: int, control: bytes, horizon: bytes, solve_time_ns: int, fallback: bool,
+    def control(self, t_ns: int, sample: bytes, solve_time_ns: int, fallback: bool,
                 estimate: bytes | None = None) -> None:
-        """Keep the Control, Estimate (when the controller estimates) and HorizonSolution records of one sample."""
+        """Keep one sample's Control and HorizonSolution, packed (``sample``:
+        :func:`cosim.messages.control_sample`), and its Estimate when the controller estimates."""
         if self._publisher is None:
             return
         if estimate is None:
-            self._add(Record("Control", t_ns, control), Record("HorizonSolution", t_ns, horizon))
+            self._add(Record(messages.CONTROL_SAMPLE, t_ns, sample))
         else:
-            self._add(Record("Control", t_ns, control), Record("Estimate", t_ns, estimate),
-                      Record("HorizonSolution", t_ns, horizon))
+            self._add(Record(messages.CONTROL_SAMPLE, t_ns, sample), Record("Estimate", t_ns, estimate))
         self._solve_ns.append(solve_time_ns)
         self._fallbacks += bool(fallback)
 

@@ -6,8 +6,8 @@ on the fine grid (``PMPController.check_plan``), as long to compute as the solve
 control is out; over zenoh that work would still share the lockstep pair's CPU. So the
 controller node of a run that records sends its Controls without a margin, in log batches
 marked ``plans_unchecked``, and their readers - the recorder, a live viewer - fill it in
-from the sample's HorizonSolution (in the same batch: :class:`~cosim.service.logbatch.LogBatcher`
-keeps a sample's records together) with an instance of the same controller of their own
+from the sample's HorizonSolution (which follows it: both come from one packed record,
+:func:`cosim.messages.control_sample`) with an instance of the same controller of their own
 (``PMPController.check_logged_plan``): the same inputs, so the margin the in-process loop
 logs, bit for bit, computed on the recorder's CPU.
 """

@@ -3,7 +3,8 @@
 The controller is built (derived and compiled, or loaded from the cache) before the node
 announces itself, so the start barrier also waits for the compile. The plant gets only
 what its next step needs (``k``, ``u``: :func:`cosim.messages.command`); the state as
-received, the full control with its solver counters and the horizon solution go to the
+received, the full control with its solver counters and the horizon solution (packed as
+numbers, :func:`cosim.messages.control_sample`: the recorder encodes them) go to the
 recorder in one :class:`cosim.messages.LogBatch` per log chunk (:mod:`cosim.service.logbatch`),
 built after the command is sent. The fine-grid check of each plan (``predicted_margin``) is
 left to the log's readers, off this CPU (:mod:`cosim.service.plancheck`); a run without a
@@ -168,9 +169,8 @@ class _Controller(common.NodeLoop):
         else:  # the recorder checks it, as check_plan would (the solve's own fine margin may be an earlier iterate's)
             result.predicted_margin = math.nan
         estimated = None if estimate is None else messages.estimate(run_id, k, Ts, estimate).SerializeToString()
-        self.batcher.control(t_ns, messages.control(run_id, k, Ts, result, solve_time_ns=step_ns).SerializeToString(),
-                             messages.horizon_bytes(run_id, k, Ts, result), step_ns, result.fallback,
-                             estimate=estimated)
+        self.batcher.control(t_ns, messages.control_sample(k, Ts, result, solve_time_ns=step_ns), step_ns,
+                             result.fallback, estimate=estimated)
         self.batcher.send_if_due(messages.sample_time_ns(k + 1, Ts))
 
     def end(self, session, ending: common.Ending) -> common.Ending:

@@ -12,6 +12,7 @@ what was applied).
 """
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -133,11 +134,12 @@ class _Plant(common.NodeLoop):
             except MessageError:
                 self.rejected += 1
                 continue
-            u = np.array(control.u, dtype=float)
-            if (control.k != k and not (realtime and control.k < k)) or u.shape != (self.nu,) \
-                    or not np.all(np.isfinite(u)):
+            values = list(control.u)  # checked as Python floats: numpy's all(isfinite) costs 5 us a sample
+            if (control.k != k and not (realtime and control.k < k)) or len(values) != self.nu \
+                    or not all(map(math.isfinite, values)):
                 self.rejected += 1
                 continue
+            u = np.array(values)
             if control.k < k:  # after its deadline: applied at this tick unless control k comes
                 self.late += 1
                 self.late_control = u
