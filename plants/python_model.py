@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from plants.base import PlantBase
+from plants.base import PlantBase, all_finite
 from plants.errors import ModelError, SimulationError
 
 #: Explicit Runge-Kutta codes kept alive across steps (scipy's ``ode``): ~10-20 us a step.
@@ -171,7 +171,7 @@ class PythonModelPlant(PlantBase):
             if not sol.success:
                 raise SimulationError(f"{self.method} failed on [{t0:.9g}, {t1:.9g}] s: {sol.message}")
             x = sol.y[:, -1]
-        if not np.all(np.isfinite(x)):
+        if not all_finite(x):
             raise SimulationError(f"the state became non-finite at t = {t1:.9g} s: {x.tolist()}")
         self._x, self._t = np.array(x), t1
         return self._x.copy()

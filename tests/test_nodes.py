@@ -187,7 +187,7 @@ def test_realtime_applies_a_late_control_at_the_next_tick_rather_than_holding_an
     assert applied[-1] > applied[0] and result.late >= len(set(applied)) - 1  # newer late ones replace older
 
 
-@pytest.mark.parametrize("bad", [b"\xff\xff\xff", messages.EndOfRun(run_id="x").SerializeToString()])
+@pytest.mark.parametrize("bad", [b"\xff\xff\xff", messages.EndOfRun(run_id="x").SerializeToString(), "nan", "inf"])
 def test_garbage_on_the_control_key_is_rejected(bad):
     scenario = _scenario(0.005)
     run_id, config, standin, thread, box = _start_plant(scenario)
@@ -197,7 +197,7 @@ def test_garbage_on_the_control_key_is_rejected(bad):
 
         def answer(state):
             if state.k < config.samples:
-                pub.put(bad)
+                pub.put(_control(run_id, state.k, [float(bad), 1.0]) if isinstance(bad, str) else bad)
                 pub.put(_control(run_id, state.k, [0.0, 0.0]))
 
         _states_until_end(standin, run_id, answer)

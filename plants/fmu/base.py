@@ -20,7 +20,7 @@ import fmpy
 import numpy as np
 from fmpy.model_description import ModelDescription, ScalarVariable
 
-from plants.base import PlantBase
+from plants.base import PlantBase, all_finite
 from plants.errors import FMICallError, FMUError, SimulationError
 from plants.fmu.description import fit_mapping
 from plants.fmu.raw import c_functions
@@ -210,7 +210,7 @@ class FMUPlant(PlantBase, ABC):
     def _read_states(self) -> np.ndarray:
         self._check(self._GET_REAL, self._get_real(*self._get_states_args))
         x = self._x_view.copy()
-        if not np.all(np.isfinite(x)):
+        if not all_finite(x):
             raise SimulationError(f"the FMU state became non-finite at t = {self._t:.9g} s: {x.tolist()}")
         return x
 

@@ -12,7 +12,6 @@ what was applied).
 """
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -24,6 +23,7 @@ from cosim.execution.closed_loop import PlantComponent
 from cosim.execution.realtime import TICK_SPIN_NORMAL_NS, TICK_SPIN_NS
 from cosim.service.nodes import common
 from cosim.service.nodes.common import NodeConfig, NodeResult
+from plants.base import all_finite
 from plants.errors import PlantError
 
 NAME = "plant"
@@ -134,12 +134,10 @@ class _Plant(common.NodeLoop):
             except MessageError:
                 self.rejected += 1
                 continue
-            values = list(control.u)  # checked as Python floats: numpy's all(isfinite) costs 5 us a sample
-            if (control.k != k and not (realtime and control.k < k)) or len(values) != self.nu \
-                    or not all(map(math.isfinite, values)):
+            u = np.array(list(control.u))  # a list first: numpy reads protobuf's container slowly (3 us)
+            if (control.k != k and not (realtime and control.k < k)) or u.shape != (self.nu,) or not all_finite(u):
                 self.rejected += 1
                 continue
-            u = np.array(values)
             if control.k < k:  # after its deadline: applied at this tick unless control k comes
                 self.late += 1
                 self.late_control = u
