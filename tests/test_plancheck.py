@@ -7,13 +7,14 @@ controller writes when it checks its own plans (``closed_loop.check_plan``, the 
 """
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 import pytest
 
 from controller import make_controller
-from cosim import messages
+from cosim import jsonable, messages
 from cosim.execution.closed_loop import check_plan
 from cosim.messages import Record
 from cosim.scenario import load_scenario
@@ -80,3 +81,18 @@ def test_a_control_whose_plan_is_in_another_batch_keeps_no_margin_and_a_checked_
 def test_the_solve_bvp_controller_leaves_no_check_to_the_log():
     scenario = load_scenario("paper").with_overrides({"controller.solver.method": "solve_bvp"})
     assert PlanChecker.of(scenario) is None
+
+
+def test_a_viewer_that_cannot_build_the_run_s_controller_says_so_once_and_shows_the_run_without_margins():
+    from cosim.log.writer import SCENARIO_RECORD
+    from cosim.view.live import _checked, _plan_checker
+
+    said: list[str] = []
+    broken = {SCENARIO_RECORD: {"resolved": json.dumps({"plant": {"kind": "fmu", "path": "/nowhere/model.fmu"}})}}
+    assert _plan_checker(broken, said.append) is None and _plan_checker({}, said.append) is None
+    assert len(said) == 2 and all(line.startswith("viewer: the plans' predicted margins are not shown") for line in said)
+    rows = {"Control": {0: messages.Control(k=0)}, "HorizonSolution": {}}
+    assert _checked(rows, None) is rows and not len(rows["Control"][0].predicted_margin)
+    scenario = load_scenario("paper_keepout")
+    resolved = {SCENARIO_RECORD: {"resolved": jsonable.dumps(scenario.resolved(), sort_keys=True)}}
+    assert _plan_checker(resolved, said.append) is not None and len(said) == 2

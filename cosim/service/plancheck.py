@@ -57,8 +57,8 @@ class PlanChecker:
         plan ``horizon`` (the HorizonSolution of the same sample); none if it is NaN, as
         :func:`cosim.messages.control` logs none."""
         nx = horizon.nx
-        x = np.array(horizon.x, dtype=float).reshape(-1, nx)
-        lam = np.array(horizon.lam, dtype=float).reshape(-1, nx)
+        x = np.array(list(horizon.x)).reshape(-1, nx)  # a list first: numpy reads protobuf's containers slowly
+        lam = np.array(list(horizon.lam)).reshape(-1, nx)
         margin = self._check(horizon.t[0], x, lam)
         if not math.isnan(margin):
             control.predicted_margin.append(margin)

@@ -34,8 +34,8 @@ from cosim import messages
 from cosim.errors import MessageError, WaitTimeout
 from cosim.service.logbatch import LogBatcher
 from cosim.service.nodes import common
-from cosim.service.plancheck import leaves_check_to_log
 from cosim.service.nodes.common import NodeConfig, NodeResult
+from cosim.service.plancheck import leaves_check_to_log
 
 NAME = "controller"
 
@@ -166,7 +166,7 @@ class _Controller(common.NodeLoop):
         run_id, Ts = self.config.run_id, self.config.scenario.Ts
         if not self.leaves_check:
             self.check_plan(self.controller, result)  # off the critical path: the control is out
-        else:  # the recorder checks it, as check_plan would (the solve's own fine margin may be an earlier iterate's)
+        else:  # the recorder checks every plan, as check_plan does in process
             result.predicted_margin = math.nan
         estimated = None if estimate is None else messages.estimate(run_id, k, Ts, estimate).SerializeToString()
         self.batcher.control(t_ns, messages.control_sample(k, Ts, result, solve_time_ns=step_ns), step_ns,
