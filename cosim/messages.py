@@ -361,13 +361,15 @@ class _Packed(NamedTuple):
     u_hat: np.ndarray
 
 
-def control_sample(k: int, Ts: float, result: ControlResult, *, solve_time_ns: int) -> bytes:
-    """Sample ``k``'s Control (logged solve time ``solve_time_ns`` [ns]) and HorizonSolution in one
-    :data:`CONTROL_SAMPLE` record: a struct head, three strings, then the arrays as little-endian
-    doubles (u, x_ref, constraint, t, x, lam, u_hat). A third of the two encoders' time."""
+def control_sample(k: int, Ts: float, result: ControlResult, *, solve_time_ns: int,
+                   wall_time_ns: int | None = None) -> bytes:
+    """Sample ``k``'s Control (logged solve time ``solve_time_ns`` [ns], made at ``wall_time_ns``,
+    now by default) and HorizonSolution in one :data:`CONTROL_SAMPLE` record: a struct head,
+    three strings, then the arrays as little-endian doubles (u, x_ref, constraint, t, x, lam,
+    u_hat). A third of the two encoders' time."""
     strings = (result.status.encode(), result.message.encode(), result.candidate.encode())
     head = _SAMPLE_HEAD.pack(
-        k, sample_time_ns(k, Ts), time.time_ns(), solve_time_ns, result.iterations, result.residual, result.cost,
+        k, sample_time_ns(k, Ts), time.time_ns() if wall_time_ns is None else wall_time_ns, solve_time_ns, result.iterations, result.residual, result.cost,
         result.predicted_margin, result.fallback, result.u.size, result.x_ref.size, result.constraint.size,
         result.t.size, result.x.shape[1], *map(len, strings))
     arrays = np.concatenate((result.u, result.x_ref, result.constraint, result.t, result.x.ravel(),

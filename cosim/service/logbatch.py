@@ -113,7 +113,7 @@ class LogBatcher:
         self._publisher = publisher
         self._sender = _Sender(publisher) if background and publisher is not None else None
         self._run_id, self._node, self._chunk_ns = run_id, node, int(chunk_ns)
-        self._batch_ns = min(BATCH_NS, self._chunk_ns)
+        self.batch_ns = min(BATCH_NS, self._chunk_ns)  # simulated time of one batch at most [ns]
         self._plans_unchecked = plans_unchecked
         self.seq = 0
         self._final_sent = False
@@ -135,13 +135,13 @@ class LogBatcher:
         """Keep one sample's records (of one time), all in one batch."""
         t_ns = records[0].t_ns
         size = sum(len(r.payload) for r in records) + 16 * len(records)  # with each record's type, time, framing
-        if self._batch is not None and t_ns // self._batch_ns > self._batch:
+        if self._batch is not None and t_ns // self.batch_ns > self._batch:
             self._publish(final=False, chunk_end=t_ns // self._chunk_ns > self._chunk)
         elif self._records and self._bytes + size > MAX_BATCH_BYTES:  # samples larger than send_if_due expects
             self._publish(final=False, chunk_end=False)
         if not self._records:
             self._opened = time.monotonic()
-            self._batch, self._chunk = t_ns // self._batch_ns, t_ns // self._chunk_ns
+            self._batch, self._chunk = t_ns // self.batch_ns, t_ns // self._chunk_ns
         self._records.extend(records)
         self._bytes += size
 
@@ -175,7 +175,7 @@ class LogBatcher:
         """
         if self._batch is None:
             return
-        if next_t_ns // self._batch_ns > self._batch:
+        if next_t_ns // self.batch_ns > self._batch:
             self._publish(final=False, chunk_end=next_t_ns // self._chunk_ns > self._chunk)
         elif (self._bytes + 2 * (self._bytes - self._mark) > MAX_BATCH_BYTES
               or time.monotonic() - self._opened >= MAX_BATCH_AGE_S):

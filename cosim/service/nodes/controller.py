@@ -6,13 +6,14 @@ what its next step needs (``k``, ``u``: :func:`cosim.messages.command`); the sta
 received, the full control with its solver counters and the horizon solution (packed as
 numbers, :func:`cosim.messages.control_sample`: the recorder encodes them) go to the
 recorder in one :class:`cosim.messages.LogBatch` per log chunk (:mod:`cosim.service.logbatch`),
-built after the command is sent. The fine-grid check of each plan (``predicted_margin``) is
+built after the command is sent - in lockstep for :data:`LOG_BURST` samples at a time
+(:class:`_LogBurst`). The fine-grid check of each plan (``predicted_margin``) is
 left to the log's readers, off this CPU (:mod:`cosim.service.plancheck`); a run without a
 recorder logs nothing, so it checks nothing.
 
 The logged solve time (``Control.solve_time_ns``) is the node's clock: from the moment it
-took the state off its channel to the command's bytes, the state's decoding, the log's
-record of it, the estimator's update, the solve and the command's encoding included (the
+took the state off its channel to the command's bytes, the state's decoding, the
+estimator's update, the solve and the command's encoding included (the
 estimator's own time is also logged apart, ``Estimate.time_ns``); the publication is not.
 Only timing differs from the in-process log, where it is the controller's own time.
 
@@ -38,6 +39,15 @@ from cosim.service.nodes.common import NodeConfig, NodeResult
 from cosim.service.plancheck import leaves_check_to_log
 
 NAME = "controller"
+#: In lockstep the controller does the log's work (encoding and batching its records) for this
+#: many samples at a time, after the last one's command: on the CPU the lockstep pair shares,
+#: Python code interleaved with the plant's runs several times slower than in a loop with warm
+#: caches (thread clocks in a 5 s run, in the machine's slow phase: the log's work 44 us a
+#: sample done each sample, 26-33 us in bursts; the same calls timed in a loop, 6 us). Real
+#: time does it every sample: no burst holds the next solve.
+LOG_BURST = 16
+#: ... or once the first sample waiting is this old [s] of wall time.
+LOG_BURST_S = 0.02
 
 
 def run(config: NodeConfig) -> NodeResult:
@@ -73,12 +83,9 @@ class _Controller(common.NodeLoop):
     linger_for = ("recorder",)
 
     def __init__(self, config: NodeConfig, controller, component) -> None:
-        from cosim.execution.closed_loop import check_plan  # imported here, before the start barrier
-
         super().__init__(config)
         self.controller = controller
         self.component = component
-        self.check_plan = check_plan
         self.sent, self.rejected, self.skipped = 0, 0, 0
 
     def open(self, session) -> None:
@@ -89,19 +96,21 @@ class _Controller(common.NodeLoop):
         self.batcher = LogBatcher(session.publisher("LogBatch") if recording else None, self.config.run_id, NAME,
                                   common.chunk_ns(scenario), background=scenario.mode == "realtime",
                                   plans_unchecked=self.leaves_check)
+        self.log = _LogBurst(self.batcher, self.config.run_id, scenario.Ts,
+                             LOG_BURST if scenario.mode == "lockstep" else 1)
         self.end_pub = session.publisher("EndOfRun", required=False)
 
     def loop(self, session, realtime_class: bool) -> common.Ending:
         config, component = self.config, self.component
         recording = "recorder" in config.peers
         component.initialize(0)
-        control_pub, batcher = self.control_pub, self.batcher
+        control_pub, log, leaves_check = self.control_pub, self.log, self.leaves_check
         scenario = config.scenario
         realtime = scenario.mode == "realtime"
         spin_s, sleep_s = common.wait_steps(realtime_class)
         # What the plant measures: y when it sends one (noise, outputs, delay), else the state.
         ny = len(scenario.output_names)
-        run_id, Ts, timeout = config.run_id, scenario.Ts, scenario.transport.timeout_s
+        run_id, Ts, timeout, samples = config.run_id, scenario.Ts, scenario.transport.timeout_s, config.samples
         Ts_ns = messages.sample_time_ns(1, Ts)
         expected, sent, rejected, skipped = 0, 0, 0, 0
         code, reason, origin = "", "", ""
@@ -131,14 +140,15 @@ class _Controller(common.NodeLoop):
                     rejected += 1
                     continue
                 k = state.k
-                batcher.state(state.t_ns, received.payload, k, state.deadline_miss)
+                if recording:
+                    log.state(state.t_ns, received.payload, k, state.deadline_miss)
                 x = np.array(list(state.y if len(state.y) else state.x))  # a list first: 2 us cheaper
                 # Real time may skip samples (the plant does not wait); lockstep may not.
                 if (k != expected and not (realtime and k > expected)) or x.shape != (ny,):
                     rejected += 1
                     continue
                 expected = k + 1
-                if k >= config.samples:
+                if k >= samples:
                     continue  # the final state: logged, not controlled
                 if realtime and _newer_state_queued(session, queued):
                     skipped += 1
@@ -153,27 +163,17 @@ class _Controller(common.NodeLoop):
                 control_pub.put(command)
                 sent += 1
                 if recording:  # else nothing is logged: no margin to check, no record to keep
-                    self._log(state.t_ns, k, result, estimate, step_ns)
+                    if leaves_check:  # the recorder checks every plan, as check_plan does in process
+                        result.predicted_margin = math.nan
+                    log.control(state.t_ns, k, result, estimate, step_ns)
                 if realtime:
                     common.collect_if_due()
         finally:
             self.sent, self.rejected, self.skipped = sent, rejected, skipped
         return common.Ending(code, reason, origin)
 
-    def _log(self, t_ns: int, k: int, result, estimate, step_ns: int) -> None:
-        """Keep sample ``k``'s control, estimate and horizon for the recorder, its plan checked
-        finely here or left to the recorder (:mod:`cosim.service.plancheck`)."""
-        run_id, Ts = self.config.run_id, self.config.scenario.Ts
-        if not self.leaves_check:
-            self.check_plan(self.controller, result)  # off the critical path: the control is out
-        else:  # the recorder checks every plan, as check_plan does in process
-            result.predicted_margin = math.nan
-        estimated = None if estimate is None else messages.estimate(run_id, k, Ts, estimate).SerializeToString()
-        self.batcher.control(t_ns, messages.control_sample(k, Ts, result, solve_time_ns=step_ns), step_ns,
-                             result.fallback, estimate=estimated)
-        self.batcher.send_if_due(messages.sample_time_ns(k + 1, Ts))
-
     def end(self, session, ending: common.Ending) -> common.Ending:
+        self.log.run()
         self.batcher.flush(final=True)  # the end of this node's log stream, before any end-of-run
         if not ending.ok:  # relays too: the recorder then knows this stream is over
             end = messages.end_of_run(self.config.run_id, self.sent, False, ending.code, ending.reason, NAME)
@@ -183,6 +183,54 @@ class _Controller(common.NodeLoop):
     def result(self, ending: common.Ending, wall_s: float) -> NodeResult:
         return NodeResult(NAME, ending.ok, ending.code, ending.reason, self.sent, origin=ending.origin,
                           rejected=self.rejected, skipped=self.skipped, wall_s=wall_s)
+
+
+class _LogBurst:
+    """The log's work of the samples since the last burst, done in one go (:data:`LOG_BURST`).
+
+    Each sample leaves its state's bytes and its control's result here, and every ``size``
+    samples, when the next sample starts a new log batch, or :data:`LOG_BURST_S` after the
+    first one waited, the burst packs them (:func:`cosim.messages.control_sample`) into the
+    batcher in their order. No sample waits past its batch, so a node killed with ``-9``
+    still loses at most the batch it was filling.
+    """
+
+    def __init__(self, batcher: LogBatcher, run_id: str, Ts: float, size: int) -> None:
+        self.batcher, self.run_id, self.Ts, self.size = batcher, run_id, Ts, size
+        self.Ts_ns, self.batch_ns = messages.sample_time_ns(1, Ts), batcher.batch_ns
+        self.waiting: list[tuple] = []
+        self.controls = 0
+        self.since = 0.0
+
+    def state(self, t_ns: int, payload: bytes, k: int, deadline_miss: bool) -> None:
+        """Sample ``k``'s PlantState as received."""
+        if not self.waiting:
+            self.since = time.monotonic()
+        self.waiting.append((t_ns, payload, k, deadline_miss))
+
+    def control(self, t_ns: int, k: int, result, estimate, step_ns: int) -> None:
+        """Sample ``k``'s control (``result``, ``estimate``: the controller's, kept as they are),
+        its logged solve time ``step_ns`` [ns]; the burst runs if it is due."""
+        self.waiting.append((t_ns, k, result, estimate, step_ns, time.time_ns()))
+        self.controls += 1
+        if (self.controls >= self.size or (t_ns + self.Ts_ns) // self.batch_ns != t_ns // self.batch_ns
+                or time.monotonic() - self.since >= LOG_BURST_S):
+            self.run()
+
+    def run(self) -> None:
+        """Pack and batch every sample waiting, in order."""
+        batcher, run_id, Ts = self.batcher, self.run_id, self.Ts
+        for entry in self.waiting:
+            if len(entry) == 4:
+                batcher.state(*entry)
+                continue
+            t_ns, k, result, estimate, step_ns, wall_ns = entry
+            estimated = None if estimate is None else messages.estimate(run_id, k, Ts, estimate).SerializeToString()
+            batcher.control(t_ns, messages.control_sample(k, Ts, result, solve_time_ns=step_ns, wall_time_ns=wall_ns),
+                            step_ns, result.fallback, estimate=estimated)
+            batcher.send_if_due(messages.sample_time_ns(k + 1, Ts))
+        self.waiting.clear()
+        self.controls = 0
 
 
 def _newer_state_queued(session, queued: deque) -> bool:
