@@ -67,7 +67,8 @@ class ControlResult:
         too. For the PMP solver, on the fine grid (``eval_substeps``) where ``predicted_fine``,
         i.e. where roots competed or the plan was held, else at the solver grid's stage
         points (``PMPController.check_plan`` re-checks finely, off the critical path; the
-        loops that log do, once the control is out: ``cosim.execution.closed_loop.check_plan``).
+        loops that log do: in process once the control is out, over zenoh the recorder from
+        the logged plan, ``PMPController.check_logged_plan``).
         ``inf`` without constraints, NaN where the method does not check it.
     predicted_fine : bool
         ``predicted_margin`` is on the fine grid.

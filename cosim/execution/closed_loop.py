@@ -185,9 +185,10 @@ class PlanCheck:
 def check_plan(controller: Controller, result: ControlResult) -> None:
     """Replace ``result``'s predicted margin by its plan's on the fine grid, where the controller can check it.
 
-    For the loops that log (in process and the controller node), once the control is out:
-    ``PMPController.check_plan`` re-integrates the applied nodes finely, so the logged
-    margin is always the fine grid's, not the solver grid's where no roots competed.
+    For the in-process loop, once the control is out: ``PMPController.check_plan``
+    re-integrates the applied nodes finely, so the logged margin is always the fine grid's,
+    not the solver grid's where no roots competed. Over zenoh the recorder makes the same
+    check from the logged plan, on its own CPU (:mod:`cosim.service.plancheck`).
     """
     check = getattr(controller, "check_plan", None)
     if check is not None:
