@@ -18,7 +18,8 @@ the start-up overhead of ``cosim run`` (nodes forked from ``cosim run`` against 
 alternating), the CPU and the load average. With ``--repeat`` the layers run in turn that
 many times and the targets compare each layer's best run: the CPU alternates between two
 speeds (~1.7x) over seconds, whatever the load. With a 1-minute load >= 1 at the start the
-targets read "loaded: rerun" instead of met / MISSED.
+targets read "loaded: rerun" instead of met / MISSED. Each turn, and the start-ups, first wait
+for a 1-minute load below ``quiet.QUIET`` (``benchmarks/quiet.py``).
 
     python benchmarks/cosim_throughput.py [--duration 20] [--repeat 1] [--start-ups 7]
     python benchmarks/cosim_throughput.py --in-process-only [--repeat 3]
@@ -46,6 +47,7 @@ import numpy as np
 from cosim import messages
 from cosim.log.reader import iter_decoded
 from cosim.scenario import load_scenario
+from quiet import QUIET, wait_quiet
 
 #: Targets of the data-path issue.
 TARGET_FLOOR_RATIO = 0.70
@@ -434,25 +436,32 @@ def main() -> None:
         report_in_process(args.duration, max(args.repeat, 3))
         return
     rows, cpus = [], []
-    load_before = os.getloadavg()
+    befores, afters = [], []  # the load right before and right after each turn
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.repeat):
+            wait_quiet()
+            befores.append(os.getloadavg())
             rate_ip = in_process(args.duration)
             rate_raw, cpu_raw = zenoh_floor(args.duration, raw=True)
             rate_floor, cpu_floor = zenoh_floor(args.duration)
             summary, per, total, cpu_run = over_zenoh(args.duration, Path(tmp))
             rows.append((rate_ip, rate_raw, rate_floor, summary, per, total))
             cpus.append({"raw zenoh floor": cpu_raw, "NodeSession floor": cpu_floor, "cosim run": cpu_run})
+            afters.append(os.getloadavg())
+        wait_quiet()
         starts = {fork: [] for fork in (True, False)}
         for _ in range(args.start_ups):  # alternating, so both see the same load
             for fork in (True, False):
                 starts[fork].append(start_up(fork, Path(tmp)))
-    load_after = os.getloadavg()
+    afters.append(os.getloadavg())
+    load_before = max(befores)  # the highest at the start of a turn: another job's
+    load_after = max(afters)  # the highest right after a turn: the turn's own processes
     K = int(round(args.duration / 1e-3))
     print(f"# cosim throughput: paper scenario, {args.duration:g} s = {K} samples, lockstep; cosim run with logging")
     print(f"# machine: {_cpu()}, {os.cpu_count()} cores, {platform.platform()}, Python {platform.python_version()}")
     print(f"# load average (1, 5, 15 min) before {tuple(round(v, 2) for v in load_before)}, "
-          f"after {tuple(round(v, 2) for v in load_after)}")
+          f"after {tuple(round(v, 2) for v in load_after)} (each turn waits for a 1-min load < {QUIET}; "
+          "after: the highest right after a turn)")
     print()
     print("Each layer's cost per sample, one run per row (us per sample = 1e6 / rate; the difference to the row above "
           "is what that layer adds):")

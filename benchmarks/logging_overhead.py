@@ -5,7 +5,8 @@ pinning from ``cosim.service.cpus.node_cpus``, each node pinning itself at its b
 ``--without recorder`` and no link to a recorder. The runs alternate (on, off, on, off, ...)
 so both see the same machine load. The run's wall time is the longest of the nodes' own
 (each from its start barrier until it ends), so with logging on it includes the recorder
-catching up and finishing the file, not only the plant's loop.
+catching up and finishing the file, not only the plant's loop. Each pair first waits for a
+1-minute load below ``quiet.QUIET`` (``benchmarks/quiet.py``).
 
     python benchmarks/logging_overhead.py [--duration 20] [--repeat 2]
 """
@@ -26,6 +27,7 @@ from cosim.scenario import load_scenario, write_resolved
 from cosim.service.launch import new_run_id, node_commands
 from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
 from cosim.service.transport import free_port
+from quiet import QUIET, wait_quiet
 
 TARGET = 0.10
 
@@ -68,20 +70,25 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--repeat", type=int, default=2)
     args = parser.parse_args()
-    load_before = os.getloadavg()
     rows: dict[bool, list[tuple[float, float, NodeResult | None]]] = {True: [], False: []}
+    afters = []
     with tempfile.TemporaryDirectory() as tmp:
-        for _ in range(args.repeat):
+        for pair in range(args.repeat):
+            wait_quiet()  # each pair starts on a quiet machine
+            if not pair:
+                load_before = os.getloadavg()
             for logging in (True, False):
                 rows[logging].append(run_once(args.duration, Path(tmp), logging))
-    load_after = os.getloadavg()
+            afters.append(os.getloadavg())
+    load_after = max(afters)  # the highest load right after a pair: the pair's own processes
     K = int(round(args.duration / 1e-3))
     print(f"# logging overhead: paper scenario, {args.duration:g} s = {K} samples, lockstep, over zenoh, "
           f"recorder on vs off, alternating, {args.repeat} runs each")
     print(f"# machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}, "
           f"Python {platform.python_version()}")
     print(f"# load average (1, 5, 15 min) before {tuple(round(v, 2) for v in load_before)}, "
-          f"after {tuple(round(v, 2) for v in load_after)} (the machine is shared with other jobs)")
+          f"after {tuple(round(v, 2) for v in load_after)} (each pair waits for a 1-min load < {QUIET}; "
+          "after: the highest right after a pair)")
     print()
     print("| run | logging | run wall [s] | samples/s | wall incl. start [s] | recorder CPU [us/sample] |")
     print("|---|---|---|---|---|---|")

@@ -33,6 +33,7 @@ from cosim.commands.record import PROGRESS_PREFIX
 from cosim.service.launch import node_commands
 from cosim.service.nodes.common import RESULT_PREFIX
 from cosim.service.transport import free_port
+from quiet import wait_quiet
 
 NODES = ("plant", "controller", "recorder")
 
@@ -60,6 +61,7 @@ def soak(samples: int, keep: Path | None) -> str:
     log = folder / f"{run_id}.mcap"
     resolved = write_resolved(load_scenario("stabilisation", {"run.duration": duration}), folder / f"{run_id}.json")
     commands = node_commands(resolved, run_id, log, ports)
+    wait_quiet()  # the run starts on a quiet machine; the load at its end is its own three nodes'
     load_start = os.getloadavg()
     started = time.monotonic()
     procs = {n: subprocess.Popen(c, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True) for n, c in commands.items()}

@@ -10,7 +10,7 @@ import numpy as np
 
 def all_finite(values: np.ndarray) -> bool:
     """True if every entry of ``values`` (a state's or input's few) is finite: per step, in
-    Python floats, 10x cheaper than ``np.all(np.isfinite(values))`` (0.3 against 3.5 us, measured)."""
+    Python floats, about 10x cheaper than ``np.all(np.isfinite(values))`` for a few entries (timeit)."""
     return all(map(math.isfinite, values.ravel().tolist()))
 
 

@@ -41,10 +41,10 @@ from cosim.service.plancheck import leaves_check_to_log
 NAME = "controller"
 #: In lockstep the controller does the log's work (encoding and batching its records) for this
 #: many samples at a time, after the last one's command: on the CPU the lockstep pair shares,
-#: Python code interleaved with the plant's runs several times slower than in a loop with warm
-#: caches (thread clocks in a 5 s run, in the machine's slow phase: the log's work 44 us a
-#: sample done each sample, 26-33 us in bursts; the same calls timed in a loop, 6 us). Real
-#: time does it every sample: no burst holds the next solve.
+#: Python code interleaved with the plant's runs slower than in a loop with warm caches (a
+#: scratch timing with thread clocks, in the machine's slow phase: the log's work 44 us a
+#: sample done each sample, 26-33 us in bursts). Real time does it every sample: no burst
+#: holds the next solve.
 LOG_BURST = 16
 #: ... or once the first sample waiting is this old [s] of wall time.
 LOG_BURST_S = 0.02
@@ -206,12 +206,12 @@ class _LogBurst:
         """Sample ``k``'s PlantState as received."""
         if not self.waiting:
             self.since = time.monotonic()
-        self.waiting.append((t_ns, payload, k, deadline_miss))
+        self.waiting.append((self.batcher.state, (t_ns, payload, k, deadline_miss)))
 
     def control(self, t_ns: int, k: int, result, estimate, step_ns: int) -> None:
         """Sample ``k``'s control (``result``, ``estimate``: the controller's, kept as they are),
         its logged solve time ``step_ns`` [ns]; the burst runs if it is due."""
-        self.waiting.append((t_ns, k, result, estimate, step_ns, time.time_ns()))
+        self.waiting.append((self._control, (t_ns, k, result, estimate, step_ns, time.time_ns())))
         self.controls += 1
         if (self.controls >= self.size or (t_ns + self.Ts_ns) // self.batch_ns != t_ns // self.batch_ns
                 or time.monotonic() - self.since >= LOG_BURST_S):
@@ -219,18 +219,17 @@ class _LogBurst:
 
     def run(self) -> None:
         """Pack and batch every sample waiting, in order."""
-        batcher, run_id, Ts = self.batcher, self.run_id, self.Ts
-        for entry in self.waiting:
-            if len(entry) == 4:
-                batcher.state(*entry)
-                continue
-            t_ns, k, result, estimate, step_ns, wall_ns = entry
-            estimated = None if estimate is None else messages.estimate(run_id, k, Ts, estimate).SerializeToString()
-            batcher.control(t_ns, messages.control_sample(k, Ts, result, solve_time_ns=step_ns, wall_time_ns=wall_ns),
-                            step_ns, result.fallback, estimate=estimated)
-            batcher.send_if_due(messages.sample_time_ns(k + 1, Ts))
+        for keep, args in self.waiting:
+            keep(*args)
         self.waiting.clear()
         self.controls = 0
+
+    def _control(self, t_ns: int, k: int, result, estimate, step_ns: int, wall_ns: int) -> None:
+        run_id, Ts, batcher = self.run_id, self.Ts, self.batcher
+        estimated = None if estimate is None else messages.estimate(run_id, k, Ts, estimate).SerializeToString()
+        batcher.control(t_ns, messages.control_sample(k, Ts, result, solve_time_ns=step_ns, wall_time_ns=wall_ns),
+                        step_ns, result.fallback, estimate=estimated)
+        batcher.send_if_due(messages.sample_time_ns(k + 1, Ts))
 
 
 def _newer_state_queued(session, queued: deque) -> bool:
