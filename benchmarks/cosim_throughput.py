@@ -12,7 +12,9 @@ The paper's scenario over 20 s (20 000 samples at Ts = 1 ms), lockstep, each row
 - **cosim run**: the three node processes with logging, as a user starts them.
 
 Reported: each row's rate and us per sample, the difference to the row above (what the layer
-costs), where each row's time goes (CPU per sample by node and thread, :class:`ThreadClocks`),
+costs); the transport alone (an OS pipe's round trip, zenoh's empty round trip with the nodes'
+runtime and with the runtime they used before) and the bound it sets on any lockstep pair over
+zenoh, in process us + zenoh round trip us per sample; where each row's time goes (CPU per sample by node and thread, :class:`ThreadClocks`),
 the per-sample wall time of the lockstep loop (from the logged ``PlantState.wall_time_ns``),
 the start-up overhead of ``cosim run`` (nodes forked from ``cosim run`` against new interpreters,
 alternating), the CPU and the load average. With ``--repeat`` the layers run in turn that
@@ -235,16 +237,20 @@ def _cpu() -> str:
     return cpu_name()
 
 
-def raw_node(role: str, duration: float, run_id: str, listen: str, connect: str) -> None:
+def raw_node(role: str, duration: float, run_id: str, listen: str, connect: str, compute: bool = True) -> None:
     """One side of the raw floor: the zenoh API alone (as its examples use it), the project's compute.
 
-    Peers on loopback, multicast scouting off, the low-latency transport and one rx worker
-    thread (the settings the nodes use), a FIFO subscriber polled with ``try_recv`` and
+    Peers on loopback, multicast scouting off, the low-latency transport and zenoh's runtimes on
+    one thread (the settings the nodes use: :data:`cosim.service.transport.ZENOH_RUNTIME`, unless
+    the environment sets ``ZENOH_RUNTIME``), a FIFO subscriber polled with ``try_recv`` and
     ``sched_yield`` between polls (the pair shares one CPU, so a yield hands it to the peer; a
     blocking ``recv`` measured 30-40 us more per sample here), ``(k, x)`` and ``(k, u)`` as raw
-    bytes; each side starts once its publisher is matched.
+    bytes; each side starts once its publisher is matched. ``compute`` False: the same messages
+    without the plant's and the controller's steps (the transport alone).
     """
-    os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 1))")
+    from cosim.service.transport import ZENOH_RUNTIME
+
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
     import zenoh
 
     scenario = _scenario(duration)
@@ -277,16 +283,20 @@ def raw_node(role: str, duration: float, run_id: str, listen: str, connect: str)
             for k in range(samples):
                 publisher.put(_HEADER.pack(k) + x.tobytes())
                 payload = _poll(subscriber)
-                x = model.step(np.frombuffer(payload, dtype=float, offset=_HEADER.size), scenario.Ts)
+                if compute:
+                    x = model.step(np.frombuffer(payload, dtype=float, offset=_HEADER.size), scenario.Ts)
             print(json.dumps({"samples_per_s": samples / (time.perf_counter() - start),
                               "loop_ns": [begin_ns, time.time_ns()]}), flush=True)
             time.sleep(0.2)
         else:
+            u = np.zeros(len(scenario.x0)).tobytes()
             for _ in range(samples):
                 payload = _poll(subscriber)
                 k = _HEADER.unpack_from(payload)[0]
-                result = model.step(0.0 + k * scenario.Ts, np.frombuffer(payload, dtype=float, offset=_HEADER.size).copy())
-                publisher.put(_HEADER.pack(k) + result.u.tobytes())
+                if compute:
+                    x = np.frombuffer(payload, dtype=float, offset=_HEADER.size).copy()
+                    u = model.step(0.0 + k * scenario.Ts, x).u.tobytes()
+                publisher.put(_HEADER.pack(k) + u)
 
 
 def _poll(subscriber) -> bytes:
@@ -335,10 +345,12 @@ def floor_node(role: str, duration: float, run_id: str, listen: str, connect: st
                 pub.put(_HEADER.pack(k) + result.u.tobytes())
 
 
-def zenoh_floor(duration: float, pinned: bool = True, raw: bool = False) -> tuple[float, dict]:
+def zenoh_floor(duration: float, pinned: bool = True, raw: bool = False, compute: bool = True,
+                runtime: str | None = None) -> tuple[float, dict]:
     """(samples/s, CPU per sample by thread: :meth:`ThreadClocks.per_sample`) of the floor's ping-pong
     (two processes, pinned as ``cosim run`` pins the pair; ``raw``: the zenoh API alone,
-    :func:`raw_node`, else through :class:`NodeSession`)."""
+    :func:`raw_node`, else through :class:`NodeSession`; ``compute`` False: raw messages alone;
+    ``runtime``: the ``ZENOH_RUNTIME`` of both sides, else the nodes')."""
     from cosim.service.cpus import pin_node
     from cosim.service.launch import new_run_id
     from cosim.service.transport import free_port
@@ -349,7 +361,9 @@ def zenoh_floor(duration: float, pinned: bool = True, raw: bool = False) -> tupl
     for role, other in (("plant", "controller"), ("controller", "plant")):
         command = [sys.executable, __file__, "--raw-node" if raw else "--floor-node", role, "--duration", repr(duration), "--run-id", run_id,
                    "--listen", f"tcp/127.0.0.1:{ports[role]}", "--connect", f"tcp/127.0.0.1:{ports[other]}"]
-        procs[role] = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        command += [] if compute else ["--no-compute"]
+        env = os.environ if runtime is None else {**os.environ, "ZENOH_RUNTIME": runtime}
+        procs[role] = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                                        preexec_fn=functools.partial(pin_node, role) if pinned else None, process_group=0)
     clocks = ThreadClocks(lambda: {role: proc.pid for role, proc in procs.items()}, len(procs))
     outs = {role: proc.communicate(timeout=600) for role, proc in procs.items()}
@@ -360,6 +374,40 @@ def zenoh_floor(duration: float, pinned: bool = True, raw: bool = False) -> tupl
     report = json.loads(outs["plant"][0].strip().splitlines()[-1])
     rate = float(report["samples_per_s"])
     return rate, clocks.per_sample(*report["loop_ns"], lambda a, b: rate * (b - a) * 1e-9)
+
+
+#: zenoh's runtimes as the nodes set them before this benchmark's transport table: a receive
+#: runtime of its own with one thread (the baseline the table compares against).
+OWN_RX_RUNTIME = "(rx: (worker_threads: 1))"
+
+
+def pipe_round_trip(round_trips: int = 20000) -> float:
+    """Samples/s of the OS alone: two processes pinned as the pair is, 40 bytes each way
+    through a pipe and back, blocking reads (what a round trip costs below any transport)."""
+    out = subprocess.run([sys.executable, __file__, "--pipe-node", str(round_trips)],
+                         capture_output=True, text=True, timeout=600, check=True).stdout
+    return float(out.strip().splitlines()[-1])
+
+
+def pipe_node(round_trips: int) -> None:
+    """:func:`pipe_round_trip`'s process: forks the echoing side, prints the round trips per second."""
+    from cosim.service.cpus import pin_node
+
+    there_r, there_w = os.pipe()
+    back_r, back_w = os.pipe()
+    if os.fork() == 0:
+        pin_node("controller")
+        for _ in range(round_trips):
+            os.write(back_w, os.read(there_r, 64))
+        os._exit(0)
+    pin_node("plant")
+    payload = bytes(40)
+    start = time.perf_counter()
+    for _ in range(round_trips):
+        os.write(there_w, payload)
+        os.read(back_r, 64)
+    print(round_trips / (time.perf_counter() - start), flush=True)
+    os.wait()
 
 
 def over_zenoh(duration: float, folder: Path) -> tuple[dict, np.ndarray, float, dict]:
@@ -422,6 +470,8 @@ def main() -> None:
                         help="only the in-process loop with its per-part times (benchmarks/inprocess_loop.txt)")
     parser.add_argument("--floor-node", choices=("plant", "controller"), help=argparse.SUPPRESS)
     parser.add_argument("--raw-node", choices=("plant", "controller"), help=argparse.SUPPRESS)
+    parser.add_argument("--no-compute", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--pipe-node", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--run-id", help=argparse.SUPPRESS)
     parser.add_argument("--listen", help=argparse.SUPPRESS)
     parser.add_argument("--connect", help=argparse.SUPPRESS)
@@ -430,12 +480,15 @@ def main() -> None:
         floor_node(args.floor_node, args.duration, args.run_id, args.listen, args.connect)
         return
     if args.raw_node:
-        raw_node(args.raw_node, args.duration, args.run_id, args.listen, args.connect)
+        raw_node(args.raw_node, args.duration, args.run_id, args.listen, args.connect, not args.no_compute)
+        return
+    if args.pipe_node:
+        pipe_node(args.pipe_node)
         return
     if args.in_process_only:
         report_in_process(args.duration, max(args.repeat, 3))
         return
-    rows, cpus = [], []
+    rows, cpus, transport = [], [], []
     befores, afters = [], []  # the load right before and right after each turn
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.repeat):
@@ -446,6 +499,8 @@ def main() -> None:
             rate_floor, cpu_floor = zenoh_floor(args.duration)
             summary, per, total, cpu_run = over_zenoh(args.duration, Path(tmp))
             rows.append((rate_ip, rate_raw, rate_floor, summary, per, total))
+            transport.append((pipe_round_trip(), zenoh_floor(args.duration, raw=True, compute=False)[0],
+                              zenoh_floor(args.duration, raw=True, compute=False, runtime=OWN_RX_RUNTIME)[0]))
             cpus.append({"raw zenoh floor": cpu_raw, "NodeSession floor": cpu_floor, "cosim run": cpu_run})
             afters.append(os.getloadavg())
         wait_quiet()
@@ -478,6 +533,21 @@ def main() -> None:
             step = "" if previous is None else f"{us - previous:+.1f}"
             print(f"| {i} | {name} | {r:.0f} | {us:.1f} | {step} | {r / rate_raw:.2f} |")
             previous = us
+    print()
+    print("The transport alone, the same pinning, no compute (round trips of 40 bytes out, 16-24 back): the OS's "
+          "pipe; the zenoh API with the nodes' runtime (one thread for the network, receive and accept tasks); the "
+          "zenoh API with a receive runtime of its own (the nodes' setting before). The bound: the most any "
+          "lockstep pair over zenoh can do here, 1e6 / (in process us + zenoh round trip us):")
+    print()
+    print("| run | pipe round trip [us] | zenoh round trip [us] | zenoh, own rx runtime [us] | own rx / nodes' | "
+          "bound [samples/s] | cosim run / bound |")
+    print("|---|---|---|---|---|---|---|")
+    bounds = []
+    for i, ((pipe, zenoh_rt, own_rx), row) in enumerate(zip(transport, rows)):
+        bound = 1e6 / (1e6 / row[0] + 1e6 / zenoh_rt)
+        bounds.append(bound)
+        print(f"| {i} | {1e6 / pipe:.1f} | {1e6 / zenoh_rt:.1f} | {1e6 / own_rx:.1f} | {zenoh_rt / own_rx:.2f} | "
+              f"{bound:.0f} | {row[3]['samples_per_s'] / bound:.2f} |")
     print()
     print("| run | cosim run median per sample [us] | p99 [us] | cosim run wall [s] | start-up overhead [s] |")
     print("|---|---|---|---|---|")
@@ -519,7 +589,8 @@ def main() -> None:
               f"({1e6 / rate - 1e6 / raw:+.1f} us over the raw floor, {rate / raw:.2f} of it)")
         print()
     startup = medians[True][0]
-    checks = [(f"cosim run >= {TARGET_RATE:.0f} samples/s", f"{rate:.0f}", rate >= TARGET_RATE),
+    checks = [(f"cosim run >= {TARGET_RATE:.0f} samples/s", f"{rate:.0f} (the bound of the transport table: "
+               f"{max(bounds):.0f})", rate >= TARGET_RATE),
               (f"cosim run >= {TARGET_FLOOR_RATIO:.0%} of the raw floor", f"{rate / raw:.0%}", rate / raw >= TARGET_FLOOR_RATIO),
               (f"NodeSession within {TARGET_SESSION_GAP_US:g} us of the raw floor", f"{session_gap:+.1f} us",
                session_gap <= TARGET_SESSION_GAP_US),

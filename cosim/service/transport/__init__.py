@@ -10,15 +10,22 @@ The only package that imports zenoh, in four rooms:
 - :mod:`.refusal` - why an endpoint does not let a node in (credentials, certificate, another
   run), in one line.
 
-zenoh's receive runtime gets one worker thread (``ZENOH_RUNTIME``, unless the environment
-sets it): on two CPUs a second one only adds wake-ups across CPUs.
+zenoh's runtimes run on one worker thread (:data:`ZENOH_RUNTIME`, unless the environment sets
+``ZENOH_RUNTIME``): the receive and accept runtimes hand their tasks over to the network
+runtime, whose one thread then both waits on the sockets and reads them. With a receive
+runtime of its own, each sample woke the network runtime's thread first, which woke the
+receive thread through an event file: one more thread switch per message. Measured on the
+2-core machine, an empty zenoh ping-pong of two processes on one CPU (benchmarks/
+cosim_throughput.py's transport table): 76-96 us a round trip against 102-114 us.
 """
 from __future__ import annotations
 
 import os
 
-# Before zenoh starts its runtime (at the first session): one receive worker thread.
-os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 1))")
+#: zenoh's runtimes: one thread for the network, receive and accept runtimes' tasks.
+ZENOH_RUNTIME = "(rx: (handover: net), acc: (handover: net), net: (worker_threads: 1))"
+# Before zenoh starts its runtime (at the first session).
+os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
 
 from cosim.service.transport.barrier import HELLO_S  # noqa: E402  (after the runtime's environment)
 from cosim.service.transport.config import DEFAULT_LISTEN, LEASE_MS, OPEN_TIMEOUT_MS, free_port, session_config  # noqa: E402
