@@ -32,7 +32,7 @@ from cosim.service.transport.config import plain_error, session_config
 NODES = ("plant", "controller", "recorder")
 #: A wait spins (with ``sched_yield``) this long before it sleeps in steps [s].
 SPIN_S = 0.002
-#: A waiting node looks at its peers' liveliness this often [s].
+#: A waiting node looks at its peers' liveliness at most this often [s], counted across its waits.
 PEER_CHECK_S = 0.001
 #: After a peer's loss is noticed, how long its last messages still get to arrive before the
 #: loss is reported [s]: zenoh can deliver the token's undeclaration ahead of the data sent
@@ -165,6 +165,7 @@ class NodeSession:
         self._alive: set[str] = set()
         self._lost: list[str] = []
         self._lost_noticed: float | None = None
+        self._next_peer_check = 0.0  # time.monotonic() of the next look at the peers, across waits
         self._publishers: list[Publisher] = []
         self._held: dict[int, zenoh.Sample] = {}  # channel index -> a sample taken, returned later
         try:
@@ -366,15 +367,15 @@ class NodeSession:
         now = time.monotonic()
         deadline = now + timeout_s
         spin_until = now + spin_s
-        next_check = now
         while True:
-            if check_peers and now >= next_check:
-                # Liveliness changes are rare: a look every PEER_CHECK_S keeps the spin tight.
+            if check_peers and now >= self._next_peer_check:
+                # Liveliness changes are rare: a look at most every PEER_CHECK_S, counted across
+                # waits (a lockstep node waits once a sample, for less), keeps the spin tight.
                 if self.lost:
                     self._lost_noticed = self._lost_noticed if self._lost_noticed is not None else now
                     if now - self._lost_noticed >= LOSS_GRACE_S:
                         self.check_peers()
-                next_check = now + PEER_CHECK_S
+                self._next_peer_check = now + PEER_CHECK_S
             received = self._try_receive()
             if received is not None:
                 return received
