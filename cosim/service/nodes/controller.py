@@ -39,15 +39,18 @@ from cosim.service.nodes.common import NodeConfig, NodeResult
 from cosim.service.plancheck import leaves_check_to_log
 
 NAME = "controller"
-#: In lockstep the controller does the log's work (encoding and batching its records) for this
-#: many samples at a time, after the last one's command: on the CPU the lockstep pair shares,
-#: Python code interleaved with the plant's runs slower than in a loop with warm caches (a
-#: scratch timing with thread clocks, in the machine's slow phase: the log's work 44 us a
-#: sample done each sample, 26-33 us in bursts). Real time does it every sample: no burst
-#: holds the next solve.
-LOG_BURST = 16
-#: ... or once the first sample waiting is this old [s] of wall time.
-LOG_BURST_S = 0.02
+#: In lockstep the controller does the log's work (encoding and batching its records) for up to
+#: this many samples at a time, after the last one's command, and at the latest when the next
+#: sample starts a new log batch (0.1 s of simulated time: 100 samples at Ts = 1 ms): on the CPU
+#: the lockstep pair shares, Python code interleaved with the plant's runs slower than in a loop
+#: with warm caches (scratch timings in the machine's slow phase: with thread clocks, the log's
+#: work 44 us a sample done each sample, 26-33 us in bursts of 16; `cosim run` of 8 s,
+#: alternated, 2,806-2,846 samples/s in bursts of 100 against 2,700-2,769 in bursts of 16).
+#: Real time does it every sample: no burst holds the next solve.
+LOG_BURST = 100
+#: ... or once the first sample waiting is this old [s] of wall time (a slow run's records reach
+#: the batcher, whose batches go out at most ``logbatch.MAX_BATCH_AGE_S`` after their first).
+LOG_BURST_S = 0.1
 
 
 def run(config: NodeConfig) -> NodeResult:
