@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.bench.common import cpu_name
 from cosim.scenario import load_scenario, write_resolved
 from cosim.service.launch import new_run_id, node_commands
 from cosim.service.nodes.common import RESULT_PREFIX, NodeResult
@@ -84,7 +85,7 @@ def main() -> None:
     K = int(round(args.duration / 1e-3))
     print(f"# logging overhead: paper scenario, {args.duration:g} s = {K} samples, lockstep, over zenoh, "
           f"recorder on vs off, alternating, {args.repeat} runs each")
-    print(f"# machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}, "
+    print(f"# machine: {cpu_name()}, {os.cpu_count()} cores, {platform.platform()}, "
           f"Python {platform.python_version()}")
     print(f"# load average (1, 5, 15 min) before {tuple(round(v, 2) for v in load_before)}, "
           f"after {tuple(round(v, 2) for v in load_after)} (each pair waits for a 1-min load < {QUIET}; "
