@@ -14,10 +14,11 @@ The paper's scenario over 20 s (20 000 samples at Ts = 1 ms), lockstep, each row
 Reported: each row's rate and us per sample, the difference to the row above (what the layer
 costs); the transport alone (an OS pipe's round trip, zenoh's empty round trip with the nodes'
 runtime and with the runtime they used before) and the bound it sets on any lockstep pair over
-zenoh, in process us + zenoh round trip us per sample; where each row's time goes (CPU per sample by node and thread, :class:`ThreadClocks`),
-the per-sample wall time of the lockstep loop (from the logged ``PlantState.wall_time_ns``),
-the start-up overhead of ``cosim run`` (nodes forked from ``cosim run`` against new interpreters,
-alternating), the CPU and the load average. With ``--repeat`` the layers run in turn that
+zenoh, in process us + zenoh round trip us per sample; where each row's time goes (CPU per
+sample by node and thread, :class:`ThreadClocks`), the per-sample wall time of the lockstep
+loop (from the logged ``PlantState.wall_time_ns``), the start-up overhead of ``cosim run``
+(nodes forked from ``cosim run`` against new interpreters, alternating), the CPU and the load
+average. With ``--repeat`` the layers run in turn that
 many times and the targets compare each layer's best run: the CPU alternates between two
 speeds (~1.7x) over seconds, whatever the load. With a 1-minute load >= 1 at the start the
 targets read "loaded: rerun" instead of met / MISSED. Each turn, and the start-ups, first wait

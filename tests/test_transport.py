@@ -5,7 +5,10 @@ Real zenoh sessions on 127.0.0.1 (no mocks).
 from __future__ import annotations
 
 import json
+import os
 import secrets
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -89,6 +92,40 @@ def test_payload_bytes_arrive_exactly_and_in_order():
         assert (reply.message_type, reply.payload) == ("Control", b"answer")
         # Nothing else pending: a wait ends empty at its deadline.
         assert a.receive(0.05) is None
+
+
+_THREADS_AFTER_AN_EXCHANGE = """
+import json, os, secrets
+from cosim.scenario import TransportConfig
+from cosim.service.transport import NodeSession, free_port
+run_id, port = "t" + secrets.token_hex(4), free_port()
+a = NodeSession(run_id, "plant", TransportConfig(), [f"tcp/127.0.0.1:{port}"], [], peers=["controller"],
+                subscribe=["Control"])
+b = NodeSession(run_id, "controller", TransportConfig(), [f"tcp/127.0.0.1:{free_port()}"],
+                [f"tcp/127.0.0.1:{port}"], peers=["plant"], subscribe=["PlantState"])
+with a, b:
+    pub = a.publisher("PlantState")
+    b.publisher("Control")
+    b.announce()
+    a.start_barrier(10.0)
+    b.start_barrier(10.0)
+    pub.put(b"state")
+    assert b.receive(5.0).payload == b"state"
+    names = [open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")]
+print(json.dumps(names))
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="thread names are read from /proc")
+def test_the_receive_path_runs_on_the_network_runtime_alone():
+    """With the nodes' ZENOH_RUNTIME a process that has received samples has network-runtime
+    threads and none of a receive runtime of its own (one thread switch less per message)."""
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}  # the package's default
+    out = subprocess.run([sys.executable, "-c", _THREADS_AFTER_AN_EXCHANGE], capture_output=True, text=True,
+                         env=env, timeout=120, check=True).stdout
+    names = json.loads(out.strip().splitlines()[-1])
+    assert any(name.startswith("net-") for name in names), names
+    assert not any(name.startswith(("rx-", "acc-")) for name in names), names
 
 
 def test_barrier_names_the_missing_node():

@@ -10,19 +10,20 @@ The only package that imports zenoh, in four rooms:
 - :mod:`.refusal` - why an endpoint does not let a node in (credentials, certificate, another
   run), in one line.
 
-zenoh's runtimes run on one worker thread (:data:`ZENOH_RUNTIME`, unless the environment sets
+zenoh's receive path runs on one thread (:data:`ZENOH_RUNTIME`, unless the environment sets
 ``ZENOH_RUNTIME``): the receive and accept runtimes hand their tasks over to the network
-runtime, whose one thread then both waits on the sockets and reads them. With a receive
-runtime of its own, each sample woke the network runtime's thread first, which woke the
+runtime, whose one worker thread then both waits on the sockets and reads them. With a receive
+runtime of its own, each message woke the network runtime's thread first, which woke the
 receive thread through an event file: one more thread switch per message. Measured on the
-2-core machine, an empty zenoh ping-pong of two processes on one CPU (benchmarks/
-cosim_throughput.py's transport table): 76-96 us a round trip against 102-114 us.
+2-core machine, an empty zenoh ping-pong of two processes on one CPU, alternated in the same
+minutes: 76-96 us a round trip against 102-114 us (the transport table of
+benchmarks/cosim_throughput.txt compares the two in each turn).
 """
 from __future__ import annotations
 
 import os
 
-#: zenoh's runtimes: one thread for the network, receive and accept runtimes' tasks.
+#: zenoh's runtimes: one worker thread for the network, receive and accept runtimes' tasks.
 ZENOH_RUNTIME = "(rx: (handover: net), acc: (handover: net), net: (worker_threads: 1))"
 # Before zenoh starts its runtime (at the first session).
 os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
@@ -48,5 +49,5 @@ from cosim.service.transport.session import (  # noqa: E402
 __all__ = [
     "CHANNEL_CAPACITY", "DEFAULT_LISTEN", "HELLO_S", "INFO_TOPIC", "LEASE_MS", "LOSS_GRACE_S", "NODES",
     "OPEN_TIMEOUT_MS", "PEER_CHECK_S", "SLEEP_S", "SPIN_S", "InfoRequest", "NodeSession", "Publisher", "Received",
-    "Refusal", "free_port", "refusals", "node_key", "session_config",
+    "Refusal", "ZENOH_RUNTIME", "free_port", "refusals", "node_key", "session_config",
 ]
