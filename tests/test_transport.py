@@ -95,9 +95,10 @@ def test_payload_bytes_arrive_exactly_and_in_order():
 
 
 _THREADS_AFTER_AN_EXCHANGE = """
-import json, os, secrets
+import json, os, secrets, sys
 from cosim.scenario import TransportConfig
-from cosim.service.transport import NodeSession, free_port
+from cosim.service.transport import NodeSession, choose_runtime, free_port
+choose_runtime(sys.argv[1] == "realtime")
 run_id, port = "t" + secrets.token_hex(4), free_port()
 a = NodeSession(run_id, "plant", TransportConfig(), [f"tcp/127.0.0.1:{port}"], [], peers=["controller"],
                 subscribe=["Control"])
@@ -116,16 +117,25 @@ print(json.dumps(names))
 """
 
 
-@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="thread names are read from /proc")
-def test_the_receive_path_runs_on_the_network_runtime_alone():
-    """With the nodes' ZENOH_RUNTIME a process that has received samples has network-runtime
-    threads and none of a receive runtime of its own (one thread switch less per message)."""
-    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}  # the package's default
-    out = subprocess.run([sys.executable, "-c", _THREADS_AFTER_AN_EXCHANGE], capture_output=True, text=True,
+def _threads_after_an_exchange(mode: str, runtime: str | None = None) -> set[str]:
+    """The kinds of thread (``net``, ``rx``, ...) of a fresh process whose node of a ``mode`` run
+    received a sample; ``runtime``: the environment's ZENOH_RUNTIME, else none."""
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    env.update({} if runtime is None else {"ZENOH_RUNTIME": runtime})
+    out = subprocess.run([sys.executable, "-c", _THREADS_AFTER_AN_EXCHANGE, mode], capture_output=True, text=True,
                          env=env, timeout=120, check=True).stdout
-    names = json.loads(out.strip().splitlines()[-1])
-    assert any(name.startswith("net-") for name in names), names
-    assert not any(name.startswith(("rx-", "acc-")) for name in names), names
+    return {name.split("-")[0] for name in json.loads(out.strip().splitlines()[-1])}
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="thread names are read from /proc")
+def test_the_receive_path_runs_on_the_network_runtime_alone_in_lockstep_only():
+    """In lockstep a process that has received samples has network-runtime threads and none of a
+    receive or accept runtime of its own (one thread switch less per message); in real time,
+    or where the environment names its own runtimes, the receive runtime has its own."""
+    lockstep = _threads_after_an_exchange("lockstep")
+    assert "net" in lockstep and not {"rx", "acc"} & lockstep, lockstep
+    assert "rx" in _threads_after_an_exchange("realtime")
+    assert "rx" in _threads_after_an_exchange("lockstep", "(rx: (worker_threads: 2))")
 
 
 def test_barrier_names_the_missing_node():

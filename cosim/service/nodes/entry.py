@@ -7,6 +7,7 @@ from collections.abc import Callable, Mapping
 from cosim.service.nodes import common, controller, plant, recorder
 from cosim.service.nodes.common import NodeConfig
 from cosim.service.reports import ReportWriter
+from cosim.service.transport import choose_runtime
 
 #: Node name -> its module (each with ``run(config)`` and ``enter_process()``).
 MODULES = {plant.NAME: plant, controller.NAME: controller, recorder.NAME: recorder}
@@ -33,6 +34,7 @@ def node_process(name: str, config: NodeConfig, reports: ReportWriter | None = N
         0 if the run completed, else 1 (the reason printed on stderr).
     """
     module = MODULES[name]
+    choose_runtime(config.scenario.mode == "realtime")  # before the node's first zenoh session
     module.enter_process()
     if name == recorder.NAME:
         result = recorder.run(config, progress=reports.progress if reports is not None else progress)
