@@ -50,6 +50,9 @@ import numpy as np
 from cosim import messages
 from cosim.log.reader import iter_decoded
 from cosim.scenario import load_scenario
+# The baseline of the transport table: a receive runtime of zenoh's own, one thread (the
+# lockstep nodes' setting before; real time's still).
+from cosim.service.transport import ZENOH_RUNTIME_REALTIME
 from quiet import QUIET, wait_quiet
 
 #: Targets of the data-path issue.
@@ -377,11 +380,6 @@ def zenoh_floor(duration: float, pinned: bool = True, raw: bool = False, compute
     return rate, clocks.per_sample(*report["loop_ns"], lambda a, b: rate * (b - a) * 1e-9)
 
 
-#: zenoh's runtimes as the nodes set them before this benchmark's transport table: a receive
-#: runtime of its own with one thread (the baseline the table compares against).
-OWN_RX_RUNTIME = "(rx: (worker_threads: 1))"
-
-
 def pipe_round_trip(round_trips: int = 20000) -> float:
     """Samples/s of the OS alone: two processes pinned as the pair is, 40 bytes each way
     through a pipe and back, blocking reads (what a round trip costs below any transport)."""
@@ -501,7 +499,7 @@ def main() -> None:
             summary, per, total, cpu_run = over_zenoh(args.duration, Path(tmp))
             rows.append((rate_ip, rate_raw, rate_floor, summary, per, total))
             transport.append((pipe_round_trip(), zenoh_floor(args.duration, raw=True, compute=False)[0],
-                              zenoh_floor(args.duration, raw=True, compute=False, runtime=OWN_RX_RUNTIME)[0]))
+                              zenoh_floor(args.duration, raw=True, compute=False, runtime=ZENOH_RUNTIME_REALTIME)[0]))
             cpus.append({"raw zenoh floor": cpu_raw, "NodeSession floor": cpu_floor, "cosim run": cpu_run})
             afters.append(os.getloadavg())
         wait_quiet()
