@@ -15,11 +15,11 @@ environment sets ``ZENOH_RUNTIME`` otherwise): the receive and accept runtimes h
 network runtime, whose one worker thread then both waits on the sockets and reads them. With a
 receive runtime of its own, each message woke the network runtime's thread first, which woke
 the receive thread through an event file: one more thread switch per message. Measured on the
-2-core machine, an empty zenoh ping-pong of two processes on one CPU, alternated in the same
-minutes: 76-96 us a round trip against 102-114 us (the transport table of
-benchmarks/cosim_throughput.txt compares the two in each turn). Real time keeps the receive
+2-core machine (scratch runs), an empty zenoh ping-pong of two processes on one CPU, alternated
+in the same minutes: 76-96 us a round trip against 102-114 us; the transport table of
+benchmarks/cosim_throughput.txt compares the two in each turn. Real time keeps the receive
 runtime of its own (:data:`ZENOH_RUNTIME_REALTIME`, :func:`choose_runtime`): with the one
-thread, ``benchmarks/realtime.py`` of 10 s, five pairs alternated at load 0.9-1.5, missed
+thread, ``benchmarks/realtime.py`` of 10 s (scratch runs), five pairs alternated at load 0.9-1.5, missed
 1-15 deadlines after 0.1 s (median 10) against 4-9 (median 5).
 """
 from __future__ import annotations
