@@ -27,20 +27,49 @@ def model_rhs(model: Any) -> Callable[[float, np.ndarray, np.ndarray], Sequence[
     """
     if callable(getattr(model, "rhs", None)):
         return model.rhs
-    f, g = getattr(model, "f", None), getattr(model, "g", None)
-    if callable(f) and callable(g):
-        def control_affine(t: float, x: np.ndarray, u: np.ndarray) -> list[float]:
-            # Python floats: arithmetic on numpy scalars costs ~3x more per operation, and
-            # f, g are plain arithmetic (the controller differentiates them symbolically).
-            xl, ul = x.tolist(), u.tolist()
-            fx, gx = f(xl), g(xl)
-            return [fi + sum(gij * uj for gij, uj in zip(gi, ul)) for fi, gi in zip(fx, gx)]
-
-        return control_affine
+    if _control_affine(model):
+        f, g = model.f, model.g
+        return lambda t, x, u: _affine(f, g, x.tolist(), u.tolist())
     raise ModelError(
         f"model {type(model).__name__} has neither rhs(t, x, u) nor both f(x) and g(x); "
         "define one of them"
     )
+
+
+def held_input_rhs(model: Any, u: np.ndarray, u_floats: list[float]) -> Callable[[float, np.ndarray], Sequence[float]]:
+    """``F(t, x)`` of a model (:func:`model_rhs`) under a held input, what an integrator calls.
+
+    The caller holds the input in ``u`` (nu,) and, as Python floats, in the list ``u_floats``,
+    both overwritten in place for each new input: an ``rhs(t, x, u)`` gets the array, a
+    control-affine model the floats (converted once per input, not once per call).
+    """
+    if callable(getattr(model, "rhs", None)):
+        rhs = model.rhs
+        return lambda t, x: rhs(t, x, u)
+    if _control_affine(model):
+        f, g = model.f, model.g
+        return lambda t, x: _affine(f, g, x.tolist(), u_floats)
+    return model_rhs(model)  # raises the ModelError
+
+
+def _control_affine(model: Any) -> bool:
+    return callable(getattr(model, "f", None)) and callable(getattr(model, "g", None))
+
+
+def _affine(f: Callable, g: Callable, x: list[float], u: Sequence[float]) -> list[float]:
+    """``f(x) + g(x) u`` on Python floats, row ``i`` as ``f_i + (0 + g_i0 u_0 + g_i1 u_1 + ...)``.
+
+    Floats: arithmetic on numpy scalars costs ~3x more per operation, and ``f``, ``g`` are plain
+    arithmetic (the controller differentiates them symbolically). Loops, not ``sum`` over a
+    generator: 1.7 against 2.4 us a call at ``paper`` (timeit), and a dop853 step makes 14.
+    """
+    dx = []
+    for fi, gi in zip(f(x), g(x)):
+        acc = 0
+        for gij, uj in zip(gi, u):
+            acc += gij * uj
+        dx.append(fi + acc)
+    return dx
 
 
 def model_names(model: Any) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -97,15 +126,16 @@ class PythonModelPlant(PlantBase):
         self.rtol, self.atol, self.method = float(rtol), float(atol), method
         self._rhs = model_rhs(model)
         self._nx, self._nu = len(self.state_names), len(self.input_names)
-        self._u = np.zeros(self._nu)
+        self._u = np.zeros(self._nu)  # the held input, and as Python floats:
+        self._u_floats = [0.0] * self._nu
+        self._field = held_input_rhs(model, self._u, self._u_floats)
         self._x = np.full(self._nx, np.nan)
         self._t = 0.0
         self._solver = None
         if method in PERSISTENT_METHODS:
             from scipy.integrate import ode  # here: ~1 s of imports that only a plant needs
 
-            u = self._u
-            self._solver = ode(lambda t, x: self._rhs(t, x, u)).set_integrator(
+            self._solver = ode(self._field).set_integrator(
                 method, rtol=self.rtol, atol=self.atol, nsteps=max_steps
             )
             # scipy 1.17's C Runge-Kutta runner leaks ~64 B each time it is handed new work
@@ -150,6 +180,7 @@ class PythonModelPlant(PlantBase):
     def step(self, u: np.ndarray, dt: float) -> np.ndarray:
         """Hold ``u`` (nu,) over ``dt`` [s]; return the state (nx,) at ``t + dt``."""
         self._u[:] = u
+        self._u_floats[:] = self._u.tolist()
         t0, t1 = self._t, self._t + dt
         if self._solver is not None:
             solver = self._solver
@@ -163,9 +194,8 @@ class PythonModelPlant(PlantBase):
         else:
             from scipy.integrate import solve_ivp
 
-            u_held = self._u.copy()
             sol = solve_ivp(
-                lambda t, x: self._rhs(t, x, u_held), (t0, t1), self._x,
+                self._field, (t0, t1), self._x,
                 method=self.method, rtol=self.rtol, atol=self.atol,
             )
             if not sol.success:
