@@ -6,6 +6,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from plants.lotka_volterra import LotkaVolterra
+from plants.python_model import PythonModelPlant
 from plants.spec import PlantSpec, open_plant
 
 pytestmark = pytest.mark.process
@@ -81,6 +82,36 @@ def test_c_fmu_matches_python_plant_and_solve_ivp(extra, python_run, reference):
     x = run({"kind": "fmu", "path": "builtin:lotka_volterra", **extra})
     assert relative_error(x, python_run) <= 1.0
     assert relative_error(x, reference) <= 1.0
+
+
+class RhsLotkaVolterra:
+    """The LV model behind ``rhs(t, x, u)`` on arrays, the plant's other kind of model."""
+
+    state_names, input_names = LotkaVolterra.state_names, LotkaVolterra.input_names
+    lv = LotkaVolterra()
+
+    def rhs(self, t: float, x: np.ndarray, u: np.ndarray) -> list[float]:
+        lv = self.lv
+        return [x[0] * (lv.alpha - lv.beta * x[1] + u[0]), x[1] * (lv.gamma * x[0] - lv.delta + u[1])]
+
+
+@pytest.mark.parametrize(
+    "model, method",
+    [(LotkaVolterra(), "RK45"), (LotkaVolterra(), "Radau"), (RhsLotkaVolterra(), "dop853"), (RhsLotkaVolterra(), "DOP853")],
+    ids=["control-affine-RK45", "control-affine-Radau", "rhs-dop853", "rhs-solve_ivp-DOP853"],
+)
+def test_every_integrator_holds_each_new_input(model, method, reference):
+    """Each kind of model under each kind of integrator follows the reference over 0.5 s of inputs
+    that change every sample: an integrator fed a stale held input would not (the inputs move the
+    states by ~1e-3 relative over that time, 1e5 times the tolerance)."""
+    steps = 500
+    u = inputs()[:steps]
+    plant = PythonModelPlant(model, rtol=1e-10, atol=1e-12, method=method)
+    x = np.array([plant.reset(X0)] + [plant.step(uk, TS) for uk in u])
+    assert relative_error(x, reference[: steps + 1]) <= 1.0
+    frozen = PythonModelPlant(model, rtol=1e-10, atol=1e-12, method=method)
+    y = np.array([frozen.reset(X0)] + [frozen.step(u[0], TS) for _ in u])
+    assert relative_error(y, reference[: steps + 1]) > 1e3
 
 
 def test_fmu_parameters_change_the_dynamics(reference):
