@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.bench.common import cpu_name
 from cosim.scenario import load_scenario, write_resolved
 from cosim.commands.record import PROGRESS_PREFIX
 from cosim.service.launch import node_commands
@@ -110,7 +111,7 @@ def _per_sample_us(progress: list[tuple[float, int]], lo: float, hi: float) -> f
 def _report(samples, Ts, progress, rss, results, total, log_bytes, load_start, load_end) -> str:
     lines = [
         f"# benchmarks/soak.py --samples {samples}",
-        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
+        f"machine: {cpu_name()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
         f"load average at start {load_start[0]:.2f}, at end {load_end[0]:.2f}",
         f"scenario: stabilisation (Python LV plant, compiled PMP, Ts = {Ts:g} s, N = 20), lockstep, logging ON",
         f"simulated {samples * Ts:g} s; wall {total:.1f} s with process start; MCAP {log_bytes / 2**20:.1f} MiB",
