@@ -43,16 +43,15 @@ def held_input_rhs(model: Any, u: np.ndarray, u_floats: list[float]) -> Callable
     both overwritten in place for each new input: an ``rhs(t, x, u)`` gets the array, a
     control-affine model the floats (converted once per input, not once per call).
     """
+    rhs = model_rhs(model)  # or the ModelError of a model that has neither form
     if callable(getattr(model, "rhs", None)):
-        rhs = model.rhs
         return lambda t, x: rhs(t, x, u)
-    if _control_affine(model):
-        f, g = model.f, model.g
-        return lambda t, x: _affine(f, g, x.tolist(), u_floats)
-    return model_rhs(model)  # raises the ModelError
+    f, g = model.f, model.g
+    return lambda t, x: _affine(f, g, x.tolist(), u_floats)
 
 
 def _control_affine(model: Any) -> bool:
+    """True if ``model`` has callable ``f(x)`` and ``g(x)``."""
     return callable(getattr(model, "f", None)) and callable(getattr(model, "g", None))
 
 
