@@ -123,7 +123,6 @@ class PythonModelPlant(PlantBase):
         self.model = model
         self.state_names, self.input_names = model_names(model)
         self.rtol, self.atol, self.method = float(rtol), float(atol), method
-        self._rhs = model_rhs(model)
         self._nx, self._nu = len(self.state_names), len(self.input_names)
         self._u = np.zeros(self._nu)  # the held input, and as Python floats:
         self._u_floats = [0.0] * self._nu
@@ -157,7 +156,7 @@ class PythonModelPlant(PlantBase):
             raise SimulationError(f"x0 has {x.size} entries, the plant has {self._nx} states {self.state_names}")
         if not np.all(np.isfinite(x)):
             raise SimulationError(f"x0 = {x.tolist()} is not finite")
-        dx = np.asarray(self._rhs(float(t0), x, self._u), dtype=float)
+        dx = np.asarray(self._field(float(t0), x), dtype=float)  # under the held input
         if dx.shape != (self._nx,):
             raise ModelError(
                 f"model {type(self.model).__name__} returns a derivative of shape {dx.shape}, "
