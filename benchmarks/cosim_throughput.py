@@ -70,8 +70,9 @@ def _scenario(duration: float):
     return load_scenario("paper").with_overrides({"run.duration": duration})
 
 
-def in_process(duration: float) -> float:
-    """Samples/s of the closed loop in one process: the lockstep master, result assembled, no log."""
+def in_process(duration: float) -> tuple[float, float]:
+    """(samples/s, median logged solve [us]) of the closed loop in one process: the lockstep
+    master, result assembled, no log."""
     from controller import make_controller
     from cosim.inprocess import closed_loop
     from plants.spec import open_plant
@@ -81,7 +82,7 @@ def in_process(duration: float) -> float:
     plant = open_plant(scenario.plant, scenario.base_dir)
     start = time.perf_counter()
     run = closed_loop(controller, plant, scenario.x0, scenario.duration, scenario.Ts)
-    return run.u.shape[0] / (time.perf_counter() - start)
+    return run.u.shape[0] / (time.perf_counter() - start), float(np.median(run.solve_time)) * 1e6
 
 
 def in_process_parts(duration: float) -> dict:
@@ -117,7 +118,7 @@ def report_in_process(duration: float, repeat: int) -> None:
     rates, parts = [], []
     load_before = os.getloadavg()
     for _ in range(repeat):
-        rates.append(in_process(duration))
+        rates.append(in_process(duration)[0])
         parts.append(in_process_parts(duration))
     load_after = os.getloadavg()
     best = parts[int(np.argmax(rates))]
@@ -487,17 +488,18 @@ def main() -> None:
     if args.in_process_only:
         report_in_process(args.duration, max(args.repeat, 3))
         return
-    rows, cpus, transport = [], [], []
+    rows, cpus, transport, solves = [], [], [], []
     befores, afters = [], []  # the load right before and right after each turn
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.repeat):
             wait_quiet()
             befores.append(os.getloadavg())
-            rate_ip = in_process(args.duration)
+            rate_ip, solve_ip_us = in_process(args.duration)
             rate_raw, cpu_raw = zenoh_floor(args.duration, raw=True)
             rate_floor, cpu_floor = zenoh_floor(args.duration)
             summary, per, total, cpu_run = over_zenoh(args.duration, Path(tmp))
             rows.append((rate_ip, rate_raw, rate_floor, summary, per, total))
+            solves.append((solve_ip_us, summary["solve_time"]["median"] * 1e6))
             transport.append((pipe_round_trip(), zenoh_floor(args.duration, raw=True, compute=False)[0],
                               zenoh_floor(args.duration, raw=True, compute=False, runtime=ZENOH_RUNTIME_REALTIME)[0]))
             cpus.append({"raw zenoh floor": cpu_raw, "NodeSession floor": cpu_floor, "cosim run": cpu_run})
@@ -548,11 +550,16 @@ def main() -> None:
         print(f"| {i} | {1e6 / pipe:.1f} | {1e6 / zenoh_rt:.1f} | {1e6 / own_rx:.1f} | {zenoh_rt / own_rx:.2f} | "
               f"{bound:.0f} | {row[3]['samples_per_s'] / bound:.2f} |")
     print()
-    print("| run | cosim run median per sample [us] | p99 [us] | cosim run wall [s] | start-up overhead [s] |")
-    print("|---|---|---|---|---|")
-    for i, (_, _, _, summary, per, total) in enumerate(rows):
+    print("The compute in situ: the controller's logged solve (``solve_time_ns``, the node's clock from the state "
+          "off the wire to the command's bytes in cosim run), median, in process and in cosim run of the same turn:")
+    print()
+    print("| run | cosim run median per sample [us] | p99 [us] | cosim run wall [s] | start-up overhead [s] "
+          "| solve in process [us] | solve in cosim run [us] | ratio |")
+    print("|---|---|---|---|---|---|---|---|")
+    for i, ((_, _, _, summary, per, total), (solve_ip, solve_run)) in enumerate(zip(rows, solves)):
         startup = summary["total_s"] - summary["wall_s"]
-        print(f"| {i} | {np.median(per) * 1e6:.1f} | {np.percentile(per, 99) * 1e6:.1f} | {total:.2f} | {startup:.2f} |")
+        print(f"| {i} | {np.median(per) * 1e6:.1f} | {np.percentile(per, 99) * 1e6:.1f} | {total:.2f} | {startup:.2f} "
+              f"| {solve_ip:.1f} | {solve_run:.1f} | {solve_run / solve_ip:.2f} |")
     print()
     print("Where each layer's time goes: CPU time per sample by node and thread, over the middle "
           f"{1 - 2 * WINDOW_MARGIN:.0%} of each loop, from /proc schedstat (a main thread's time includes its "
