@@ -16,6 +16,7 @@ Not part of the test suite. Usage::
 from __future__ import annotations
 
 import argparse
+import math
 import json
 import os
 import platform
@@ -35,6 +36,10 @@ from cosim.service.launch import node_commands
 from cosim.service.nodes.common import RESULT_PREFIX
 from cosim.service.transport import free_port
 from quiet import wait_quiet
+
+#: How long after the run the load is read again [s]: the 1-minute average of the run's own
+#: nodes decays by exp(-SETTLE_S / 60), so what remains above that is the rest of the machine's.
+SETTLE_S = 120.0
 
 NODES = ("plant", "controller", "recorder")
 
@@ -95,7 +100,9 @@ def soak(samples: int, keep: Path | None) -> str:
     if keep is None:
         log.unlink(missing_ok=True)
         folder.rmdir()
-    return _report(samples, scenario.Ts, progress, rss, results, total, log_bytes, load_start, os.getloadavg())
+    load_end = os.getloadavg()
+    time.sleep(SETTLE_S)
+    return _report(samples, scenario.Ts, progress, rss, results, total, log_bytes, load_start, load_end, os.getloadavg())
 
 
 def _per_sample_us(progress: list[tuple[float, int]], lo: float, hi: float) -> float:
@@ -108,11 +115,14 @@ def _per_sample_us(progress: list[tuple[float, int]], lo: float, hi: float) -> f
     return float((t[j] - t[i]) / max(k[j] - k[i], 1.0) * 1e6)
 
 
-def _report(samples, Ts, progress, rss, results, total, log_bytes, load_start, load_end) -> str:
+def _report(samples, Ts, progress, rss, results, total, log_bytes, load_start, load_end, load_settled) -> str:
+    own = load_end[0] * math.exp(-SETTLE_S / 60.0)  # what the run's own nodes leave in the 1-min average
     lines = [
         f"# benchmarks/soak.py --samples {samples}",
         f"machine: {cpu_name()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
-        f"load average at start {load_start[0]:.2f}, at end {load_end[0]:.2f}",
+        f"load average at start {load_start[0]:.2f}, at end {load_end[0]:.2f} (the run's own three nodes), "
+        f"{SETTLE_S:g} s after the end {load_settled[0]:.2f} (of which the run's own, decayed: {own:.2f}; "
+        f"so the rest of the machine: {max(0.0, load_settled[0] - own):.2f})",
         f"scenario: stabilisation (Python LV plant, compiled PMP, Ts = {Ts:g} s, N = 20), lockstep, logging ON",
         f"simulated {samples * Ts:g} s; wall {total:.1f} s with process start; MCAP {log_bytes / 2**20:.1f} MiB",
         "",
