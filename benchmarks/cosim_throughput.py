@@ -249,7 +249,7 @@ def raw_node(role: str, duration: float, run_id: str, listen: str, connect: str,
     one thread (the settings the nodes use: :data:`cosim.service.transport.ZENOH_RUNTIME`, unless
     the environment sets ``ZENOH_RUNTIME``), a FIFO subscriber polled with ``try_recv`` and
     ``sched_yield`` between polls (the pair shares one CPU, so a yield hands it to the peer; a
-    blocking ``recv`` measured 30-40 us more per sample here), ``(k, x)`` and ``(k, u)`` as raw
+    blocking ``recv`` was 2-15 us slower a round trip in scratch runs), ``(k, x)`` and ``(k, u)`` as raw
     bytes; each side starts once its publisher is matched. ``compute`` False: the same messages
     without the plant's and the controller's steps (the transport alone).
     """
